@@ -1,0 +1,89 @@
+//! Data-driven identification of the uncertainty weight W for AOILC.
+
+use nalgebra::DVector;
+
+use super::CycleRecord;
+use crate::model::LiftedSystem;
+use crate::solver::UncertaintyWeight;
+
+/// How AOILC re-identifies `W = diag(w_c) G` after every cycle.
+///
+/// From the last two cycles, the part of the output change the model does not explain is
+/// `r = (y_j - y_{j-1}) - G (u_j - u_{j-1})` (repetitive disturbances such as a constant moment
+/// offset cancel in the difference). Per output channel,
+/// `w_c = safety * ||r_c|| / ||(G (u_j - u_{j-1}))_c||`, clamped to `[floor, cap]`.
+///
+/// Why it bounds the mismatch: then `||W du||^2 = sum_c w_c^2 ||(G du)_c||^2 >= ||r||^2` for
+/// `du = u_j - u_{j-1}`, so `Delta = r (W du)' / ||W du||^2` satisfies `||Delta|| <= 1` and
+/// `y_j - y_{j-1} = (G + Delta W) du` exactly: the observed plant lies in the uncertainty set.
+/// A channel whose input barely changed (`||(G du)_c||` below `min_excitation` of its output
+/// unit) carries no information and keeps the prior's factor. Until two cycles exist the prior
+/// is used as is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdaptiveWeight {
+    /// W used until the first identification.
+    pub prior: UncertaintyWeight,
+    /// Factor >= 1 on the identified bound (margin for noise and the next cycle's change).
+    pub safety: f64,
+    /// Smallest factor (the model is never assumed exact).
+    pub floor: f64,
+    /// Largest factor.
+    pub cap: f64,
+    /// Excitation below which a channel keeps its prior factor (norm of `G du`, output unit).
+    pub min_excitation: f64,
+}
+
+impl AdaptiveWeight {
+    /// Defaults: safety 1.2, floor 0.02, cap 10, min excitation 1e-6.
+    pub fn new(prior: UncertaintyWeight) -> Self {
+        Self {
+            prior,
+            safety: 1.2,
+            floor: 0.02,
+            cap: 10.0,
+            min_excitation: 1e-6,
+        }
+    }
+
+    /// W for the step after the last cycle of `history`.
+    pub fn weight_for(&self, system: &LiftedSystem, history: &[CycleRecord]) -> UncertaintyWeight {
+        let n = history.len();
+        if n < 2 {
+            return self.prior.clone();
+        }
+        let prior: Vec<f64> = match &self.prior {
+            UncertaintyWeight::ScaleModel(w) => w.clone(),
+            // an identity prior has no model-relative meaning; start from the cap
+            UncertaintyWeight::ScaleIdentity(w) => vec![self.cap; w.len()],
+        };
+        let w = identify_scale_model(system, &history[n - 2], &history[n - 1], self, &prior);
+        UncertaintyWeight::ScaleModel(w)
+    }
+}
+
+/// Per-channel factors `w_c` of `W = diag(w_c) G` from two consecutive cycles (see
+/// [`AdaptiveWeight`]); `fallback` supplies the factor of an unexcited channel.
+pub fn identify_scale_model(
+    system: &LiftedSystem,
+    previous: &CycleRecord,
+    last: &CycleRecord,
+    cfg: &AdaptiveWeight,
+    fallback: &[f64],
+) -> Vec<f64> {
+    let m = system.outputs();
+    let du = &last.input - &previous.input;
+    let predicted = system.apply(&du);
+    let residual: DVector<f64> = (&last.output - &previous.output) - &predicted;
+    (0..m)
+        .map(|c| {
+            let norm = |v: &DVector<f64>| -> f64 {
+                v.iter().skip(c).step_by(m).map(|x| x * x).sum::<f64>().sqrt()
+            };
+            let excitation = norm(&predicted);
+            if excitation < cfg.min_excitation {
+                return fallback[c];
+            }
+            (cfg.safety * norm(&residual) / excitation).clamp(cfg.floor, cfg.cap)
+        })
+        .collect()
+}

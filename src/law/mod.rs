@@ -1,0 +1,308 @@
+//! The learning laws behind one interface: finished cycles in, next input trajectory out.
+//!
+//! Every law returns an input that satisfies the input bounds (9d) and per-sample rate bounds
+//! (9e) of the limits it is given; laws without an optimiser project onto them.
+
+mod adaptive;
+mod hoilc;
+mod noilc;
+mod robust;
+
+pub use adaptive::{identify_scale_model, AdaptiveWeight};
+pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
+pub use noilc::NormOptimalIlc;
+pub use robust::{RobustIlc, UncertaintySource};
+
+use nalgebra::DVector;
+use thiserror::Error;
+
+use crate::limits::{InputLimits, LimitError};
+use crate::model::LiftedSystem;
+use crate::solver::{SolverError, TrackingWeights, UncertaintyWeight};
+
+/// One finished cycle: what the robot applied and what was measured, both lifted
+/// (`input = [alpha(0), y(0), ...]` in deg and m, `output = [M(0), Theta(0), ...]` in Nm and deg).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CycleRecord {
+    /// Applied input u_j.
+    pub input: DVector<f64>,
+    /// Measured output y_j.
+    pub output: DVector<f64>,
+}
+
+/// Everything a law may look at to compute the next cycle's input.
+#[derive(Debug, Clone, Copy)]
+pub struct StepContext<'a> {
+    /// Nominal lifted model G.
+    pub system: &'a LiftedSystem,
+    /// Limits the next input must satisfy.
+    pub limits: &'a InputLimits,
+    /// Lifted reference r.
+    pub reference: &'a DVector<f64>,
+    /// Finished cycles, oldest first; the last one is u_j, y_j.
+    pub history: &'a [CycleRecord],
+}
+
+impl StepContext<'_> {
+    /// The last finished cycle.
+    pub fn last(&self) -> Result<&CycleRecord, LawError> {
+        self.history.last().ok_or(LawError::EmptyHistory)
+    }
+
+    /// Tracking error `e_p = r - y_p` (eq. 5) of the cycle `back` cycles before the last.
+    pub fn error(&self, back: usize) -> Option<DVector<f64>> {
+        let n = self.history.len();
+        (back < n).then(|| self.reference - &self.history[n - 1 - back].output)
+    }
+
+    /// Checks lengths, finiteness and that the last input respects the limits.
+    pub fn validate(&self) -> Result<(), LawError> {
+        let (li, lo) = (self.system.input_len(), self.system.output_len());
+        if self.reference.len() != lo {
+            return Err(LawError::Dimensions(format!(
+                "reference has {} entries, expected {lo}",
+                self.reference.len()
+            )));
+        }
+        if self.limits.len() != self.system.inputs() {
+            return Err(LawError::Dimensions(format!(
+                "limits cover {} inputs, model has {}",
+                self.limits.len(),
+                self.system.inputs()
+            )));
+        }
+        for (j, c) in self.history.iter().enumerate() {
+            if c.input.len() != li || c.output.len() != lo {
+                return Err(LawError::Dimensions(format!(
+                    "cycle {j}: input {} / output {} entries, expected {li} / {lo}",
+                    c.input.len(),
+                    c.output.len()
+                )));
+            }
+            if c.input.iter().chain(c.output.iter()).any(|v| !v.is_finite()) {
+                return Err(LawError::NotFinite(j));
+            }
+        }
+        self.limits
+            .check(&self.last()?.input)
+            .map_err(LawError::BaseOutsideLimits)
+    }
+}
+
+/// How a step ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepStatus {
+    /// The optimiser reached its tolerances.
+    Solved,
+    /// The optimiser stopped at reduced tolerances; the input still passed the limit check.
+    AlmostSolved,
+    /// Robust step whose optimum is no change (`lambda -> infinity`, `du = 0`).
+    Stalled,
+    /// Law without optimiser; its update was already within the limits.
+    Direct,
+    /// Law without optimiser; its update was projected onto the limits.
+    Projected,
+}
+
+impl StepStatus {
+    /// Stable snake_case name used at interfaces.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Solved => "solved",
+            Self::AlmostSolved => "almost_solved",
+            Self::Stalled => "stalled",
+            Self::Direct => "direct",
+            Self::Projected => "projected",
+        }
+    }
+}
+
+/// What a law reports about its step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnostics {
+    /// How the step ended.
+    pub status: StepStatus,
+    /// The paper's multiplier lambda (robust laws); `None` where undefined or infinite.
+    pub lambda: Option<f64>,
+    /// Optimal objective of the law's program (optimising laws).
+    pub objective: Option<f64>,
+    /// Exact worst-case cost (A.1) at the returned input (robust laws).
+    pub worst_case_objective: Option<f64>,
+    /// Uncertainty weight factors used (robust laws), per channel.
+    pub uncertainty: Option<Vec<f64>>,
+    /// Solver iterations (0 for laws without optimiser).
+    pub iterations: u32,
+    /// Wall time of the step [s].
+    pub solve_seconds: f64,
+}
+
+/// Next input and diagnostics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutcome {
+    /// Next input u_{j+1}, lifted, within the limits.
+    pub input: DVector<f64>,
+    /// How it was obtained.
+    pub diagnostics: Diagnostics,
+}
+
+/// Why a law produced no next input.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum LawError {
+    /// No finished cycle to learn from.
+    #[error("history is empty: at least one finished cycle is needed")]
+    EmptyHistory,
+    /// Vector lengths do not match the model.
+    #[error("dimensions: {0}")]
+    Dimensions(String),
+    /// A cycle holds NaN or infinity.
+    #[error("history[{0}] holds a value that is not finite")]
+    NotFinite(usize),
+    /// The input the step builds on already violates the limits.
+    #[error("the last applied input is outside the limits: {0}")]
+    BaseOutsideLimits(LimitError),
+    /// The optimiser failed.
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+}
+
+/// The five laws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LawKind {
+    /// P-type, eq. (4).
+    Ptype,
+    /// Higher-order ILC, eq. (8).
+    Hoilc,
+    /// Norm-optimal ILC, Ketelhut et al. 2019.
+    Noilc,
+    /// Robust ILC with constant W, Son et al. 2013.
+    Roilc,
+    /// Adaptive robust ILC, W re-identified after every cycle.
+    Aoilc,
+}
+
+impl LawKind {
+    /// Stable lowercase name used at interfaces.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ptype => "ptype",
+            Self::Hoilc => "hoilc",
+            Self::Noilc => "noilc",
+            Self::Roilc => "roilc",
+            Self::Aoilc => "aoilc",
+        }
+    }
+}
+
+/// The common interface of every law.
+pub trait LearningLaw: Send {
+    /// Which law this is.
+    fn kind(&self) -> LawKind;
+    /// Computes `u_{j+1}` from the finished cycles.
+    fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError>;
+}
+
+/// A law and its parameters, as configured.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LawConfig {
+    /// P-type with one learning factor.
+    Ptype {
+        /// eta of eq. (4).
+        learning_factor: f64,
+    },
+    /// HOILC with one learning factor per past cycle, newest first.
+    Hoilc {
+        /// eta_1, eta_2, ... of eq. (8).
+        gains: Vec<f64>,
+    },
+    /// NOILC.
+    Noilc {
+        /// eta.
+        learning_factor: f64,
+        /// q_e, q_delta.
+        weights: TrackingWeights,
+    },
+    /// ROILC with a constant W.
+    Roilc {
+        /// q_e, q_delta.
+        weights: TrackingWeights,
+        /// W.
+        uncertainty: UncertaintyWeight,
+    },
+    /// AOILC.
+    Aoilc {
+        /// q_e, q_delta.
+        weights: TrackingWeights,
+        /// How W is re-identified; its prior is used until two cycles exist.
+        adaptive: AdaptiveWeight,
+    },
+}
+
+impl LawConfig {
+    /// The paper's parameters (Tab. B.1) for a law kind; ROILC and AOILC start from
+    /// `W = 0.5 G`, a bound on a model whose gains are known to 50 %.
+    pub fn paper(kind: LawKind) -> Self {
+        let robust = TrackingWeights {
+            q_e: vec![1.0, 1.0],
+            q_delta: vec![1e-3, 1e-3],
+        };
+        match kind {
+            LawKind::Ptype => Self::Ptype {
+                learning_factor: 0.08,
+            },
+            LawKind::Hoilc => Self::Hoilc {
+                gains: vec![0.08, 0.001, 0.0005],
+            },
+            LawKind::Noilc => Self::Noilc {
+                learning_factor: 0.7,
+                weights: TrackingWeights {
+                    q_e: vec![10.0, 10.0],
+                    q_delta: vec![1000.0, 1000.0],
+                },
+            },
+            LawKind::Roilc => Self::Roilc {
+                weights: robust,
+                uncertainty: UncertaintyWeight::ScaleModel(vec![0.5, 0.5]),
+            },
+            LawKind::Aoilc => Self::Aoilc {
+                weights: robust,
+                adaptive: AdaptiveWeight::new(UncertaintyWeight::ScaleModel(vec![0.5, 0.5])),
+            },
+        }
+    }
+
+    /// Which law.
+    pub fn kind(&self) -> LawKind {
+        match self {
+            Self::Ptype { .. } => LawKind::Ptype,
+            Self::Hoilc { .. } => LawKind::Hoilc,
+            Self::Noilc { .. } => LawKind::Noilc,
+            Self::Roilc { .. } => LawKind::Roilc,
+            Self::Aoilc { .. } => LawKind::Aoilc,
+        }
+    }
+
+    /// Instantiates the law.
+    pub fn build(&self) -> Box<dyn LearningLaw> {
+        match self {
+            Self::Ptype { learning_factor } => {
+                Box::new(HigherOrderIlc::new(LawKind::Ptype, vec![*learning_factor]))
+            }
+            Self::Hoilc { gains } => Box::new(HigherOrderIlc::new(LawKind::Hoilc, gains.clone())),
+            Self::Noilc {
+                learning_factor,
+                weights,
+            } => Box::new(NormOptimalIlc::new(*learning_factor, weights.clone())),
+            Self::Roilc {
+                weights,
+                uncertainty,
+            } => Box::new(RobustIlc::new(
+                weights.clone(),
+                UncertaintySource::Constant(uncertainty.clone()),
+            )),
+            Self::Aoilc { weights, adaptive } => Box::new(RobustIlc::new(
+                weights.clone(),
+                UncertaintySource::Adaptive(adaptive.clone()),
+            )),
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! ROILC (Son et al. 2013) and AOILC (this paper): the same robust step, with W constant or
+//! re-identified from the last two cycles.
+
+use std::time::Instant;
+
+use super::{
+    AdaptiveWeight, Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome,
+    StepStatus,
+};
+use crate::solver::{solve_robust, TrackingWeights, UncertaintyWeight};
+
+/// Where the uncertainty weight of a step comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UncertaintySource {
+    /// ROILC: W identified once, beforehand.
+    Constant(UncertaintyWeight),
+    /// AOILC: W re-identified after every cycle.
+    Adaptive(AdaptiveWeight),
+}
+
+/// `u_{j+1} = u_j + du*`, `du*` the global optimum of the worst-case problem (A.1)
+/// (see [`crate::solver::solve_robust`]), eqs. (9)-(13).
+#[derive(Debug, Clone)]
+pub struct RobustIlc {
+    weights: TrackingWeights,
+    source: UncertaintySource,
+}
+
+impl RobustIlc {
+    /// Robust law with weights Qe, Qd and a source of W.
+    pub fn new(weights: TrackingWeights, source: UncertaintySource) -> Self {
+        Self { weights, source }
+    }
+}
+
+impl LearningLaw for RobustIlc {
+    fn kind(&self) -> LawKind {
+        match self.source {
+            UncertaintySource::Constant(_) => LawKind::Roilc,
+            UncertaintySource::Adaptive(_) => LawKind::Aoilc,
+        }
+    }
+
+    fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
+        ctx.validate()?;
+        let start = Instant::now();
+        let w = match &self.source {
+            UncertaintySource::Constant(w) => w.clone(),
+            UncertaintySource::Adaptive(a) => a.weight_for(ctx.system, ctx.history),
+        };
+        let last = ctx.last()?;
+        let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
+        let step = solve_robust(ctx.system, ctx.limits, &last.input, &e, &self.weights, &w)?;
+        let mut input = &last.input + &step.step.du;
+        ctx.limits.clamp_forward(&mut input);
+        let status = if step.stalled {
+            StepStatus::Stalled
+        } else if step.step.exact {
+            StepStatus::Solved
+        } else {
+            StepStatus::AlmostSolved
+        };
+        Ok(StepOutcome {
+            input,
+            diagnostics: Diagnostics {
+                status,
+                lambda: step.lambda,
+                objective: Some(step.step.objective),
+                worst_case_objective: Some(step.worst_case),
+                uncertainty: Some(w.factors().to_vec()),
+                iterations: step.step.iterations,
+                solve_seconds: start.elapsed().as_secs_f64(),
+            },
+        })
+    }
+}

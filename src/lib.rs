@@ -1,0 +1,14 @@
+//! rehab-ilc: iterative learning control for a robot-held leg-press plate.
+//!
+//! Layers (see `ARCHITECTURE.md`): [`model`] and [`solver`] are pure mathematics, [`law`]
+//! implements the paper's learning laws on top of them, [`problem`] is the offline JSON
+//! problem format of `rehab-ilc step`.
+
+pub mod law;
+pub mod limits;
+pub mod model;
+pub mod plant;
+pub mod problem;
+pub mod reference;
+pub mod signal;
+pub mod solver;

@@ -1,0 +1,34 @@
+//! Euclidean projection onto the limit set, for the laws that have no optimiser.
+
+use nalgebra::DVector;
+
+use super::layout::StepLayout;
+use super::program::ConicProgram;
+use super::SolverError;
+use crate::limits::InputLimits;
+use crate::model::LiftedSystem;
+
+/// Returns `argmin ||u - target||^2_(D^-2)` over all `u` satisfying (9d) and (9e): the closest
+/// admissible input, distances measured in units of each channel's range `d_c` (so that a
+/// metre of y and a degree of alpha are not weighed alike). Followed by
+/// [`InputLimits::clamp_forward`], which only removes solver tolerance residue.
+pub fn project_onto_limits(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    target: &DVector<f64>,
+) -> Result<DVector<f64>, SolverError> {
+    if limits.check(target).is_ok() {
+        return Ok(target.clone());
+    }
+    let layout = StepLayout::new(system, limits);
+    // Only the v block is used: variables are v = (u - target) / d.
+    let mut prog = ConicProgram::new(layout.l * layout.samples);
+    for i in 0..layout.l * layout.samples {
+        prog.add_quadratic(i, i, 2.0);
+    }
+    layout.add_limits(&mut prog, limits, target);
+    let sol = prog.solve()?;
+    let mut u = target + layout.input_change(&sol.x);
+    limits.clamp_forward(&mut u);
+    Ok(u)
+}

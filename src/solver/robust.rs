@@ -1,0 +1,255 @@
+//! The robust (worst-case) step of Son et al. (2013) as an exact second-order cone program.
+//!
+//! The paper's min-max problem (A.1) is
+//! `min_du max_{||Delta|| <= 1} ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd`.
+//! By the S-lemma its inner maximum equals `min_{mu > max q} e_hat'(Qe^-1 - mu^-1 I)^-1 e_hat +
+//! mu ||W du||^2` with `e_hat = e - G du` (eq. A.11, `mu` is the paper's `lambda`). DESIGN.md
+//! section 2 rewrites this, linear in `(du, t, lambda)`, as
+//!
+//! ```text
+//! minimize    t^2 + du' Qd du
+//! subject to  ||sqrt(q_c) e_hat_c||^2 <= sigma_c (t - lambda q_c)   for each output channel c
+//!             ||W du||^2 <= rho lambda,   t >= sum_c sigma_c + rho
+//!             (9d), (9e) on u_j + du
+//! ```
+//!
+//! whose optimum is the global optimum of (A.1); `t` is the square root of the worst-case
+//! tracking cost and the paper's multiplier is `lambda_paper = t / lambda`.
+
+use nalgebra::DVector;
+
+use super::layout::StepLayout;
+use super::program::{Cone, ConicProgram, Row};
+use super::{QpStep, SolverError, TrackingWeights};
+use crate::limits::InputLimits;
+use crate::model::LiftedSystem;
+
+/// The additive uncertainty weight W of (A.2), `W in R^{m(N+1) x l(N+1)}`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UncertaintyWeight {
+    /// `W = diag(w_c) G`: a multiple of the model per output channel (a relative bound on
+    /// the model error, e.g. `w = 0.3` for a gain known to 30 %).
+    ScaleModel(Vec<f64>),
+    /// `W = diag(w_c) I`: input channel c scaled by `w_c` into output channel c
+    /// (requires as many inputs as outputs).
+    ScaleIdentity(Vec<f64>),
+}
+
+impl UncertaintyWeight {
+    /// `W du`.
+    pub fn apply(&self, system: &LiftedSystem, du: &DVector<f64>) -> DVector<f64> {
+        match self {
+            Self::ScaleModel(w) => {
+                let m = system.outputs();
+                let mut g = system.apply(du);
+                for (i, v) in g.iter_mut().enumerate() {
+                    *v *= w[i % m];
+                }
+                g
+            }
+            Self::ScaleIdentity(w) => {
+                let l = system.inputs();
+                DVector::from_fn(du.len(), |i, _| du[i] * w[i % l])
+            }
+        }
+    }
+
+    /// Per-channel factors.
+    pub fn factors(&self) -> &[f64] {
+        match self {
+            Self::ScaleModel(w) | Self::ScaleIdentity(w) => w,
+        }
+    }
+}
+
+/// A solved robust step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustStep {
+    /// Input change and solver figures; `objective` is `t^2 + du'Qd du` from the solver.
+    pub step: QpStep,
+    /// The paper's multiplier `lambda = t / lambda_conic`; `None` when it is infinite (stall).
+    pub lambda: Option<f64>,
+    /// `true` when the optimum is `du = 0`: the worst case forbids any change.
+    pub stalled: bool,
+    /// [`worst_case_cost`] evaluated at the returned `du`, independent of the solver.
+    pub worst_case: f64,
+}
+
+/// Largest scaled input change (fraction of a channel's range) still counted as "no change".
+const STALL_THRESHOLD: f64 = 1e-7;
+
+/// Solves the robust step; see the module documentation for the program.
+pub fn solve_robust(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    error: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+) -> Result<RobustStep, SolverError> {
+    let layout = StepLayout::new(system, limits);
+    let m = layout.m;
+    let ex = layout.extras();
+    let (t, lam, rho) = (ex, ex + 1, ex + 2 + m);
+    let sigma = |c: usize| ex + 2 + c;
+    let mut prog = ConicProgram::new(ex + 3 + m);
+
+    prog.add_quadratic(t, t, 2.0);
+    layout.add_input_penalty(&mut prog, &weights.q_delta);
+    layout.add_dynamics(&mut prog, system);
+    layout.add_limits(&mut prog, limits, base);
+
+    // t >= sum_c sigma_c + rho
+    let mut budget: Vec<(usize, f64)> = (0..m).map(|c| (sigma(c), 1.0)).collect();
+    budget.push((rho, 1.0));
+    budget.push((t, -1.0));
+    prog.push_block(Cone::Inequality, vec![Row::new(budget, 0.0)]);
+
+    // ||sqrt(q_c) e_hat_c||^2 <= sigma_c (t - lambda q_c), as the SOC
+    // (sigma + tau, sigma - tau, 2 sqrt(q) e_hat) with tau = t - lambda q.
+    for (c, &q) in weights.q_e.iter().enumerate() {
+        let sq = 2.0 * q.sqrt();
+        let mut rows = vec![
+            Row::new(vec![(sigma(c), -1.0), (t, -1.0), (lam, q)], 0.0),
+            Row::new(vec![(sigma(c), -1.0), (t, 1.0), (lam, -q)], 0.0),
+        ];
+        for k in 0..layout.samples {
+            let coeffs = layout
+                .output(system, k, c)
+                .into_iter()
+                .map(|(i, v)| (i, sq * v))
+                .collect();
+            rows.push(Row::new(coeffs, sq * error[k * m + c]));
+        }
+        prog.push_block(Cone::SecondOrder, rows);
+    }
+
+    // ||W du||^2 <= rho lambda, as the SOC (rho + lambda, rho - lambda, 2 W du).
+    let mut rows = vec![
+        Row::new(vec![(rho, -1.0), (lam, -1.0)], 0.0),
+        Row::new(vec![(rho, -1.0), (lam, 1.0)], 0.0),
+    ];
+    match w {
+        UncertaintyWeight::ScaleModel(f) => {
+            for k in 1..layout.samples {
+                for (c, &wc) in f.iter().enumerate() {
+                    let coeffs = layout
+                        .output(system, k, c)
+                        .into_iter()
+                        .map(|(i, v)| (i, -2.0 * wc * v))
+                        .collect();
+                    rows.push(Row::new(coeffs, 0.0));
+                }
+            }
+        }
+        UncertaintyWeight::ScaleIdentity(f) => {
+            for k in 0..layout.samples {
+                for (c, &wc) in f.iter().enumerate() {
+                    let coeff = -2.0 * wc * layout.scale[c];
+                    rows.push(Row::new(vec![(layout.v(k, c), coeff)], 0.0));
+                }
+            }
+        }
+    }
+    prog.push_block(Cone::SecondOrder, rows);
+
+    let sol = prog.solve()?;
+    let max_v = sol.x[..layout.l * layout.samples]
+        .iter()
+        .fold(0.0_f64, |a, v| a.max(v.abs()));
+    let stalled = max_v < STALL_THRESHOLD;
+    let du = if stalled {
+        DVector::zeros(layout.l * layout.samples)
+    } else {
+        layout.input_change(&sol.x)
+    };
+    let (t_val, lam_val) = (sol.x[t], sol.x[lam]);
+    let lambda = if stalled || lam_val <= 0.0 {
+        None
+    } else {
+        Some(t_val / lam_val)
+    };
+    let worst_case = worst_case_cost(system, error, &du, weights, w);
+    Ok(RobustStep {
+        step: QpStep {
+            du,
+            objective: sol.objective,
+            exact: sol.exact,
+            iterations: sol.iterations,
+            seconds: sol.seconds,
+        },
+        lambda,
+        stalled,
+        worst_case,
+    })
+}
+
+/// The exact worst-case cost of (A.1) at a given `du`:
+/// `max_{||v|| <= ||W du||} ||e_hat - v||^2_Qe + ||du||^2_Qd`, `e_hat = e - G du`.
+///
+/// Evaluated without the conic solver: by the S-lemma the maximum is
+/// `min_{mu > max q} phi(mu)`, `phi(mu) = sum_c mu q_c E_c / (mu - q_c) + mu rho^2` with
+/// `E_c = ||e_hat_c||^2`, `rho = ||W du||`; `phi` is convex and its derivative
+/// `rho^2 - sum_c q_c^2 E_c / (mu - q_c)^2` increases, so bisection finds the minimiser.
+/// For `Qe = q I` this is `(sqrt(q) ||e_hat|| + ||W du||)^2`.
+pub fn worst_case_cost(
+    system: &LiftedSystem,
+    error: &DVector<f64>,
+    du: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+) -> f64 {
+    let (m, l) = (system.outputs(), system.inputs());
+    let e_hat = error - system.apply(du);
+    let rho2 = w.apply(system, du).norm_squared();
+    let energy: Vec<f64> = (0..m)
+        .map(|c| e_hat.iter().skip(c).step_by(m).map(|v| v * v).sum())
+        .collect();
+    let penalty: f64 = du
+        .iter()
+        .enumerate()
+        .map(|(i, v)| weights.q_delta[i % l] * v * v)
+        .sum();
+    let nominal: f64 = (0..m).map(|c| weights.q_e[c] * energy[c]).sum();
+    if rho2 == 0.0 {
+        return nominal + penalty;
+    }
+    let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
+    let phi = |mu: f64| -> f64 {
+        let mut s = mu * rho2;
+        for c in 0..m {
+            let q = weights.q_e[c];
+            if energy[c] > 0.0 {
+                s += mu * q * energy[c] / (mu - q);
+            }
+        }
+        s
+    };
+    let dphi = |mu: f64| -> f64 {
+        let mut s = rho2;
+        for c in 0..m {
+            let q = weights.q_e[c];
+            if energy[c] > 0.0 {
+                s -= q * q * energy[c] / ((mu - q) * (mu - q));
+            }
+        }
+        s
+    };
+    let spread: f64 = (0..m)
+        .map(|c| weights.q_e[c].powi(2) * energy[c])
+        .sum::<f64>()
+        .sqrt();
+    let (mut lo, mut hi) = (q_max, q_max + spread / rho2.sqrt() + f64::EPSILON);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if mid <= lo || mid >= hi {
+            break;
+        }
+        if dphi(mid) < 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    phi(hi) + penalty
+}
