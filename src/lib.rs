@@ -10,5 +10,6 @@ pub mod model;
 pub mod plant;
 pub mod problem;
 pub mod reference;
+pub mod schema;
 pub mod signal;
 pub mod solver;

@@ -1,1 +1,31 @@
-fn main(){}
+//! The `rehab-ilc` command line.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+/// Safe, self-tuning iterative learning control for robot-assisted leg-press training.
+#[derive(Debug, Parser)]
+#[command(name = "rehab-ilc", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Compute the next input trajectory from recorded cycles (JSON in, JSON out).
+    Step(cli::step::StepArgs),
+    /// Write the JSON Schemas of the interfaces (what `proto/` holds).
+    Schema(cli::schema::SchemaArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Step(args) => cli::step::run(&args),
+        Command::Schema(args) => cli::schema::run(&args),
+    }
+}

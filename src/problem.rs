@@ -1,1 +1,584 @@
+//! The offline problem format of `rehab-ilc step` (JSON Schema in `proto/`).
+//!
+//! Units: alpha in deg, y in m, M in Nm, Theta in deg, time in s. Arrays are per channel and
+//! hold `samples` values each, sample k at time `k * ts`.
 
+use nalgebra::DVector;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::law::{AdaptiveWeight, CycleRecord, LawConfig, LawKind, StepContext, StepOutcome};
+use crate::limits::{ChannelLimits, InputLimits, LimitError};
+use crate::model::{FirstOrderChannel, LiftedSystem};
+use crate::reference::paper_theta;
+use crate::signal::{deinterleave, interleave};
+use crate::solver::{TrackingWeights, UncertaintyWeight};
+
+/// A learning step to compute from recorded cycles.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepProblem {
+    /// Samples per cycle, N + 1 (the paper: 71).
+    pub samples: usize,
+    /// Sample time [s] (the paper: 0.1).
+    pub ts: f64,
+    /// Nominal first-order model per channel; default the paper's identified model.
+    #[serde(default)]
+    pub model: Option<ModelSpec>,
+    /// Input limits; default the device's hard limits (Tab. B.1).
+    #[serde(default)]
+    pub limits: Option<LimitsSpec>,
+    /// The learning law and its weights.
+    pub law: LawSpec,
+    /// Reference; default `r_M = 0`, `r_Theta` the paper's polynomial (eq. 7).
+    #[serde(default)]
+    pub reference: Option<ReferenceSpec>,
+    /// Finished cycles, oldest first; at least one.
+    pub history: Vec<CycleSpec>,
+}
+
+/// First-order model `K / (tau s + 1)` of one channel.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelSpec {
+    /// Static gain K (Nm/deg for alpha -> M, deg/m for y -> Theta).
+    pub gain: f64,
+    /// Time constant [s].
+    pub tau: f64,
+}
+
+/// The nominal model G of eq. (14).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// alpha [deg] -> M [Nm]; the paper: gain -11.45, tau 0.1.
+    pub alpha_to_m: ChannelSpec,
+    /// y [m] -> Theta [deg]; the paper: gain -600, tau 0.01.
+    pub y_to_theta: ChannelSpec,
+}
+
+/// Bounds (9d) and per-sample rate bounds (9e).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsSpec {
+    /// `[min, max]` of alpha [deg].
+    pub alpha: [f64; 2],
+    /// `[min, max]` of y [m].
+    pub y: [f64; 2],
+    /// Largest `|alpha(k) - alpha(k-1)|` [deg per sample].
+    pub alpha_rate: f64,
+    /// Largest `|y(k) - y(k-1)|` [m per sample].
+    pub y_rate: f64,
+}
+
+/// Law names at the interface.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum LawName {
+    /// P-type, eq. (4).
+    Ptype,
+    /// Higher-order ILC, eq. (8).
+    Hoilc,
+    /// Norm-optimal ILC (Ketelhut et al. 2019).
+    Noilc,
+    /// Robust ILC, constant W (Son et al. 2013).
+    Roilc,
+    /// Adaptive robust ILC (W re-identified every cycle).
+    Aoilc,
+}
+
+impl From<LawName> for LawKind {
+    fn from(n: LawName) -> Self {
+        match n {
+            LawName::Ptype => LawKind::Ptype,
+            LawName::Hoilc => LawKind::Hoilc,
+            LawName::Noilc => LawKind::Noilc,
+            LawName::Roilc => LawKind::Roilc,
+            LawName::Aoilc => LawKind::Aoilc,
+        }
+    }
+}
+
+/// A number for every channel, or one list with one number per channel.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(untagged)]
+pub enum PerChannel {
+    /// Same value for every channel.
+    All(f64),
+    /// One value per channel, `[M or alpha, Theta or y]`.
+    Each(Vec<f64>),
+}
+
+impl PerChannel {
+    fn expand(&self, field: &str) -> Result<Vec<f64>, ProblemError> {
+        let v = match self {
+            Self::All(x) => vec![*x; 2],
+            Self::Each(v) => v.clone(),
+        };
+        if v.len() != 2 {
+            return Err(ProblemError::new(
+                field,
+                format!("expected 2 entries, got {}", v.len()),
+            ));
+        }
+        Ok(v)
+    }
+}
+
+/// The uncertainty weight W of (A.2).
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum UncertaintySpec {
+    /// `W = w G` (per output channel when a list is given).
+    ScaleModel(PerChannel),
+    /// `W = w I` (per channel when a list is given).
+    ScaleIdentity(PerChannel),
+}
+
+/// Which law, and its weights. Missing weights take the paper's values (Tab. B.1).
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LawSpec {
+    /// `ptype`, `hoilc`, `noilc`, `roilc` or `aoilc`.
+    pub kind: LawName,
+    /// Error weight per output channel `[q_M, q_Theta]` (noilc: 10, roilc/aoilc: 1).
+    #[serde(default)]
+    pub q_e: Option<PerChannel>,
+    /// Input-change weight per input channel `[q_alpha, q_y]` (noilc: 1000, roilc/aoilc: 1e-3).
+    #[serde(default)]
+    pub q_delta: Option<PerChannel>,
+    /// eta: ptype 0.08, noilc 0.7; in (0, 1].
+    #[serde(default)]
+    pub learning_factor: Option<f64>,
+    /// HOILC learning factors, last cycle first (the paper: [0.08, 0.001, 0.0005]).
+    #[serde(default)]
+    pub gains: Option<Vec<f64>>,
+    /// W for roilc (constant) and aoilc (prior until two cycles exist); default `scale_model` 0.5.
+    #[serde(default)]
+    pub uncertainty: Option<UncertaintySpec>,
+    /// AOILC: safety factor (>= 1) on the identified bound; default 1.2.
+    #[serde(default)]
+    pub safety_factor: Option<f64>,
+}
+
+/// Reference trajectories, `samples` values each.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceSpec {
+    /// Knee adduction moment reference [Nm].
+    pub m: Vec<f64>,
+    /// Knee flexion reference [deg].
+    pub theta: Vec<f64>,
+}
+
+/// One finished cycle.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CycleSpec {
+    /// Applied plate tilt [deg].
+    pub alpha: Vec<f64>,
+    /// Applied plate position [m].
+    pub y: Vec<f64>,
+    /// Measured knee adduction moment [Nm].
+    pub m: Vec<f64>,
+    /// Measured knee flexion [deg].
+    pub theta: Vec<f64>,
+}
+
+/// The answer of `rehab-ilc step`.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+pub struct StepReply {
+    /// Next plate tilt [deg], `samples` values.
+    pub alpha: Vec<f64>,
+    /// Next plate position [m], `samples` values.
+    pub y: Vec<f64>,
+    /// How the step was obtained.
+    pub diagnostics: DiagnosticsReply,
+}
+
+/// Diagnostics of one step.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+pub struct DiagnosticsReply {
+    /// Law that computed the step.
+    pub law: LawName,
+    /// `solved`, `almost_solved`, `stalled` (robust optimum is no change, lambda infinite),
+    /// `direct` (ptype/hoilc update within limits) or `projected` (projected onto the limits).
+    pub status: String,
+    /// The paper's lambda (robust laws); null where undefined or infinite (see `status`).
+    pub lambda: Option<f64>,
+    /// Optimal objective of the law's program; null for ptype/hoilc.
+    pub objective: Option<f64>,
+    /// Exact worst-case cost (A.1) at the returned input; null for non-robust laws.
+    pub worst_case_objective: Option<f64>,
+    /// Uncertainty factors w per output channel used by the robust laws.
+    pub uncertainty: Option<Vec<f64>>,
+    /// Solver iterations.
+    pub iterations: u32,
+    /// Wall time of the step [s].
+    pub solve_seconds: f64,
+}
+
+/// A problem that cannot be solved as given, naming the offending field.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("{field}: {message}")]
+pub struct ProblemError {
+    /// JSON path of the field, e.g. `history[0].alpha[3]`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl ProblemError {
+    fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Parses a problem, reporting the JSON path of any field that does not fit the format.
+pub fn parse_problem(json: &str) -> Result<StepProblem, ProblemError> {
+    let de = &mut serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path == "." { "problem".to_string() } else { path };
+        let msg = e.into_inner().to_string();
+        ProblemError::new(field, msg)
+    })
+}
+
+/// A validated problem, ready to run.
+#[derive(Debug, Clone)]
+pub struct PreparedStep {
+    /// Nominal lifted model.
+    pub system: LiftedSystem,
+    /// Limits.
+    pub limits: InputLimits,
+    /// Lifted reference.
+    pub reference: DVector<f64>,
+    /// Lifted history.
+    pub history: Vec<CycleRecord>,
+    /// Law.
+    pub law: LawConfig,
+}
+
+impl PreparedStep {
+    /// Runs the law once.
+    pub fn run(&self) -> Result<StepOutcome, crate::law::LawError> {
+        let ctx = StepContext {
+            system: &self.system,
+            limits: &self.limits,
+            reference: &self.reference,
+            history: &self.history,
+        };
+        self.law.build().next_input(&ctx)
+    }
+}
+
+fn finite(field: &str, v: f64) -> Result<f64, ProblemError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(ProblemError::new(field, format!("not a finite number: {v}")))
+    }
+}
+
+fn series(field: &str, v: &[f64], samples: usize) -> Result<Vec<f64>, ProblemError> {
+    if v.len() != samples {
+        return Err(ProblemError::new(
+            field,
+            format!("expected {samples} values (samples), got {}", v.len()),
+        ));
+    }
+    for (k, &x) in v.iter().enumerate() {
+        finite(&format!("{field}[{k}]"), x)?;
+    }
+    Ok(v.to_vec())
+}
+
+fn positive_all(field: &str, v: &[f64], allow_zero: bool) -> Result<(), ProblemError> {
+    for (i, &x) in v.iter().enumerate() {
+        let ok = x.is_finite() && (x > 0.0 || (allow_zero && x == 0.0));
+        if !ok {
+            let need = if allow_zero { ">= 0" } else { "> 0" };
+            return Err(ProblemError::new(
+                format!("{field}[{i}]"),
+                format!("must be finite and {need}, got {x}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl StepProblem {
+    /// Validates every field and builds the engine objects.
+    pub fn prepare(&self) -> Result<PreparedStep, ProblemError> {
+        if self.samples < 2 {
+            return Err(ProblemError::new("samples", "need at least 2 samples"));
+        }
+        if !(self.ts.is_finite() && self.ts > 0.0) {
+            return Err(ProblemError::new(
+                "ts",
+                format!("must be a positive number of seconds, got {}", self.ts),
+            ));
+        }
+        let model = self.model.unwrap_or(ModelSpec {
+            alpha_to_m: ChannelSpec {
+                gain: FirstOrderChannel::PAPER_MOMENT.gain,
+                tau: FirstOrderChannel::PAPER_MOMENT.tau,
+            },
+            y_to_theta: ChannelSpec {
+                gain: FirstOrderChannel::PAPER_FLEXION.gain,
+                tau: FirstOrderChannel::PAPER_FLEXION.tau,
+            },
+        });
+        let mut channels = Vec::new();
+        for (name, ch) in [
+            ("model.alpha_to_m", model.alpha_to_m),
+            ("model.y_to_theta", model.y_to_theta),
+        ] {
+            if !(ch.gain.is_finite() && ch.gain != 0.0) {
+                return Err(ProblemError::new(
+                    format!("{name}.gain"),
+                    format!("must be finite and non-zero, got {}", ch.gain),
+                ));
+            }
+            if !(ch.tau.is_finite() && ch.tau > 0.0) {
+                return Err(ProblemError::new(
+                    format!("{name}.tau"),
+                    format!("must be a positive number of seconds, got {}", ch.tau),
+                ));
+            }
+            channels.push(FirstOrderChannel {
+                gain: ch.gain,
+                tau: ch.tau,
+            });
+        }
+        let system = LiftedSystem::from_channels(&channels, self.samples, self.ts)
+            .map_err(|e| ProblemError::new("model", e.to_string()))?;
+        let limits = self.limits()?;
+        let reference = self.reference()?;
+        let history = self.history()?;
+        if let Some(last) = history.last() {
+            let idx = history.len() - 1;
+            limits.check(&last.input).map_err(|e| match e {
+                LimitError::Violated {
+                    channel,
+                    sample,
+                    value,
+                    bound,
+                } => ProblemError::new(
+                    format!("history[{idx}].{channel}[{sample}]"),
+                    format!("the last applied input must respect the limits: {value} violates {bound}"),
+                ),
+                other => ProblemError::new("limits", other.to_string()),
+            })?;
+        }
+        let law = self.law()?;
+        Ok(PreparedStep {
+            system,
+            limits,
+            reference,
+            history,
+            law,
+        })
+    }
+
+    fn limits(&self) -> Result<InputLimits, ProblemError> {
+        let Some(l) = self.limits else {
+            return Ok(InputLimits::paper());
+        };
+        InputLimits::new(vec![
+            ChannelLimits {
+                min: l.alpha[0],
+                max: l.alpha[1],
+                rate: l.alpha_rate,
+            },
+            ChannelLimits {
+                min: l.y[0],
+                max: l.y[1],
+                rate: l.y_rate,
+            },
+        ])
+        .map_err(|e| match e {
+            LimitError::Infeasible { field, reason } => {
+                ProblemError::new(format!("limits.{field}"), reason)
+            }
+            other => ProblemError::new("limits", other.to_string()),
+        })
+    }
+
+    fn reference(&self) -> Result<DVector<f64>, ProblemError> {
+        let (m, theta) = match &self.reference {
+            None => (vec![0.0; self.samples], paper_theta(self.samples, self.ts)),
+            Some(r) => (
+                series("reference.m", &r.m, self.samples)?,
+                series("reference.theta", &r.theta, self.samples)?,
+            ),
+        };
+        Ok(interleave(&[m, theta]))
+    }
+
+    fn history(&self) -> Result<Vec<CycleRecord>, ProblemError> {
+        if self.history.is_empty() {
+            return Err(ProblemError::new(
+                "history",
+                "at least one finished cycle is needed",
+            ));
+        }
+        self.history
+            .iter()
+            .enumerate()
+            .map(|(j, c)| {
+                let f = |name: &str, v: &[f64]| series(&format!("history[{j}].{name}"), v, self.samples);
+                Ok(CycleRecord {
+                    input: interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
+                    output: interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
+                })
+            })
+            .collect()
+    }
+
+    fn law(&self) -> Result<LawConfig, ProblemError> {
+        let spec = &self.law;
+        let kind = LawKind::from(spec.kind);
+        let mut config = LawConfig::paper(kind);
+        let eta = |default: f64| -> Result<f64, ProblemError> {
+            let v = spec.learning_factor.unwrap_or(default);
+            if v.is_finite() && v > 0.0 && v <= 1.0 {
+                Ok(v)
+            } else {
+                Err(ProblemError::new(
+                    "law.learning_factor",
+                    format!("must lie in (0, 1], got {v}"),
+                ))
+            }
+        };
+        let weights = |w: &TrackingWeights| -> Result<TrackingWeights, ProblemError> {
+            let q_e = match &spec.q_e {
+                Some(p) => p.expand("law.q_e")?,
+                None => w.q_e.clone(),
+            };
+            let q_delta = match &spec.q_delta {
+                Some(p) => p.expand("law.q_delta")?,
+                None => w.q_delta.clone(),
+            };
+            positive_all("law.q_e", &q_e, false)?;
+            positive_all("law.q_delta", &q_delta, true)?;
+            Ok(TrackingWeights { q_e, q_delta })
+        };
+        let uncertainty = |default: &UncertaintyWeight| -> Result<UncertaintyWeight, ProblemError> {
+            let w = match &spec.uncertainty {
+                None => return Ok(default.clone()),
+                Some(UncertaintySpec::ScaleModel(p)) => {
+                    UncertaintyWeight::ScaleModel(p.expand("law.uncertainty.scale_model")?)
+                }
+                Some(UncertaintySpec::ScaleIdentity(p)) => {
+                    UncertaintyWeight::ScaleIdentity(p.expand("law.uncertainty.scale_identity")?)
+                }
+            };
+            positive_all("law.uncertainty", w.factors(), true)?;
+            Ok(w)
+        };
+        match &mut config {
+            LawConfig::Ptype { learning_factor } => *learning_factor = eta(*learning_factor)?,
+            LawConfig::Hoilc { gains } => {
+                if let Some(g) = &spec.gains {
+                    if g.is_empty() {
+                        return Err(ProblemError::new("law.gains", "need at least one gain"));
+                    }
+                    for (i, &x) in g.iter().enumerate() {
+                        if !(x.is_finite() && (0.0..=1.0).contains(&x)) {
+                            return Err(ProblemError::new(
+                                format!("law.gains[{i}]"),
+                                format!("must lie in [0, 1], got {x}"),
+                            ));
+                        }
+                    }
+                    *gains = g.clone();
+                }
+            }
+            LawConfig::Noilc {
+                learning_factor,
+                weights: w,
+            } => {
+                *learning_factor = eta(*learning_factor)?;
+                *w = weights(w)?;
+            }
+            LawConfig::Roilc {
+                weights: w,
+                uncertainty: u,
+            } => {
+                *w = weights(w)?;
+                *u = uncertainty(u)?;
+            }
+            LawConfig::Aoilc {
+                weights: w,
+                adaptive,
+            } => {
+                *w = weights(w)?;
+                let mut a = AdaptiveWeight::new(uncertainty(&adaptive.prior)?);
+                if let Some(s) = spec.safety_factor {
+                    if !(s.is_finite() && s >= 1.0) {
+                        return Err(ProblemError::new(
+                            "law.safety_factor",
+                            format!("must be a finite number >= 1, got {s}"),
+                        ));
+                    }
+                    a.safety = s;
+                }
+                *adaptive = a;
+            }
+        }
+        Ok(config)
+    }
+}
+
+/// Converts an outcome to the reply format.
+pub fn reply(kind: LawKind, outcome: &StepOutcome) -> StepReply {
+    let mut ch = deinterleave(&outcome.input, 2).into_iter();
+    let alpha = ch.next().unwrap_or_default();
+    let y = ch.next().unwrap_or_default();
+    let d = &outcome.diagnostics;
+    StepReply {
+        alpha,
+        y,
+        diagnostics: DiagnosticsReply {
+            law: match kind {
+                LawKind::Ptype => LawName::Ptype,
+                LawKind::Hoilc => LawName::Hoilc,
+                LawKind::Noilc => LawName::Noilc,
+                LawKind::Roilc => LawName::Roilc,
+                LawKind::Aoilc => LawName::Aoilc,
+            },
+            status: d.status.as_str().to_string(),
+            lambda: d.lambda,
+            objective: d.objective,
+            worst_case_objective: d.worst_case_objective,
+            uncertainty: d.uncertainty.clone(),
+            iterations: d.iterations,
+            solve_seconds: d.solve_seconds,
+        },
+    }
+}
+
+/// Parses, validates and runs a problem: the whole of `rehab-ilc step`.
+pub fn solve_json(json: &str) -> Result<StepReply, StepError> {
+    let problem = parse_problem(json)?;
+    let prepared = problem.prepare()?;
+    let outcome = prepared.run()?;
+    Ok(reply(prepared.law.kind(), &outcome))
+}
+
+/// Why `rehab-ilc step` produced no trajectory.
+#[derive(Debug, Error)]
+pub enum StepError {
+    /// The input does not describe a valid problem.
+    #[error("invalid problem: {0}")]
+    Problem(#[from] ProblemError),
+    /// The law failed on a valid problem.
+    #[error("step failed: {0}")]
+    Law(#[from] crate::law::LawError),
+}

@@ -1,0 +1,18 @@
+//! JSON Schemas of the interfaces, generated from the Rust types (checked into `proto/`).
+
+use schemars::schema_for;
+
+use crate::problem::{StepProblem, StepReply};
+
+/// `(file name, schema text)` of every interface schema.
+pub fn all() -> Vec<(&'static str, String)> {
+    let pretty = |s: &schemars::schema::RootSchema| {
+        let mut t = serde_json::to_string_pretty(s).unwrap_or_default();
+        t.push('\n');
+        t
+    };
+    vec![
+        ("step-problem.schema.json", pretty(&schema_for!(StepProblem))),
+        ("step-reply.schema.json", pretty(&schema_for!(StepReply))),
+    ]
+}
