@@ -162,7 +162,11 @@ impl InputLimits {
                 lo = lo.max(prev - ch.rate);
                 hi = hi.min(prev + ch.rate);
             }
-            u[i] = if u[i].is_nan() { lo } else { u[i].clamp(lo, hi) };
+            u[i] = if u[i].is_nan() {
+                lo
+            } else {
+                u[i].clamp(lo, hi)
+            };
         }
     }
 }

@@ -243,7 +243,11 @@ pub fn parse_problem(json: &str) -> Result<StepProblem, ProblemError> {
     let de = &mut serde_json::Deserializer::from_str(json);
     serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
-        let field = if path == "." { "problem".to_string() } else { path };
+        let field = if path == "." {
+            "problem".to_string()
+        } else {
+            path
+        };
         let msg = e.into_inner().to_string();
         ProblemError::new(field, msg)
     })
@@ -281,7 +285,10 @@ fn finite(field: &str, v: f64) -> Result<f64, ProblemError> {
     if v.is_finite() {
         Ok(v)
     } else {
-        Err(ProblemError::new(field, format!("not a finite number: {v}")))
+        Err(ProblemError::new(
+            field,
+            format!("not a finite number: {v}"),
+        ))
     }
 }
 
@@ -371,7 +378,9 @@ impl StepProblem {
                     bound,
                 } => ProblemError::new(
                     format!("history[{idx}].{channel}[{sample}]"),
-                    format!("the last applied input must respect the limits: {value} violates {bound}"),
+                    format!(
+                        "the last applied input must respect the limits: {value} violates {bound}"
+                    ),
                 ),
                 other => ProblemError::new("limits", other.to_string()),
             })?;
@@ -432,7 +441,9 @@ impl StepProblem {
             .iter()
             .enumerate()
             .map(|(j, c)| {
-                let f = |name: &str, v: &[f64]| series(&format!("history[{j}].{name}"), v, self.samples);
+                let f = |name: &str, v: &[f64]| {
+                    series(&format!("history[{j}].{name}"), v, self.samples)
+                };
                 Ok(CycleRecord {
                     input: interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
                     output: interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
@@ -444,6 +455,27 @@ impl StepProblem {
     fn law(&self) -> Result<LawConfig, ProblemError> {
         let spec = &self.law;
         let kind = LawKind::from(spec.kind);
+        let given = [
+            ("learning_factor", spec.learning_factor.is_some()),
+            ("gains", spec.gains.is_some()),
+            ("q_e", spec.q_e.is_some()),
+            ("q_delta", spec.q_delta.is_some()),
+            ("uncertainty", spec.uncertainty.is_some()),
+            ("safety_factor", spec.safety_factor.is_some()),
+        ];
+        let used: &[&str] = match kind {
+            LawKind::Ptype => &["learning_factor"],
+            LawKind::Hoilc => &["gains"],
+            LawKind::Noilc => &["learning_factor", "q_e", "q_delta"],
+            LawKind::Roilc => &["q_e", "q_delta", "uncertainty"],
+            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor"],
+        };
+        if let Some((name, _)) = given.iter().find(|(n, g)| *g && !used.contains(n)) {
+            return Err(ProblemError::new(
+                format!("law.{name}"),
+                format!("not a parameter of {}", kind.as_str()),
+            ));
+        }
         let mut config = LawConfig::paper(kind);
         let eta = |default: f64| -> Result<f64, ProblemError> {
             let v = spec.learning_factor.unwrap_or(default);

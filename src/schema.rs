@@ -12,7 +12,10 @@ pub fn all() -> Vec<(&'static str, String)> {
         t
     };
     vec![
-        ("step-problem.schema.json", pretty(&schema_for!(StepProblem))),
+        (
+            "step-problem.schema.json",
+            pretty(&schema_for!(StepProblem)),
+        ),
         ("step-reply.schema.json", pretty(&schema_for!(StepReply))),
     ]
 }

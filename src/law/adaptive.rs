@@ -77,7 +77,12 @@ pub fn identify_scale_model(
     (0..m)
         .map(|c| {
             let norm = |v: &DVector<f64>| -> f64 {
-                v.iter().skip(c).step_by(m).map(|x| x * x).sum::<f64>().sqrt()
+                v.iter()
+                    .skip(c)
+                    .step_by(m)
+                    .map(|x| x * x)
+                    .sum::<f64>()
+                    .sqrt()
             };
             let excitation = norm(&predicted);
             if excitation < cfg.min_excitation {

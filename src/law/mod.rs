@@ -79,7 +79,11 @@ impl StepContext<'_> {
                     c.output.len()
                 )));
             }
-            if c.input.iter().chain(c.output.iter()).any(|v| !v.is_finite()) {
+            if c.input
+                .iter()
+                .chain(c.output.iter())
+                .any(|v| !v.is_finite())
+            {
                 return Err(LawError::NotFinite(j));
             }
         }

@@ -50,7 +50,10 @@ impl LiftedSystem {
     /// The paper's model: alpha -> M (-11.45 Nm/deg, 0.1 s), y -> Theta (-600 deg/m, 0.01 s).
     pub fn paper(samples: usize, ts: f64) -> Result<Self, ModelError> {
         Self::from_channels(
-            &[FirstOrderChannel::PAPER_MOMENT, FirstOrderChannel::PAPER_FLEXION],
+            &[
+                FirstOrderChannel::PAPER_MOMENT,
+                FirstOrderChannel::PAPER_FLEXION,
+            ],
             samples,
             ts,
         )

@@ -98,7 +98,11 @@ impl StateSpace {
                 c.ncols()
             )));
         }
-        if a.iter().chain(b.iter()).chain(c.iter()).any(|v| !v.is_finite()) {
+        if a.iter()
+            .chain(b.iter())
+            .chain(c.iter())
+            .any(|v| !v.is_finite())
+        {
             return Err(ModelError::InvalidParameter {
                 field: "state_space",
                 reason: "A, B and C must be finite".into(),

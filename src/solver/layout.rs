@@ -122,8 +122,8 @@ impl StepLayout {
     /// Adds `sum_c qd_c d_c^2 v_c(k)^2` (the `||du||^2_Qd` term) to the objective.
     pub fn add_input_penalty(&self, prog: &mut ConicProgram, q_delta: &[f64]) {
         for k in 0..self.samples {
-            for c in 0..self.l {
-                let w = q_delta[c] * self.scale[c] * self.scale[c];
+            for (c, (&q, &d)) in q_delta.iter().zip(&self.scale).enumerate() {
+                let w = q * d * d;
                 prog.add_quadratic(self.v(k, c), self.v(k, c), 2.0 * w);
             }
         }

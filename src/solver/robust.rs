@@ -75,8 +75,8 @@ pub struct RobustStep {
     pub worst_case: f64,
 }
 
-/// Largest scaled input change (fraction of a channel's range) still counted as "no change".
-const STALL_THRESHOLD: f64 = 1e-7;
+/// Relative worst-case cost margin within which "no change" counts as optimal (stall).
+const STALL_RELATIVE_TOLERANCE: f64 = 1e-9;
 
 /// Solves the robust step; see the module documentation for the program.
 pub fn solve_robust(
@@ -154,14 +154,18 @@ pub fn solve_robust(
     prog.push_block(Cone::SecondOrder, rows);
 
     let sol = prog.solve()?;
-    let max_v = sol.x[..layout.l * layout.samples]
-        .iter()
-        .fold(0.0_f64, |a, v| a.max(v.abs()));
-    let stalled = max_v < STALL_THRESHOLD;
-    let du = if stalled {
-        DVector::zeros(layout.l * layout.samples)
+    let solved = layout.input_change(&sol.x);
+    let solved_cost = worst_case_cost(system, error, &solved, weights, w);
+    // du = 0 is always feasible (u_j respects the limits). The optimum is flat in some
+    // directions (DESIGN.md section 2), so an interior-point answer to a stalled problem holds
+    // small, cost-free changes; when no change is as good, return exactly no change.
+    let zero = DVector::zeros(layout.l * layout.samples);
+    let zero_cost = worst_case_cost(system, error, &zero, weights, w);
+    let stalled = zero_cost <= solved_cost * (1.0 + STALL_RELATIVE_TOLERANCE);
+    let (du, worst_case) = if stalled {
+        (zero, zero_cost)
     } else {
-        layout.input_change(&sol.x)
+        (solved, solved_cost)
     };
     let (t_val, lam_val) = (sol.x[t], sol.x[lam]);
     let lambda = if stalled || lam_val <= 0.0 {
@@ -169,7 +173,6 @@ pub fn solve_robust(
     } else {
         Some(t_val / lam_val)
     };
-    let worst_case = worst_case_cost(system, error, &du, weights, w);
     Ok(RobustStep {
         step: QpStep {
             du,
@@ -191,7 +194,7 @@ pub fn solve_robust(
 /// `min_{mu > max q} phi(mu)`, `phi(mu) = sum_c mu q_c E_c / (mu - q_c) + mu rho^2` with
 /// `E_c = ||e_hat_c||^2`, `rho = ||W du||`; `phi` is convex and its derivative
 /// `rho^2 - sum_c q_c^2 E_c / (mu - q_c)^2` increases, so bisection finds the minimiser.
-/// For `Qe = q I` this is `(sqrt(q) ||e_hat|| + ||W du||)^2`.
+/// For `Qe = q I` this is `q (||e_hat|| + ||W du||)^2` (for q = 1: `(||e_hat|| + ||W du||)^2`).
 pub fn worst_case_cost(
     system: &LiftedSystem,
     error: &DVector<f64>,
@@ -215,25 +218,17 @@ pub fn worst_case_cost(
         return nominal + penalty;
     }
     let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
+    let channels = || weights.q_e.iter().zip(&energy).filter(|(_, &e)| e > 0.0);
     let phi = |mu: f64| -> f64 {
-        let mut s = mu * rho2;
-        for c in 0..m {
-            let q = weights.q_e[c];
-            if energy[c] > 0.0 {
-                s += mu * q * energy[c] / (mu - q);
-            }
-        }
-        s
+        mu * rho2
+            + channels()
+                .map(|(&q, &e)| mu * q * e / (mu - q))
+                .sum::<f64>()
     };
     let dphi = |mu: f64| -> f64 {
-        let mut s = rho2;
-        for c in 0..m {
-            let q = weights.q_e[c];
-            if energy[c] > 0.0 {
-                s -= q * q * energy[c] / ((mu - q) * (mu - q));
-            }
-        }
-        s
+        rho2 - channels()
+            .map(|(&q, &e)| q * q * e / ((mu - q) * (mu - q)))
+            .sum::<f64>()
     };
     let spread: f64 = (0..m)
         .map(|c| weights.q_e[c].powi(2) * energy[c])

@@ -1,0 +1,62 @@
+//! Shared helpers of the integration tests.
+#![allow(dead_code)]
+
+use nalgebra::DVector;
+use rehab_ilc::law::{CycleRecord, LawConfig, StepContext, StepOutcome};
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::model::{FirstOrderChannel, LiftedSystem};
+use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
+use rehab_ilc::reference::{paper_reference, paper_theta};
+
+/// The paper's set-up: N + 1 = 71, Ts = 0.1 s.
+pub fn paper_setup() -> (LiftedSystem, InputLimits, DVector<f64>) {
+    (
+        LiftedSystem::paper(71, 0.1).unwrap(),
+        InputLimits::paper(),
+        paper_reference(71, 0.1),
+    )
+}
+
+/// One cycle of a closed-loop run.
+pub struct Cycle {
+    pub record: CycleRecord,
+    pub error: DVector<f64>,
+    /// Outcome of the step computed after this cycle.
+    pub outcome: StepOutcome,
+}
+
+/// Runs `cycles` cycles of `law` against the mismatched linear plant from the nominal u_0.
+pub fn closed_loop(law: &LawConfig, cycles: usize) -> Vec<Cycle> {
+    let (sys, limits, r) = paper_setup();
+    let plant = LinearPlant::mismatched(0.1);
+    let mut law = law.build();
+    let mut input = nominal_first_input(
+        &paper_theta(71, 0.1),
+        FirstOrderChannel::PAPER_FLEXION,
+        OperatingPoint::PAPER,
+        &limits,
+    );
+    let mut history: Vec<CycleRecord> = Vec::new();
+    let mut out = Vec::new();
+    for _ in 0..cycles {
+        let output = plant.run(&input);
+        history.push(CycleRecord {
+            input: input.clone(),
+            output: output.clone(),
+        });
+        let ctx = StepContext {
+            system: &sys,
+            limits: &limits,
+            reference: &r,
+            history: &history,
+        };
+        let outcome = law.next_input(&ctx).expect("law step");
+        input = outcome.input.clone();
+        out.push(Cycle {
+            record: history.last().unwrap().clone(),
+            error: &r - &output,
+            outcome,
+        });
+    }
+    out
+}

@@ -1,0 +1,188 @@
+//! `rehab-ilc step` as a researcher uses it: the binary, a checked-in problem, bad inputs.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::problem::{solve_json, StepReply};
+use rehab_ilc::signal::interleave;
+use serde_json::Value;
+
+const EXAMPLE: &str = include_str!("../proto/examples/step-aoilc.json");
+
+/// Runs the binary with `input` on stdin; returns (exit code, stdout, stderr).
+fn step(input: &str) -> (i32, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .arg("step")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+fn example() -> Value {
+    serde_json::from_str(EXAMPLE).unwrap()
+}
+
+#[test]
+fn example_problem_round_trips_for_every_law() {
+    for kind in ["ptype", "hoilc", "noilc", "roilc", "aoilc"] {
+        let mut p = example();
+        p["law"]["kind"] = Value::from(kind);
+        match kind {
+            "noilc" => {
+                p["law"] = serde_json::json!({"kind": kind, "q_e": 10.0, "q_delta": 1000.0});
+            }
+            "roilc" | "aoilc" => {}
+            _ => p["law"] = serde_json::json!({"kind": kind}),
+        }
+        let (code, out, err) = step(&p.to_string());
+        assert_eq!(code, 0, "{kind}: {err}");
+        let reply: StepReply = serde_json::from_str(&out).unwrap();
+        assert_eq!(reply.alpha.len(), 71);
+        assert_eq!(reply.y.len(), 71);
+        assert_eq!(
+            reply.diagnostics.law as u8,
+            serde_json::from_value::<rehab_ilc::problem::LawName>(Value::from(kind)).unwrap() as u8
+        );
+        InputLimits::paper()
+            .check(&interleave(&[reply.alpha.clone(), reply.y.clone()]))
+            .unwrap();
+        // the binary answers exactly what the library computes (up to the solve time)
+        let lib = solve_json(&p.to_string()).unwrap();
+        assert_eq!(lib.alpha, reply.alpha, "{kind}");
+        assert_eq!(lib.y, reply.y, "{kind}");
+        let robust = kind == "roilc" || kind == "aoilc";
+        assert_eq!(reply.diagnostics.worst_case_objective.is_some(), robust);
+        assert_eq!(reply.diagnostics.lambda.is_some(), robust);
+        if robust {
+            let (obj, wc) = (
+                reply.diagnostics.objective.unwrap(),
+                reply.diagnostics.worst_case_objective.unwrap(),
+            );
+            assert!(
+                (obj - wc).abs() < 1e-6 * wc,
+                "{kind}: objective {obj} vs worst case {wc}"
+            );
+        }
+        // the reply, applied, becomes the next history entry: the format closes the loop
+        let mut next = p.clone();
+        let last = next["history"].as_array().unwrap().last().unwrap().clone();
+        let mut cycle = last.clone();
+        cycle["alpha"] = Value::from(reply.alpha.clone());
+        cycle["y"] = Value::from(reply.y.clone());
+        next["history"].as_array_mut().unwrap().push(cycle);
+        let (code, _, err) = step(&next.to_string());
+        assert_eq!(code, 0, "{kind} second step: {err}");
+    }
+}
+
+#[test]
+fn aoilc_example_identifies_w_from_the_two_cycles() {
+    let (code, out, err) = step(EXAMPLE);
+    assert_eq!(code, 0, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let w = v["diagnostics"]["uncertainty"].as_array().unwrap();
+    // the example plant has gain errors of 30 %: with the 1.2 safety factor w >= 0.36
+    for wc in w {
+        let wc = wc.as_f64().unwrap();
+        assert!((0.36 - 1e-4..0.45).contains(&wc), "{w:?}");
+    }
+    assert_eq!(v["diagnostics"]["status"], "solved");
+}
+
+/// Applies `edit` to the example and expects exit code 2 and a one-line error naming `field`.
+fn refused(edit: impl Fn(&mut Value), field: &str) {
+    let mut p = example();
+    edit(&mut p);
+    let (code, out, err) = step(&p.to_string());
+    assert_eq!(
+        code, 2,
+        "expected refusal for {field}, got {code}: {out}{err}"
+    );
+    assert!(out.is_empty());
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.contains(field), "error does not name {field}: {err}");
+}
+
+#[test]
+fn bad_problems_are_refused_with_the_field_named() {
+    refused(
+        |p| {
+            p["history"][0]["alpha"].as_array_mut().unwrap().pop();
+        },
+        "history[0].alpha",
+    );
+    refused(
+        |p| p["history"][1]["theta"][4] = Value::from("NaN"),
+        "history[1].theta[4]",
+    );
+    refused(|p| p["law"]["kind"] = Value::from("pid"), "law.kind");
+    refused(
+        |p| p["limits"]["alpha"] = serde_json::json!([1.0, -1.0]),
+        "limits.alpha",
+    );
+    refused(
+        |p| p["limits"]["y_rate"] = Value::from(0.0),
+        "limits.y_rate",
+    );
+    // initial trajectory outside the limits: the last applied alpha exceeds a tightened bound
+    refused(
+        |p| p["limits"]["alpha"] = serde_json::json!([-0.5, 0.5]),
+        "history[1].alpha[0]",
+    );
+    refused(
+        |p| p["law"]["q_e"] = serde_json::json!([1.0, 2.0, 3.0]),
+        "law.q_e",
+    );
+    refused(
+        |p| p["law"]["learning_factor"] = Value::from(0.5),
+        "law.learning_factor",
+    ); // unused by aoilc
+    refused(
+        |p| {
+            p["law"] = serde_json::json!({"kind": "noilc", "learning_factor": 1.5});
+        },
+        "law.learning_factor",
+    );
+    refused(
+        |p| p["model"]["y_to_theta"]["tau"] = Value::from(-0.01),
+        "model.y_to_theta.tau",
+    );
+    refused(|p| p["history"] = serde_json::json!([]), "history");
+    refused(|p| p["samples"] = Value::from(70), "history[0].alpha");
+    refused(|p| p["law"]["extra"] = Value::from(1), "law");
+    refused(
+        |p| p["reference"] = serde_json::json!({"m": [0.0], "theta": [0.0]}),
+        "reference.m",
+    );
+}
+
+#[test]
+fn malformed_json_and_non_finite_numbers_never_panic() {
+    for text in [
+        "",
+        "{",
+        "[]",
+        "null",
+        "{\"samples\": -1}",
+        &EXAMPLE.replace("\"ts\": 0.1", "\"ts\": 1e999"),
+    ] {
+        let (code, _, err) = step(text);
+        assert_eq!(code, 2, "input {text:.40}: {err}");
+        assert!(err.starts_with("error: invalid problem:"), "{err}");
+    }
+}
