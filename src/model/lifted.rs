@@ -119,6 +119,23 @@ impl LiftedSystem {
         out
     }
 
+    /// `(a_c, b_c)` per channel when the model is decoupled first-order channels
+    /// (A and B diagonal, C = I, every `b_c != 0`): channel c is `z(k+1) = a_c z(k) + b_c u(k)`.
+    /// The structure-exploiting solver path needs exactly this form.
+    pub fn decoupled_channels(&self) -> Option<Vec<(f64, f64)>> {
+        let (a, b, c) = (&self.model.a, &self.model.b, &self.model.c);
+        let n = a.nrows();
+        if b.ncols() != n || c.nrows() != n || c != &nalgebra::DMatrix::identity(n, n) {
+            return None;
+        }
+        let off_diagonal_zero =
+            |m: &nalgebra::DMatrix<f64>| (0..n).all(|i| (0..n).all(|j| i == j || m[(i, j)] == 0.0));
+        if !off_diagonal_zero(a) || !off_diagonal_zero(b) || (0..n).any(|i| b[(i, i)] == 0.0) {
+            return None;
+        }
+        Some((0..n).map(|i| (a[(i, i)], b[(i, i)])).collect())
+    }
+
     /// Sign of the diagonal of the first Markov parameter `C B`, per channel: the direction in
     /// which input c moves output c one sample later (used by P-type and HOILC).
     pub fn channel_sign(&self, channel: usize) -> f64 {

@@ -1,5 +1,5 @@
-//! Variables and constraints shared by every learning step: the input change, the model
-//! recursion that predicts its effect, and the limit rows.
+//! Variables and constraints shared by every learning step: how the input change `du` and its
+//! predicted effect `G du` are expressed in the solver's variables, and the limit rows.
 
 use nalgebra::DVector;
 
@@ -7,46 +7,75 @@ use super::program::{Cone, ConicProgram, Row};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 
-/// Variable layout of a step program:
-/// `v` (scaled input change, `du = D v`, `l (N+1)` entries, interleaved) followed by the model
-/// states `x(1..N)` (`n N` entries) and then any law-specific extras.
-///
-/// `D = diag(d_c)` scales each input channel by its allowed range so that the alpha (deg) and
-/// y (m) channels reach the solver with comparable magnitudes (DESIGN.md section 2: the
-/// unscaled Theta channel, gain -600 deg/m, made Clarabel stall at "AlmostSolved").
+/// A linear form `sum coeff * x_index` in the program's variables.
+pub type Form = Vec<(usize, f64)>;
+
+/// How a step is parameterised.
+#[derive(Debug, Clone)]
+enum Parameters {
+    /// General MIMO model: scaled input changes `v` (`du = D v`, `D = diag(range_c)`) and the
+    /// model states `x(1..N)` tied to them by the recursion `x(k) = A x(k-1) + B D v(k-1)`
+    /// (sparse equality rows, banded KKT system).
+    Recursion,
+    /// Decoupled first-order channels `z(k+1) = a z(k) + b du(k)`: the predicted output
+    /// changes `z_c(1..N)` are the variables and `du_c(k) = (z_c(k+1) - a z_c(k)) / b` for
+    /// `k < N`; the last input change `du_c(N)` (which reaches no output) is its own variable,
+    /// scaled by the channel's range. No equality rows, no state variables.
+    Outputs(Vec<(f64, f64)>),
+}
+
+/// Variable layout of a step program, followed by any law-specific extras.
 #[derive(Debug, Clone)]
 pub struct StepLayout {
     /// Inputs l.
     pub l: usize,
     /// Outputs m.
     pub m: usize,
-    /// States n.
-    pub n: usize,
+    /// States n (0 for the output parameterisation).
+    n: usize,
     /// Samples N + 1.
     pub samples: usize,
-    /// Input scale d_c per channel.
+    /// Range of each input channel, used to scale input variables.
     pub scale: Vec<f64>,
+    params: Parameters,
 }
 
 impl StepLayout {
-    /// Layout for one system under the given limits.
+    /// Layout for one system under the given limits: the output parameterisation when the
+    /// model is decoupled first-order channels, the recursion otherwise.
     pub fn new(system: &LiftedSystem, limits: &InputLimits) -> Self {
+        let scale = limits.channels().iter().map(|c| c.max - c.min).collect();
+        let (params, n) = match system.decoupled_channels() {
+            Some(ab) => (Parameters::Outputs(ab), 0),
+            None => (Parameters::Recursion, system.model().states()),
+        };
         Self {
             l: system.inputs(),
             m: system.outputs(),
-            n: system.model().states(),
+            n,
             samples: system.samples(),
-            scale: limits.channels().iter().map(|c| c.max - c.min).collect(),
+            scale,
+            params,
         }
     }
 
-    /// Index of `v` for sample k, channel c.
-    pub fn v(&self, k: usize, c: usize) -> usize {
+    /// Layout with the scaled input changes as the only variables (no model).
+    pub fn inputs_only(limits: &InputLimits, samples: usize) -> Self {
+        Self {
+            l: limits.len(),
+            m: 0,
+            n: 0,
+            samples,
+            scale: limits.channels().iter().map(|c| c.max - c.min).collect(),
+            params: Parameters::Recursion,
+        }
+    }
+
+    fn idx(&self, k: usize, c: usize) -> usize {
         k * self.l + c
     }
 
-    /// Index of state i at sample k (k >= 1; `x(0) = 0` is not a variable).
-    pub fn x(&self, k: usize, i: usize) -> usize {
+    fn x(&self, k: usize, i: usize) -> usize {
         self.l * self.samples + (k - 1) * self.n + i
     }
 
@@ -55,25 +84,57 @@ impl StepLayout {
         self.l * self.samples + self.n * (self.samples - 1)
     }
 
-    /// Coefficients of the predicted output change `(G du)_c(k) = C_c x(k)`; empty for k = 0.
-    pub fn output(&self, system: &LiftedSystem, k: usize, c: usize) -> Vec<(usize, f64)> {
+    /// `du_c(k)` in deg or m.
+    pub fn du(&self, k: usize, c: usize) -> Form {
+        match &self.params {
+            Parameters::Recursion => vec![(self.idx(k, c), self.scale[c])],
+            Parameters::Outputs(ab) => {
+                if k + 1 == self.samples {
+                    return vec![(self.idx(k, c), self.scale[c])];
+                }
+                let (a, b) = ab[c];
+                let mut f = vec![(self.idx(k, c), 1.0 / b)];
+                if k > 0 {
+                    f.push((self.idx(k - 1, c), -a / b));
+                }
+                f
+            }
+        }
+    }
+
+    /// Predicted output change `(G du)_c(k)`; empty for k = 0.
+    pub fn output(&self, system: &LiftedSystem, k: usize, c: usize) -> Form {
         if k == 0 {
             return Vec::new();
         }
-        let cm = &system.model().c;
-        (0..self.n)
-            .filter(|&i| cm[(c, i)] != 0.0)
-            .map(|i| (self.x(k, i), cm[(c, i)]))
-            .collect()
+        match &self.params {
+            Parameters::Outputs(_) => vec![(self.idx(k - 1, c), 1.0)],
+            Parameters::Recursion => {
+                let cm = &system.model().c;
+                (0..self.n)
+                    .filter(|&i| cm[(c, i)] != 0.0)
+                    .map(|i| (self.x(k, i), cm[(c, i)]))
+                    .collect()
+            }
+        }
     }
 
-    /// Unscales a solution: `du = D v`.
+    /// Evaluates `du` from a solution.
     pub fn input_change(&self, x: &[f64]) -> DVector<f64> {
-        DVector::from_fn(self.l * self.samples, |i, _| x[i] * self.scale[i % self.l])
+        DVector::from_fn(self.l * self.samples, |i, _| {
+            self.du(i / self.l, i % self.l)
+                .iter()
+                .map(|&(j, v)| v * x[j])
+                .sum()
+        })
     }
 
-    /// Adds the model recursion `x(k) = A x(k-1) + B D v(k-1)`, k = 1..N, as equality rows.
+    /// Adds the model recursion `x(k) = A x(k-1) + B D v(k-1)`, k = 1..N, as equality rows
+    /// (nothing for the output parameterisation, which needs none).
     pub fn add_dynamics(&self, prog: &mut ConicProgram, system: &LiftedSystem) {
+        if self.n == 0 {
+            return;
+        }
         let (a, b) = (&system.model().a, &system.model().b);
         let mut rows = Vec::with_capacity(self.n * (self.samples - 1));
         for k in 1..self.samples {
@@ -88,7 +149,7 @@ impl StepLayout {
                 }
                 for c in 0..self.l {
                     if b[(i, c)] != 0.0 {
-                        coeffs.push((self.v(k - 1, c), -b[(i, c)] * self.scale[c]));
+                        coeffs.push((self.idx(k - 1, c), -b[(i, c)] * self.scale[c]));
                     }
                 }
                 rows.push(Row::new(coeffs, 0.0));
@@ -97,35 +158,161 @@ impl StepLayout {
         prog.push_block(Cone::Equality, rows);
     }
 
-    /// Adds the bounds (9d) and per-sample rate bounds (9e) on `u_j + D v` as inequality rows,
-    /// each divided by `d_c` so that every row has unit coefficients.
-    pub fn add_limits(&self, prog: &mut ConicProgram, limits: &InputLimits, base: &DVector<f64>) {
-        let mut rows = Vec::with_capacity(4 * self.l * self.samples);
+    /// Adds `sum_c qd_c du_c(k)^2` (the `||du||^2_Qd` term) to the objective.
+    pub fn add_input_penalty(&self, prog: &mut ConicProgram, q_delta: &[f64]) {
         for k in 0..self.samples {
-            for (c, ch) in limits.channels().iter().enumerate() {
-                let d = self.scale[c];
-                let u = base[k * self.l + c];
-                let v = self.v(k, c);
-                rows.push(Row::new(vec![(v, 1.0)], (ch.max - u) / d));
-                rows.push(Row::new(vec![(v, -1.0)], (u - ch.min) / d));
+            for (c, &q) in q_delta.iter().enumerate() {
+                prog.add_square(&self.du(k, c), q);
+            }
+        }
+    }
+
+    /// Adds the limit rows `rows` (a subset of [`LimitRow::all`]) as inequality rows, each
+    /// divided by its largest coefficient.
+    pub fn add_limits(
+        &self,
+        prog: &mut ConicProgram,
+        limits: &InputLimits,
+        base: &DVector<f64>,
+        rows: &[LimitRow],
+    ) {
+        let built = rows
+            .iter()
+            .map(|r| {
+                let (form, rhs) = r.form(self, limits, base);
+                let norm = form.iter().fold(0.0_f64, |m, &(_, v)| m.max(v.abs()));
+                let form = form.into_iter().map(|(j, v)| (j, v / norm)).collect();
+                Row::new(form, rhs / norm)
+            })
+            .collect();
+        prog.push_block(Cone::Inequality, built);
+    }
+}
+
+/// Which side of a limit a row bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Max,
+    Min,
+    RateUp,
+    RateDown,
+}
+
+/// One row of (9d) or (9e) on `u_j + du`: sample k, input channel c.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LimitRow {
+    k: usize,
+    c: usize,
+    side: Side,
+}
+
+impl LimitRow {
+    /// Every bound and rate row of a cycle.
+    pub fn all(limits: &InputLimits, samples: usize) -> Vec<LimitRow> {
+        let mut rows = Vec::with_capacity(4 * limits.len() * samples);
+        for k in 0..samples {
+            for c in 0..limits.len() {
+                rows.push(LimitRow {
+                    k,
+                    c,
+                    side: Side::Max,
+                });
+                rows.push(LimitRow {
+                    k,
+                    c,
+                    side: Side::Min,
+                });
                 if k > 0 {
-                    let du = u - base[(k - 1) * self.l + c];
-                    let vp = self.v(k - 1, c);
-                    rows.push(Row::new(vec![(v, 1.0), (vp, -1.0)], (ch.rate - du) / d));
-                    rows.push(Row::new(vec![(v, -1.0), (vp, 1.0)], (ch.rate + du) / d));
+                    rows.push(LimitRow {
+                        k,
+                        c,
+                        side: Side::RateUp,
+                    });
+                    rows.push(LimitRow {
+                        k,
+                        c,
+                        side: Side::RateDown,
+                    });
                 }
             }
         }
-        prog.push_block(Cone::Inequality, rows);
+        rows
     }
 
-    /// Adds `sum_c qd_c d_c^2 v_c(k)^2` (the `||du||^2_Qd` term) to the objective.
-    pub fn add_input_penalty(&self, prog: &mut ConicProgram, q_delta: &[f64]) {
-        for k in 0..self.samples {
-            for (c, (&q, &d)) in q_delta.iter().zip(&self.scale).enumerate() {
-                let w = q * d * d;
-                prog.add_quadratic(self.v(k, c), self.v(k, c), 2.0 * w);
-            }
+    /// Slack of the row at `u = base + du` in the channel's unit (negative: violated).
+    pub fn slack(&self, limits: &InputLimits, base: &DVector<f64>, du: &DVector<f64>) -> f64 {
+        let l = limits.len();
+        let ch = limits.channels()[self.c];
+        let u = |k: usize| base[k * l + self.c] + du[k * l + self.c];
+        match self.side {
+            Side::Max => ch.max - u(self.k),
+            Side::Min => u(self.k) - ch.min,
+            Side::RateUp => ch.rate - (u(self.k) - u(self.k - 1)),
+            Side::RateDown => ch.rate + (u(self.k) - u(self.k - 1)),
+        }
+    }
+
+    /// `form . x <= rhs`.
+    fn form(&self, layout: &StepLayout, limits: &InputLimits, base: &DVector<f64>) -> (Form, f64) {
+        let l = limits.len();
+        let ch = limits.channels()[self.c];
+        let (k, c) = (self.k, self.c);
+        let u = base[k * l + c];
+        let neg = |f: Form| f.into_iter().map(|(j, v)| (j, -v)).collect::<Form>();
+        let diff = || {
+            let mut f = layout.du(k, c);
+            f.extend(neg(layout.du(k - 1, c)));
+            f
+        };
+        match self.side {
+            Side::Max => (layout.du(k, c), ch.max - u),
+            Side::Min => (neg(layout.du(k, c)), u - ch.min),
+            Side::RateUp => (diff(), ch.rate - (u - base[(k - 1) * l + c])),
+            Side::RateDown => (neg(diff()), ch.rate + (u - base[(k - 1) * l + c])),
         }
     }
 }
+
+/// Largest violation, as a fraction of the channel's range, that counts as satisfied when
+/// deciding whether a relaxed solution needs more rows (solver tolerance residue).
+const ROW_TOLERANCE: f64 = 1e-9;
+
+/// Solves a step program by constraint generation: `build(rows)` makes and solves the program
+/// with the given limit rows and returns `(solution, du)`. Starting from the rows that `guess`
+/// violates, rows the solution violates are added until it satisfies all of them (then it is
+/// the optimum of the full problem, whose feasible set it lies in); after a few rounds every
+/// row is included.
+pub fn with_limit_rows<S, E>(
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    samples: usize,
+    guess: Option<&DVector<f64>>,
+    mut build: impl FnMut(&[LimitRow]) -> Result<(S, DVector<f64>), E>,
+) -> Result<(S, DVector<f64>), E> {
+    let all = LimitRow::all(limits, samples);
+    let tol =
+        |r: &LimitRow| ROW_TOLERANCE * (limits.channels()[r.c].max - limits.channels()[r.c].min);
+    let violated = |du: &DVector<f64>, work: &[LimitRow]| -> Vec<LimitRow> {
+        all.iter()
+            .filter(|r| !work.contains(r) && r.slack(limits, base, du) < -tol(r))
+            .copied()
+            .collect()
+    };
+    let mut work: Vec<LimitRow> = guess.map(|g| violated(g, &[])).unwrap_or_default();
+    for _ in 0..MAX_ROUNDS {
+        // a relaxed program can be numerically harder than the full one (free directions
+        // that only the limits pin down): fall back to every row rather than fail
+        let Ok((sol, du)) = build(&work) else {
+            break;
+        };
+        let more = violated(&du, &work);
+        if more.is_empty() {
+            return Ok((sol, du));
+        }
+        work.extend(more);
+    }
+    build(&all)
+}
+
+/// Rounds of constraint generation before falling back to every row.
+const MAX_ROUNDS: usize = 6;

@@ -3,6 +3,7 @@
 //! The model enters as its recursion (sparse equality rows, banded KKT system) rather than as
 //! the dense lifted matrix, so the cost grows linearly with the number of samples.
 
+mod channels;
 mod layout;
 mod noilc;
 mod program;

@@ -2,7 +2,7 @@
 
 use nalgebra::DVector;
 
-use super::layout::StepLayout;
+use super::layout::{with_limit_rows, StepLayout};
 use super::program::ConicProgram;
 use super::{QpStep, SolverError};
 use crate::limits::InputLimits;
@@ -21,7 +21,9 @@ pub struct TrackingWeights {
 /// Solves `min ||e - G du||^2_Qe + ||du||^2_Qd` subject to (9d) and (9e) on `base + du`.
 ///
 /// `e = r - y_j` is the last tracking error, `base = u_j` the last input. The returned `du` is
-/// the full minimiser; the NOILC law applies `eta * du`.
+/// the full minimiser; the NOILC law applies `eta * du`. Decoupled first-order channels first
+/// try the unconstrained tridiagonal solution of [`super::channels`], which is the constrained
+/// optimum whenever it respects every limit; otherwise Clarabel solves the QP.
 pub fn solve_norm_optimal(
     system: &LiftedSystem,
     limits: &InputLimits,
@@ -29,20 +31,50 @@ pub fn solve_norm_optimal(
     error: &DVector<f64>,
     weights: &TrackingWeights,
 ) -> Result<QpStep, SolverError> {
+    let start = std::time::Instant::now();
+    // Unconstrained optimum of decoupled first-order channels: the answer itself when it
+    // respects every limit, and the first guess of the active limit rows otherwise.
+    let guess = super::channels::norm_optimal(system, error, weights);
+    if let Some(du) = &guess {
+        if limits.check_with(&(base + du), 0.0).is_ok() {
+            let e_hat = error - system.apply(du);
+            let objective = weighted(&e_hat, &weights.q_e) + weighted(du, &weights.q_delta);
+            return Ok(QpStep {
+                du: du.clone(),
+                objective,
+                exact: true,
+                iterations: 0,
+                seconds: start.elapsed().as_secs_f64(),
+            });
+        }
+    }
     let layout = StepLayout::new(system, limits);
-    let mut prog = ConicProgram::new(layout.extras());
-    let constant = add_tracking_cost(&mut prog, &layout, system, error, &weights.q_e);
-    layout.add_input_penalty(&mut prog, &weights.q_delta);
-    layout.add_dynamics(&mut prog, system);
-    layout.add_limits(&mut prog, limits, base);
-    let sol = prog.solve()?;
+    let (sol, du) = with_limit_rows(limits, base, layout.samples, guess.as_ref(), |rows| {
+        let mut prog = ConicProgram::new(layout.extras());
+        let constant = add_tracking_cost(&mut prog, &layout, system, error, &weights.q_e);
+        layout.add_input_penalty(&mut prog, &weights.q_delta);
+        layout.add_dynamics(&mut prog, system);
+        layout.add_limits(&mut prog, limits, base, rows);
+        let mut sol = prog.solve()?;
+        sol.objective += constant;
+        let du = layout.input_change(&sol.x);
+        Ok::<_, SolverError>((sol, du))
+    })?;
     Ok(QpStep {
-        du: layout.input_change(&sol.x),
-        objective: sol.objective + constant,
+        du,
+        objective: sol.objective,
         exact: sol.exact,
         iterations: sol.iterations,
-        seconds: sol.seconds,
+        seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// `sum_i w_(i mod channels) v_i^2`.
+fn weighted(v: &DVector<f64>, w: &[f64]) -> f64 {
+    v.iter()
+        .enumerate()
+        .map(|(i, x)| w[i % w.len()] * x * x)
+        .sum()
 }
 
 /// Adds `sum_k (e(k) - C x(k))' Qe (e(k) - C x(k))` and returns its constant part `e'Qe e`.
@@ -59,12 +91,10 @@ fn add_tracking_cost(
             let e = error[k * layout.m + c];
             constant += q * e * e;
             let out = layout.output(system, k, c);
-            for (a, &(i, ci)) in out.iter().enumerate() {
+            for &(i, ci) in &out {
                 prog.add_linear(i, -2.0 * q * e * ci);
-                for &(j, cj) in &out[a..] {
-                    prog.add_quadratic(i, j, 2.0 * q * ci * cj);
-                }
             }
+            prog.add_square(&out, q);
         }
     }
     constant

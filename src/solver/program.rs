@@ -1,8 +1,6 @@
 //! A small builder for Clarabel's standard form
 //! `min 1/2 x'Px + q'x  s.t.  b - A x in K`, assembled from row blocks.
 
-use std::time::Instant;
-
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -57,8 +55,6 @@ pub struct Solution {
     pub exact: bool,
     /// Interior-point iterations.
     pub iterations: u32,
-    /// Wall time of set-up and solve [s].
-    pub seconds: f64,
 }
 
 impl ConicProgram {
@@ -79,6 +75,15 @@ impl ConicProgram {
         self.p.push((r, c, value));
     }
 
+    /// Adds `weight * (a'x)^2` for the sparse form `a`.
+    pub fn add_square(&mut self, form: &[(usize, f64)], weight: f64) {
+        for (n, &(i, ci)) in form.iter().enumerate() {
+            for &(j, cj) in &form[n..] {
+                self.add_quadratic(i, j, 2.0 * weight * ci * cj);
+            }
+        }
+    }
+
     /// Adds `value * x_i` to the linear term.
     pub fn add_linear(&mut self, i: usize, value: f64) {
         self.q[i] += value;
@@ -93,7 +98,6 @@ impl ConicProgram {
 
     /// Solves with Clarabel. `Solved` and `AlmostSolved` are answers; anything else is an error.
     pub fn solve(&self) -> Result<Solution, SolverError> {
-        let start = Instant::now();
         let n = self.vars;
         let (pi, pj, pv) = unzip3(&self.p);
         let p = CscMatrix::new_from_triplets(n, n, pi, pj, pv);
@@ -139,7 +143,6 @@ impl ConicProgram {
             objective: sol.obj_val,
             exact,
             iterations: sol.iterations,
-            seconds: start.elapsed().as_secs_f64(),
         })
     }
 }

@@ -2,7 +2,7 @@
 
 use nalgebra::DVector;
 
-use super::layout::StepLayout;
+use super::layout::{with_limit_rows, StepLayout};
 use super::program::ConicProgram;
 use super::SolverError;
 use crate::limits::InputLimits;
@@ -20,15 +20,21 @@ pub fn project_onto_limits(
     if limits.check(target).is_ok() {
         return Ok(target.clone());
     }
-    let layout = StepLayout::new(system, limits);
-    // Only the v block is used: variables are v = (u - target) / d.
-    let mut prog = ConicProgram::new(layout.l * layout.samples);
-    for i in 0..layout.l * layout.samples {
-        prog.add_quadratic(i, i, 2.0);
-    }
-    layout.add_limits(&mut prog, limits, target);
-    let sol = prog.solve()?;
-    let mut u = target + layout.input_change(&sol.x);
+    let layout = StepLayout::inputs_only(limits, system.samples());
+    let n = layout.l * layout.samples;
+    let zero = DVector::zeros(n);
+    // variables v = (u - target) / d: minimise ||v||^2 over the rows target + D v must meet
+    let (_, du) = with_limit_rows(limits, target, layout.samples, Some(&zero), |rows| {
+        let mut prog = ConicProgram::new(n);
+        for i in 0..n {
+            prog.add_quadratic(i, i, 2.0);
+        }
+        layout.add_limits(&mut prog, limits, target, rows);
+        let sol = prog.solve()?;
+        let du = layout.input_change(&sol.x);
+        Ok::<_, SolverError>((sol, du))
+    })?;
+    let mut u = target + du;
     limits.clamp_forward(&mut u);
     Ok(u)
 }

@@ -18,7 +18,7 @@
 
 use nalgebra::DVector;
 
-use super::layout::StepLayout;
+use super::layout::{with_limit_rows, LimitRow, StepLayout};
 use super::program::{Cone, ConicProgram, Row};
 use super::{QpStep, SolverError, TrackingWeights};
 use crate::limits::InputLimits;
@@ -79,6 +79,10 @@ pub struct RobustStep {
 const STALL_RELATIVE_TOLERANCE: f64 = 1e-9;
 
 /// Solves the robust step; see the module documentation for the program.
+///
+/// Decoupled first-order channels first try the tridiagonal path of [`super::channels`]; its
+/// answer is used when it respects every limit and its multiplier certifies it (the dual cost
+/// at `(du, lambda)` equals the exact worst case at `du`). Otherwise Clarabel solves the SOCP.
 pub fn solve_robust(
     system: &LiftedSystem,
     limits: &InputLimits,
@@ -87,7 +91,129 @@ pub fn solve_robust(
     weights: &TrackingWeights,
     w: &UncertaintyWeight,
 ) -> Result<RobustStep, SolverError> {
-    let layout = StepLayout::new(system, limits);
+    let start = std::time::Instant::now();
+    let unconstrained = super::channels::robust(system, error, weights, w);
+    let candidate = match fast_path(system, limits, base, error, weights, w, &unconstrained) {
+        Some(c) => c,
+        None => {
+            let guess = unconstrained.map(|(du, _)| du);
+            let layout = StepLayout::new(system, limits);
+            let (c, _) = with_limit_rows(limits, base, layout.samples, guess.as_ref(), |rows| {
+                let c = conic(&layout, system, limits, base, error, weights, w, rows)?;
+                let du = c.du.clone();
+                Ok::<_, SolverError>((c, du))
+            })?;
+            c
+        }
+    };
+    let solved_cost = worst_case_cost(system, error, &candidate.du, weights, w);
+    // du = 0 is always feasible (u_j respects the limits). The optimum is flat in some
+    // directions (DESIGN.md section 2), so an interior-point answer to a stalled problem holds
+    // small, cost-free changes; when no change is as good, return exactly no change.
+    let zero = DVector::zeros(system.input_len());
+    let zero_cost = worst_case_cost(system, error, &zero, weights, w);
+    let stalled = zero_cost <= solved_cost * (1.0 + STALL_RELATIVE_TOLERANCE);
+    let (du, worst_case, lambda) = if stalled {
+        (zero, zero_cost, None)
+    } else {
+        (candidate.du, solved_cost, candidate.lambda)
+    };
+    Ok(RobustStep {
+        step: QpStep {
+            du,
+            objective: candidate.objective,
+            exact: candidate.exact,
+            iterations: candidate.iterations,
+            seconds: start.elapsed().as_secs_f64(),
+        },
+        lambda,
+        stalled,
+        worst_case,
+    })
+}
+
+/// A robust step before the stall decision.
+struct Candidate {
+    du: DVector<f64>,
+    lambda: Option<f64>,
+    objective: f64,
+    exact: bool,
+    iterations: u32,
+}
+
+/// Relative agreement of dual and exact worst-case cost that certifies a fast-path answer.
+const CERTIFICATE_TOLERANCE: f64 = 1e-9;
+
+fn fast_path(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    error: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+    unconstrained: &Option<(DVector<f64>, Option<f64>)>,
+) -> Option<Candidate> {
+    let (du, mu) = unconstrained.clone()?;
+    limits.check_with(&(base + &du), 0.0).ok()?;
+    let exact = worst_case_cost(system, error, &du, weights, w);
+    let objective = match mu {
+        None => exact, // du = 0: no change, the worst case is the nominal cost
+        Some(mu) => {
+            let dual = dual_cost(system, error, &du, weights, w, mu);
+            if (dual - exact).abs() > CERTIFICATE_TOLERANCE * exact.max(1e-300) {
+                return None;
+            }
+            dual
+        }
+    };
+    Some(Candidate {
+        du,
+        lambda: mu,
+        objective,
+        exact: true,
+        iterations: 0,
+    })
+}
+
+/// `J_dual(du, mu)` of eq. (10)-(12): `e_hat' (Qe^-1 - mu^-1 I)^-1 e_hat + mu ||W du||^2 +
+/// ||du||^2_Qd`, for `mu > max q_e`.
+fn dual_cost(
+    system: &LiftedSystem,
+    error: &DVector<f64>,
+    du: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+    mu: f64,
+) -> f64 {
+    let (m, l) = (system.outputs(), system.inputs());
+    let e_hat = error - system.apply(du);
+    let tracking: f64 = e_hat
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let q = weights.q_e[i % m];
+            mu * q / (mu - q) * v * v
+        })
+        .sum();
+    let penalty: f64 = du
+        .iter()
+        .enumerate()
+        .map(|(i, v)| weights.q_delta[i % l] * v * v)
+        .sum();
+    tracking + mu * w.apply(system, du).norm_squared() + penalty
+}
+
+#[allow(clippy::too_many_arguments)]
+fn conic(
+    layout: &StepLayout,
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    error: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+    limit_rows: &[LimitRow],
+) -> Result<Candidate, SolverError> {
     let m = layout.m;
     let ex = layout.extras();
     let (t, lam, rho) = (ex, ex + 1, ex + 2 + m);
@@ -97,7 +223,7 @@ pub fn solve_robust(
     prog.add_quadratic(t, t, 2.0);
     layout.add_input_penalty(&mut prog, &weights.q_delta);
     layout.add_dynamics(&mut prog, system);
-    layout.add_limits(&mut prog, limits, base);
+    layout.add_limits(&mut prog, limits, base, limit_rows);
 
     // t >= sum_c sigma_c + rho
     let mut budget: Vec<(usize, f64)> = (0..m).map(|c| (sigma(c), 1.0)).collect();
@@ -145,8 +271,12 @@ pub fn solve_robust(
         UncertaintyWeight::ScaleIdentity(f) => {
             for k in 0..layout.samples {
                 for (c, &wc) in f.iter().enumerate() {
-                    let coeff = -2.0 * wc * layout.scale[c];
-                    rows.push(Row::new(vec![(layout.v(k, c), coeff)], 0.0));
+                    let coeffs = layout
+                        .du(k, c)
+                        .into_iter()
+                        .map(|(i, v)| (i, -2.0 * wc * v))
+                        .collect();
+                    rows.push(Row::new(coeffs, 0.0));
                 }
             }
         }
@@ -154,36 +284,13 @@ pub fn solve_robust(
     prog.push_block(Cone::SecondOrder, rows);
 
     let sol = prog.solve()?;
-    let solved = layout.input_change(&sol.x);
-    let solved_cost = worst_case_cost(system, error, &solved, weights, w);
-    // du = 0 is always feasible (u_j respects the limits). The optimum is flat in some
-    // directions (DESIGN.md section 2), so an interior-point answer to a stalled problem holds
-    // small, cost-free changes; when no change is as good, return exactly no change.
-    let zero = DVector::zeros(layout.l * layout.samples);
-    let zero_cost = worst_case_cost(system, error, &zero, weights, w);
-    let stalled = zero_cost <= solved_cost * (1.0 + STALL_RELATIVE_TOLERANCE);
-    let (du, worst_case) = if stalled {
-        (zero, zero_cost)
-    } else {
-        (solved, solved_cost)
-    };
     let (t_val, lam_val) = (sol.x[t], sol.x[lam]);
-    let lambda = if stalled || lam_val <= 0.0 {
-        None
-    } else {
-        Some(t_val / lam_val)
-    };
-    Ok(RobustStep {
-        step: QpStep {
-            du,
-            objective: sol.objective,
-            exact: sol.exact,
-            iterations: sol.iterations,
-            seconds: sol.seconds,
-        },
-        lambda,
-        stalled,
-        worst_case,
+    Ok(Candidate {
+        du: layout.input_change(&sol.x),
+        lambda: (lam_val > 0.0).then(|| t_val / lam_val),
+        objective: sol.objective,
+        exact: sol.exact,
+        iterations: sol.iterations,
     })
 }
 
