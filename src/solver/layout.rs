@@ -280,8 +280,12 @@ const ROW_TOLERANCE: f64 = 1e-9;
 /// Solves a step program by constraint generation: `build(rows)` makes and solves the program
 /// with the given limit rows and returns `(solution, du)`. Starting from the rows that `guess`
 /// violates, rows the solution violates are added until it satisfies all of them (then it is
-/// the optimum of the full problem, whose feasible set it lies in); after a few rounds every
-/// row is included.
+/// the optimum of the full problem, whose feasible set it lies in); after a few rounds, or if a
+/// relaxed program fails, every row is included.
+///
+/// A limit that binds at sample k usually binds at its neighbours too (a ramp held at the rate
+/// bound, a plateau at a bound), so rows within `reach` samples of a violated row join it; on
+/// the paper's problems one round suffices.
 pub fn with_limit_rows<S, E>(
     limits: &InputLimits,
     base: &DVector<f64>,
@@ -290,26 +294,47 @@ pub fn with_limit_rows<S, E>(
     mut build: impl FnMut(&[LimitRow]) -> Result<(S, DVector<f64>), E>,
 ) -> Result<(S, DVector<f64>), E> {
     let all = LimitRow::all(limits, samples);
-    let tol =
-        |r: &LimitRow| ROW_TOLERANCE * (limits.channels()[r.c].max - limits.channels()[r.c].min);
-    let violated = |du: &DVector<f64>, work: &[LimitRow]| -> Vec<LimitRow> {
-        all.iter()
-            .filter(|r| !work.contains(r) && r.slack(limits, base, du) < -tol(r))
-            .copied()
-            .collect()
+    let l = limits.len();
+    let mut by_sample: Vec<Vec<usize>> = vec![Vec::new(); samples * l];
+    for (i, r) in all.iter().enumerate() {
+        by_sample[r.k * l + r.c].push(i);
+    }
+    let reach = (samples / 70).max(2);
+    let mut in_work = vec![false; all.len()];
+    let mut work: Vec<LimitRow> = Vec::new();
+    let widen = |du: &DVector<f64>, in_work: &mut [bool], work: &mut Vec<LimitRow>| {
+        let found: Vec<LimitRow> = all
+            .iter()
+            .enumerate()
+            .filter(|&(i, r)| {
+                let range = limits.channels()[r.c].max - limits.channels()[r.c].min;
+                !in_work[i] && r.slack(limits, base, du) < -ROW_TOLERANCE * range
+            })
+            .map(|(_, r)| *r)
+            .collect();
+        for r in &found {
+            let (lo, hi) = (r.k.saturating_sub(reach), (r.k + reach).min(samples - 1));
+            for k in lo..=hi {
+                for &i in &by_sample[k * l + r.c] {
+                    if !in_work[i] {
+                        in_work[i] = true;
+                        work.push(all[i]);
+                    }
+                }
+            }
+        }
+        !found.is_empty()
     };
-    let mut work: Vec<LimitRow> = guess.map(|g| violated(g, &[])).unwrap_or_default();
+    if let Some(g) = guess {
+        widen(g, &mut in_work, &mut work);
+    }
     for _ in 0..MAX_ROUNDS {
-        // a relaxed program can be numerically harder than the full one (free directions
-        // that only the limits pin down): fall back to every row rather than fail
         let Ok((sol, du)) = build(&work) else {
             break;
         };
-        let more = violated(&du, &work);
-        if more.is_empty() {
+        if !widen(&du, &mut in_work, &mut work) {
             return Ok((sol, du));
         }
-        work.extend(more);
     }
     build(&all)
 }
