@@ -58,6 +58,47 @@ pub struct ModelSpec {
     pub y_to_theta: ChannelSpec,
 }
 
+impl ModelSpec {
+    /// The paper's identified model (Tab. B.1).
+    pub fn paper() -> Self {
+        let c = |ch: FirstOrderChannel| ChannelSpec {
+            gain: ch.gain,
+            tau: ch.tau,
+        };
+        Self {
+            alpha_to_m: c(FirstOrderChannel::PAPER_MOMENT),
+            y_to_theta: c(FirstOrderChannel::PAPER_FLEXION),
+        }
+    }
+
+    /// Validated channels `[alpha -> M, y -> Theta]`; errors name the field under `model.`.
+    pub fn to_channels(&self) -> Result<Vec<FirstOrderChannel>, ProblemError> {
+        let mut channels = Vec::new();
+        for (name, ch) in [
+            ("model.alpha_to_m", self.alpha_to_m),
+            ("model.y_to_theta", self.y_to_theta),
+        ] {
+            if !(ch.gain.is_finite() && ch.gain != 0.0) {
+                return Err(ProblemError::new(
+                    format!("{name}.gain"),
+                    format!("must be finite and non-zero, got {}", ch.gain),
+                ));
+            }
+            if !(ch.tau.is_finite() && ch.tau > 0.0) {
+                return Err(ProblemError::new(
+                    format!("{name}.tau"),
+                    format!("must be a positive number of seconds, got {}", ch.tau),
+                ));
+            }
+            channels.push(FirstOrderChannel {
+                gain: ch.gain,
+                tau: ch.tau,
+            });
+        }
+        Ok(channels)
+    }
+}
+
 /// Bounds (9d) and per-sample rate bounds (9e).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -70,6 +111,43 @@ pub struct LimitsSpec {
     pub alpha_rate: f64,
     /// Largest `|y(k) - y(k-1)|` [m per sample].
     pub y_rate: f64,
+}
+
+impl LimitsSpec {
+    /// Validated limits; errors name the field under `limits.`.
+    pub fn to_limits(&self) -> Result<InputLimits, ProblemError> {
+        let l = self;
+        InputLimits::new(vec![
+            ChannelLimits {
+                min: l.alpha[0],
+                max: l.alpha[1],
+                rate: l.alpha_rate,
+            },
+            ChannelLimits {
+                min: l.y[0],
+                max: l.y[1],
+                rate: l.y_rate,
+            },
+        ])
+        .map_err(|e| match e {
+            LimitError::Infeasible { field, reason } => {
+                ProblemError::new(format!("limits.{field}"), reason)
+            }
+            other => ProblemError::new("limits", other.to_string()),
+        })
+    }
+}
+
+impl From<&InputLimits> for LimitsSpec {
+    fn from(l: &InputLimits) -> Self {
+        let c = l.channels();
+        Self {
+            alpha: [c[0].min, c[0].max],
+            y: [c[1].min, c[1].max],
+            alpha_rate: c[0].rate,
+            y_rate: c[1].rate,
+        }
+    }
 }
 
 /// Law names at the interface.
@@ -160,6 +238,125 @@ pub struct LawSpec {
     /// AOILC: safety factor (>= 1) on the identified bound; default 1.2.
     #[serde(default)]
     pub safety_factor: Option<f64>,
+}
+
+impl LawSpec {
+    /// The validated law; errors name the field under `law.`, parameters that the law does
+    /// not use are refused.
+    pub fn to_config(&self) -> Result<LawConfig, ProblemError> {
+        let spec = self;
+        let kind = LawKind::from(spec.kind);
+        let given = [
+            ("learning_factor", spec.learning_factor.is_some()),
+            ("gains", spec.gains.is_some()),
+            ("q_e", spec.q_e.is_some()),
+            ("q_delta", spec.q_delta.is_some()),
+            ("uncertainty", spec.uncertainty.is_some()),
+            ("safety_factor", spec.safety_factor.is_some()),
+        ];
+        let used: &[&str] = match kind {
+            LawKind::Ptype => &["learning_factor"],
+            LawKind::Hoilc => &["gains"],
+            LawKind::Noilc => &["learning_factor", "q_e", "q_delta"],
+            LawKind::Roilc => &["q_e", "q_delta", "uncertainty"],
+            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor"],
+        };
+        if let Some((name, _)) = given.iter().find(|(n, g)| *g && !used.contains(n)) {
+            return Err(ProblemError::new(
+                format!("law.{name}"),
+                format!("not a parameter of {}", kind.as_str()),
+            ));
+        }
+        let mut config = LawConfig::paper(kind);
+        let eta = |default: f64| -> Result<f64, ProblemError> {
+            let v = spec.learning_factor.unwrap_or(default);
+            if v.is_finite() && v > 0.0 && v <= 1.0 {
+                Ok(v)
+            } else {
+                Err(ProblemError::new(
+                    "law.learning_factor",
+                    format!("must lie in (0, 1], got {v}"),
+                ))
+            }
+        };
+        let weights = |w: &TrackingWeights| -> Result<TrackingWeights, ProblemError> {
+            let q_e = match &spec.q_e {
+                Some(p) => p.expand("law.q_e")?,
+                None => w.q_e.clone(),
+            };
+            let q_delta = match &spec.q_delta {
+                Some(p) => p.expand("law.q_delta")?,
+                None => w.q_delta.clone(),
+            };
+            positive_all("law.q_e", &q_e, false)?;
+            positive_all("law.q_delta", &q_delta, true)?;
+            Ok(TrackingWeights { q_e, q_delta })
+        };
+        let uncertainty = |default: &UncertaintyWeight| -> Result<UncertaintyWeight, ProblemError> {
+            let w = match &spec.uncertainty {
+                None => return Ok(default.clone()),
+                Some(UncertaintySpec::ScaleModel(p)) => {
+                    UncertaintyWeight::ScaleModel(p.expand("law.uncertainty.scale_model")?)
+                }
+                Some(UncertaintySpec::ScaleIdentity(p)) => {
+                    UncertaintyWeight::ScaleIdentity(p.expand("law.uncertainty.scale_identity")?)
+                }
+            };
+            positive_all("law.uncertainty", w.factors(), true)?;
+            Ok(w)
+        };
+        match &mut config {
+            LawConfig::Ptype { learning_factor } => *learning_factor = eta(*learning_factor)?,
+            LawConfig::Hoilc { gains } => {
+                if let Some(g) = &spec.gains {
+                    if g.is_empty() {
+                        return Err(ProblemError::new("law.gains", "need at least one gain"));
+                    }
+                    for (i, &x) in g.iter().enumerate() {
+                        if !(x.is_finite() && (0.0..=1.0).contains(&x)) {
+                            return Err(ProblemError::new(
+                                format!("law.gains[{i}]"),
+                                format!("must lie in [0, 1], got {x}"),
+                            ));
+                        }
+                    }
+                    *gains = g.clone();
+                }
+            }
+            LawConfig::Noilc {
+                learning_factor,
+                weights: w,
+            } => {
+                *learning_factor = eta(*learning_factor)?;
+                *w = weights(w)?;
+            }
+            LawConfig::Roilc {
+                weights: w,
+                uncertainty: u,
+            } => {
+                *w = weights(w)?;
+                *u = uncertainty(u)?;
+            }
+            LawConfig::Aoilc {
+                weights: w,
+                adaptive,
+            } => {
+                *w = weights(w)?;
+                let mut a = AdaptiveWeight::new(uncertainty(&adaptive.prior)?);
+                if let Some(s) = spec.safety_factor {
+                    if !(s.is_finite() && s >= 1.0) {
+                        return Err(ProblemError::new(
+                            "law.safety_factor",
+                            format!("must be a finite number >= 1, got {s}"),
+                        ));
+                    }
+                    a.safety = s;
+                }
+                *adaptive = a;
+            }
+        }
+        Ok(config)
+    }
 }
 
 /// Reference trajectories, `samples` values each.
@@ -331,38 +528,7 @@ impl StepProblem {
                 format!("must be a positive number of seconds, got {}", self.ts),
             ));
         }
-        let model = self.model.unwrap_or(ModelSpec {
-            alpha_to_m: ChannelSpec {
-                gain: FirstOrderChannel::PAPER_MOMENT.gain,
-                tau: FirstOrderChannel::PAPER_MOMENT.tau,
-            },
-            y_to_theta: ChannelSpec {
-                gain: FirstOrderChannel::PAPER_FLEXION.gain,
-                tau: FirstOrderChannel::PAPER_FLEXION.tau,
-            },
-        });
-        let mut channels = Vec::new();
-        for (name, ch) in [
-            ("model.alpha_to_m", model.alpha_to_m),
-            ("model.y_to_theta", model.y_to_theta),
-        ] {
-            if !(ch.gain.is_finite() && ch.gain != 0.0) {
-                return Err(ProblemError::new(
-                    format!("{name}.gain"),
-                    format!("must be finite and non-zero, got {}", ch.gain),
-                ));
-            }
-            if !(ch.tau.is_finite() && ch.tau > 0.0) {
-                return Err(ProblemError::new(
-                    format!("{name}.tau"),
-                    format!("must be a positive number of seconds, got {}", ch.tau),
-                ));
-            }
-            channels.push(FirstOrderChannel {
-                gain: ch.gain,
-                tau: ch.tau,
-            });
-        }
+        let channels = self.model.unwrap_or_else(ModelSpec::paper).to_channels()?;
         let system = LiftedSystem::from_channels(&channels, self.samples, self.ts)
             .map_err(|e| ProblemError::new("model", e.to_string()))?;
         let limits = self.limits()?;
@@ -385,7 +551,7 @@ impl StepProblem {
                 other => ProblemError::new("limits", other.to_string()),
             })?;
         }
-        let law = self.law()?;
+        let law = self.law.to_config()?;
         Ok(PreparedStep {
             system,
             limits,
@@ -396,27 +562,10 @@ impl StepProblem {
     }
 
     fn limits(&self) -> Result<InputLimits, ProblemError> {
-        let Some(l) = self.limits else {
-            return Ok(InputLimits::paper());
-        };
-        InputLimits::new(vec![
-            ChannelLimits {
-                min: l.alpha[0],
-                max: l.alpha[1],
-                rate: l.alpha_rate,
-            },
-            ChannelLimits {
-                min: l.y[0],
-                max: l.y[1],
-                rate: l.y_rate,
-            },
-        ])
-        .map_err(|e| match e {
-            LimitError::Infeasible { field, reason } => {
-                ProblemError::new(format!("limits.{field}"), reason)
-            }
-            other => ProblemError::new("limits", other.to_string()),
-        })
+        match self.limits {
+            None => Ok(InputLimits::paper()),
+            Some(l) => l.to_limits(),
+        }
     }
 
     fn reference(&self) -> Result<DVector<f64>, ProblemError> {
@@ -450,121 +599,6 @@ impl StepProblem {
                 })
             })
             .collect()
-    }
-
-    fn law(&self) -> Result<LawConfig, ProblemError> {
-        let spec = &self.law;
-        let kind = LawKind::from(spec.kind);
-        let given = [
-            ("learning_factor", spec.learning_factor.is_some()),
-            ("gains", spec.gains.is_some()),
-            ("q_e", spec.q_e.is_some()),
-            ("q_delta", spec.q_delta.is_some()),
-            ("uncertainty", spec.uncertainty.is_some()),
-            ("safety_factor", spec.safety_factor.is_some()),
-        ];
-        let used: &[&str] = match kind {
-            LawKind::Ptype => &["learning_factor"],
-            LawKind::Hoilc => &["gains"],
-            LawKind::Noilc => &["learning_factor", "q_e", "q_delta"],
-            LawKind::Roilc => &["q_e", "q_delta", "uncertainty"],
-            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor"],
-        };
-        if let Some((name, _)) = given.iter().find(|(n, g)| *g && !used.contains(n)) {
-            return Err(ProblemError::new(
-                format!("law.{name}"),
-                format!("not a parameter of {}", kind.as_str()),
-            ));
-        }
-        let mut config = LawConfig::paper(kind);
-        let eta = |default: f64| -> Result<f64, ProblemError> {
-            let v = spec.learning_factor.unwrap_or(default);
-            if v.is_finite() && v > 0.0 && v <= 1.0 {
-                Ok(v)
-            } else {
-                Err(ProblemError::new(
-                    "law.learning_factor",
-                    format!("must lie in (0, 1], got {v}"),
-                ))
-            }
-        };
-        let weights = |w: &TrackingWeights| -> Result<TrackingWeights, ProblemError> {
-            let q_e = match &spec.q_e {
-                Some(p) => p.expand("law.q_e")?,
-                None => w.q_e.clone(),
-            };
-            let q_delta = match &spec.q_delta {
-                Some(p) => p.expand("law.q_delta")?,
-                None => w.q_delta.clone(),
-            };
-            positive_all("law.q_e", &q_e, false)?;
-            positive_all("law.q_delta", &q_delta, true)?;
-            Ok(TrackingWeights { q_e, q_delta })
-        };
-        let uncertainty = |default: &UncertaintyWeight| -> Result<UncertaintyWeight, ProblemError> {
-            let w = match &spec.uncertainty {
-                None => return Ok(default.clone()),
-                Some(UncertaintySpec::ScaleModel(p)) => {
-                    UncertaintyWeight::ScaleModel(p.expand("law.uncertainty.scale_model")?)
-                }
-                Some(UncertaintySpec::ScaleIdentity(p)) => {
-                    UncertaintyWeight::ScaleIdentity(p.expand("law.uncertainty.scale_identity")?)
-                }
-            };
-            positive_all("law.uncertainty", w.factors(), true)?;
-            Ok(w)
-        };
-        match &mut config {
-            LawConfig::Ptype { learning_factor } => *learning_factor = eta(*learning_factor)?,
-            LawConfig::Hoilc { gains } => {
-                if let Some(g) = &spec.gains {
-                    if g.is_empty() {
-                        return Err(ProblemError::new("law.gains", "need at least one gain"));
-                    }
-                    for (i, &x) in g.iter().enumerate() {
-                        if !(x.is_finite() && (0.0..=1.0).contains(&x)) {
-                            return Err(ProblemError::new(
-                                format!("law.gains[{i}]"),
-                                format!("must lie in [0, 1], got {x}"),
-                            ));
-                        }
-                    }
-                    *gains = g.clone();
-                }
-            }
-            LawConfig::Noilc {
-                learning_factor,
-                weights: w,
-            } => {
-                *learning_factor = eta(*learning_factor)?;
-                *w = weights(w)?;
-            }
-            LawConfig::Roilc {
-                weights: w,
-                uncertainty: u,
-            } => {
-                *w = weights(w)?;
-                *u = uncertainty(u)?;
-            }
-            LawConfig::Aoilc {
-                weights: w,
-                adaptive,
-            } => {
-                *w = weights(w)?;
-                let mut a = AdaptiveWeight::new(uncertainty(&adaptive.prior)?);
-                if let Some(s) = spec.safety_factor {
-                    if !(s.is_finite() && s >= 1.0) {
-                        return Err(ProblemError::new(
-                            "law.safety_factor",
-                            format!("must be a finite number >= 1, got {s}"),
-                        ));
-                    }
-                    a.safety = s;
-                }
-                *adaptive = a;
-            }
-        }
-        Ok(config)
     }
 }
 

@@ -1,0 +1,168 @@
+//! Messages of the station protocol (key expressions and session sequence in
+//! `proto/README.md`, JSON Schemas in `proto/`). Transport-neutral: the Zenoh adapter and the
+//! virtual robot both use these types.
+//!
+//! Units: alpha deg, y m, M Nm, Theta deg, ts s. Arrays hold one value per sample, sample k at
+//! time `k * ts`; cycles are numbered from 1.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// The trajectory the robot runs next (reply of `<prefix>/<station>/trajectory` and of a
+/// successful `<prefix>/<station>/cycle`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryMsg {
+    /// Station id.
+    pub station: String,
+    /// 1-based number of the cycle this trajectory is for.
+    pub cycle: u64,
+    /// Sample time [s].
+    pub ts: f64,
+    /// Plate tilt per sample [deg].
+    pub alpha: Vec<f64>,
+    /// Plate position per sample [m].
+    pub y: Vec<f64>,
+    /// `true`: do not move; `alpha` and `y` then hold the safe hold pose.
+    pub halt: bool,
+}
+
+/// A finished cycle, submitted to `<prefix>/<station>/cycle` as the query payload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CycleMsg {
+    /// Number of the cycle that was run (the `cycle` of the trajectory it ran).
+    pub cycle: u64,
+    /// Applied plate tilt [deg]; `null` entries stand for values that are not finite.
+    #[serde(deserialize_with = "samples")]
+    #[schemars(with = "Vec<Option<f64>>")]
+    pub alpha: Vec<f64>,
+    /// Applied plate position [m].
+    #[serde(deserialize_with = "samples")]
+    #[schemars(with = "Vec<Option<f64>>")]
+    pub y: Vec<f64>,
+    /// Measured knee adduction moment [Nm].
+    #[serde(deserialize_with = "samples")]
+    #[schemars(with = "Vec<Option<f64>>")]
+    pub m: Vec<f64>,
+    /// Measured knee flexion [deg].
+    #[serde(deserialize_with = "samples")]
+    #[schemars(with = "Vec<Option<f64>>")]
+    pub theta: Vec<f64>,
+}
+
+/// Numbers, with `null` (how JSON encoders write NaN) read as NaN so that validation can
+/// answer `not_finite` rather than `malformed`.
+fn samples<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+    Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+}
+
+/// Stable error codes of a refused request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// The cycle number is not the one expected next (see `expected_cycle`).
+    WrongCycle,
+    /// A different payload for a cycle that was already accepted.
+    Duplicate,
+    /// An array does not hold one value per sample.
+    BadLength,
+    /// A value is NaN, infinite or null.
+    NotFinite,
+    /// A value lies outside the physiologically or physically plausible range.
+    OutOfRange,
+    /// No station with this id is hosted here.
+    UnknownStation,
+    /// The payload is not valid JSON of the expected shape.
+    Malformed,
+    /// The station is halted; a therapist must resume it.
+    Halted,
+    /// The submission could not be stored; nothing was accepted. Retry.
+    Storage,
+}
+
+/// Payload of `reply_err`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ErrorMsg {
+    /// What went wrong, as a stable snake_case word.
+    pub code: ErrorCode,
+    /// Human-readable detail.
+    pub message: String,
+    /// The cycle the station expects next, where it applies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_cycle: Option<u64>,
+}
+
+/// Learning state of a station.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum LearningState {
+    /// Every accepted cycle is learned from.
+    Learning,
+    /// Learning, and the last update changed alpha by less than 0.01 deg RMS.
+    Converged,
+    /// The robot repeats the last trajectory; nothing is learned.
+    Paused,
+    /// Trajectories say `halt`; submissions are refused until a therapist resumes.
+    Halted,
+}
+
+/// Figures of the last accepted cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CycleMetrics {
+    /// Cycle number.
+    pub cycle: u64,
+    /// RMS of M - r_M [Nm].
+    pub rmse_m: f64,
+    /// RMS of Theta - r_Theta [deg].
+    pub rmse_theta: f64,
+    /// Largest |M| [Nm].
+    pub max_abs_m: f64,
+    /// Largest |Theta - r_Theta| [deg].
+    pub max_abs_theta_error: f64,
+    /// RMS change of alpha from this cycle's trajectory to the next [deg].
+    pub rms_alpha_change: f64,
+    /// The paper's lambda of the step (robust laws), null when undefined or infinite.
+    pub lambda: Option<f64>,
+    /// Step status (`solved`, `stalled`, `repeated`, ...).
+    pub status: String,
+    /// Time the law took [s].
+    pub solve_seconds: f64,
+    /// Whether the cycle was learned from.
+    pub learned: bool,
+}
+
+/// An alarm raised by a station.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct AlarmMsg {
+    /// `high`, `medium` or `low`.
+    pub priority: String,
+    /// Stable snake_case word.
+    pub code: String,
+    /// Detail.
+    pub message: String,
+    /// Cycle it refers to.
+    pub cycle: u64,
+}
+
+/// Station status (`<prefix>/<station>/status`, queried and published on every change).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StatusMsg {
+    /// Station id.
+    pub station: String,
+    /// Patient pseudonym (never a name).
+    pub patient: String,
+    /// The cycle the station expects next.
+    pub cycle: u64,
+    /// Law name.
+    pub law: String,
+    /// Learning state.
+    pub state: LearningState,
+    /// Whether the robot's liveliness token is present.
+    pub robot_online: bool,
+    /// Figures of the last accepted cycle.
+    pub last: Option<CycleMetrics>,
+    /// Active alarms, highest priority first.
+    pub alarms: Vec<AlarmMsg>,
+}
