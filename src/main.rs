@@ -18,6 +18,10 @@ struct Cli {
 enum Command {
     /// Compute the next input trajectory from recorded cycles (JSON in, JSON out).
     Step(cli::step::StepArgs),
+    /// Host the training stations over Zenoh (the main job).
+    Serve(cli::serve::ServeArgs),
+    /// Run a virtual robot controller with a simulated patient against a station.
+    Robot(cli::robot::RobotArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
     Schema(cli::schema::SchemaArgs),
 }
@@ -27,5 +31,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Step(args) => cli::step::run(&args),
         Command::Schema(args) => cli::schema::run(&args),
+        Command::Serve(args) => cli::serve::run(&args),
+        Command::Robot(args) => cli::robot::run(&args),
     }
 }

@@ -16,7 +16,7 @@ use crate::signal::{deinterleave, interleave};
 use crate::solver::{TrackingWeights, UncertaintyWeight};
 
 /// A learning step to compute from recorded cycles.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepProblem {
     /// Samples per cycle, N + 1 (the paper: 71).
@@ -39,7 +39,7 @@ pub struct StepProblem {
 }
 
 /// First-order model `K / (tau s + 1)` of one channel.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ChannelSpec {
     /// Static gain K (Nm/deg for alpha -> M, deg/m for y -> Theta).
@@ -49,7 +49,7 @@ pub struct ChannelSpec {
 }
 
 /// The nominal model G of eq. (14).
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
     /// alpha [deg] -> M [Nm]; the paper: gain -11.45, tau 0.1.
@@ -100,7 +100,7 @@ impl ModelSpec {
 }
 
 /// Bounds (9d) and per-sample rate bounds (9e).
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LimitsSpec {
     /// `[min, max]` of alpha [deg].
@@ -179,7 +179,7 @@ impl From<LawName> for LawKind {
 }
 
 /// A number for every channel, or one list with one number per channel.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
 pub enum PerChannel {
     /// Same value for every channel.
@@ -205,7 +205,7 @@ impl PerChannel {
 }
 
 /// The uncertainty weight W of (A.2).
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum UncertaintySpec {
     /// `W = w G` (per output channel when a list is given).
@@ -215,7 +215,7 @@ pub enum UncertaintySpec {
 }
 
 /// Which law, and its weights. Missing weights take the paper's values (Tab. B.1).
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LawSpec {
     /// `ptype`, `hoilc`, `noilc`, `roilc` or `aoilc`.
@@ -360,7 +360,7 @@ impl LawSpec {
 }
 
 /// Reference trajectories, `samples` values each.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ReferenceSpec {
     /// Knee adduction moment reference [Nm].
@@ -370,7 +370,7 @@ pub struct ReferenceSpec {
 }
 
 /// One finished cycle.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CycleSpec {
     /// Applied plate tilt [deg].
@@ -384,7 +384,7 @@ pub struct CycleSpec {
 }
 
 /// The answer of `rehab-ilc step`.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StepReply {
     /// Next plate tilt [deg], `samples` values.
     pub alpha: Vec<f64>,
@@ -395,7 +395,7 @@ pub struct StepReply {
 }
 
 /// Diagnostics of one step.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct DiagnosticsReply {
     /// Law that computed the step.
     pub law: LawName,

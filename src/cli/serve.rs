@@ -1,0 +1,138 @@
+//! `rehab-ilc serve`: host the stations over Zenoh until interrupted.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::Args;
+use rehab_ilc::plant::KneeType;
+use rehab_ilc::robot::{run_robot, RobotOptions};
+use rehab_ilc::service::{ServeConfig, Service, ZenohSettings};
+
+/// Arguments of `rehab-ilc serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Configuration file (TOML, example in deploy/rehab-ilc.toml); default: embedded defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Demo: three stations (varus, normal, valgus) each with a virtual robot learning live.
+    #[arg(long)]
+    pub demo: bool,
+    /// Demo only: time compression of the virtual robots (7 s cycles take 7/speedup s).
+    #[arg(long, default_value_t = 7.0)]
+    pub speedup: f64,
+}
+
+/// Exit codes: 0 after Ctrl-C or SIGTERM, 1 if the service cannot start.
+pub fn run(args: &ServeArgs) -> ExitCode {
+    let mut config = match &args.config {
+        None => ServeConfig::default(),
+        Some(path) => match std::fs::read_to_string(path)
+            .map_err(|e| e.to_string())
+            .and_then(|t| ServeConfig::from_toml(&t))
+        {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: {}: {e}", path.display());
+                return ExitCode::from(1);
+            }
+        },
+    };
+    if args.demo && config.stations.is_empty() {
+        config.stations = ServeConfig::demo().stations;
+    }
+    let runtime = match tokio::runtime::Runtime::new() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    runtime.block_on(async move {
+        let service = match Service::start(&config).await {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(1);
+            }
+        };
+        println!(
+            "rehab-ilc serving {} station(s) [{}] on {:?}, prefix {:?}, database {}",
+            service.station_ids().len(),
+            service.station_ids().join(", "),
+            config.zenoh.listen,
+            config.prefix,
+            config.data_dir.join(rehab_ilc::service::DATABASE).display()
+        );
+        if args.demo {
+            start_demo_robots(&config, args.speedup);
+        }
+        for id in service.station_ids() {
+            if let Some(h) = service.station(&id) {
+                let mut rx = h.watch();
+                tokio::spawn(async move {
+                    while rx.changed().await.is_ok() {
+                        let s = rx.borrow_and_update().status.clone();
+                        if let Some(m) = &s.last {
+                            println!(
+                                "{:>8} cycle {:>3} {:?} robot {} max|M| {:6.3} Nm rmse_theta {:6.3} deg status {}",
+                                s.station,
+                                m.cycle,
+                                s.state,
+                                if s.robot_online { "online " } else { "offline" },
+                                m.max_abs_m,
+                                m.rmse_theta,
+                                m.status
+                            );
+                        }
+                    }
+                });
+            }
+        }
+        shutdown_signal().await;
+        service.close().await;
+        ExitCode::SUCCESS
+    })
+}
+
+fn start_demo_robots(config: &ServeConfig, speedup: f64) {
+    let zenoh = ZenohSettings {
+        listen: Vec::new(),
+        connect: config.zenoh.listen.clone(),
+        ..ZenohSettings::default()
+    };
+    for (i, spec) in config.stations.iter().enumerate() {
+        let knee = KneeType::parse(spec.id.as_str()).unwrap_or(KneeType::Normal);
+        let opts = RobotOptions {
+            station: spec.id.to_string(),
+            knee,
+            cycles: u64::MAX,
+            speedup,
+            seed: i as u64,
+            prefix: config.prefix.clone(),
+            zenoh: zenoh.clone(),
+            patience: Duration::from_secs(30),
+        };
+        tokio::spawn(async move {
+            if let Err(e) = run_robot(&opts).await {
+                eprintln!("virtual robot {}: {e}", opts.station);
+            }
+        });
+    }
+}
+
+/// Ctrl-C or SIGTERM (what systemd sends on stop).
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}

@@ -1,0 +1,210 @@
+//! The virtual robot controller: a separate Zenoh peer that runs a simulated patient against
+//! the service over the protocol. It is the reference integration for robot vendors: every
+//! step a real controller takes is here, in order (see `proto/README.md`).
+
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+
+use crate::plant::{KneeType, SimulatedPatient};
+use crate::protocol::{CycleMsg, ErrorMsg, TrajectoryMsg};
+use crate::service::ZenohSettings;
+use crate::signal::{deinterleave, interleave};
+
+/// How the virtual robot runs.
+#[derive(Debug, Clone)]
+pub struct RobotOptions {
+    /// Station id.
+    pub station: String,
+    /// Simulated patient.
+    pub knee: KneeType,
+    /// Cycles to run (accepted submissions) before exiting.
+    pub cycles: u64,
+    /// Time compression: a 7 s cycle takes `7 / speedup` seconds (0: do not wait at all).
+    pub speedup: f64,
+    /// Seed of the patient's measurement noise.
+    pub seed: u64,
+    /// Key-expression prefix.
+    pub prefix: String,
+    /// Zenoh session (connect to the service or the clinic's router).
+    pub zenoh: ZenohSettings,
+    /// How long to keep retrying while the service does not answer.
+    pub patience: Duration,
+}
+
+/// What a robot run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotReport {
+    /// Every trajectory received, in order (the first from `trajectory`, then one per cycle).
+    pub trajectories: Vec<TrajectoryMsg>,
+    /// Cycles submitted and accepted.
+    pub accepted: u64,
+    /// Submissions sent again because no answer came.
+    pub retries: u64,
+}
+
+/// Why a robot run ended early.
+#[derive(Debug, Error)]
+pub enum RobotError {
+    /// The service refused a request.
+    #[error("refused: {} ({})", .0.message, serde_json::to_string(&.0.code).unwrap_or_default())]
+    Refused(ErrorMsg),
+    /// No answer within the patience.
+    #[error("no answer from the service for {0:?}")]
+    Unreachable(Duration),
+    /// The station stayed halted.
+    #[error("station halted")]
+    Halted,
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// An answer that is not a trajectory.
+    #[error("bad answer: {0}")]
+    BadAnswer(String),
+}
+
+/// Per-request timeout before a retry.
+const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
+
+enum Answer {
+    Trajectory(TrajectoryMsg),
+    Refused(ErrorMsg),
+    Silent,
+}
+
+async fn request(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<String>,
+) -> Result<Answer, RobotError> {
+    let mut get = session.get(key).timeout(REQUEST_TIMEOUT);
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    let replies = get.await.map_err(|e| RobotError::Zenoh(e.to_string()))?;
+    let Ok(reply) = replies.recv_async().await else {
+        return Ok(Answer::Silent);
+    };
+    match reply.result() {
+        Ok(sample) => {
+            let bytes = sample.payload().to_bytes();
+            serde_json::from_slice::<TrajectoryMsg>(&bytes)
+                .map(Answer::Trajectory)
+                .map_err(|e| RobotError::BadAnswer(e.to_string()))
+        }
+        Err(err) => {
+            let bytes = err.payload().to_bytes();
+            serde_json::from_slice::<ErrorMsg>(&bytes)
+                .map(Answer::Refused)
+                .map_err(|e| RobotError::BadAnswer(e.to_string()))
+        }
+    }
+}
+
+/// Asks until an answer comes or the patience runs out; counts the retries.
+async fn request_patiently(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<String>,
+    patience: Duration,
+    retries: &mut u64,
+) -> Result<TrajectoryMsg, RobotError> {
+    let start = Instant::now();
+    loop {
+        match request(session, key, payload.clone()).await? {
+            Answer::Trajectory(t) => return Ok(t),
+            Answer::Refused(e) => return Err(RobotError::Refused(e)),
+            Answer::Silent => {
+                if start.elapsed() > patience {
+                    return Err(RobotError::Unreachable(patience));
+                }
+                *retries += 1;
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    }
+}
+
+/// Runs the robot: declare presence, fetch the trajectory, then per cycle run it on the
+/// simulated patient and submit what was applied and measured; the reply is the next one.
+pub async fn run_robot(opts: &RobotOptions) -> Result<RobotReport, RobotError> {
+    let cfg = opts.zenoh.to_zenoh().map_err(RobotError::Zenoh)?;
+    let session = zenoh::open(cfg)
+        .await
+        .map_err(|e| RobotError::Zenoh(e.to_string()))?;
+    let result = drive(&session, opts).await;
+    let _ = session.close().await;
+    result
+}
+
+async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotReport, RobotError> {
+    let base = format!("{}/{}", opts.prefix, opts.station);
+    let _token = session
+        .liveliness()
+        .declare_token(format!("{base}/robot"))
+        .await
+        .map_err(|e| RobotError::Zenoh(e.to_string()))?;
+    let mut retries = 0;
+    let mut trajectory = request_patiently(
+        session,
+        &format!("{base}/trajectory"),
+        None,
+        opts.patience,
+        &mut retries,
+    )
+    .await?;
+    let mut patient = SimulatedPatient::new(opts.knee, trajectory.ts, opts.seed);
+    let mut report = RobotReport {
+        trajectories: vec![trajectory.clone()],
+        accepted: 0,
+        retries: 0,
+    };
+    let mut halted_since: Option<Instant> = None;
+    while report.accepted < opts.cycles {
+        if trajectory.halt {
+            let since = *halted_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > opts.patience {
+                return Err(RobotError::Halted);
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            trajectory = request_patiently(
+                session,
+                &format!("{base}/trajectory"),
+                None,
+                opts.patience,
+                &mut retries,
+            )
+            .await?;
+            continue;
+        }
+        halted_since = None;
+        // run the cycle: the robot applies the trajectory exactly
+        let input = interleave(&[trajectory.alpha.clone(), trajectory.y.clone()]);
+        let output = patient.run(&input);
+        if opts.speedup > 0.0 {
+            let cycle_s = (trajectory.alpha.len().saturating_sub(1)) as f64 * trajectory.ts;
+            tokio::time::sleep(Duration::from_secs_f64(cycle_s / opts.speedup)).await;
+        }
+        let mut y = deinterleave(&output, 2).into_iter();
+        let msg = CycleMsg {
+            cycle: trajectory.cycle,
+            alpha: trajectory.alpha.clone(),
+            y: trajectory.y.clone(),
+            m: y.next().unwrap_or_default(),
+            theta: y.next().unwrap_or_default(),
+        };
+        let payload = serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
+        trajectory = request_patiently(
+            session,
+            &format!("{base}/cycle"),
+            Some(payload),
+            opts.patience,
+            &mut retries,
+        )
+        .await?;
+        report.accepted += 1;
+        report.trajectories.push(trajectory.clone());
+    }
+    report.retries = retries;
+    Ok(report)
+}

@@ -1,0 +1,132 @@
+//! Configuration of `rehab-ilc serve` (TOML; commented example in `deploy/rehab-ilc.toml`).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::limits::InputLimits;
+use crate::problem::LimitsSpec;
+use crate::station::{StationId, StationSpec};
+
+/// Zenoh session settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohSettings {
+    /// `peer` (default) or `client`.
+    pub mode: String,
+    /// Endpoints to listen on (default `tcp/127.0.0.1:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (a clinic's `zenohd` router).
+    pub connect: Vec<String>,
+    /// Multicast scouting (default off: explicit endpoints only).
+    pub multicast_scouting: bool,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            mode: "peer".into(),
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+        }
+    }
+}
+
+impl ZenohSettings {
+    /// The zenoh configuration.
+    pub fn to_zenoh(&self) -> Result<zenoh::Config, String> {
+        let mut c = zenoh::Config::default();
+        let entries = [
+            ("mode", serde_json::json!(self.mode)),
+            ("listen/endpoints", serde_json::json!(self.listen)),
+            ("connect/endpoints", serde_json::json!(self.connect)),
+            (
+                "scouting/multicast/enabled",
+                serde_json::json!(self.multicast_scouting),
+            ),
+        ];
+        for (key, value) in entries {
+            c.insert_json5(key, &value.to_string())
+                .map_err(|e| format!("zenoh {key}: {e}"))?;
+        }
+        Ok(c)
+    }
+}
+
+/// The whole service configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeConfig {
+    /// Key-expression prefix (default `rehab`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// Instance name in the liveliness key `<prefix>/service/<instance>` (default `main`).
+    #[serde(default = "default_instance")]
+    pub instance: String,
+    /// Directory of the SQLite database `rehab-ilc.sqlite` (default `./data`).
+    #[serde(default = "default_data_dir")]
+    pub data_dir: PathBuf,
+    /// Zenoh session.
+    #[serde(default)]
+    pub zenoh: ZenohSettings,
+    /// The device's hard limits; station limits must lie within them (default Tab. B.1).
+    #[serde(default)]
+    pub device: Option<LimitsSpec>,
+    /// Hosted stations.
+    #[serde(default, rename = "station")]
+    pub stations: Vec<StationSpec>,
+}
+
+fn default_prefix() -> String {
+    "rehab".into()
+}
+fn default_instance() -> String {
+    "main".into()
+}
+fn default_data_dir() -> PathBuf {
+    PathBuf::from("./data")
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        Self {
+            prefix: default_prefix(),
+            instance: default_instance(),
+            data_dir: default_data_dir(),
+            zenoh: ZenohSettings::default(),
+            device: None,
+            stations: Vec::new(),
+        }
+    }
+}
+
+impl ServeConfig {
+    /// Parses TOML.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string().replace('\n', " "))
+    }
+
+    /// The device's hard limits.
+    pub fn device_limits(&self) -> Result<InputLimits, String> {
+        match &self.device {
+            None => Ok(InputLimits::paper()),
+            Some(d) => d.to_limits().map_err(|e| format!("device: {e}")),
+        }
+    }
+
+    /// The demo: three stations, one per knee type.
+    pub fn demo() -> Self {
+        let mut c = Self::default();
+        for (id, patient) in [
+            ("varus", "P-001"),
+            ("normal", "P-002"),
+            ("valgus", "P-003"),
+        ] {
+            if let Ok(id) = StationId::parse(id) {
+                c.stations.push(StationSpec::new(id, patient));
+            }
+        }
+        c
+    }
+}

@@ -1,0 +1,17 @@
+//! Station logic: configuration, validation, safety check and learning state. Knows nothing of
+//! Zenoh or HTTP; storage is reached through [`crate::storage::Store`].
+
+mod config;
+mod id;
+mod safety;
+#[allow(clippy::module_inception)]
+mod station;
+mod validate;
+
+pub use config::{within_device, ConfigError, StationConfig, StationSpec};
+pub use id::StationId;
+pub use safety::SafetyEnvelope;
+pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE};
+pub use validate::{
+    check_payload, deviation, Refusal, APPLIED_MARGIN, ISSUED_TOLERANCE, M_RANGE, THETA_RANGE,
+};

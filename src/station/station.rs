@@ -1,0 +1,372 @@
+//! One training station: its configuration, its active session's learning state, and the
+//! rules by which a finished cycle becomes the next trajectory.
+
+use nalgebra::DVector;
+use thiserror::Error;
+
+use super::safety::SafetyEnvelope;
+use super::validate::{check_payload, deviation, Refusal};
+use super::StationConfig;
+use crate::law::{CycleRecord, LearningLaw, StepContext};
+use crate::limits::InputLimits;
+use crate::model::LiftedSystem;
+use crate::plant::nominal_first_input;
+use crate::protocol::{
+    AlarmMsg, CycleMetrics, CycleMsg, ErrorCode, LearningState, StatusMsg, TrajectoryMsg,
+};
+use crate::reference::{paper_reference, paper_theta};
+use crate::signal::{channel_max_abs, channel_rms, deinterleave, interleave};
+use crate::storage::{AcceptedCycle, Store, StoreError};
+
+/// Why a station cannot be opened.
+#[derive(Debug, Error)]
+pub enum StationError {
+    /// Storage failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The model or the first trajectory is unusable.
+    #[error("station {0}: {1}")]
+    Invalid(String, String),
+}
+
+/// RMS change of alpha below which a learning station counts as converged [deg].
+pub const CONVERGED_ALPHA_CHANGE: f64 = 0.01;
+
+/// A station and its active session.
+pub struct Station {
+    config: StationConfig,
+    device: InputLimits,
+    envelope: SafetyEnvelope,
+    system: LiftedSystem,
+    reference: DVector<f64>,
+    law: Box<dyn LearningLaw>,
+    session: i64,
+    history: Vec<CycleRecord>,
+    accepted: Vec<AcceptedCycle>,
+    trajectory: TrajectoryMsg,
+    state: LearningState,
+    alarms: Vec<AlarmMsg>,
+    robot_online: bool,
+}
+
+fn state_name(s: LearningState) -> &'static str {
+    match s {
+        LearningState::Learning | LearningState::Converged => "learning",
+        LearningState::Paused => "paused",
+        LearningState::Halted => "halted",
+    }
+}
+
+impl Station {
+    /// Opens a station: resumes its active session from `store`, or starts one with the
+    /// documented first trajectory. Records the configuration if it changed.
+    pub fn open(
+        config: StationConfig,
+        device: &InputLimits,
+        store: &mut dyn Store,
+    ) -> Result<Self, StationError> {
+        let id = config.spec.id.to_string();
+        let invalid = |m: String| StationError::Invalid(id.clone(), m);
+        let spec_json = serde_json::to_string(&config.spec).map_err(|e| invalid(e.to_string()))?;
+        if store.config(&id)?.as_deref() != Some(spec_json.as_str()) {
+            store.record_config(&id, &spec_json, "config-file")?;
+        }
+        let (samples, ts) = (config.spec.samples, config.spec.ts);
+        let system = LiftedSystem::from_channels(&config.model, samples, ts)
+            .map_err(|e| invalid(e.to_string()))?;
+        let reference = paper_reference(samples, ts);
+        let envelope = SafetyEnvelope::new(&config.limits, samples);
+        let state = match store.state(&id)?.as_deref() {
+            Some("paused") => LearningState::Paused,
+            Some("halted") => LearningState::Halted,
+            _ => LearningState::Learning,
+        };
+        let (session, accepted, trajectory) = match store.active_session(&id)? {
+            Some(s) => (s.id, s.cycles, s.trajectory),
+            None => {
+                let u0 = nominal_first_input(
+                    &paper_theta(samples, ts),
+                    config.model[1],
+                    config.op,
+                    &config.limits,
+                );
+                let first = trajectory_msg(&id, 1, ts, &u0);
+                envelope.check(&first).map_err(|e| invalid(format!("first trajectory: {e}")))?;
+                let session = store.start_session(&id, &config.spec.patient, &first)?;
+                (session, Vec::new(), first)
+            }
+        };
+        let history = accepted
+            .iter()
+            .filter(|c| c.learned)
+            .map(|c| record(&c.msg))
+            .collect();
+        Ok(Self {
+            law: config.law.build(),
+            device: device.clone(),
+            config,
+            envelope,
+            system,
+            reference,
+            session,
+            history,
+            accepted,
+            trajectory,
+            state,
+            alarms: Vec::new(),
+            robot_online: false,
+        })
+    }
+
+    /// Station id.
+    pub fn id(&self) -> &str {
+        self.config.spec.id.as_str()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &StationConfig {
+        &self.config
+    }
+
+    /// The trajectory to run next (a halt trajectory when halted).
+    pub fn trajectory(&self) -> TrajectoryMsg {
+        if self.state == LearningState::Halted {
+            self.hold(self.trajectory.cycle)
+        } else {
+            self.trajectory.clone()
+        }
+    }
+
+    /// Accepted cycles of the active session.
+    pub fn accepted(&self) -> &[AcceptedCycle] {
+        &self.accepted
+    }
+
+    /// The safe hold pose: the first sample of the current trajectory, held for the whole
+    /// cycle (where the robot rests between cycles).
+    fn hold(&self, cycle: u64) -> TrajectoryMsg {
+        let n = self.config.spec.samples;
+        TrajectoryMsg {
+            station: self.id().to_string(),
+            cycle,
+            ts: self.config.spec.ts,
+            alpha: vec![self.trajectory.alpha[0]; n],
+            y: vec![self.trajectory.y[0]; n],
+            halt: true,
+        }
+    }
+
+    /// Status as published.
+    pub fn status(&self) -> StatusMsg {
+        let mut alarms = self.alarms.clone();
+        alarms.sort_by_key(|a| match a.priority.as_str() {
+            "high" => 0,
+            "medium" => 1,
+            _ => 2,
+        });
+        StatusMsg {
+            station: self.id().to_string(),
+            patient: self.config.spec.patient.clone(),
+            cycle: self.trajectory.cycle,
+            law: self.config.law.kind().as_str().to_string(),
+            state: self.state,
+            robot_online: self.robot_online,
+            last: self.accepted.last().map(|c| c.metrics.clone()),
+            alarms,
+        }
+    }
+
+    /// Records the robot's presence (from its liveliness token).
+    pub fn set_robot_online(&mut self, online: bool) {
+        self.robot_online = online;
+    }
+
+    /// Changes the learning state (pause, resume, halt) and records who did it.
+    pub fn set_state(
+        &mut self,
+        state: LearningState,
+        by: &str,
+        store: &mut dyn Store,
+    ) -> Result<(), StoreError> {
+        store.record_state(self.id(), state_name(state), by)?;
+        self.state = state;
+        Ok(())
+    }
+
+    /// Handles a finished cycle: validates it, learns from it, checks the next trajectory
+    /// against the safety envelope, commits both to `store` and returns the next trajectory.
+    /// A refusal leaves the station and the store unchanged.
+    pub fn submit(&mut self, msg: &CycleMsg, store: &mut dyn Store) -> Result<TrajectoryMsg, Refusal> {
+        let expected = self.trajectory.cycle;
+        if let Some(last) = self.accepted.last() {
+            if msg.cycle == last.msg.cycle {
+                return if same_content(&last.msg, msg) {
+                    Ok(self.trajectory()) // a retry: same answer, nothing learned twice
+                } else {
+                    Err(Refusal {
+                        code: ErrorCode::Duplicate,
+                        message: format!("cycle {} was already accepted with other data", msg.cycle),
+                        expected_cycle: Some(expected),
+                    })
+                };
+            }
+        }
+        if self.state == LearningState::Halted {
+            return Err(Refusal {
+                code: ErrorCode::Halted,
+                message: "the station is halted; a therapist must resume it".into(),
+                expected_cycle: Some(expected),
+            });
+        }
+        if msg.cycle != expected {
+            return Err(Refusal {
+                code: ErrorCode::WrongCycle,
+                message: format!("cycle {} submitted, expected {expected}", msg.cycle),
+                expected_cycle: Some(expected),
+            });
+        }
+        check_payload(msg, self.config.spec.samples, &self.device)?;
+
+        let flag = deviation(msg, &self.trajectory);
+        let learn = flag.is_none()
+            && matches!(self.state, LearningState::Learning | LearningState::Converged);
+        let record = record(msg);
+        let mut history = self.history.clone();
+        let (mut next_input, mut status, mut lambda, mut seconds) =
+            (self.current_input(), "repeated".to_string(), None, 0.0);
+        let mut alarm = None;
+        if learn {
+            history.push(record.clone());
+            let ctx = StepContext {
+                system: &self.system,
+                limits: &self.config.limits,
+                reference: &self.reference,
+                history: &history,
+            };
+            match self.law.next_input(&ctx) {
+                Ok(out) => {
+                    next_input = out.input;
+                    status = out.diagnostics.status.as_str().to_string();
+                    lambda = out.diagnostics.lambda;
+                    seconds = out.diagnostics.solve_seconds;
+                }
+                Err(e) => {
+                    status = "law_failed".into();
+                    alarm = Some(("high", "law_failed", e.to_string()));
+                }
+            }
+        }
+        let mut next = trajectory_msg(self.id(), expected + 1, self.config.spec.ts, &next_input);
+        if let Err(e) = self.envelope.check(&next) {
+            // never send it: repeat the trajectory that passed before
+            alarm = Some(("high", "unsafe_trajectory", e));
+            status = "repeated".into();
+            next = TrajectoryMsg {
+                cycle: expected + 1,
+                ..self.trajectory.clone()
+            };
+        }
+        let metrics = self.metrics(msg, &next, status, lambda, seconds, learn);
+        let accepted = AcceptedCycle {
+            msg: msg.clone(),
+            learned: learn,
+            flag: flag.clone(),
+            metrics,
+        };
+        store
+            .commit_cycle(self.session, &accepted, &next)
+            .map_err(|e| Refusal::new(ErrorCode::Storage, e.to_string()))?;
+
+        // committed: now change the in-memory state
+        if learn {
+            self.history = history;
+        }
+        if self.state != LearningState::Paused {
+            self.state = if accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE && learn {
+                LearningState::Converged
+            } else {
+                LearningState::Learning
+            };
+        }
+        self.accepted.push(accepted);
+        self.trajectory = next;
+        if let Some(f) = flag {
+            self.raise("medium", "input_deviation", f, expected);
+        }
+        if let Some((p, code, m)) = alarm {
+            self.raise(p, code, m, expected);
+        }
+        Ok(self.trajectory())
+    }
+
+    fn raise(&mut self, priority: &str, code: &str, message: String, cycle: u64) {
+        self.alarms.retain(|a| a.code != code);
+        self.alarms.push(AlarmMsg {
+            priority: priority.into(),
+            code: code.into(),
+            message,
+            cycle,
+        });
+    }
+
+    fn current_input(&self) -> DVector<f64> {
+        interleave(&[self.trajectory.alpha.clone(), self.trajectory.y.clone()])
+    }
+
+    fn metrics(
+        &self,
+        msg: &CycleMsg,
+        next: &TrajectoryMsg,
+        status: String,
+        lambda: Option<f64>,
+        solve_seconds: f64,
+        learned: bool,
+    ) -> CycleMetrics {
+        let y = interleave(&[msg.m.clone(), msg.theta.clone()]);
+        let e = &self.reference - y;
+        let change: f64 = next
+            .alpha
+            .iter()
+            .zip(&self.trajectory.alpha)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            / next.alpha.len() as f64;
+        CycleMetrics {
+            cycle: msg.cycle,
+            rmse_m: channel_rms(&e, 2, 0),
+            rmse_theta: channel_rms(&e, 2, 1),
+            max_abs_m: channel_max_abs(&e, 2, 0),
+            max_abs_theta_error: channel_max_abs(&e, 2, 1),
+            rms_alpha_change: change.sqrt(),
+            lambda,
+            status,
+            solve_seconds,
+            learned,
+        }
+    }
+}
+
+fn record(msg: &CycleMsg) -> CycleRecord {
+    CycleRecord {
+        input: interleave(&[msg.alpha.clone(), msg.y.clone()]),
+        output: interleave(&[msg.m.clone(), msg.theta.clone()]),
+    }
+}
+
+fn same_content(a: &CycleMsg, b: &CycleMsg) -> bool {
+    let eq = |x: &[f64], y: &[f64]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+    a.cycle == b.cycle && eq(&a.alpha, &b.alpha) && eq(&a.y, &b.y) && eq(&a.m, &b.m) && eq(&a.theta, &b.theta)
+}
+
+/// A trajectory message from a lifted input.
+pub fn trajectory_msg(station: &str, cycle: u64, ts: f64, input: &DVector<f64>) -> TrajectoryMsg {
+    let mut ch = deinterleave(input, 2).into_iter();
+    TrajectoryMsg {
+        station: station.to_string(),
+        cycle,
+        ts,
+        alpha: ch.next().unwrap_or_default(),
+        y: ch.next().unwrap_or_default(),
+        halt: false,
+    }
+}

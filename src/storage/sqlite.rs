@@ -1,0 +1,237 @@
+//! SQLite storage (embedded, WAL, `synchronous = FULL`: a commit survives a crash and a power
+//! loss before the reply goes out).
+
+use std::path::Path;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use rusqlite::{params, Connection, OptionalExtension};
+
+use super::{AcceptedCycle, Store, StoreError, StoredSession};
+use crate::protocol::{CycleMetrics, CycleMsg, TrajectoryMsg};
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS config_changes (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    station TEXT NOT NULL,
+    at REAL NOT NULL,
+    by TEXT NOT NULL,
+    config TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS state_changes (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    station TEXT NOT NULL,
+    at REAL NOT NULL,
+    by TEXT NOT NULL,
+    state TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS sessions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    station TEXT NOT NULL,
+    patient TEXT NOT NULL,
+    started_at REAL NOT NULL,
+    active INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS cycles (
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    cycle INTEGER NOT NULL,
+    at REAL NOT NULL,
+    payload TEXT NOT NULL,
+    learned INTEGER NOT NULL,
+    flag TEXT,
+    metrics TEXT NOT NULL,
+    PRIMARY KEY (session, cycle)
+);
+CREATE TABLE IF NOT EXISTS trajectories (
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    cycle INTEGER NOT NULL,
+    at REAL NOT NULL,
+    payload TEXT NOT NULL,
+    PRIMARY KEY (session, cycle)
+);
+";
+
+/// A connection to the service database. Each station actor opens its own; SQLite's locking
+/// serialises the writers.
+pub struct SqliteStore {
+    conn: Connection,
+}
+
+fn err(e: impl std::fmt::Display) -> StoreError {
+    StoreError(e.to_string())
+}
+
+fn now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+impl SqliteStore {
+    /// Opens (creating if needed) the database at `path`.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        if let Some(dir) = path.parent() {
+            if !dir.as_os_str().is_empty() {
+                std::fs::create_dir_all(dir).map_err(err)?;
+            }
+        }
+        let conn = Connection::open(path).map_err(err)?;
+        conn.busy_timeout(Duration::from_secs(10)).map_err(err)?;
+        conn.pragma_update(None, "journal_mode", "WAL").map_err(err)?;
+        conn.pragma_update(None, "synchronous", "FULL").map_err(err)?;
+        conn.pragma_update(None, "foreign_keys", "ON").map_err(err)?;
+        conn.execute_batch(SCHEMA).map_err(err)?;
+        Ok(Self { conn })
+    }
+}
+
+impl Store for SqliteStore {
+    fn config(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT config FROM config_changes WHERE station = ?1 ORDER BY id DESC LIMIT 1",
+                params![station],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(err)
+    }
+
+    fn record_config(&mut self, station: &str, config: &str, by: &str) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "INSERT INTO config_changes (station, at, by, config) VALUES (?1, ?2, ?3, ?4)",
+                params![station, now(), by, config],
+            )
+            .map(|_| ())
+            .map_err(err)
+    }
+
+    fn state(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT state FROM state_changes WHERE station = ?1 ORDER BY id DESC LIMIT 1",
+                params![station],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(err)
+    }
+
+    fn record_state(&mut self, station: &str, state: &str, by: &str) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
+                params![station, now(), by, state],
+            )
+            .map(|_| ())
+            .map_err(err)
+    }
+
+    fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
+        let id: Option<i64> = self
+            .conn
+            .query_row(
+                "SELECT id FROM sessions WHERE station = ?1 AND active = 1 ORDER BY id DESC LIMIT 1",
+                params![station],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(err)?;
+        let Some(id) = id else { return Ok(None) };
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT payload, learned, flag, metrics FROM cycles WHERE session = ?1 ORDER BY cycle",
+            )
+            .map_err(err)?;
+        let rows = stmt
+            .query_map(params![id], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, bool>(1)?,
+                    r.get::<_, Option<String>>(2)?,
+                    r.get::<_, String>(3)?,
+                ))
+            })
+            .map_err(err)?;
+        let mut cycles = Vec::new();
+        for row in rows {
+            let (payload, learned, flag, metrics) = row.map_err(err)?;
+            cycles.push(AcceptedCycle {
+                msg: serde_json::from_str::<CycleMsg>(&payload).map_err(err)?,
+                learned,
+                flag,
+                metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
+            });
+        }
+        let payload: String = self
+            .conn
+            .query_row(
+                "SELECT payload FROM trajectories WHERE session = ?1 ORDER BY cycle DESC LIMIT 1",
+                params![id],
+                |r| r.get(0),
+            )
+            .map_err(err)?;
+        Ok(Some(StoredSession {
+            id,
+            cycles,
+            trajectory: serde_json::from_str(&payload).map_err(err)?,
+        }))
+    }
+
+    fn start_session(
+        &mut self,
+        station: &str,
+        patient: &str,
+        first: &TrajectoryMsg,
+    ) -> Result<i64, StoreError> {
+        let tx = self.conn.transaction().map_err(err)?;
+        tx.execute(
+            "UPDATE sessions SET active = 0 WHERE station = ?1",
+            params![station],
+        )
+        .map_err(err)?;
+        tx.execute(
+            "INSERT INTO sessions (station, patient, started_at, active) VALUES (?1, ?2, ?3, 1)",
+            params![station, patient, now()],
+        )
+        .map_err(err)?;
+        let id = tx.last_insert_rowid();
+        tx.execute(
+            "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
+            params![id, first.cycle as i64, now(), serde_json::to_string(first).map_err(err)?],
+        )
+        .map_err(err)?;
+        tx.commit().map_err(err)?;
+        Ok(id)
+    }
+
+    fn commit_cycle(
+        &mut self,
+        session: i64,
+        cycle: &AcceptedCycle,
+        next: &TrajectoryMsg,
+    ) -> Result<(), StoreError> {
+        let tx = self.conn.transaction().map_err(err)?;
+        tx.execute(
+            "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            params![
+                session,
+                cycle.msg.cycle as i64,
+                now(),
+                serde_json::to_string(&cycle.msg).map_err(err)?,
+                cycle.learned,
+                cycle.flag,
+                serde_json::to_string(&cycle.metrics).map_err(err)?,
+            ],
+        )
+        .map_err(err)?;
+        tx.execute(
+            "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
+            params![session, next.cycle as i64, now(), serde_json::to_string(next).map_err(err)?],
+        )
+        .map_err(err)?;
+        tx.commit().map_err(err)
+    }
+}
