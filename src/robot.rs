@@ -193,7 +193,8 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             m: y.next().unwrap_or_default(),
             theta: y.next().unwrap_or_default(),
         };
-        let payload = serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
+        let payload =
+            serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
         trajectory = request_patiently(
             session,
             &format!("{base}/cycle"),

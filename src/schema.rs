@@ -3,6 +3,7 @@
 use schemars::schema_for;
 
 use crate::problem::{StepProblem, StepReply};
+use crate::protocol::{CycleMsg, ErrorMsg, StatusMsg, TrajectoryMsg};
 
 /// `(file name, schema text)` of every interface schema.
 pub fn all() -> Vec<(&'static str, String)> {
@@ -17,5 +18,9 @@ pub fn all() -> Vec<(&'static str, String)> {
             pretty(&schema_for!(StepProblem)),
         ),
         ("step-reply.schema.json", pretty(&schema_for!(StepReply))),
+        ("trajectory.schema.json", pretty(&schema_for!(TrajectoryMsg))),
+        ("cycle.schema.json", pretty(&schema_for!(CycleMsg))),
+        ("error.schema.json", pretty(&schema_for!(ErrorMsg))),
+        ("status.schema.json", pretty(&schema_for!(StatusMsg))),
     ]
 }

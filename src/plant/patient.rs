@@ -62,12 +62,21 @@ impl SimulatedPatient {
     /// A patient of the given knee type, sampled every `ts` seconds.
     pub fn new(knee: KneeType, ts: f64, seed: u64) -> Self {
         let (km, kt, offset) = knee.mismatch();
-        let (m, t) = (FirstOrderChannel::PAPER_MOMENT, FirstOrderChannel::PAPER_FLEXION);
+        let (m, t) = (
+            FirstOrderChannel::PAPER_MOMENT,
+            FirstOrderChannel::PAPER_FLEXION,
+        );
         Self {
             plant: LinearPlant {
                 channels: [
-                    FirstOrderChannel { gain: km * m.gain, tau: m.tau },
-                    FirstOrderChannel { gain: kt * t.gain, tau: t.tau },
+                    FirstOrderChannel {
+                        gain: km * m.gain,
+                        tau: m.tau,
+                    },
+                    FirstOrderChannel {
+                        gain: kt * t.gain,
+                        tau: t.tau,
+                    },
                 ],
                 m_offset: offset,
                 op: OperatingPoint::PAPER,

@@ -48,7 +48,9 @@ impl StationHandle {
         tokio::spawn(async move {
             let mut slot = Some((station, store));
             while let Some(cmd) = rx.recv().await {
-                let Some((mut station, mut store)) = slot.take() else { break };
+                let Some((mut station, mut store)) = slot.take() else {
+                    break;
+                };
                 match cmd {
                     Command::Submit(msg, reply) => {
                         let joined = tokio::task::spawn_blocking(move || {
@@ -75,7 +77,9 @@ impl StationHandle {
                         publish(&view_tx, &station);
                     }
                     Command::SetState(state, by, reply) => {
-                        let r = station.set_state(state, &by, &mut store).map_err(|e| e.to_string());
+                        let r = station
+                            .set_state(state, &by, &mut store)
+                            .map_err(|e| e.to_string());
                         publish(&view_tx, &station);
                         let _ = reply.send(r);
                     }
@@ -93,7 +97,8 @@ impl StationHandle {
             .send(Command::Submit(msg, tx))
             .await
             .map_err(|_| internal("station task stopped".into()))?;
-        rx.await.map_err(|_| internal("station task stopped".into()))?
+        rx.await
+            .map_err(|_| internal("station task stopped".into()))?
     }
 
     /// Records robot presence.

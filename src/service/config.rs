@@ -118,11 +118,7 @@ impl ServeConfig {
     /// The demo: three stations, one per knee type.
     pub fn demo() -> Self {
         let mut c = Self::default();
-        for (id, patient) in [
-            ("varus", "P-001"),
-            ("normal", "P-002"),
-            ("valgus", "P-003"),
-        ] {
+        for (id, patient) in [("varus", "P-001"), ("normal", "P-002"), ("valgus", "P-003")] {
             if let Ok(id) = StationId::parse(id) {
                 c.stations.push(StationSpec::new(id, patient));
             }

@@ -67,7 +67,9 @@ impl Service {
         for spec in &config.stations {
             let id = spec.id.to_string();
             if stations.contains_key(&id) {
-                return Err(ServiceError::Config(format!("station {id} is configured twice")));
+                return Err(ServiceError::Config(format!(
+                    "station {id} is configured twice"
+                )));
             }
             let station_config = StationConfig::new(spec.clone(), &device)
                 .map_err(|e| ServiceError::Config(e.to_string()))?;
@@ -181,12 +183,17 @@ enum Kind {
 
 /// `<prefix>/<station>/...` -> `<station>`.
 fn station_of<'a>(key: &'a str, prefix: &str) -> Option<&'a str> {
-    key.strip_prefix(prefix)?.strip_prefix('/')?.split('/').next()
+    key.strip_prefix(prefix)?
+        .strip_prefix('/')?
+        .split('/')
+        .next()
 }
 
 async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
     let key = query.key_expr().clone();
-    let id = station_of(key.as_str(), prefix).unwrap_or_default().to_string();
+    let id = station_of(key.as_str(), prefix)
+        .unwrap_or_default()
+        .to_string();
     let result: Result<String, ErrorMsg> = match stations.get(&id) {
         None => Err(ErrorMsg {
             code: ErrorCode::UnknownStation,
@@ -197,7 +204,10 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
             Kind::Trajectory => json(&h.view().trajectory),
             Kind::Status => json(&h.view().status),
             Kind::Cycle => {
-                let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                let bytes = query
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
                 match serde_json::from_slice::<CycleMsg>(&bytes) {
                     Err(e) => Err(ErrorMsg {
                         code: ErrorCode::Malformed,
@@ -214,7 +224,11 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
     };
     let _ = match result {
         Ok(payload) => query.reply(key, payload).await,
-        Err(e) => query.reply_err(serde_json::to_string(&e).unwrap_or_default()).await,
+        Err(e) => {
+            query
+                .reply_err(serde_json::to_string(&e).unwrap_or_default())
+                .await
+        }
     };
 }
 

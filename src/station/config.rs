@@ -146,7 +146,8 @@ impl StationConfig {
         let p = &spec.patient;
         let pseudonym_ok = !p.is_empty()
             && p.len() <= 32
-            && p.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+            && p.bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
             && p.bytes().any(|b| b.is_ascii_digit());
         if !pseudonym_ok {
             return Err(field(
@@ -159,7 +160,11 @@ impl StationConfig {
             return Err(field(&id, "samples", "need at least 2 samples".into()));
         }
         if !(spec.ts.is_finite() && spec.ts > 0.0) {
-            return Err(field(&id, "ts", format!("must be positive, got {}", spec.ts)));
+            return Err(field(
+                &id,
+                "ts",
+                format!("must be positive, got {}", spec.ts),
+            ));
         }
         let wrap = |source: ProblemError| ConfigError::Field {
             station: id.to_string(),
@@ -177,8 +182,15 @@ impl StationConfig {
             .to_channels()
             .map_err(wrap)?;
         let theta_op = OperatingPoint::PAPER.theta_op;
-        if !(spec.y_op.is_finite() && spec.y_op >= device.channels()[1].min && spec.y_op <= device.channels()[1].max) {
-            return Err(field(&id, "y_op", format!("{} lies outside the device's y limits", spec.y_op)));
+        if !(spec.y_op.is_finite()
+            && spec.y_op >= device.channels()[1].min
+            && spec.y_op <= device.channels()[1].max)
+        {
+            return Err(field(
+                &id,
+                "y_op",
+                format!("{} lies outside the device's y limits", spec.y_op),
+            ));
         }
         Ok(Self {
             op: OperatingPoint {

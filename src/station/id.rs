@@ -15,11 +15,12 @@ impl StationId {
     pub fn parse(s: &str) -> Result<Self, String> {
         let ok = !s.is_empty()
             && s.len() <= 32
-            && s
-                .bytes()
+            && s.bytes()
                 .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
         if !ok {
-            return Err(format!("station id {s:?} must be 1-32 characters of [a-z0-9-]"));
+            return Err(format!(
+                "station id {s:?} must be 1-32 characters of [a-z0-9-]"
+            ));
         }
         if s == "service" {
             return Err("station id \"service\" is reserved".into());

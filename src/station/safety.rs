@@ -35,7 +35,11 @@ impl SafetyEnvelope {
             ("y", &t.y, self.bounds[1]),
         ] {
             if values.len() != self.samples {
-                return Err(format!("{name} has {} samples, expected {}", values.len(), self.samples));
+                return Err(format!(
+                    "{name} has {} samples, expected {}",
+                    values.len(),
+                    self.samples
+                ));
             }
             let mut prev: Option<f64> = None;
             for (k, &v) in values.iter().enumerate() {
@@ -47,7 +51,10 @@ impl SafetyEnvelope {
                 }
                 if let Some(p) = prev {
                     if (v - p).abs() > rate + ROUNDING {
-                        return Err(format!("{name}[{k}] moves {} from the sample before, limit {rate}", v - p));
+                        return Err(format!(
+                            "{name}[{k}] moves {} from the sample before, limit {rate}",
+                            v - p
+                        ));
                     }
                 }
                 prev = Some(v);

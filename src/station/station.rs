@@ -91,7 +91,9 @@ impl Station {
                     &config.limits,
                 );
                 let first = trajectory_msg(&id, 1, ts, &u0);
-                envelope.check(&first).map_err(|e| invalid(format!("first trajectory: {e}")))?;
+                envelope
+                    .check(&first)
+                    .map_err(|e| invalid(format!("first trajectory: {e}")))?;
                 let session = store.start_session(&id, &config.spec.patient, &first)?;
                 (session, Vec::new(), first)
             }
@@ -196,7 +198,11 @@ impl Station {
     /// Handles a finished cycle: validates it, learns from it, checks the next trajectory
     /// against the safety envelope, commits both to `store` and returns the next trajectory.
     /// A refusal leaves the station and the store unchanged.
-    pub fn submit(&mut self, msg: &CycleMsg, store: &mut dyn Store) -> Result<TrajectoryMsg, Refusal> {
+    pub fn submit(
+        &mut self,
+        msg: &CycleMsg,
+        store: &mut dyn Store,
+    ) -> Result<TrajectoryMsg, Refusal> {
         let expected = self.trajectory.cycle;
         if let Some(last) = self.accepted.last() {
             if msg.cycle == last.msg.cycle {
@@ -205,7 +211,10 @@ impl Station {
                 } else {
                     Err(Refusal {
                         code: ErrorCode::Duplicate,
-                        message: format!("cycle {} was already accepted with other data", msg.cycle),
+                        message: format!(
+                            "cycle {} was already accepted with other data",
+                            msg.cycle
+                        ),
                         expected_cycle: Some(expected),
                     })
                 };
@@ -229,7 +238,10 @@ impl Station {
 
         let flag = deviation(msg, &self.trajectory);
         let learn = flag.is_none()
-            && matches!(self.state, LearningState::Learning | LearningState::Converged);
+            && matches!(
+                self.state,
+                LearningState::Learning | LearningState::Converged
+            );
         let record = record(msg);
         let mut history = self.history.clone();
         let (mut next_input, mut status, mut lambda, mut seconds) =
@@ -354,8 +366,14 @@ fn record(msg: &CycleMsg) -> CycleRecord {
 }
 
 fn same_content(a: &CycleMsg, b: &CycleMsg) -> bool {
-    let eq = |x: &[f64], y: &[f64]| x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
-    a.cycle == b.cycle && eq(&a.alpha, &b.alpha) && eq(&a.y, &b.y) && eq(&a.m, &b.m) && eq(&a.theta, &b.theta)
+    let eq = |x: &[f64], y: &[f64]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    a.cycle == b.cycle
+        && eq(&a.alpha, &b.alpha)
+        && eq(&a.y, &b.y)
+        && eq(&a.m, &b.m)
+        && eq(&a.theta, &b.theta)
 }
 
 /// A trajectory message from a lifted input.

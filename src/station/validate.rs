@@ -42,8 +42,16 @@ impl Refusal {
 pub fn check_payload(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Result<(), Refusal> {
     let d = device.channels();
     let fields: [(&str, &Vec<f64>, (f64, f64)); 4] = [
-        ("alpha", &msg.alpha, (d[0].min - APPLIED_MARGIN[0], d[0].max + APPLIED_MARGIN[0])),
-        ("y", &msg.y, (d[1].min - APPLIED_MARGIN[1], d[1].max + APPLIED_MARGIN[1])),
+        (
+            "alpha",
+            &msg.alpha,
+            (d[0].min - APPLIED_MARGIN[0], d[0].max + APPLIED_MARGIN[0]),
+        ),
+        (
+            "y",
+            &msg.y,
+            (d[1].min - APPLIED_MARGIN[1], d[1].max + APPLIED_MARGIN[1]),
+        ),
         ("m", &msg.m, M_RANGE),
         ("theta", &msg.theta, THETA_RANGE),
     ];
@@ -57,14 +65,20 @@ pub fn check_payload(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Re
     }
     for (name, values, _) in &fields {
         if let Some(k) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Refusal::new(ErrorCode::NotFinite, format!("{name}[{k}] is not a finite number")));
+            return Err(Refusal::new(
+                ErrorCode::NotFinite,
+                format!("{name}[{k}] is not a finite number"),
+            ));
         }
     }
     for (name, values, (lo, hi)) in &fields {
         if let Some(k) = values.iter().position(|v| *v < *lo || *v > *hi) {
             return Err(Refusal::new(
                 ErrorCode::OutOfRange,
-                format!("{name}[{k}] = {} outside the plausible range [{lo}, {hi}]", values[k]),
+                format!(
+                    "{name}[{k}] = {} outside the plausible range [{lo}, {hi}]",
+                    values[k]
+                ),
             ));
         }
     }

@@ -76,9 +76,12 @@ impl SqliteStore {
         }
         let conn = Connection::open(path).map_err(err)?;
         conn.busy_timeout(Duration::from_secs(10)).map_err(err)?;
-        conn.pragma_update(None, "journal_mode", "WAL").map_err(err)?;
-        conn.pragma_update(None, "synchronous", "FULL").map_err(err)?;
-        conn.pragma_update(None, "foreign_keys", "ON").map_err(err)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(err)?;
+        conn.pragma_update(None, "synchronous", "FULL")
+            .map_err(err)?;
+        conn.pragma_update(None, "foreign_keys", "ON")
+            .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
         Ok(Self { conn })
     }
@@ -199,7 +202,12 @@ impl Store for SqliteStore {
         let id = tx.last_insert_rowid();
         tx.execute(
             "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-            params![id, first.cycle as i64, now(), serde_json::to_string(first).map_err(err)?],
+            params![
+                id,
+                first.cycle as i64,
+                now(),
+                serde_json::to_string(first).map_err(err)?
+            ],
         )
         .map_err(err)?;
         tx.commit().map_err(err)?;
@@ -229,7 +237,12 @@ impl Store for SqliteStore {
         .map_err(err)?;
         tx.execute(
             "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-            params![session, next.cycle as i64, now(), serde_json::to_string(next).map_err(err)?],
+            params![
+                session,
+                next.cycle as i64,
+                now(),
+                serde_json::to_string(next).map_err(err)?
+            ],
         )
         .map_err(err)?;
         tx.commit().map_err(err)

@@ -1,0 +1,313 @@
+//! The station service over real Zenoh sessions on TCP loopback.
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::time::Duration;
+
+use rehab_ilc::plant::{KneeType, SimulatedPatient};
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
+use rehab_ilc::robot::{run_robot, RobotOptions};
+use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
+use rehab_ilc::signal::{deinterleave, interleave};
+use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
+use rehab_ilc::storage::SqliteStore;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
+    let mut c = ServeConfig {
+        data_dir: dir.to_path_buf(),
+        zenoh: ZenohSettings {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            ..ZenohSettings::default()
+        },
+        ..ServeConfig::default()
+    };
+    for (i, id) in stations.iter().enumerate() {
+        c.stations.push(StationSpec::new(
+            StationId::parse(id).unwrap(),
+            &format!("P-{i:03}"),
+        ));
+    }
+    c
+}
+
+fn client(port: u16) -> ZenohSettings {
+    ZenohSettings {
+        listen: Vec::new(),
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..ZenohSettings::default()
+    }
+}
+
+fn robot(station: &str, knee: KneeType, cycles: u64, seed: u64, port: u16) -> RobotOptions {
+    RobotOptions {
+        station: station.into(),
+        knee,
+        cycles,
+        speedup: 0.0,
+        seed,
+        prefix: "rehab".into(),
+        zenoh: client(port),
+        patience: Duration::from_secs(20),
+    }
+}
+
+/// The same station run offline: station logic and patient in-process, no network.
+fn offline(
+    station: &str,
+    patient: &str,
+    knee: KneeType,
+    cycles: u64,
+    seed: u64,
+) -> Vec<TrajectoryMsg> {
+    let dir = tempfile::tempdir().unwrap();
+    let device = rehab_ilc::limits::InputLimits::paper();
+    let spec = StationSpec::new(StationId::parse(station).unwrap(), patient);
+    let cfg = StationConfig::new(spec, &device).unwrap();
+    let mut store = SqliteStore::open(&dir.path().join("offline.sqlite")).unwrap();
+    let mut st = Station::open(cfg, &device, &mut store).unwrap();
+    let mut t = st.trajectory();
+    let mut p = SimulatedPatient::new(knee, t.ts, seed);
+    let mut out = vec![t.clone()];
+    for _ in 0..cycles {
+        let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
+        let mut ch = deinterleave(&y, 2).into_iter();
+        let msg = CycleMsg {
+            cycle: t.cycle,
+            alpha: t.alpha.clone(),
+            y: t.y.clone(),
+            m: ch.next().unwrap(),
+            theta: ch.next().unwrap(),
+        };
+        t = st.submit(&msg, &mut store).unwrap();
+        out.push(t.clone());
+    }
+    out
+}
+
+async fn session(port: u16) -> zenoh::Session {
+    zenoh::open(client(port).to_zenoh().unwrap()).await.unwrap()
+}
+
+/// One query; `Ok(payload)` or `Err(ErrorMsg)`; panics when nobody answers.
+async fn get(s: &zenoh::Session, key: &str, payload: Option<String>) -> Result<String, ErrorMsg> {
+    for _ in 0..50 {
+        let mut g = s.get(key).timeout(Duration::from_secs(5));
+        if let Some(p) = payload.clone() {
+            g = g.payload(p);
+        }
+        let replies = g.await.unwrap();
+        if let Ok(reply) = replies.recv_async().await {
+            return match reply.result() {
+                Ok(sample) => {
+                    Ok(String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap())
+                }
+                Err(e) => Err(serde_json::from_slice(&e.payload().to_bytes()).unwrap()),
+            };
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await; // not connected yet
+    }
+    panic!("no answer on {key}");
+}
+
+async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
+    serde_json::from_str(
+        &get(s, &format!("rehab/{station}/status"), None)
+            .await
+            .unwrap(),
+    )
+    .unwrap()
+}
+
+fn cycles_in_db(dir: &Path) -> i64 {
+    let conn = rusqlite::Connection::open(dir.join(DATABASE)).unwrap();
+    conn.query_row("SELECT COUNT(*) FROM cycles", [], |r| r.get(0))
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_over_the_network_equals_the_offline_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let service = Service::start(&config(dir.path(), port, &["normal"]))
+        .await
+        .unwrap();
+    let report = run_robot(&robot("normal", KneeType::Normal, 6, 42, port))
+        .await
+        .unwrap();
+    assert_eq!(report.accepted, 6);
+    let expected = offline("normal", "P-000", KneeType::Normal, 6, 42);
+    assert_eq!(
+        report.trajectories, expected,
+        "network and offline trajectories differ"
+    );
+    // learning happened: the moment fell from the first cycle
+    let s = session(port).await;
+    let st = status(&s, "normal").await;
+    assert_eq!(st.cycle, 7);
+    assert!(st.last.unwrap().max_abs_m < 1.0);
+    assert_eq!(cycles_in_db(dir.path()), 6);
+    s.close().await.unwrap();
+    service.close().await;
+}
+
+fn cycle_msg(t: &TrajectoryMsg) -> CycleMsg {
+    let n = t.alpha.len();
+    CycleMsg {
+        cycle: t.cycle,
+        alpha: t.alpha.clone(),
+        y: t.y.clone(),
+        m: vec![5.0; n],
+        theta: vec![-50.0; n],
+    }
+}
+
+fn code(r: Result<String, ErrorMsg>) -> (ErrorCode, Option<u64>) {
+    let e = r.expect_err("expected a refusal");
+    (e.code, e.expected_cycle)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let service = Service::start(&config(dir.path(), port, &["alpha-1", "beta-2"]))
+        .await
+        .unwrap();
+    // station beta-2 learns with a virtual robot while alpha-1 is bombarded
+    let beta_opts = robot("beta-2", KneeType::Valgus, 8, 7, port);
+    let beta = tokio::spawn(async move { run_robot(&beta_opts).await });
+    let s = session(port).await;
+    let key = "rehab/alpha-1/cycle";
+    let t1: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/alpha-1/trajectory", None).await.unwrap()).unwrap();
+    assert_eq!((t1.cycle, t1.alpha.len(), t1.halt), (1, 71, false));
+    let before = status(&s, "alpha-1").await;
+
+    assert_eq!(
+        code(get(&s, key, Some("{not json".into())).await).0,
+        ErrorCode::Malformed
+    );
+    let mut short = cycle_msg(&t1);
+    short.m.pop();
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&short).unwrap())).await).0,
+        ErrorCode::BadLength
+    );
+    let nan = serde_json::to_string(&cycle_msg(&t1))
+        .unwrap()
+        .replacen("5.0", "null", 1);
+    assert_eq!(code(get(&s, key, Some(nan)).await).0, ErrorCode::NotFinite);
+    let mut wild = cycle_msg(&t1);
+    wild.m[10] = 900.0;
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&wild).unwrap())).await).0,
+        ErrorCode::OutOfRange
+    );
+    let mut ahead = cycle_msg(&t1);
+    ahead.cycle = 5;
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&ahead).unwrap())).await),
+        (ErrorCode::WrongCycle, Some(1))
+    );
+    assert_eq!(
+        code(
+            get(
+                &s,
+                "rehab/nobody/cycle",
+                Some(serde_json::to_string(&cycle_msg(&t1)).unwrap())
+            )
+            .await
+        )
+        .0,
+        ErrorCode::UnknownStation
+    );
+    // every refusal changed nothing
+    assert_eq!(status(&s, "alpha-1").await, before);
+    assert_eq!(
+        get(&s, "rehab/alpha-1/trajectory", None).await.unwrap(),
+        serde_json::to_string(&t1).unwrap()
+    );
+
+    // accept cycle 1; a retry of the same payload gets the same trajectory, a different one is refused
+    let good = serde_json::to_string(&cycle_msg(&t1)).unwrap();
+    let t2 = get(&s, key, Some(good.clone())).await.unwrap();
+    assert_eq!(get(&s, key, Some(good)).await.unwrap(), t2);
+    let mut other = cycle_msg(&t1);
+    other.m[0] = 4.0;
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&other).unwrap())).await),
+        (ErrorCode::Duplicate, Some(2))
+    );
+    // a stale cycle number
+    let mut stale = cycle_msg(&t1);
+    stale.cycle = 0;
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&stale).unwrap())).await),
+        (ErrorCode::WrongCycle, Some(2))
+    );
+    assert_eq!(status(&s, "alpha-1").await.cycle, 2);
+
+    let report = beta.await.unwrap().unwrap();
+    assert_eq!(
+        report.trajectories,
+        offline("beta-2", "P-001", KneeType::Valgus, 8, 7)
+    );
+    // one accepted cycle of alpha-1, eight of beta-2; the retry was not stored twice
+    assert_eq!(cycles_in_db(dir.path()), 9);
+    s.close().await.unwrap();
+    service.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robot_presence_follows_its_liveliness_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let service = Service::start(&config(dir.path(), port, &["s1"]))
+        .await
+        .unwrap();
+    let s = session(port).await;
+    assert!(!status(&s, "s1").await.robot_online);
+    let robot = session(port).await;
+    let token = robot
+        .liveliness()
+        .declare_token("rehab/s1/robot")
+        .await
+        .unwrap();
+    let mut online = false;
+    for _ in 0..100 {
+        online = status(&s, "s1").await.robot_online;
+        if online {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(online, "robot never appeared");
+    // the service's own token is visible too
+    let replies = s.liveliness().get("rehab/service/*").await.unwrap();
+    let found = replies.recv_async().await.unwrap();
+    assert_eq!(
+        found.result().unwrap().key_expr().as_str(),
+        "rehab/service/main"
+    );
+    token.undeclare().await.unwrap();
+    let mut offline_again = false;
+    for _ in 0..100 {
+        if !status(&s, "s1").await.robot_online {
+            offline_again = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(offline_again, "robot never disappeared");
+    robot.close().await.unwrap();
+    s.close().await.unwrap();
+    service.close().await;
+}
