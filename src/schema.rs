@@ -18,7 +18,10 @@ pub fn all() -> Vec<(&'static str, String)> {
             pretty(&schema_for!(StepProblem)),
         ),
         ("step-reply.schema.json", pretty(&schema_for!(StepReply))),
-        ("trajectory.schema.json", pretty(&schema_for!(TrajectoryMsg))),
+        (
+            "trajectory.schema.json",
+            pretty(&schema_for!(TrajectoryMsg)),
+        ),
         ("cycle.schema.json", pretty(&schema_for!(CycleMsg))),
         ("error.schema.json", pretty(&schema_for!(ErrorMsg))),
         ("status.schema.json", pretty(&schema_for!(StatusMsg))),

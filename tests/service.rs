@@ -27,6 +27,7 @@ fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
             listen: vec![format!("tcp/127.0.0.1:{port}")],
             ..ZenohSettings::default()
         },
+        stations: Vec::new(),
         ..ServeConfig::default()
     };
     for (i, id) in stations.iter().enumerate() {

@@ -15,7 +15,8 @@ pub struct ServeArgs {
     /// Configuration file (TOML, example in deploy/rehab-ilc.toml); default: embedded defaults.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Demo: three stations (varus, normal, valgus) each with a virtual robot learning live.
+    /// Demo: a virtual robot on every station (varus, normal, valgus knee in turn), learning
+    /// live.
     #[arg(long)]
     pub demo: bool,
     /// Demo only: time compression of the virtual robots (7 s cycles take 7/speedup s).
@@ -25,7 +26,7 @@ pub struct ServeArgs {
 
 /// Exit codes: 0 after Ctrl-C or SIGTERM, 1 if the service cannot start.
 pub fn run(args: &ServeArgs) -> ExitCode {
-    let mut config = match &args.config {
+    let config = match &args.config {
         None => ServeConfig::default(),
         Some(path) => match std::fs::read_to_string(path)
             .map_err(|e| e.to_string())
@@ -38,8 +39,9 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             }
         },
     };
-    if args.demo && config.stations.is_empty() {
-        config.stations = ServeConfig::demo().stations;
+    if config.stations.is_empty() {
+        eprintln!("error: no [[station]] configured");
+        return ExitCode::from(1);
     }
     let runtime = match tokio::runtime::Runtime::new() {
         Ok(r) => r,
@@ -102,7 +104,7 @@ fn start_demo_robots(config: &ServeConfig, speedup: f64) {
         ..ZenohSettings::default()
     };
     for (i, spec) in config.stations.iter().enumerate() {
-        let knee = KneeType::parse(spec.id.as_str()).unwrap_or(KneeType::Normal);
+        let knee = [KneeType::Varus, KneeType::Normal, KneeType::Valgus][i % 3];
         let opts = RobotOptions {
             station: spec.id.to_string(),
             knee,

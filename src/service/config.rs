@@ -73,7 +73,7 @@ pub struct ServeConfig {
     /// The device's hard limits; station limits must lie within them (default Tab. B.1).
     #[serde(default)]
     pub device: Option<LimitsSpec>,
-    /// Hosted stations.
+    /// Hosted stations (`[[station]]` blocks).
     #[serde(default, rename = "station")]
     pub stations: Vec<StationSpec>,
 }
@@ -89,14 +89,23 @@ fn default_data_dir() -> PathBuf {
 }
 
 impl Default for ServeConfig {
+    /// The embedded defaults of `rehab-ilc serve` without `--config`: peer listening on
+    /// `tcp/127.0.0.1:7447`, multicast scouting off, SQLite in `./data/`, and three stations
+    /// `station-1`..`station-3` (patients `P-001`..`P-003`) with the default law (AOILC).
     fn default() -> Self {
+        let stations = (1..=3)
+            .filter_map(|i| {
+                let id = StationId::parse(&format!("station-{i}")).ok()?;
+                Some(StationSpec::new(id, &format!("P-{i:03}")))
+            })
+            .collect();
         Self {
             prefix: default_prefix(),
             instance: default_instance(),
             data_dir: default_data_dir(),
             zenoh: ZenohSettings::default(),
             device: None,
-            stations: Vec::new(),
+            stations,
         }
     }
 }
@@ -113,16 +122,5 @@ impl ServeConfig {
             None => Ok(InputLimits::paper()),
             Some(d) => d.to_limits().map_err(|e| format!("device: {e}")),
         }
-    }
-
-    /// The demo: three stations, one per knee type.
-    pub fn demo() -> Self {
-        let mut c = Self::default();
-        for (id, patient) in [("varus", "P-001"), ("normal", "P-002"), ("valgus", "P-003")] {
-            if let Ok(id) = StationId::parse(id) {
-                c.stations.push(StationSpec::new(id, patient));
-            }
-        }
-        c
     }
 }

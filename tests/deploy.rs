@@ -1,0 +1,54 @@
+//! The files in `deploy/` are valid: the example configuration parses and validates, the
+//! router configuration is accepted by zenoh.
+
+use rehab_ilc::service::ServeConfig;
+use rehab_ilc::station::StationConfig;
+
+#[test]
+fn example_service_config_is_valid() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc.toml"
+    ))
+    .unwrap();
+    let cfg = ServeConfig::from_toml(&text).unwrap();
+    let device = cfg.device_limits().unwrap();
+    assert_eq!(cfg.stations.len(), 2);
+    for spec in cfg.stations {
+        StationConfig::new(spec, &device).unwrap();
+    }
+    cfg.zenoh.to_zenoh().unwrap();
+}
+
+#[test]
+fn limits_beyond_the_device_are_refused() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc.toml"
+    ))
+    .unwrap()
+    .replace("alpha = [-2.0, 2.0]", "alpha = [-3.0, 2.0]");
+    let cfg = ServeConfig::from_toml(&text).unwrap();
+    let device = cfg.device_limits().unwrap();
+    let err = StationConfig::new(cfg.stations[0].clone(), &device).unwrap_err();
+    assert!(err.to_string().contains("limits.alpha"), "{err}");
+}
+
+#[test]
+fn a_name_is_not_a_pseudonym() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc.toml"
+    ))
+    .unwrap()
+    .replace("P-017", "Anna");
+    let cfg = ServeConfig::from_toml(&text).unwrap();
+    let err =
+        StationConfig::new(cfg.stations[0].clone(), &cfg.device_limits().unwrap()).unwrap_err();
+    assert!(err.to_string().contains("patient"), "{err}");
+}
+
+#[test]
+fn router_config_is_accepted_by_zenoh() {
+    zenoh::Config::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/zenohd.json5")).unwrap();
+}
