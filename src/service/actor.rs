@@ -5,7 +5,7 @@ use tokio::sync::{mpsc, oneshot, watch};
 
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, LearningState, StatusMsg, TrajectoryMsg};
 use crate::station::Station;
-use crate::storage::SqliteStore;
+use crate::storage::{SharedStore, SqliteStore};
 
 /// What readers see of a station without waiting for its queue.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,8 +38,8 @@ fn internal(message: String) -> ErrorMsg {
 }
 
 impl StationHandle {
-    /// Starts the task owning `station` and its own database connection.
-    pub fn spawn(station: Station, store: SqliteStore) -> Self {
+    /// Starts the task owning `station`, writing through the shared store.
+    pub fn spawn(station: Station, store: SharedStore<SqliteStore>) -> Self {
         let (tx, mut rx) = mpsc::channel::<Command>(256);
         let (view_tx, view) = watch::channel(View {
             trajectory: station.trajectory(),

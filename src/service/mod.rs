@@ -22,7 +22,7 @@ use zenoh::sample::SampleKind;
 
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg};
 use crate::station::{Station, StationConfig};
-use crate::storage::SqliteStore;
+use crate::storage::{SharedStore, SqliteStore};
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -63,6 +63,7 @@ impl Service {
     pub async fn start(config: &ServeConfig) -> Result<Self, ServiceError> {
         let device = config.device_limits().map_err(ServiceError::Config)?;
         let db = config.data_dir.join(DATABASE);
+        let store = SharedStore::new(SqliteStore::open(&db)?);
         let mut stations = HashMap::new();
         for spec in &config.stations {
             let id = spec.id.to_string();
@@ -73,7 +74,7 @@ impl Service {
             }
             let station_config = StationConfig::new(spec.clone(), &device)
                 .map_err(|e| ServiceError::Config(e.to_string()))?;
-            let mut store = SqliteStore::open(&db)?;
+            let mut store = store.clone();
             let station = Station::open(station_config, &device, &mut store)?;
             stations.insert(id, StationHandle::spawn(station, store));
         }

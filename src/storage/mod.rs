@@ -7,6 +7,8 @@ mod sqlite;
 
 pub use sqlite::SqliteStore;
 
+use std::sync::{Arc, Mutex};
+
 use thiserror::Error;
 
 use crate::protocol::{CycleMetrics, CycleMsg, TrajectoryMsg};
@@ -66,4 +68,63 @@ pub trait Store: Send {
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
     ) -> Result<(), StoreError>;
+}
+
+/// One store shared by several stations: each call takes the lock, so writers queue in
+/// order instead of colliding on SQLite's file lock (whose busy handler sleeps up to 100 ms).
+pub struct SharedStore<S>(Arc<Mutex<S>>);
+
+impl<S> Clone for SharedStore<S> {
+    fn clone(&self) -> Self {
+        Self(Arc::clone(&self.0))
+    }
+}
+
+impl<S: Store> SharedStore<S> {
+    /// Shares `store`.
+    pub fn new(store: S) -> Self {
+        Self(Arc::new(Mutex::new(store)))
+    }
+
+    fn with<T>(&self, f: impl FnOnce(&mut S) -> Result<T, StoreError>) -> Result<T, StoreError> {
+        let mut guard = self
+            .0
+            .lock()
+            .map_err(|_| StoreError("store lock poisoned".into()))?;
+        f(&mut guard)
+    }
+}
+
+impl<S: Store> Store for SharedStore<S> {
+    fn config(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.with(|s| s.config(station))
+    }
+    fn record_config(&mut self, station: &str, config: &str, by: &str) -> Result<(), StoreError> {
+        self.with(|s| s.record_config(station, config, by))
+    }
+    fn state(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.with(|s| s.state(station))
+    }
+    fn record_state(&mut self, station: &str, state: &str, by: &str) -> Result<(), StoreError> {
+        self.with(|s| s.record_state(station, state, by))
+    }
+    fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
+        self.with(|s| s.active_session(station))
+    }
+    fn start_session(
+        &mut self,
+        station: &str,
+        patient: &str,
+        first: &TrajectoryMsg,
+    ) -> Result<i64, StoreError> {
+        self.with(|s| s.start_session(station, patient, first))
+    }
+    fn commit_cycle(
+        &mut self,
+        session: i64,
+        cycle: &AcceptedCycle,
+        next: &TrajectoryMsg,
+    ) -> Result<(), StoreError> {
+        self.with(|s| s.commit_cycle(session, cycle, next))
+    }
 }
