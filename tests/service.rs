@@ -312,3 +312,54 @@ async fn robot_presence_follows_its_liveliness_token() {
     s.close().await.unwrap();
     service.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let service = Service::start(&config(dir.path(), port, &["dev"]))
+        .await
+        .unwrap();
+    let s = session(port).await;
+    let key = "rehab/dev/cycle";
+    let t1: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/dev/trajectory", None).await.unwrap()).unwrap();
+    let mut msg = cycle_msg(&t1);
+    msg.alpha[30] += 0.2; // the robot did not follow the trajectory
+    let t2: TrajectoryMsg = serde_json::from_str(
+        &get(&s, key, Some(serde_json::to_string(&msg).unwrap()))
+            .await
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(t2.cycle, 2);
+    assert_eq!(
+        (&t2.alpha, &t2.y),
+        (&t1.alpha, &t1.y),
+        "nothing learned: the trajectory repeats"
+    );
+    let st = status(&s, "dev").await;
+    assert!(!st.last.as_ref().unwrap().learned);
+    assert!(st.alarms.iter().any(|a| a.code == "input_deviation"));
+    assert_eq!(cycles_in_db(dir.path()), 1, "the flagged cycle is recorded");
+
+    // halt: the trajectory says halt at the hold pose, submissions are refused
+    service
+        .station("dev")
+        .unwrap()
+        .set_state(rehab_ilc::protocol::LearningState::Halted, "test")
+        .await
+        .unwrap();
+    let h: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/dev/trajectory", None).await.unwrap()).unwrap();
+    assert!(h.halt);
+    assert!(h.alpha.iter().all(|&a| a == t2.alpha[0]) && h.y.iter().all(|&y| y == t2.y[0]));
+    let next = cycle_msg(&t2);
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&next).unwrap())).await),
+        (ErrorCode::Halted, Some(2))
+    );
+    assert_eq!(cycles_in_db(dir.path()), 1);
+    s.close().await.unwrap();
+    service.close().await;
+}
