@@ -5,7 +5,7 @@
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
 
-use rehab_ilc::plant::{KneeType, SimulatedPatient};
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{LawName, LawSpec};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings};
@@ -29,7 +29,7 @@ async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Trajecto
 
 async fn station_loop(s: zenoh::Session, id: String, cycles: usize) -> Vec<f64> {
     let mut t = ask(&s, &format!("rehab/{id}/trajectory"), None).await;
-    let mut patient = SimulatedPatient::new(KneeType::Normal, t.ts, 1);
+    let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
     let mut lat = Vec::with_capacity(cycles);
     for _ in 0..cycles {
         let y = patient.run(&interleave(&[t.alpha.clone(), t.y.clone()]));

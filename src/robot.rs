@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use crate::plant::{KneeType, SimulatedPatient};
+use crate::plant::{KneeType, LegPressPatient, SimulationOptions};
 use crate::protocol::{CycleMsg, ErrorMsg, TrajectoryMsg};
 use crate::service::ZenohSettings;
 use crate::signal::{deinterleave, interleave};
@@ -22,7 +22,7 @@ pub struct RobotOptions {
     pub cycles: u64,
     /// Time compression: a 7 s cycle takes `7 / speedup` seconds (0: do not wait at all).
     pub speedup: f64,
-    /// Seed of the patient's measurement noise.
+    /// Seed of the patient's noise and trial-to-trial variation.
     pub seed: u64,
     /// Key-expression prefix.
     pub prefix: String,
@@ -153,7 +153,14 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         &mut retries,
     )
     .await?;
-    let mut patient = SimulatedPatient::new(opts.knee, trajectory.ts, opts.seed);
+    let mut patient = LegPressPatient::new(
+        opts.knee,
+        trajectory.ts,
+        SimulationOptions {
+            seed: opts.seed,
+            ..SimulationOptions::default()
+        },
+    );
     let mut report = RobotReport {
         trajectories: vec![trajectory.clone()],
         accepted: 0,

@@ -4,7 +4,7 @@ use std::net::TcpListener;
 use std::path::Path;
 use std::time::Duration;
 
-use rehab_ilc::plant::{KneeType, SimulatedPatient};
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_robot, RobotOptions};
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
@@ -75,7 +75,14 @@ fn offline(
     let mut store = SqliteStore::open(&dir.path().join("offline.sqlite")).unwrap();
     let mut st = Station::open(cfg, &device, &mut store).unwrap();
     let mut t = st.trajectory();
-    let mut p = SimulatedPatient::new(knee, t.ts, seed);
+    let mut p = LegPressPatient::new(
+        knee,
+        t.ts,
+        SimulationOptions {
+            seed,
+            ..SimulationOptions::default()
+        },
+    );
     let mut out = vec![t.clone()];
     for _ in 0..cycles {
         let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));

@@ -23,6 +23,12 @@ impl OperatingPoint {
         y_op: 0.8,
         theta_op: -70.0,
     };
+
+    /// The simulated normal knee's step-response operating point (30 deg flexion), where its
+    /// flexion gain is the paper's -600 deg/m: the default of every station.
+    pub fn leg_press() -> Self {
+        super::LegParameters::of(super::KneeType::Normal).operating_point()
+    }
 }
 
 /// `M = m_offset + K_M' alpha` and `Theta = theta_op + K_T' (y - y_op)`, each channel a

@@ -1,7 +1,7 @@
 //! Simulated plants the laws are run against (no robot needed).
 
+mod leg;
 mod linear;
-mod patient;
 
+pub use leg::{KneeType, LegParameters, LegPressPatient, SimulationOptions, OPERATING_THETA};
 pub use linear::{nominal_first_input, LinearPlant, OperatingPoint};
-pub use patient::{KneeType, SimulatedPatient, MEASUREMENT_NOISE};

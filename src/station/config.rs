@@ -35,10 +35,14 @@ pub struct StationSpec {
     /// Nominal model (default: the paper's).
     #[serde(default)]
     pub model: Option<ModelSpec>,
-    /// Plate position [m] where the model gives the reference's start (default 0.8 m <-> -70 deg);
-    /// the first trajectory is the model's inverse of the reference around it.
+    /// Operating point of the nominal model: plate position [m] (default 0.692 m) ...
     #[serde(default = "default_y_op")]
     pub y_op: f64,
+    /// ... and the knee angle it gives [deg] (default -30 deg, the simulated normal knee's
+    /// step-response operating point). The first trajectory is the model's inverse of the
+    /// reference around it.
+    #[serde(default = "default_theta_op")]
+    pub theta_op: f64,
 }
 
 fn default_samples() -> usize {
@@ -48,7 +52,10 @@ fn default_ts() -> f64 {
     0.1
 }
 fn default_y_op() -> f64 {
-    OperatingPoint::PAPER.y_op
+    OperatingPoint::leg_press().y_op
+}
+fn default_theta_op() -> f64 {
+    OperatingPoint::leg_press().theta_op
 }
 fn default_law() -> LawSpec {
     LawSpec {
@@ -74,6 +81,7 @@ impl StationSpec {
             limits: None,
             model: None,
             y_op: default_y_op(),
+            theta_op: default_theta_op(),
         }
     }
 }
@@ -181,7 +189,14 @@ impl StationConfig {
             .unwrap_or_else(ModelSpec::paper)
             .to_channels()
             .map_err(wrap)?;
-        let theta_op = OperatingPoint::PAPER.theta_op;
+        let theta_op = spec.theta_op;
+        if !(theta_op.is_finite() && (-140.0..=10.0).contains(&theta_op)) {
+            return Err(field(
+                &id,
+                "theta_op",
+                format!("{theta_op} is not a plausible knee angle"),
+            ));
+        }
         if !(spec.y_op.is_finite()
             && spec.y_op >= device.channels()[1].min
             && spec.y_op <= device.channels()[1].max)
