@@ -79,6 +79,7 @@ async fn run(stations: usize, cycles: usize) {
             gains: None,
             uncertainty: None,
             safety_factor: None,
+            noise: None,
         };
         cfg.stations.push(spec);
     }

@@ -6,6 +6,7 @@
 
 pub mod law;
 pub mod limits;
+pub mod metrics;
 pub mod model;
 pub mod plant;
 pub mod problem;
@@ -18,3 +19,4 @@ pub mod signal;
 pub mod solver;
 pub mod station;
 pub mod storage;
+pub mod study;

@@ -22,6 +22,12 @@ enum Command {
     Serve(cli::serve::ServeArgs),
     /// Run a virtual robot controller with a simulated patient against a station.
     Robot(cli::robot::RobotArgs),
+    /// Run a learning law on a simulated patient, one line per cycle.
+    Simulate(cli::study::SimulateArgs),
+    /// Fit first-order models to step responses (simulated patients or a recorded file).
+    Identify(cli::study::IdentifyArgs),
+    /// The paper's study: all laws on all patients, table, criteria and SVG plots.
+    Reproduce(cli::study::ReproduceArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
     Schema(cli::schema::SchemaArgs),
 }
@@ -33,5 +39,8 @@ fn main() -> ExitCode {
         Command::Schema(args) => cli::schema::run(&args),
         Command::Serve(args) => cli::serve::run(&args),
         Command::Robot(args) => cli::robot::run(&args),
+        Command::Simulate(args) => cli::study::run_simulate(&args),
+        Command::Identify(args) => cli::study::run_identify(&args),
+        Command::Reproduce(args) => cli::study::run_reproduce(&args),
     }
 }

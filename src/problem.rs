@@ -238,6 +238,11 @@ pub struct LawSpec {
     /// AOILC: safety factor (>= 1) on the identified bound; default 1.2.
     #[serde(default)]
     pub safety_factor: Option<f64>,
+    /// AOILC: measurement noise standard deviation `[M in Nm, Theta in deg]`; when given, its
+    /// expected energy is subtracted from the residual before W is identified (AOILC-N, see
+    /// `docs/reproduction.md`).
+    #[serde(default)]
+    pub noise: Option<PerChannel>,
 }
 
 impl LawSpec {
@@ -253,13 +258,14 @@ impl LawSpec {
             ("q_delta", spec.q_delta.is_some()),
             ("uncertainty", spec.uncertainty.is_some()),
             ("safety_factor", spec.safety_factor.is_some()),
+            ("noise", spec.noise.is_some()),
         ];
         let used: &[&str] = match kind {
             LawKind::Ptype => &["learning_factor"],
             LawKind::Hoilc => &["gains"],
             LawKind::Noilc => &["learning_factor", "q_e", "q_delta"],
             LawKind::Roilc => &["q_e", "q_delta", "uncertainty"],
-            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor"],
+            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor", "noise"],
         };
         if let Some((name, _)) = given.iter().find(|(n, g)| *g && !used.contains(n)) {
             return Err(ProblemError::new(
@@ -351,6 +357,11 @@ impl LawSpec {
                         ));
                     }
                     a.safety = s;
+                }
+                if let Some(n) = &spec.noise {
+                    let n = n.expand("law.noise")?;
+                    positive_all("law.noise", &n, true)?;
+                    a.noise = Some(n);
                 }
                 *adaptive = a;
             }

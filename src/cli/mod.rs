@@ -4,3 +4,4 @@ pub mod robot;
 pub mod schema;
 pub mod serve;
 pub mod step;
+pub mod study;

@@ -31,6 +31,13 @@ pub struct AdaptiveWeight {
     pub cap: f64,
     /// Excitation below which a channel keeps its prior factor (norm of `G du`, output unit).
     pub min_excitation: f64,
+    /// Measurement noise standard deviation per output channel, if known (the variant beyond
+    /// the paper, "AOILC-N"): the residual of two noisy cycles holds `2 sigma^2 (N+1)` of noise
+    /// energy that is no model mismatch; it is subtracted before the bound is formed,
+    /// `w_c = safety sqrt(max(0, ||r_c||^2 - 2 sigma_c^2 (N+1))) / ||(G du)_c||`. Once the
+    /// mismatch has been learned the residual is noise and W falls to its floor instead of
+    /// stalling the learning.
+    pub noise: Option<Vec<f64>>,
 }
 
 impl AdaptiveWeight {
@@ -42,6 +49,7 @@ impl AdaptiveWeight {
             floor: 0.02,
             cap: 10.0,
             min_excitation: 1e-6,
+            noise: None,
         }
     }
 
@@ -88,7 +96,11 @@ pub fn identify_scale_model(
             if excitation < cfg.min_excitation {
                 return fallback[c];
             }
-            (cfg.safety * norm(&residual) / excitation).clamp(cfg.floor, cfg.cap)
+            let mut energy = norm(&residual).powi(2);
+            if let Some(sd) = cfg.noise.as_ref().and_then(|n| n.get(c)) {
+                energy = (energy - 2.0 * sd * sd * system.samples() as f64).max(0.0);
+            }
+            (cfg.safety * energy.sqrt() / excitation).clamp(cfg.floor, cfg.cap)
         })
         .collect()
 }

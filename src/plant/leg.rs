@@ -150,11 +150,12 @@ pub struct SimulationOptions {
 }
 
 impl Default for SimulationOptions {
-    /// Noise 0.05 Nm and 0.1 deg, 0.5 % trial-to-trial variation, no drift, seed 0.
+    /// Noise 0.05 Nm and 0.1 deg, 0.1 % trial-to-trial variation (about 1.4 mm of leg length:
+    /// near full extension that alone moves the knee by 1.3 deg), no drift, seed 0.
     fn default() -> Self {
         Self {
             noise: [0.05, 0.1],
-            variation: 0.005,
+            variation: 0.001,
             drift: 0.0,
             seed: 0,
         }

@@ -66,6 +66,7 @@ fn default_law() -> LawSpec {
         gains: None,
         uncertainty: None,
         safety_factor: None,
+        noise: None,
     }
 }
 

@@ -15,7 +15,7 @@ use crate::protocol::{
     AlarmMsg, CycleMetrics, CycleMsg, ErrorCode, LearningState, StatusMsg, TrajectoryMsg,
 };
 use crate::reference::{paper_reference, paper_theta};
-use crate::signal::{channel_max_abs, channel_rms, deinterleave, interleave};
+use crate::signal::{deinterleave, interleave};
 use crate::storage::{AcceptedCycle, Store, StoreError};
 
 /// Why a station cannot be opened.
@@ -335,21 +335,14 @@ impl Station {
         learned: bool,
     ) -> CycleMetrics {
         let y = interleave(&[msg.m.clone(), msg.theta.clone()]);
-        let e = &self.reference - y;
-        let change: f64 = next
-            .alpha
-            .iter()
-            .zip(&self.trajectory.alpha)
-            .map(|(a, b)| (a - b) * (a - b))
-            .sum::<f64>()
-            / next.alpha.len() as f64;
+        let f = crate::metrics::tracking(&self.reference, &y);
         CycleMetrics {
             cycle: msg.cycle,
-            rmse_m: channel_rms(&e, 2, 0),
-            rmse_theta: channel_rms(&e, 2, 1),
-            max_abs_m: channel_max_abs(&e, 2, 0),
-            max_abs_theta_error: channel_max_abs(&e, 2, 1),
-            rms_alpha_change: change.sqrt(),
+            rmse_m: f.rmse_m,
+            rmse_theta: f.rmse_theta,
+            max_abs_m: f.max_abs_m,
+            max_abs_theta_error: f.max_abs_theta_error,
+            rms_alpha_change: crate::metrics::rms_change(&self.trajectory.alpha, &next.alpha),
             lambda,
             status,
             solve_seconds,

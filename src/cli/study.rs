@@ -1,0 +1,246 @@
+//! `rehab-ilc simulate`, `identify` and `reproduce`: the simulation study on the command line.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rehab_ilc::law::{LawConfig, LawKind};
+use rehab_ilc::model::FirstOrderChannel;
+use rehab_ilc::plant::{KneeType, SimulationOptions, OPERATING_THETA};
+use rehab_ilc::signal::deinterleave;
+use rehab_ilc::study::{
+    fit_first_order, identify_patient, reproduce, simulate, uncertainty_bound, ChannelFit,
+    ReproduceOptions, StudyResult,
+};
+
+fn knee(s: &str) -> Result<KneeType, String> {
+    KneeType::parse(s).ok_or_else(|| format!("--patient must be varus, normal or valgus, got {s:?}"))
+}
+
+fn law(s: &str) -> Result<LawConfig, String> {
+    let kind = match s {
+        "ptype" => LawKind::Ptype,
+        "hoilc" => LawKind::Hoilc,
+        "noilc" => LawKind::Noilc,
+        "roilc" => LawKind::Roilc,
+        "aoilc" => LawKind::Aoilc,
+        "aoilc-n" => {
+            return Ok(rehab_ilc::study::study_laws()
+                .into_iter()
+                .find(|l| l.0 == "aoilc-n")
+                .map(|l| l.1)
+                .unwrap_or_else(|| LawConfig::paper(LawKind::Aoilc)))
+        }
+        _ => return Err(format!("--law must be ptype, hoilc, noilc, roilc, aoilc or aoilc-n, got {s:?}")),
+    };
+    Ok(LawConfig::paper(kind))
+}
+
+fn fail(e: impl std::fmt::Display) -> ExitCode {
+    eprintln!("error: {e}");
+    ExitCode::from(2)
+}
+
+/// Arguments of `rehab-ilc simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// varus, normal or valgus.
+    #[arg(long)]
+    pub patient: String,
+    /// ptype, hoilc, noilc, roilc, aoilc (or the variant aoilc-n).
+    #[arg(long)]
+    pub law: String,
+    /// Cycles to run.
+    #[arg(long, default_value_t = 10)]
+    pub cycles: usize,
+    /// Seed of noise and trial-to-trial variation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// One JSON object per line.
+    #[arg(long)]
+    pub json: bool,
+    /// Write every cycle's trajectories (t, alpha, y, M, Theta) as CSV into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs the learning loop and prints one line per cycle.
+pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
+    let (knee, law) = match (knee(&args.patient), law(&args.law)) {
+        (Ok(k), Ok(l)) => (k, l),
+        (Err(e), _) | (_, Err(e)) => return fail(e),
+    };
+    let opts = SimulationOptions {
+        seed: args.seed,
+        ..SimulationOptions::default()
+    };
+    let run = match simulate(&law, knee, args.cycles, opts) {
+        Ok(r) => r,
+        Err(e) => return fail(e),
+    };
+    if !args.json {
+        println!("cycle  rmse_m  rmse_theta  max_abs_m  max_abs_theta_error  rms_alpha_change  lambda  solve_seconds");
+    }
+    for c in &run {
+        let f = c.figures;
+        if args.json {
+            let v = serde_json::json!({
+                "cycle": c.cycle, "rmse_m": f.rmse_m, "rmse_theta": f.rmse_theta,
+                "max_abs_m": f.max_abs_m, "max_abs_theta_error": f.max_abs_theta_error,
+                "rms_alpha_change": c.rms_alpha_change, "lambda": c.lambda,
+                "status": c.status, "solve_seconds": c.solve_seconds,
+            });
+            println!("{v}");
+        } else {
+            let lambda = c.lambda.map_or("-".to_string(), |l| format!("{l:.3}"));
+            println!(
+                "{:>5} {:>7.3} {:>11.3} {:>10.3} {:>20.3} {:>17.4} {:>7} {:>14.6}",
+                c.cycle, f.rmse_m, f.rmse_theta, f.max_abs_m, f.max_abs_theta_error, c.rms_alpha_change, lambda, c.solve_seconds
+            );
+        }
+    }
+    if let Some(dir) = &args.out {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            return fail(format!("{}: {e}", dir.display()));
+        }
+        for c in &run {
+            let (u, y) = (deinterleave(&c.input, 2), deinterleave(&c.output, 2));
+            let mut s = String::from("t_s,alpha_deg,y_m,m_nm,theta_deg\n");
+            for k in 0..u[0].len() {
+                let _ = writeln!(s, "{:.3},{},{},{},{}", k as f64 * 0.1, u[0][k], u[1][k], y[0][k], y[1][k]);
+            }
+            let path = dir.join(format!("cycle_{:03}.csv", c.cycle));
+            if let Err(e) = std::fs::write(&path, s) {
+                return fail(format!("{}: {e}", path.display()));
+            }
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+/// Arguments of `rehab-ilc identify`.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// Simulated patients to run the step experiments on (repeatable).
+    #[arg(long = "patient")]
+    pub patients: Vec<String>,
+    /// Knee angle of the operating point [deg].
+    #[arg(long, default_value_t = OPERATING_THETA, allow_hyphen_values = true)]
+    pub theta_op: f64,
+    /// Instead of simulating: a recorded step response, CSV `time,input,output` with the step
+    /// at the first row (input = step size in deg or m, output = response in Nm or deg).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+}
+
+fn print_fit(name: &str, unit: &str, f: &ChannelFit) {
+    println!("  {name}: gain {:.3} {unit}, tau {:.4} s, R^2 {:.6}", f.gain, f.tau, f.r2);
+}
+
+/// Fits first-order models to step responses; with several patients also the W bounding all.
+pub fn run_identify(args: &IdentifyArgs) -> ExitCode {
+    if let Some(path) = &args.data {
+        let text = match std::fs::read_to_string(path) {
+            Ok(t) => t,
+            Err(e) => return fail(format!("{}: {e}", path.display())),
+        };
+        let mut rows = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            let cols: Vec<f64> = line.split(',').filter_map(|c| c.trim().parse().ok()).collect();
+            if cols.len() == 3 {
+                rows.push(cols);
+            } else if i > 0 {
+                return fail(format!("{}:{}: expected time,input,output", path.display(), i + 1));
+            }
+        }
+        if rows.len() < 3 {
+            return fail("need at least 3 samples");
+        }
+        let (t0, y0, step) = (rows[0][0], rows[0][2], rows[0][1]);
+        let ts = rows[1][0] - t0;
+        let response: Vec<f64> = rows.iter().map(|r| r[2] - y0).collect();
+        println!("recorded step response {}", path.display());
+        print_fit("channel", "per input unit", &fit_first_order(&response, step, ts));
+        return ExitCode::SUCCESS;
+    }
+    let names = if args.patients.is_empty() {
+        vec!["normal".to_string()]
+    } else {
+        args.patients.clone()
+    };
+    let mut fits = Vec::new();
+    for name in &names {
+        let k = match knee(name) {
+            Ok(k) => k,
+            Err(e) => return fail(e),
+        };
+        // along the path as well as at the operating point: the bound must hold everywhere
+        for theta in [args.theta_op, -20.0, -45.0, -70.0] {
+            let f = identify_patient(k, theta, SimulationOptions::exact());
+            if theta == args.theta_op {
+                println!("{name} at Theta = {theta} deg:");
+                print_fit("alpha -> M", "Nm/deg", &f.moment);
+                print_fit("y -> Theta", "deg/m", &f.flexion);
+            }
+            fits.push(f);
+        }
+    }
+    let nominal = [FirstOrderChannel::PAPER_MOMENT, FirstOrderChannel::PAPER_FLEXION];
+    let w = uncertainty_bound(nominal, &fits, 0.1);
+    println!(
+        "uncertainty bound over {} patient(s) and Theta in {{{}, -20, -45, -70}} deg: W = diag({:.3}, {:.3}) G  (law.uncertainty = {{\"scale_model\": [{:.3}, {:.3}]}})",
+        names.len(), args.theta_op, w[0], w[1], w[0], w[1]
+    );
+    ExitCode::SUCCESS
+}
+
+/// Arguments of `rehab-ilc reproduce`.
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Output directory (fig4.svg, fig5.svg, fig5.csv, summary.csv).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Cycles per run.
+    #[arg(long, default_value_t = 15)]
+    pub cycles: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Runs the study with a progress bar and prints the table and the criteria.
+pub fn run_reproduce(args: &ReproduceArgs) -> ExitCode {
+    let bar = ProgressBar::new(0);
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {msg}") {
+        bar.set_style(style);
+    }
+    let opts = ReproduceOptions {
+        cycles: args.cycles.max(1),
+        out: args.out.clone(),
+        seed: args.seed,
+    };
+    let result = reproduce(&opts, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    });
+    bar.finish_and_clear();
+    match result {
+        Ok(r) => {
+            print!("{}", r.table_text());
+            println!("cycles to max|M| < 1 Nm / to convergence (RMS alpha change < 0.01 deg):");
+            for (p, l, run) in &r.runs {
+                let opt = |v: Option<usize>| v.map_or("never".into(), |c: usize| c.to_string());
+                println!(
+                    "  {p:>6} {l:>8}: {:>5} / {:>5}",
+                    opt(StudyResult::cycles_to_moment(run)),
+                    opt(StudyResult::cycles_to_convergence(run))
+                );
+            }
+            println!("wrote {}", args.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail(e),
+    }
+}

@@ -1,0 +1,293 @@
+//! The paper's study in one command: every law on every patient, the Fig. 5 table, cycles to
+//! the criteria, and the Fig. 4 and Fig. 5 plots as SVG.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use super::simulate::{simulate, SimCycle};
+use crate::law::{LawConfig, LawKind};
+use crate::plant::{KneeType, SimulationOptions};
+use crate::signal::deinterleave;
+
+/// What `reproduce` runs.
+#[derive(Debug, Clone)]
+pub struct ReproduceOptions {
+    /// Cycles per run.
+    pub cycles: usize,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seed of the patients' noise and variation.
+    pub seed: u64,
+}
+
+/// A law of the study: name and configuration.
+pub type StudyLaw = (&'static str, LawConfig);
+
+/// The laws of the study: the paper's five plus the variant AOILC-N.
+pub fn study_laws() -> Vec<StudyLaw> {
+    let mut variant = LawConfig::paper(LawKind::Aoilc);
+    if let LawConfig::Aoilc { adaptive, .. } = &mut variant {
+        adaptive.noise = Some(crate::plant::SimulationOptions::default().noise.to_vec());
+    }
+    vec![
+        ("ptype", LawConfig::paper(LawKind::Ptype)),
+        ("hoilc", LawConfig::paper(LawKind::Hoilc)),
+        ("noilc", LawConfig::paper(LawKind::Noilc)),
+        ("roilc", LawConfig::paper(LawKind::Roilc)),
+        ("aoilc", LawConfig::paper(LawKind::Aoilc)),
+        ("aoilc-n", variant),
+    ]
+}
+
+/// The patients of the study.
+pub const PATIENTS: [(&str, KneeType); 3] = [
+    ("varus", KneeType::Varus),
+    ("normal", KneeType::Normal),
+    ("valgus", KneeType::Valgus),
+];
+
+/// All runs of the study.
+#[derive(Debug, Clone)]
+pub struct StudyResult {
+    /// `(patient, law, cycles)` for every run.
+    pub runs: Vec<(String, String, Vec<SimCycle>)>,
+}
+
+impl StudyResult {
+    /// First cycle (1-based) with max |M| < 1 Nm.
+    pub fn cycles_to_moment(run: &[SimCycle]) -> Option<usize> {
+        run.iter().find(|c| c.figures.max_abs_m < 1.0).map(|c| c.cycle)
+    }
+
+    /// First cycle after which alpha changes by less than 0.01 deg RMS.
+    pub fn cycles_to_convergence(run: &[SimCycle]) -> Option<usize> {
+        run.iter().find(|c| c.rms_alpha_change < 0.01).map(|c| c.cycle)
+    }
+
+    /// The Fig. 5 table as CSV: one row per cycle, RMSE of M and Theta per patient and law.
+    pub fn table_csv(&self) -> String {
+        let mut s = String::from("cycle");
+        for (p, l, _) in &self.runs {
+            let _ = write!(s, ",{p}/{l}/rmse_m,{p}/{l}/rmse_theta");
+        }
+        s.push('\n');
+        let n = self.runs.first().map_or(0, |r| r.2.len());
+        for k in 0..n {
+            let _ = write!(s, "{}", k + 1);
+            for (_, _, run) in &self.runs {
+                let f = run[k].figures;
+                let _ = write!(s, ",{:.4},{:.4}", f.rmse_m, f.rmse_theta);
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    /// Cycles to the moment criterion and to convergence, plus the last cycle's errors.
+    pub fn summary_csv(&self) -> String {
+        let mut s = String::from(
+            "patient,law,first_max_abs_m,first_max_abs_theta_error,cycles_to_moment_criterion,cycles_to_convergence,last_rmse_m,last_max_abs_m,last_rmse_theta\n",
+        );
+        let opt = |v: Option<usize>| v.map_or("never".to_string(), |c| c.to_string());
+        for (p, l, run) in &self.runs {
+            let (first, last) = (&run[0].figures, &run[run.len() - 1].figures);
+            let _ = writeln!(
+                s,
+                "{p},{l},{:.2},{:.2},{},{},{:.3},{:.3},{:.3}",
+                first.max_abs_m,
+                first.max_abs_theta_error,
+                opt(Self::cycles_to_moment(run)),
+                opt(Self::cycles_to_convergence(run)),
+                last.rmse_m,
+                last.max_abs_m,
+                last.rmse_theta
+            );
+        }
+        s
+    }
+
+    /// The Fig. 5 table as text (RMSE of M [Nm] per cycle), one block per patient.
+    pub fn table_text(&self) -> String {
+        let mut s = String::new();
+        for (patient, _) in PATIENTS {
+            let runs: Vec<_> = self.runs.iter().filter(|r| r.0 == patient).collect();
+            let _ = write!(s, "RMSE of M [Nm], {patient}\ncycle");
+            for r in &runs {
+                let _ = write!(s, " {:>8}", r.1);
+            }
+            s.push('\n');
+            let n = runs.first().map_or(0, |r| r.2.len());
+            for k in 0..n {
+                let _ = write!(s, "{:>5}", k + 1);
+                for r in &runs {
+                    let _ = write!(s, " {:>8.3}", r.2[k].figures.rmse_m);
+                }
+                s.push('\n');
+            }
+            s.push('\n');
+        }
+        s
+    }
+}
+
+/// Runs the study, writes `fig5.csv`, `summary.csv`, `fig4.svg`, `fig5.svg` into the output
+/// directory; `progress(done, total)` is called after every run.
+pub fn reproduce(
+    opts: &ReproduceOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<StudyResult, String> {
+    std::fs::create_dir_all(&opts.out).map_err(|e| format!("{}: {e}", opts.out.display()))?;
+    let laws = study_laws();
+    let total = laws.len() * PATIENTS.len();
+    let mut runs = Vec::with_capacity(total);
+    for (patient, knee) in PATIENTS {
+        for (name, law) in &laws {
+            let sim = SimulationOptions {
+                seed: opts.seed,
+                ..SimulationOptions::default()
+            };
+            let run = simulate(law, knee, opts.cycles, sim).map_err(|e| format!("{patient}/{name}: {e}"))?;
+            runs.push((patient.to_string(), name.to_string(), run));
+            progress(runs.len(), total);
+        }
+    }
+    let result = StudyResult { runs };
+    let write = |name: &str, text: String| -> Result<(), String> {
+        std::fs::write(opts.out.join(name), text).map_err(|e| format!("{name}: {e}"))
+    };
+    write("fig5.csv", result.table_csv())?;
+    write("summary.csv", result.summary_csv())?;
+    plot_fig4(&result, &opts.out.join("fig4.svg")).map_err(|e| format!("fig4.svg: {e}"))?;
+    plot_fig5(&result, &opts.out.join("fig5.svg")).map_err(|e| format!("fig5.svg: {e}"))?;
+    Ok(result)
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(230, 171, 2),
+    RGBColor(117, 112, 179),
+    RGBColor(27, 158, 119),
+    RGBColor(0, 0, 0),
+];
+
+type PlotResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Fig. 4: M, alpha, Theta with reference, y over time for cycles 1, 3, 5 and 10 of AOILC on
+/// the normal knee.
+fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
+    let Some((_, _, run)) = result.runs.iter().find(|r| r.0 == "normal" && r.1 == "aoilc") else {
+        return Ok(());
+    };
+    let cycles: Vec<usize> = [1, 3, 5, 10].into_iter().filter(|&c| c <= run.len()).collect();
+    let root = SVGBackend::new(path, (1100, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled("Fig. 4: AOILC, normal knee", ("sans-serif", 22))?;
+    let panels = root.split_evenly((2, 2));
+    let ts = 0.1;
+    // (title, y label, is output, channel)
+    let specs = [
+        ("knee adduction moment", "M [Nm]", true, 0),
+        ("plate tilt", "alpha [deg]", false, 0),
+        ("knee angle", "Theta [deg]", true, 1),
+        ("plate position", "y [m]", false, 1),
+    ];
+    for (panel, (title, ylabel, is_output, ch)) in panels.iter().zip(specs) {
+        let series: Vec<(usize, Vec<f64>)> = cycles
+            .iter()
+            .map(|&c| {
+                let v = if is_output { &run[c - 1].output } else { &run[c - 1].input };
+                (c, deinterleave(v, 2)[ch].clone())
+            })
+            .collect();
+        let reference = crate::reference::paper_theta(71, ts);
+        let mut all: Vec<f64> = series.iter().flat_map(|s| s.1.iter().copied()).collect();
+        if is_output && ch == 1 {
+            all.extend(&reference);
+        }
+        let (lo, hi) = bounds(&all);
+        let mut chart = ChartBuilder::on(panel)
+            .caption(title, ("sans-serif", 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..7.0, lo..hi)?;
+        chart.configure_mesh().x_desc("t [s]").y_desc(ylabel).draw()?;
+        for (i, (c, v)) in series.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    v.iter().enumerate().map(|(k, y)| (k as f64 * ts, *y)),
+                    color.stroke_width(2),
+                ))?
+                .label(format!("cycle {c}"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        if is_output && ch == 1 {
+            chart
+                .draw_series(LineSeries::new(
+                    reference.iter().enumerate().map(|(k, y)| (k as f64 * ts, *y)),
+                    BLACK.stroke_width(1),
+                ))?
+                .label("reference")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Fig. 5: RMSE of M over the cycles, one panel per patient, one line per law.
+fn plot_fig5(result: &StudyResult, path: &Path) -> PlotResult {
+    let root = SVGBackend::new(path, (900, 1000)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled("Fig. 5: RMSE of the knee adduction moment", ("sans-serif", 22))?;
+    let panels = root.split_evenly((3, 1));
+    for (panel, (patient, _)) in panels.iter().zip(PATIENTS) {
+        let runs: Vec<_> = result.runs.iter().filter(|r| r.0 == patient).collect();
+        let n = runs.first().map_or(1, |r| r.2.len());
+        let hi = runs
+            .iter()
+            .flat_map(|r| r.2.iter().map(|c| c.figures.rmse_m))
+            .fold(0.0_f64, f64::max)
+            * 1.05;
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{patient} knee"), ("sans-serif", 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(1.0..n as f64, 0.0..hi.max(1e-3))?;
+        chart.configure_mesh().x_desc("cycle").y_desc("RMSE of M [Nm]").draw()?;
+        for (i, r) in runs.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    r.2.iter().map(|c| (c.cycle as f64, c.figures.rmse_m)),
+                    color.stroke_width(2),
+                ))?
+                .label(r.1.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn bounds(v: &[f64]) -> (f64, f64) {
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    (lo - pad, hi + pad)
+}
