@@ -38,6 +38,12 @@ pub struct AdaptiveWeight {
     /// mismatch has been learned the residual is noise and W falls to its floor instead of
     /// stalling the learning.
     pub noise: Option<Vec<f64>>,
+    /// AOILC-N only: factor on the robust step once the mismatch has been learned (the
+    /// residual of the last two cycles is no larger than twice its expected noise energy in
+    /// every channel). A full worst-case step passes the last cycle's noise on to the next
+    /// input; a factor below one averages it out, as a decreasing learning gain does in
+    /// stochastic ILC. 1 keeps the paper's behaviour.
+    pub settled_gain: f64,
 }
 
 impl AdaptiveWeight {
@@ -50,6 +56,7 @@ impl AdaptiveWeight {
             cap: 10.0,
             min_excitation: 1e-6,
             noise: None,
+            settled_gain: 1.0,
         }
     }
 
@@ -66,6 +73,26 @@ impl AdaptiveWeight {
         };
         let w = identify_scale_model(system, &history[n - 2], &history[n - 1], self, &prior);
         UncertaintyWeight::ScaleModel(w)
+    }
+}
+
+impl AdaptiveWeight {
+    /// Whether the last two cycles show no mismatch beyond noise (needs `noise`).
+    pub fn settled(&self, system: &LiftedSystem, history: &[CycleRecord]) -> bool {
+        let (Some(noise), n) = (&self.noise, history.len()) else {
+            return false;
+        };
+        if n < 2 {
+            return false;
+        }
+        let (prev, last) = (&history[n - 2], &history[n - 1]);
+        let m = system.outputs();
+        let residual = (&last.output - &prev.output) - system.apply(&(&last.input - &prev.input));
+        (0..m).all(|c| {
+            let energy: f64 = residual.iter().skip(c).step_by(m).map(|x| x * x).sum();
+            let sd = noise.get(c).copied().unwrap_or(0.0);
+            energy <= 4.0 * sd * sd * system.samples() as f64
+        })
     }
 }
 

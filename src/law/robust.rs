@@ -51,7 +51,12 @@ impl LearningLaw for RobustIlc {
         let last = ctx.last()?;
         let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
         let step = solve_robust(ctx.system, ctx.limits, &last.input, &e, &self.weights, &w)?;
-        let mut input = &last.input + &step.step.du;
+        let gain = match &self.source {
+            UncertaintySource::Adaptive(a) if a.settled(ctx.system, ctx.history) => a.settled_gain,
+            _ => 1.0,
+        };
+        // 0 <= gain <= 1 keeps u_j + gain du feasible (convex combination of feasible inputs)
+        let mut input = &last.input + &step.step.du * gain.clamp(0.0, 1.0);
         ctx.limits.clamp_forward(&mut input);
         let status = if step.stalled {
             StepStatus::Stalled

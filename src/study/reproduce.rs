@@ -30,6 +30,7 @@ pub fn study_laws() -> Vec<StudyLaw> {
     let mut variant = LawConfig::paper(LawKind::Aoilc);
     if let LawConfig::Aoilc { adaptive, .. } = &mut variant {
         adaptive.noise = Some(crate::plant::SimulationOptions::default().noise.to_vec());
+        adaptive.settled_gain = 0.3;
     }
     vec![
         ("ptype", LawConfig::paper(LawKind::Ptype)),
