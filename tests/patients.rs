@@ -40,8 +40,16 @@ fn varus_and_valgus_moments_have_opposite_signs() {
 fn identified_gains_at_the_normal_operating_point_match_the_paper() {
     let f = identify_patient(KneeType::Normal, -30.0, SimulationOptions::exact());
     // claimed: moment gain within 0.1 %, flexion gain within 5 % of the paper's models
-    assert!((f.moment.gain / -11.45 - 1.0).abs() < 1e-3, "{:?}", f.moment);
-    assert!((f.flexion.gain / -600.0 - 1.0).abs() < 0.05, "{:?}", f.flexion);
+    assert!(
+        (f.moment.gain / -11.45 - 1.0).abs() < 1e-3,
+        "{:?}",
+        f.moment
+    );
+    assert!(
+        (f.flexion.gain / -600.0 - 1.0).abs() < 0.05,
+        "{:?}",
+        f.flexion
+    );
     assert!((f.moment.tau / 0.1 - 1.0).abs() < 0.01 && (f.flexion.tau / 0.01 - 1.0).abs() < 0.01);
     assert!(f.moment.r2 > 0.9999 && f.flexion.r2 > 0.9999);
     // along the path the knee-angle gain changes as a real leg does: threefold 20 -> 70 deg
@@ -54,12 +62,24 @@ fn identified_gains_at_the_normal_operating_point_match_the_paper() {
 #[test]
 fn first_cycles_match_the_paper_and_stay_compensable() {
     let peak = |knee| {
-        let run = simulate(&LawConfig::paper(LawKind::Aoilc), knee, 1, SimulationOptions::exact()).unwrap();
+        let run = simulate(
+            &LawConfig::paper(LawKind::Aoilc),
+            knee,
+            1,
+            SimulationOptions::exact(),
+        )
+        .unwrap();
         (run[0].figures.max_abs_m, run[0].figures.max_abs_theta_error)
     };
     let (normal, theta_error) = peak(KneeType::Normal);
-    assert!((8.0..9.0).contains(&normal), "normal first-cycle peak {normal} (paper 8.4 Nm)");
-    assert!((11.0..14.0).contains(&theta_error), "knee-angle error {theta_error} (paper 12.3 deg)");
+    assert!(
+        (8.0..9.0).contains(&normal),
+        "normal first-cycle peak {normal} (paper 8.4 Nm)"
+    );
+    assert!(
+        (11.0..14.0).contains(&theta_error),
+        "knee-angle error {theta_error} (paper 12.3 deg)"
+    );
     // 2.5 deg of tilt compensates 2.5 * 11.45 = 28.6 Nm
     for knee in [KneeType::Varus, KneeType::Valgus] {
         let (m, _) = peak(knee);
@@ -72,15 +92,25 @@ fn every_law_learns_on_every_patient_within_the_limits() {
     let limits = InputLimits::paper();
     for knee in [KneeType::Varus, KneeType::Normal, KneeType::Valgus] {
         for (name, law) in study_laws() {
-            let opts = SimulationOptions { seed: 3, ..SimulationOptions::default() };
+            let opts = SimulationOptions {
+                seed: 3,
+                ..SimulationOptions::default()
+            };
             let run = simulate(&law, knee, 10, opts).unwrap();
             for c in &run {
                 limits.check(&c.input).unwrap();
             }
             let (first, tenth) = (run[0].figures.rmse_m, run[9].figures.rmse_m);
-            assert!(tenth < first / 10.0, "{knee:?} {name}: rmse_m {first} -> {tenth}");
+            assert!(
+                tenth < first / 10.0,
+                "{knee:?} {name}: rmse_m {first} -> {tenth}"
+            );
             let again = simulate(&law, knee, 10, opts).unwrap();
-            assert_eq!(run.iter().map(|c| &c.output).collect::<Vec<_>>(), again.iter().map(|c| &c.output).collect::<Vec<_>>(), "{knee:?} {name} not reproducible");
+            assert_eq!(
+                run.iter().map(|c| &c.output).collect::<Vec<_>>(),
+                again.iter().map(|c| &c.output).collect::<Vec<_>>(),
+                "{knee:?} {name} not reproducible"
+            );
         }
     }
 }
@@ -88,8 +118,26 @@ fn every_law_learns_on_every_patient_within_the_limits() {
 #[test]
 fn different_seeds_give_different_measurements() {
     let law = LawConfig::paper(LawKind::Noilc);
-    let a = simulate(&law, KneeType::Normal, 2, SimulationOptions { seed: 1, ..SimulationOptions::default() }).unwrap();
-    let b = simulate(&law, KneeType::Normal, 2, SimulationOptions { seed: 2, ..SimulationOptions::default() }).unwrap();
+    let a = simulate(
+        &law,
+        KneeType::Normal,
+        2,
+        SimulationOptions {
+            seed: 1,
+            ..SimulationOptions::default()
+        },
+    )
+    .unwrap();
+    let b = simulate(
+        &law,
+        KneeType::Normal,
+        2,
+        SimulationOptions {
+            seed: 2,
+            ..SimulationOptions::default()
+        },
+    )
+    .unwrap();
     assert_ne!(a[0].output, b[0].output);
 }
 
@@ -98,18 +146,28 @@ fn fatigue_drift_raises_the_moment_cycle_by_cycle() {
     let mut p = LegPressPatient::new(
         KneeType::Normal,
         0.1,
-        SimulationOptions { drift: 0.001, ..SimulationOptions::exact() },
+        SimulationOptions {
+            drift: 0.001,
+            ..SimulationOptions::exact()
+        },
     );
     let input = rehab_ilc::study::first_input(71, 0.1, &InputLimits::paper());
     let m0 = p.run(&input)[0];
     let m1 = p.run(&input)[0];
-    assert!((m1 - m0 - 1.0).abs() < 1e-9, "1 mm of drift is 1 Nm: {m0} -> {m1}");
+    assert!(
+        (m1 - m0 - 1.0).abs() < 1e-9,
+        "1 mm of drift is 1 Nm: {m0} -> {m1}"
+    );
 }
 
 #[test]
 fn reproduce_writes_the_table_and_readable_svg() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = ReproduceOptions { cycles: 3, out: dir.path().to_path_buf(), seed: 0 };
+    let opts = ReproduceOptions {
+        cycles: 3,
+        out: dir.path().to_path_buf(),
+        seed: 0,
+    };
     let mut calls = 0;
     let result = reproduce(&opts, |_, _| calls += 1).unwrap();
     assert_eq!(calls, 18);
@@ -120,8 +178,31 @@ fn reproduce_writes_the_table_and_readable_svg() {
     assert_eq!(summary.lines().count(), 19);
     assert_eq!(result.runs.len(), 18);
     for (name, labels) in [
-        ("fig4.svg", vec!["M [Nm]", "alpha [deg]", "Theta [deg]", "y [m]", "t [s]", "cycle 1", "cycle 3", "reference"]),
-        ("fig5.svg", vec!["RMSE of M [Nm]", "cycle", "varus knee", "valgus knee", "noilc", "aoilc", "aoilc-n"]),
+        (
+            "fig4.svg",
+            vec![
+                "M [Nm]",
+                "alpha [deg]",
+                "Theta [deg]",
+                "y [m]",
+                "t [s]",
+                "cycle 1",
+                "cycle 3",
+                "reference",
+            ],
+        ),
+        (
+            "fig5.svg",
+            vec![
+                "RMSE of M [Nm]",
+                "cycle",
+                "varus knee",
+                "valgus knee",
+                "noilc",
+                "aoilc",
+                "aoilc-n",
+            ],
+        ),
     ] {
         let text = std::fs::read_to_string(dir.path().join(name)).unwrap();
         let doc = roxmltree::Document::parse(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -137,17 +218,41 @@ fn reproduce_writes_the_table_and_readable_svg() {
 fn simulate_json_has_one_object_per_cycle_with_the_documented_fields() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["simulate", "--patient", "valgus", "--law", "roilc", "--cycles", "4", "--seed", "9", "--json", "--out"])
+        .args([
+            "simulate",
+            "--patient",
+            "valgus",
+            "--law",
+            "roilc",
+            "--cycles",
+            "4",
+            "--seed",
+            "9",
+            "--json",
+            "--out",
+        ])
         .arg(dir.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.lines().count(), 4);
     for (i, line) in text.lines().enumerate() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
         assert_eq!(v["cycle"], i + 1);
-        for f in ["rmse_m", "rmse_theta", "max_abs_m", "max_abs_theta_error", "rms_alpha_change", "lambda", "solve_seconds"] {
+        for f in [
+            "rmse_m",
+            "rmse_theta",
+            "max_abs_m",
+            "max_abs_theta_error",
+            "rms_alpha_change",
+            "lambda",
+            "solve_seconds",
+        ] {
             assert!(v.get(f).is_some(), "missing {f}");
         }
     }

@@ -16,7 +16,8 @@ use rehab_ilc::study::{
 };
 
 fn knee(s: &str) -> Result<KneeType, String> {
-    KneeType::parse(s).ok_or_else(|| format!("--patient must be varus, normal or valgus, got {s:?}"))
+    KneeType::parse(s)
+        .ok_or_else(|| format!("--patient must be varus, normal or valgus, got {s:?}"))
 }
 
 fn law(s: &str) -> Result<LawConfig, String> {
@@ -33,7 +34,11 @@ fn law(s: &str) -> Result<LawConfig, String> {
                 .map(|l| l.1)
                 .unwrap_or_else(|| LawConfig::paper(LawKind::Aoilc)))
         }
-        _ => return Err(format!("--law must be ptype, hoilc, noilc, roilc, aoilc or aoilc-n, got {s:?}")),
+        _ => {
+            return Err(format!(
+                "--law must be ptype, hoilc, noilc, roilc, aoilc or aoilc-n, got {s:?}"
+            ))
+        }
     };
     Ok(LawConfig::paper(kind))
 }
@@ -97,7 +102,14 @@ pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
             let lambda = c.lambda.map_or("-".to_string(), |l| format!("{l:.3}"));
             println!(
                 "{:>5} {:>7.3} {:>11.3} {:>10.3} {:>20.3} {:>17.4} {:>7} {:>14.6}",
-                c.cycle, f.rmse_m, f.rmse_theta, f.max_abs_m, f.max_abs_theta_error, c.rms_alpha_change, lambda, c.solve_seconds
+                c.cycle,
+                f.rmse_m,
+                f.rmse_theta,
+                f.max_abs_m,
+                f.max_abs_theta_error,
+                c.rms_alpha_change,
+                lambda,
+                c.solve_seconds
             );
         }
     }
@@ -109,7 +121,15 @@ pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
             let (u, y) = (deinterleave(&c.input, 2), deinterleave(&c.output, 2));
             let mut s = String::from("t_s,alpha_deg,y_m,m_nm,theta_deg\n");
             for k in 0..u[0].len() {
-                let _ = writeln!(s, "{:.3},{},{},{},{}", k as f64 * 0.1, u[0][k], u[1][k], y[0][k], y[1][k]);
+                let _ = writeln!(
+                    s,
+                    "{:.3},{},{},{},{}",
+                    k as f64 * 0.1,
+                    u[0][k],
+                    u[1][k],
+                    y[0][k],
+                    y[1][k]
+                );
             }
             let path = dir.join(format!("cycle_{:03}.csv", c.cycle));
             if let Err(e) = std::fs::write(&path, s) {
@@ -136,7 +156,10 @@ pub struct IdentifyArgs {
 }
 
 fn print_fit(name: &str, unit: &str, f: &ChannelFit) {
-    println!("  {name}: gain {:.3} {unit}, tau {:.4} s, R^2 {:.6}", f.gain, f.tau, f.r2);
+    println!(
+        "  {name}: gain {:.3} {unit}, tau {:.4} s, R^2 {:.6}",
+        f.gain, f.tau, f.r2
+    );
 }
 
 /// Fits first-order models to step responses; with several patients also the W bounding all.
@@ -148,11 +171,18 @@ pub fn run_identify(args: &IdentifyArgs) -> ExitCode {
         };
         let mut rows = Vec::new();
         for (i, line) in text.lines().enumerate() {
-            let cols: Vec<f64> = line.split(',').filter_map(|c| c.trim().parse().ok()).collect();
+            let cols: Vec<f64> = line
+                .split(',')
+                .filter_map(|c| c.trim().parse().ok())
+                .collect();
             if cols.len() == 3 {
                 rows.push(cols);
             } else if i > 0 {
-                return fail(format!("{}:{}: expected time,input,output", path.display(), i + 1));
+                return fail(format!(
+                    "{}:{}: expected time,input,output",
+                    path.display(),
+                    i + 1
+                ));
             }
         }
         if rows.len() < 3 {
@@ -162,7 +192,11 @@ pub fn run_identify(args: &IdentifyArgs) -> ExitCode {
         let ts = rows[1][0] - t0;
         let response: Vec<f64> = rows.iter().map(|r| r[2] - y0).collect();
         println!("recorded step response {}", path.display());
-        print_fit("channel", "per input unit", &fit_first_order(&response, step, ts));
+        print_fit(
+            "channel",
+            "per input unit",
+            &fit_first_order(&response, step, ts),
+        );
         return ExitCode::SUCCESS;
     }
     let names = if args.patients.is_empty() {
@@ -187,7 +221,10 @@ pub fn run_identify(args: &IdentifyArgs) -> ExitCode {
             fits.push(f);
         }
     }
-    let nominal = [FirstOrderChannel::PAPER_MOMENT, FirstOrderChannel::PAPER_FLEXION];
+    let nominal = [
+        FirstOrderChannel::PAPER_MOMENT,
+        FirstOrderChannel::PAPER_FLEXION,
+    ];
     let w = uncertainty_bound(nominal, &fits, 0.1);
     println!(
         "uncertainty bound over {} patient(s) and Theta in {{{}, -20, -45, -70}} deg: W = diag({:.3}, {:.3}) G  (law.uncertainty = {{\"scale_model\": [{:.3}, {:.3}]}})",

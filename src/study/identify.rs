@@ -42,7 +42,9 @@ pub fn fit_first_order(response: &[f64], step: f64, ts: f64) -> ChannelFit {
             .sum();
         (sse, gain)
     };
-    let grid: Vec<f64> = (0..=200).map(|i| 1e-3 * 2000f64.powf(i as f64 / 200.0)).collect();
+    let grid: Vec<f64> = (0..=200)
+        .map(|i| 1e-3 * 2000f64.powf(i as f64 / 200.0))
+        .collect();
     let best = grid
         .iter()
         .copied()

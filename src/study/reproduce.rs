@@ -59,12 +59,16 @@ pub struct StudyResult {
 impl StudyResult {
     /// First cycle (1-based) with max |M| < 1 Nm.
     pub fn cycles_to_moment(run: &[SimCycle]) -> Option<usize> {
-        run.iter().find(|c| c.figures.max_abs_m < 1.0).map(|c| c.cycle)
+        run.iter()
+            .find(|c| c.figures.max_abs_m < 1.0)
+            .map(|c| c.cycle)
     }
 
     /// First cycle after which alpha changes by less than 0.01 deg RMS.
     pub fn cycles_to_convergence(run: &[SimCycle]) -> Option<usize> {
-        run.iter().find(|c| c.rms_alpha_change < 0.01).map(|c| c.cycle)
+        run.iter()
+            .find(|c| c.rms_alpha_change < 0.01)
+            .map(|c| c.cycle)
     }
 
     /// The Fig. 5 table as CSV: one row per cycle, RMSE of M and Theta per patient and law.
@@ -149,7 +153,8 @@ pub fn reproduce(
                 seed: opts.seed,
                 ..SimulationOptions::default()
             };
-            let run = simulate(law, knee, opts.cycles, sim).map_err(|e| format!("{patient}/{name}: {e}"))?;
+            let run = simulate(law, knee, opts.cycles, sim)
+                .map_err(|e| format!("{patient}/{name}: {e}"))?;
             runs.push((patient.to_string(), name.to_string(), run));
             progress(runs.len(), total);
         }
@@ -179,10 +184,17 @@ type PlotResult = Result<(), Box<dyn std::error::Error>>;
 /// Fig. 4: M, alpha, Theta with reference, y over time for cycles 1, 3, 5 and 10 of AOILC on
 /// the normal knee.
 fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
-    let Some((_, _, run)) = result.runs.iter().find(|r| r.0 == "normal" && r.1 == "aoilc") else {
+    let Some((_, _, run)) = result
+        .runs
+        .iter()
+        .find(|r| r.0 == "normal" && r.1 == "aoilc")
+    else {
         return Ok(());
     };
-    let cycles: Vec<usize> = [1, 3, 5, 10].into_iter().filter(|&c| c <= run.len()).collect();
+    let cycles: Vec<usize> = [1, 3, 5, 10]
+        .into_iter()
+        .filter(|&c| c <= run.len())
+        .collect();
     let root = SVGBackend::new(path, (1100, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled("Fig. 4: AOILC, normal knee", ("sans-serif", 22))?;
@@ -199,7 +211,11 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
         let series: Vec<(usize, Vec<f64>)> = cycles
             .iter()
             .map(|&c| {
-                let v = if is_output { &run[c - 1].output } else { &run[c - 1].input };
+                let v = if is_output {
+                    &run[c - 1].output
+                } else {
+                    &run[c - 1].input
+                };
                 (c, deinterleave(v, 2)[ch].clone())
             })
             .collect();
@@ -215,7 +231,11 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
             .x_label_area_size(40)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..7.0, lo..hi)?;
-        chart.configure_mesh().x_desc("t [s]").y_desc(ylabel).draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(ylabel)
+            .draw()?;
         for (i, (c, v)) in series.iter().enumerate() {
             let color = COLORS[i % COLORS.len()];
             chart
@@ -224,12 +244,17 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
                     color.stroke_width(2),
                 ))?
                 .label(format!("cycle {c}"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         if is_output && ch == 1 {
             chart
                 .draw_series(LineSeries::new(
-                    reference.iter().enumerate().map(|(k, y)| (k as f64 * ts, *y)),
+                    reference
+                        .iter()
+                        .enumerate()
+                        .map(|(k, y)| (k as f64 * ts, *y)),
                     BLACK.stroke_width(1),
                 ))?
                 .label("reference")
@@ -249,7 +274,10 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
 fn plot_fig5(result: &StudyResult, path: &Path) -> PlotResult {
     let root = SVGBackend::new(path, (900, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.titled("Fig. 5: RMSE of the knee adduction moment", ("sans-serif", 22))?;
+    let root = root.titled(
+        "Fig. 5: RMSE of the knee adduction moment",
+        ("sans-serif", 22),
+    )?;
     let panels = root.split_evenly((3, 1));
     for (panel, (patient, _)) in panels.iter().zip(PATIENTS) {
         let runs: Vec<_> = result.runs.iter().filter(|r| r.0 == patient).collect();
@@ -265,7 +293,11 @@ fn plot_fig5(result: &StudyResult, path: &Path) -> PlotResult {
             .x_label_area_size(40)
             .y_label_area_size(60)
             .build_cartesian_2d(1.0..n as f64, 0.0..hi.max(1e-3))?;
-        chart.configure_mesh().x_desc("cycle").y_desc("RMSE of M [Nm]").draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("cycle")
+            .y_desc("RMSE of M [Nm]")
+            .draw()?;
         for (i, r) in runs.iter().enumerate() {
             let color = COLORS[i % COLORS.len()];
             chart
@@ -274,7 +306,9 @@ fn plot_fig5(result: &StudyResult, path: &Path) -> PlotResult {
                     color.stroke_width(2),
                 ))?
                 .label(r.1.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()

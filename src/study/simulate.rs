@@ -8,7 +8,9 @@ use crate::law::{CycleRecord, LawConfig, LawError, StepContext};
 use crate::limits::InputLimits;
 use crate::metrics::{rms_change, tracking, TrackingFigures};
 use crate::model::{FirstOrderChannel, LiftedSystem};
-use crate::plant::{nominal_first_input, KneeType, LegPressPatient, OperatingPoint, SimulationOptions};
+use crate::plant::{
+    nominal_first_input, KneeType, LegPressPatient, OperatingPoint, SimulationOptions,
+};
 use crate::reference::{paper_reference, paper_theta};
 use crate::signal::deinterleave;
 
@@ -53,7 +55,8 @@ pub fn simulate(
     options: SimulationOptions,
 ) -> Result<Vec<SimCycle>, LawError> {
     let (samples, ts) = (71, 0.1);
-    let system = LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
+    let system =
+        LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
     let limits = InputLimits::paper();
     let reference = paper_reference(samples, ts);
     let mut patient = LegPressPatient::new(knee, ts, options);
