@@ -71,16 +71,7 @@ async fn run(stations: usize, cycles: usize) {
     };
     for i in 0..stations {
         let mut spec = StationSpec::new(StationId::parse(&format!("s{i}")).unwrap(), "P-001");
-        spec.law = LawSpec {
-            kind: LawName::Noilc,
-            q_e: None,
-            q_delta: None,
-            learning_factor: None,
-            gains: None,
-            uncertainty: None,
-            safety_factor: None,
-            noise: None,
-        };
+        spec.law = LawSpec::paper(LawName::Noilc);
         cfg.stations.push(spec);
     }
     let service = Service::start(&cfg).await.unwrap();

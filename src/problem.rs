@@ -246,6 +246,20 @@ pub struct LawSpec {
 }
 
 impl LawSpec {
+    /// A law with every weight at the paper's value.
+    pub fn paper(kind: LawName) -> Self {
+        Self {
+            kind,
+            q_e: None,
+            q_delta: None,
+            learning_factor: None,
+            gains: None,
+            uncertainty: None,
+            safety_factor: None,
+            noise: None,
+        }
+    }
+
     /// The validated law; errors name the field under `law.`, parameters that the law does
     /// not use are refused.
     pub fn to_config(&self) -> Result<LawConfig, ProblemError> {

@@ -58,16 +58,7 @@ fn default_theta_op() -> f64 {
     OperatingPoint::leg_press().theta_op
 }
 fn default_law() -> LawSpec {
-    LawSpec {
-        kind: LawName::Aoilc,
-        q_e: None,
-        q_delta: None,
-        learning_factor: None,
-        gains: None,
-        uncertainty: None,
-        safety_factor: None,
-        noise: None,
-    }
+    LawSpec::paper(LawName::Aoilc)
 }
 
 impl StationSpec {
