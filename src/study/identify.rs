@@ -87,7 +87,7 @@ pub fn identify_patient(knee: KneeType, theta_op: f64, options: SimulationOption
     let y_op = patient.params.y_for_theta(theta_op);
     let n = (STEP_DURATION / STEP_TS) as usize + 1;
     let mut run = |channel: usize| -> Vec<f64> {
-        // sample 0 at the hold pose, the step from sample 0 on acts from sample 1
+        // sample 0 at the hold pose; the step is applied from sample 1 on
         let input = nalgebra::DVector::from_fn(2 * n, |i, _| {
             let base = if i % 2 == 0 { 0.0 } else { y_op };
             if i % 2 == channel && i >= 2 {
@@ -100,12 +100,11 @@ pub fn identify_patient(knee: KneeType, theta_op: f64, options: SimulationOption
         let y0 = out[channel];
         (1..n).map(|k| out[2 * k + channel] - y0).collect()
     };
+    // the response at sample k >= 1 is the step's effect k - 1 samples after it acted
     let (m, t) = (run(0), run(1));
-    // the response at sample k (k >= 1) is the step's effect after k - 1 samples
-    let shift = |v: Vec<f64>| -> Vec<f64> { v };
     PatientFit {
-        moment: fit_first_order(&shift(m), STEP_SIZES[0], STEP_TS),
-        flexion: fit_first_order(&shift(t), STEP_SIZES[1], STEP_TS),
+        moment: fit_first_order(&m, STEP_SIZES[0], STEP_TS),
+        flexion: fit_first_order(&t, STEP_SIZES[1], STEP_TS),
     }
 }
 
