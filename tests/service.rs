@@ -370,3 +370,53 @@ async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses(
     s.close().await.unwrap();
     service.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let cfg = config(dir.path(), port, &["tight"]);
+    let service = Service::start(&cfg).await.unwrap();
+    run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
+        .await
+        .unwrap();
+    let before = service.station("tight").unwrap().view().trajectory;
+    let peak = before.alpha.iter().fold(0.0_f64, |m, a| m.max(a.abs()));
+    assert!(
+        peak > 0.5,
+        "the varus knee needs alpha beyond 0.5 deg, got {peak}"
+    );
+    service.close().await;
+
+    let mut tighter = config(dir.path(), port, &["tight"]);
+    tighter.stations[0].limits = Some(rehab_ilc::problem::LimitsSpec {
+        alpha: [-0.5, 0.5],
+        y: [0.655, 0.8],
+        alpha_rate: 0.3,
+        y_rate: 0.02,
+    });
+    let service = Service::start(&tighter).await.unwrap();
+    let view = service.station("tight").unwrap().view();
+    assert_eq!(
+        view.trajectory.cycle, before.cycle,
+        "same cycle after the restart"
+    );
+    assert!(view.trajectory.alpha.iter().all(|a| a.abs() <= 0.5 + 1e-12));
+    assert!(view
+        .status
+        .alarms
+        .iter()
+        .any(|a| a.code == "trajectory_reissued"));
+    // and the robot keeps going within the new limits
+    let report = run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
+        .await
+        .unwrap();
+    for t in &report.trajectories {
+        assert!(
+            t.alpha.iter().all(|a| a.abs() <= 0.5 + 1e-9),
+            "cycle {}",
+            t.cycle
+        );
+    }
+    service.close().await;
+}

@@ -81,8 +81,27 @@ impl Station {
             Some("halted") => LearningState::Halted,
             _ => LearningState::Learning,
         };
+        let mut alarms = Vec::new();
         let (session, accepted, trajectory) = match store.active_session(&id)? {
-            Some(s) => (s.id, s.cycles, s.trajectory),
+            Some(s) if envelope.check(&s.trajectory).is_ok() => (s.id, s.cycles, s.trajectory),
+            Some(s) => {
+                // the limits changed under the pending trajectory: never send it as stored;
+                // reissue its closest admissible version (forward clamp) and say so
+                let mut u = interleave(&[s.trajectory.alpha.clone(), s.trajectory.y.clone()]);
+                config.limits.clamp_forward(&mut u);
+                let t = trajectory_msg(&id, s.trajectory.cycle, ts, &u);
+                envelope
+                    .check(&t)
+                    .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
+                store.reissue(s.id, &t)?;
+                alarms.push(AlarmMsg {
+                    priority: "medium".into(),
+                    code: "trajectory_reissued".into(),
+                    message: "the stored trajectory violated the current limits; it was clamped into them".into(),
+                    cycle: t.cycle,
+                });
+                (s.id, s.cycles, t)
+            }
             None => {
                 let u0 = nominal_first_input(
                     &paper_theta(samples, ts),
@@ -115,7 +134,7 @@ impl Station {
             accepted,
             trajectory,
             state,
-            alarms: Vec::new(),
+            alarms,
             robot_online: false,
         })
     }

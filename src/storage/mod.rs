@@ -61,6 +61,8 @@ pub trait Store: Send {
         patient: &str,
         first: &TrajectoryMsg,
     ) -> Result<i64, StoreError>;
+    /// Replaces the pending trajectory of a session (after the limits changed under it).
+    fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError>;
     /// Atomically stores an accepted cycle and the trajectory issued after it.
     fn commit_cycle(
         &mut self,
@@ -118,6 +120,9 @@ impl<S: Store> Store for SharedStore<S> {
         first: &TrajectoryMsg,
     ) -> Result<i64, StoreError> {
         self.with(|s| s.start_session(station, patient, first))
+    }
+    fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError> {
+        self.with(|s| s.reissue(session, trajectory))
     }
     fn commit_cycle(
         &mut self,

@@ -214,6 +214,21 @@ impl Store for SqliteStore {
         Ok(id)
     }
 
+    fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "INSERT OR REPLACE INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
+                params![
+                    session,
+                    trajectory.cycle as i64,
+                    now(),
+                    serde_json::to_string(trajectory).map_err(err)?
+                ],
+            )
+            .map(|_| ())
+            .map_err(err)
+    }
+
     fn commit_cycle(
         &mut self,
         session: i64,
