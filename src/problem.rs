@@ -238,9 +238,9 @@ pub struct LawSpec {
     /// AOILC: safety factor (>= 1) on the identified bound; default 1.2.
     #[serde(default)]
     pub safety_factor: Option<f64>,
-    /// AOILC: measurement noise standard deviation `[M in Nm, Theta in deg]`; when given, its
-    /// expected energy is subtracted from the residual before W is identified (AOILC-N, see
-    /// `docs/reproduction.md`).
+    /// AOILC: measurement noise standard deviation `[M in Nm, Theta in deg]`; when given the law
+    /// is the variant AOILC-N (noise subtracted before W is identified, one uncertainty block
+    /// per channel, half steps once max |M| < 1 Nm; see `docs/reproduction.md`).
     #[serde(default)]
     pub noise: Option<PerChannel>,
 }
@@ -375,7 +375,7 @@ impl LawSpec {
                 if let Some(n) = &spec.noise {
                     let n = n.expand("law.noise")?;
                     positive_all("law.noise", &n, true)?;
-                    a.noise = Some(n);
+                    a = a.noise_aware(n);
                 }
                 *adaptive = a;
             }

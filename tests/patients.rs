@@ -167,6 +167,7 @@ fn reproduce_writes_the_table_and_readable_svg() {
         cycles: 3,
         out: dir.path().to_path_buf(),
         seed: 0,
+        seeds: 2,
     };
     let mut calls = 0;
     let result = reproduce(&opts, |_, _| calls += 1).unwrap();
@@ -176,6 +177,9 @@ fn reproduce_writes_the_table_and_readable_svg() {
     assert!(table.starts_with("cycle,varus/ptype/rmse_m,"));
     let summary = std::fs::read_to_string(dir.path().join("summary.csv")).unwrap();
     assert_eq!(summary.lines().count(), 19);
+    let steady = std::fs::read_to_string(dir.path().join("steady.csv")).unwrap();
+    assert_eq!(steady.lines().count(), 19);
+    assert!(steady.contains("normal,aoilc-n,"));
     assert_eq!(result.runs.len(), 18);
     for (name, labels) in [
         (
@@ -264,4 +268,40 @@ fn simulate_json_has_one_object_per_cycle_with_the_documented_fields() {
         .output()
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
+}
+
+#[test]
+fn aoilc_n_keeps_the_fast_start_and_ends_at_the_noise_floor() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = ReproduceOptions {
+        cycles: 30,
+        out: dir.path().to_path_buf(),
+        seed: 0,
+        seeds: 3,
+    };
+    let r = reproduce(&opts, |_, _| {}).unwrap();
+    let steady = |p: &str, l: &str| r.steady.iter().find(|s| s.0 == p && s.1 == l).unwrap().4;
+    for patient in ["varus", "normal", "valgus"] {
+        let run = |l: &str| {
+            &r.runs
+                .iter()
+                .find(|x| x.0 == patient && x.1 == l)
+                .unwrap()
+                .2
+        };
+        let crit = |l: &str| rehab_ilc::study::StudyResult::cycles_to_moment(run(l)).unwrap();
+        // the fast start: within a cycle of AOILC, far ahead of NOILC
+        assert!(
+            crit("aoilc-n") <= crit("aoilc") + 1 && crit("aoilc-n") < crit("noilc"),
+            "{patient}"
+        );
+        // the end: AOILC's steady-state excess is gone, NOILC's floor reached (within 10 %)
+        let (n, a, v) = (
+            steady(patient, "noilc"),
+            steady(patient, "aoilc"),
+            steady(patient, "aoilc-n"),
+        );
+        assert!(v < a * 0.9, "{patient}: aoilc-n {v} vs aoilc {a}");
+        assert!(v < n * 1.1, "{patient}: aoilc-n {v} vs noilc {n}");
+    }
 }

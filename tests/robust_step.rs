@@ -203,3 +203,64 @@ proptest! {
         }
     }
 }
+
+/// Structured worst case: `sum_c q_c (||e_hat_c|| + ||(W du)_c||)^2 + du'Qd du` from the dense G.
+fn structured_closed_form(
+    sys: &LiftedSystem,
+    e: &DVector<f64>,
+    du: &DVector<f64>,
+    q: [f64; 2],
+    w: [f64; 2],
+) -> f64 {
+    let g = sys.dense();
+    let gd = &g * du;
+    let mut total = 1e-3 * du.norm_squared();
+    for c in 0..2 {
+        let e_hat: f64 = (0..71)
+            .map(|k| (e[2 * k + c] - gd[2 * k + c]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let wdu: f64 = (0..71)
+            .map(|k| (w[c] * gd[2 * k + c]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        total += q[c] * (e_hat + wdu).powi(2);
+    }
+    total
+}
+
+#[test]
+fn structured_robust_step_is_the_per_channel_optimum() {
+    let (sys, limits, u0, e) = first_cycle();
+    let (q, wf) = ([1.0, 2.0], [0.3, 0.5]);
+    let wts = TrackingWeights {
+        q_e: q.to_vec(),
+        q_delta: vec![1e-3, 1e-3],
+    };
+    let w = UncertaintyWeight::ScaleModel(wf.to_vec());
+    let step =
+        rehab_ilc::solver::solve_robust_structured(&sys, &limits, &u0, &e, &wts, &w).unwrap();
+    let best = structured_closed_form(&sys, &e, &step.step.du, q, wf);
+    assert!(
+        (step.worst_case - best).abs() < 1e-9 * best,
+        "{} vs {best}",
+        step.worst_case
+    );
+    // never worse than the single-block optimum measured by the structured cost
+    let single = solve_robust(&sys, &limits, &u0, &e, &wts, &w).unwrap();
+    assert!(best <= structured_closed_form(&sys, &e, &single.step.du, q, wf) * (1.0 + 1e-9));
+    let mut rng = StdRng::seed_from_u64(11);
+    for i in 0..1000 {
+        let scale = [1e-4, 1e-3, 1e-2][i % 3];
+        let delta = DVector::from_fn(142, |k, _| {
+            scale * if k % 2 == 0 { 5.0 } else { 0.145 } * rng.random_range(-1.0..1.0)
+        });
+        let mut u = &u0 + &step.step.du + delta;
+        limits.clamp_forward(&mut u);
+        let cost = structured_closed_form(&sys, &e, &(u - &u0), q, wf);
+        assert!(
+            cost >= best * (1.0 - 1e-9),
+            "perturbation {i}: {cost} < {best}"
+        );
+    }
+}

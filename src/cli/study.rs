@@ -245,6 +245,9 @@ pub struct ReproduceArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Seeds for the steady-state figures (steady.csv).
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
 }
 
 /// Runs the study with a progress bar and prints the table and the criteria.
@@ -257,6 +260,7 @@ pub fn run_reproduce(args: &ReproduceArgs) -> ExitCode {
         cycles: args.cycles.max(1),
         out: args.out.clone(),
         seed: args.seed,
+        seeds: args.seeds,
     };
     let result = reproduce(&opts, |done, total| {
         bar.set_length(total as u64);
@@ -274,6 +278,13 @@ pub fn run_reproduce(args: &ReproduceArgs) -> ExitCode {
                     opt(StudyResult::cycles_to_moment(run)),
                     opt(StudyResult::cycles_to_convergence(run))
                 );
+            }
+            println!(
+                "steady state over {} seed(s), last third of the cycles:",
+                args.seeds.max(1)
+            );
+            for (p, l, stalls, steps, m, t) in &r.steady {
+                println!("  {p:>6} {l:>8}: stalled {stalls:>3}/{steps:<3} rmse_m {m:.4} Nm rmse_theta {t:.3} deg");
             }
             println!("wrote {}", args.out.display());
             ExitCode::SUCCESS

@@ -2,7 +2,7 @@
 
 use nalgebra::DVector;
 
-use super::CycleRecord;
+use super::{CycleRecord, StepContext};
 use crate::model::LiftedSystem;
 use crate::solver::UncertaintyWeight;
 
@@ -38,12 +38,14 @@ pub struct AdaptiveWeight {
     /// mismatch has been learned the residual is noise and W falls to its floor instead of
     /// stalling the learning.
     pub noise: Option<Vec<f64>>,
-    /// AOILC-N only: factor on the robust step once the mismatch has been learned (the
-    /// residual of the last two cycles is no larger than twice its expected noise energy in
-    /// every channel). A full worst-case step passes the last cycle's noise on to the next
-    /// input; a factor below one averages it out, as a decreasing learning gain does in
-    /// stochastic ILC. 1 keeps the paper's behaviour.
+    /// AOILC-N only: factor on the robust step once the learning has reached its goal (see
+    /// [`AdaptiveWeight::settled`]). A full worst-case step passes the last cycle's noise on
+    /// to the next input; a factor below one averages it out, as a decreasing learning gain
+    /// does in stochastic ILC. 1 keeps the paper's behaviour.
     pub settled_gain: f64,
+    /// AOILC-N only: one uncertainty block per output channel
+    /// ([`crate::solver::solve_robust_structured`]) instead of the paper's single block.
+    pub structured: bool,
 }
 
 impl AdaptiveWeight {
@@ -57,7 +59,18 @@ impl AdaptiveWeight {
             min_excitation: 1e-6,
             noise: None,
             settled_gain: 1.0,
+            structured: false,
         }
+    }
+
+    /// The variant AOILC-N: measurement noise `sd` per output channel is subtracted from the
+    /// residual, one uncertainty block per channel, and half steps once the moment criterion
+    /// is met (see `docs/reproduction.md`).
+    pub fn noise_aware(mut self, sd: Vec<f64>) -> Self {
+        self.noise = Some(sd);
+        self.structured = true;
+        self.settled_gain = 0.5;
+        self
     }
 
     /// W for the step after the last cycle of `history`.
@@ -76,22 +89,20 @@ impl AdaptiveWeight {
     }
 }
 
+/// The paper's moment criterion: max |M - r_M| below 1 Nm.
+pub const MOMENT_CRITERION: f64 = 1.0;
+
 impl AdaptiveWeight {
-    /// Whether the last two cycles show no mismatch beyond noise (needs `noise`).
-    pub fn settled(&self, system: &LiftedSystem, history: &[CycleRecord]) -> bool {
-        let (Some(noise), n) = (&self.noise, history.len()) else {
-            return false;
-        };
-        if n < 2 {
+    /// Whether the learning has reached its goal (AOILC-N only, i.e. `noise` given): the last
+    /// cycle met the moment criterion, so what is left of the error is mostly noise and
+    /// trial-to-trial variation.
+    pub fn settled(&self, ctx: &StepContext<'_>) -> bool {
+        if self.noise.is_none() {
             return false;
         }
-        let (prev, last) = (&history[n - 2], &history[n - 1]);
-        let m = system.outputs();
-        let residual = (&last.output - &prev.output) - system.apply(&(&last.input - &prev.input));
-        (0..m).all(|c| {
-            let energy: f64 = residual.iter().skip(c).step_by(m).map(|x| x * x).sum();
-            let sd = noise.get(c).copied().unwrap_or(0.0);
-            energy <= 4.0 * sd * sd * system.samples() as f64
+        let m = ctx.system.outputs();
+        ctx.error(0).is_some_and(|e| {
+            e.iter().step_by(m).fold(0.0_f64, |a, v| a.max(v.abs())) < MOMENT_CRITERION
         })
     }
 }

@@ -7,7 +7,7 @@ use super::{
     AdaptiveWeight, Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome,
     StepStatus,
 };
-use crate::solver::{solve_robust, TrackingWeights, UncertaintyWeight};
+use crate::solver::{solve_robust, solve_robust_structured, TrackingWeights, UncertaintyWeight};
 
 /// Where the uncertainty weight of a step comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,9 +50,15 @@ impl LearningLaw for RobustIlc {
         };
         let last = ctx.last()?;
         let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
-        let step = solve_robust(ctx.system, ctx.limits, &last.input, &e, &self.weights, &w)?;
+        let structured = matches!(&self.source, UncertaintySource::Adaptive(a) if a.structured);
+        let solve = if structured {
+            solve_robust_structured
+        } else {
+            solve_robust
+        };
+        let step = solve(ctx.system, ctx.limits, &last.input, &e, &self.weights, &w)?;
         let gain = match &self.source {
-            UncertaintySource::Adaptive(a) if a.settled(ctx.system, ctx.history) => a.settled_gain,
+            UncertaintySource::Adaptive(a) if a.settled(ctx) => a.settled_gain,
             _ => 1.0,
         };
         // 0 <= gain <= 1 keeps u_j + gain du feasible (convex combination of feasible inputs)

@@ -12,7 +12,9 @@ mod robust;
 
 pub use noilc::{solve_norm_optimal, TrackingWeights};
 pub use projection::project_onto_limits;
-pub use robust::{solve_robust, worst_case_cost, RobustStep, UncertaintyWeight};
+pub use robust::{
+    solve_robust, solve_robust_structured, worst_case_cost, RobustStep, UncertaintyWeight,
+};
 
 use thiserror::Error;
 

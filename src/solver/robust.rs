@@ -132,6 +132,84 @@ pub fn solve_robust(
     })
 }
 
+/// The robust step under *structured* uncertainty `Delta = diag(Delta_1, ..., Delta_m)`, one
+/// block per output channel, each `||Delta_c|| <= 1` (beyond the paper; AOILC-N).
+///
+/// For decoupled first-order channels, with `W = diag(w_c) G` or `diag(w_c) I` and per-channel
+/// limits, the worst case `sum_c max_{||v_c|| <= ||W_c du_c||} q_c ||e_hat_c - v_c||^2` separates:
+/// each channel is its own robust step with its own multiplier. With the paper's single block,
+/// the largest channel error (Theta's, in degrees over 71 samples) dominates `||e_hat||` and the
+/// worst case then forbids the small moment corrections that are left late in a session; per
+/// channel they stay allowed. Other models fall back to [`solve_robust`].
+pub fn solve_robust_structured(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    error: &DVector<f64>,
+    weights: &TrackingWeights,
+    w: &UncertaintyWeight,
+) -> Result<RobustStep, SolverError> {
+    let Some(ab) = system.decoupled_channels() else {
+        return solve_robust(system, limits, base, error, weights, w);
+    };
+    let start = std::time::Instant::now();
+    let (l, n1) = (system.inputs(), system.samples());
+    let setup = |e: String| SolverError::Setup(e);
+    let slice = |v: &DVector<f64>, c: usize| {
+        DVector::from_iterator(n1, v.iter().skip(c).step_by(l).copied())
+    };
+    let mut du = DVector::zeros(l * n1);
+    let (mut objective, mut worst_case, mut iterations) = (0.0, 0.0, 0);
+    let (mut lambda, mut stalled, mut exact) = (None::<f64>, true, true);
+    for (c, &(a, b)) in ab.iter().enumerate() {
+        let one = |x: f64| nalgebra::DMatrix::from_element(1, 1, x);
+        let model = crate::model::StateSpace::new(one(a), one(b), one(1.0))
+            .map_err(|e| setup(e.to_string()))?;
+        let sys_c = LiftedSystem::new(model, n1, system.ts()).map_err(|e| setup(e.to_string()))?;
+        let lim_c =
+            InputLimits::new(vec![limits.channels()[c]]).map_err(|e| setup(e.to_string()))?;
+        let w_c = match w {
+            UncertaintyWeight::ScaleModel(f) => UncertaintyWeight::ScaleModel(vec![f[c]]),
+            UncertaintyWeight::ScaleIdentity(f) => UncertaintyWeight::ScaleIdentity(vec![f[c]]),
+        };
+        let wts_c = TrackingWeights {
+            q_e: vec![weights.q_e[c]],
+            q_delta: vec![weights.q_delta[c]],
+        };
+        let step = solve_robust(
+            &sys_c,
+            &lim_c,
+            &slice(base, c),
+            &slice(error, c),
+            &wts_c,
+            &w_c,
+        )?;
+        for k in 0..n1 {
+            du[k * l + c] = step.step.du[k];
+        }
+        objective += step.step.objective;
+        worst_case += step.worst_case;
+        iterations += step.step.iterations;
+        exact &= step.step.exact;
+        stalled &= step.stalled;
+        if let Some(lc) = step.lambda {
+            lambda = Some(lambda.map_or(lc, |x: f64| x.max(lc)));
+        }
+    }
+    Ok(RobustStep {
+        step: QpStep {
+            du,
+            objective,
+            exact,
+            iterations,
+            seconds: start.elapsed().as_secs_f64(),
+        },
+        lambda: if stalled { None } else { lambda },
+        stalled,
+        worst_case,
+    })
+}
+
 /// A robust step before the stall decision.
 struct Candidate {
     du: DVector<f64>,

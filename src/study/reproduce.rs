@@ -18,8 +18,10 @@ pub struct ReproduceOptions {
     pub cycles: usize,
     /// Output directory.
     pub out: PathBuf,
-    /// Seed of the patients' noise and variation.
+    /// Seed of the patients' noise and variation (tables and plots).
     pub seed: u64,
+    /// Seeds `seed..seed + seeds` for the steady-state figures (`steady.csv`).
+    pub seeds: u64,
 }
 
 /// A law of the study: name and configuration.
@@ -29,8 +31,9 @@ pub type StudyLaw = (&'static str, LawConfig);
 pub fn study_laws() -> Vec<StudyLaw> {
     let mut variant = LawConfig::paper(LawKind::Aoilc);
     if let LawConfig::Aoilc { adaptive, .. } = &mut variant {
-        adaptive.noise = Some(crate::plant::SimulationOptions::default().noise.to_vec());
-        adaptive.settled_gain = 0.3;
+        *adaptive = adaptive
+            .clone()
+            .noise_aware(crate::plant::SimulationOptions::default().noise.to_vec());
     }
     vec![
         ("ptype", LawConfig::paper(LawKind::Ptype)),
@@ -52,8 +55,11 @@ pub const PATIENTS: [(&str, KneeType); 3] = [
 /// All runs of the study.
 #[derive(Debug, Clone)]
 pub struct StudyResult {
-    /// `(patient, law, cycles)` for every run.
+    /// `(patient, law, cycles)` for every run with the first seed.
     pub runs: Vec<(String, String, Vec<SimCycle>)>,
+    /// `(patient, law, stalled steps, steps, mean RMSE of M and of Theta over the last
+    /// third of the cycles)`, over all seeds.
+    pub steady: Vec<(String, String, usize, usize, f64, f64)>,
 }
 
 impl StudyResult {
@@ -113,6 +119,17 @@ impl StudyResult {
         s
     }
 
+    /// Steady-state figures as CSV.
+    pub fn steady_csv(&self) -> String {
+        let mut s = String::from(
+            "patient,law,stalled_steps,steps,mean_rmse_m_last_third,mean_rmse_theta_last_third\n",
+        );
+        for (p, l, stalls, steps, m, t) in &self.steady {
+            let _ = writeln!(s, "{p},{l},{stalls},{steps},{m:.4},{t:.3}");
+        }
+        s
+    }
+
     /// The Fig. 5 table as text (RMSE of M [Nm] per cycle), one block per patient.
     pub fn table_text(&self) -> String {
         let mut s = String::new();
@@ -137,7 +154,7 @@ impl StudyResult {
     }
 }
 
-/// Runs the study, writes `fig5.csv`, `summary.csv`, `fig4.svg`, `fig5.svg` into the output
+/// Runs the study, writes `fig5.csv`, `summary.csv`, `steady.csv`, `fig4.svg`, `fig5.svg` into the output
 /// directory; `progress(done, total)` is called after every run.
 pub fn reproduce(
     opts: &ReproduceOptions,
@@ -147,24 +164,45 @@ pub fn reproduce(
     let laws = study_laws();
     let total = laws.len() * PATIENTS.len();
     let mut runs = Vec::with_capacity(total);
+    let mut steady = Vec::with_capacity(total);
     for (patient, knee) in PATIENTS {
         for (name, law) in &laws {
-            let sim = SimulationOptions {
-                seed: opts.seed,
-                ..SimulationOptions::default()
-            };
-            let run = simulate(law, knee, opts.cycles, sim)
-                .map_err(|e| format!("{patient}/{name}: {e}"))?;
-            runs.push((patient.to_string(), name.to_string(), run));
+            let (mut stalls, mut steps, mut m, mut t) = (0, 0, 0.0, 0.0);
+            for seed in opts.seed..opts.seed + opts.seeds.max(1) {
+                let sim = SimulationOptions {
+                    seed,
+                    ..SimulationOptions::default()
+                };
+                let run = simulate(law, knee, opts.cycles, sim)
+                    .map_err(|e| format!("{patient}/{name}: {e}"))?;
+                let tail = &run[run.len() - (run.len() / 3).max(1)..];
+                stalls += run.iter().filter(|c| c.status == "stalled").count();
+                steps += run.len();
+                m += tail.iter().map(|c| c.figures.rmse_m).sum::<f64>() / tail.len() as f64;
+                t += tail.iter().map(|c| c.figures.rmse_theta).sum::<f64>() / tail.len() as f64;
+                if seed == opts.seed {
+                    runs.push((patient.to_string(), name.to_string(), run));
+                }
+            }
+            let n = opts.seeds.max(1) as f64;
+            steady.push((
+                patient.to_string(),
+                name.to_string(),
+                stalls,
+                steps,
+                m / n,
+                t / n,
+            ));
             progress(runs.len(), total);
         }
     }
-    let result = StudyResult { runs };
+    let result = StudyResult { runs, steady };
     let write = |name: &str, text: String| -> Result<(), String> {
         std::fs::write(opts.out.join(name), text).map_err(|e| format!("{name}: {e}"))
     };
     write("fig5.csv", result.table_csv())?;
     write("summary.csv", result.summary_csv())?;
+    write("steady.csv", result.steady_csv())?;
     plot_fig4(&result, &opts.out.join("fig4.svg")).map_err(|e| format!("fig4.svg: {e}"))?;
     plot_fig5(&result, &opts.out.join("fig5.svg")).map_err(|e| format!("fig5.svg: {e}"))?;
     Ok(result)
