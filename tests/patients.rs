@@ -305,3 +305,63 @@ fn aoilc_n_keeps_the_fast_start_and_ends_at_the_noise_floor() {
         assert!(v < n * 1.1, "{patient}: aoilc-n {v} vs noilc {n}");
     }
 }
+
+#[test]
+fn the_constant_w_bounds_every_patient_along_the_path() {
+    use rehab_ilc::model::FirstOrderChannel;
+    use rehab_ilc::study::uncertainty_bound;
+    let mut fits = Vec::new();
+    for knee in [KneeType::Varus, KneeType::Normal, KneeType::Valgus] {
+        for theta in [-20.0, -45.0, -70.0] {
+            fits.push(identify_patient(knee, theta, SimulationOptions::exact()));
+        }
+    }
+    let nominal = [
+        FirstOrderChannel::PAPER_MOMENT,
+        FirstOrderChannel::PAPER_FLEXION,
+    ];
+    let w = uncertainty_bound(nominal, &fits, 0.1);
+    for f in &fits {
+        // at low frequency the bound covers the static gain error of every fit
+        assert!(
+            (f.flexion.gain / -600.0 - 1.0).abs() <= w[1] + 1e-9,
+            "{w:?} {f:?}"
+        );
+        assert!((f.moment.gain / -11.45 - 1.0).abs() <= w[0] + 1e-9);
+    }
+    // the flexion gain varies from -815 to -269 deg/m: W must reach about 0.55
+    assert!((0.5..0.6).contains(&w[1]), "{w:?}");
+}
+
+#[test]
+fn identify_fits_a_recorded_step_response() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("step.csv");
+    // a 0.5 deg step through -8 Nm/deg with tau 0.2 s, sampled every 10 ms
+    let mut csv = String::from("time,input,output\n");
+    for k in 0..300 {
+        let t = k as f64 * 0.01;
+        csv.push_str(&format!(
+            "{t},{},{}\n",
+            0.5,
+            3.0 + 0.5 * -8.0 * (1.0 - (-t / 0.2).exp())
+        ));
+    }
+    std::fs::write(&path, csv).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .arg("identify")
+        .arg("--data")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("gain -8.000") && text.contains("tau 0.2000"),
+        "{text}"
+    );
+}
