@@ -262,17 +262,17 @@ impl Station {
                 LearningState::Learning | LearningState::Converged
             );
         let record = record(msg);
-        let mut history = self.history.clone();
         let (mut next_input, mut status, mut lambda, mut seconds) =
             (self.current_input(), "repeated".to_string(), None, 0.0);
         let mut alarm = None;
         if learn {
-            history.push(record.clone());
+            // taken back below if the commit fails
+            self.history.push(record);
             let ctx = StepContext {
                 system: &self.system,
                 limits: &self.config.limits,
                 reference: &self.reference,
-                history: &history,
+                history: &self.history,
             };
             match self.law.next_input(&ctx) {
                 Ok(out) => {
@@ -304,14 +304,14 @@ impl Station {
             flag: flag.clone(),
             metrics,
         };
-        store
-            .commit_cycle(self.session, &accepted, &next)
-            .map_err(|e| Refusal::new(ErrorCode::Storage, e.to_string()))?;
-
-        // committed: now change the in-memory state
-        if learn {
-            self.history = history;
+        if let Err(e) = store.commit_cycle(self.session, &accepted, &next) {
+            if learn {
+                self.history.pop();
+            }
+            return Err(Refusal::new(ErrorCode::Storage, e.to_string()));
         }
+
+        // committed: now change the rest of the in-memory state
         if self.state != LearningState::Paused {
             self.state = if accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE && learn {
                 LearningState::Converged

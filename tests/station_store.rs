@@ -1,0 +1,103 @@
+//! A commit that fails leaves the station as it was: the same submission, retried once the
+//! database works again, gives the trajectory an undisturbed station gives.
+
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
+use rehab_ilc::signal::{deinterleave, interleave};
+use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
+use rehab_ilc::storage::{AcceptedCycle, SqliteStore, Store, StoreError, StoredSession};
+
+/// The real SQLite store with a switch that makes commits fail (a full disk, say).
+struct Flaky {
+    inner: SqliteStore,
+    fail: bool,
+}
+
+impl Store for Flaky {
+    fn config(&mut self, s: &str) -> Result<Option<String>, StoreError> {
+        self.inner.config(s)
+    }
+    fn record_config(&mut self, s: &str, c: &str, by: &str) -> Result<(), StoreError> {
+        self.inner.record_config(s, c, by)
+    }
+    fn state(&mut self, s: &str) -> Result<Option<String>, StoreError> {
+        self.inner.state(s)
+    }
+    fn record_state(&mut self, s: &str, st: &str, by: &str) -> Result<(), StoreError> {
+        self.inner.record_state(s, st, by)
+    }
+    fn active_session(&mut self, s: &str) -> Result<Option<StoredSession>, StoreError> {
+        self.inner.active_session(s)
+    }
+    fn start_session(&mut self, s: &str, p: &str, t: &TrajectoryMsg) -> Result<i64, StoreError> {
+        self.inner.start_session(s, p, t)
+    }
+    fn reissue(&mut self, session: i64, t: &TrajectoryMsg) -> Result<(), StoreError> {
+        self.inner.reissue(session, t)
+    }
+    fn commit_cycle(
+        &mut self,
+        session: i64,
+        c: &AcceptedCycle,
+        next: &TrajectoryMsg,
+    ) -> Result<(), StoreError> {
+        if self.fail {
+            return Err(StoreError("disk full".into()));
+        }
+        self.inner.commit_cycle(session, c, next)
+    }
+}
+
+fn station(dir: &std::path::Path, name: &str) -> (Station, Flaky) {
+    let device = InputLimits::paper();
+    let cfg = StationConfig::new(
+        StationSpec::new(StationId::parse("s").unwrap(), "P-001"),
+        &device,
+    )
+    .unwrap();
+    let mut store = Flaky {
+        inner: SqliteStore::open(&dir.join(name)).unwrap(),
+        fail: false,
+    };
+    let st = Station::open(cfg, &device, &mut store).unwrap();
+    (st, store)
+}
+
+fn run(p: &mut LegPressPatient, t: &TrajectoryMsg) -> CycleMsg {
+    let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
+    let mut ch = deinterleave(&y, 2).into_iter();
+    CycleMsg {
+        cycle: t.cycle,
+        alpha: t.alpha.clone(),
+        y: t.y.clone(),
+        m: ch.next().unwrap(),
+        theta: ch.next().unwrap(),
+    }
+}
+
+#[test]
+fn a_failed_commit_changes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut flaky, mut store) = station(dir.path(), "a.sqlite");
+    let (mut steady, mut store2) = station(dir.path(), "b.sqlite");
+    let mut p1 = LegPressPatient::new(KneeType::Normal, 0.1, SimulationOptions::default());
+    let mut p2 = p1.clone();
+    let (mut t1, mut t2) = (flaky.trajectory(), steady.trajectory());
+    for cycle in 1..=4 {
+        let (m1, m2) = (run(&mut p1, &t1), run(&mut p2, &t2));
+        if cycle == 2 {
+            store.fail = true;
+            let before = flaky.status();
+            let err = flaky.submit(&m1, &mut store).unwrap_err();
+            assert_eq!(err.code, ErrorCode::Storage);
+            assert_eq!(flaky.status(), before);
+            assert_eq!(flaky.trajectory(), t1);
+            store.fail = false;
+        }
+        t1 = flaky.submit(&m1, &mut store).unwrap();
+        t2 = steady.submit(&m2, &mut store2).unwrap();
+        assert_eq!(t1, t2, "cycle {cycle}");
+    }
+    assert_eq!(flaky.accepted().len(), 4);
+}
