@@ -145,14 +145,9 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         .await
         .map_err(|e| RobotError::Zenoh(e.to_string()))?;
     let mut retries = 0;
-    let mut trajectory = request_patiently(
-        session,
-        &format!("{base}/trajectory"),
-        None,
-        opts.patience,
-        &mut retries,
-    )
-    .await?;
+    let trajectory_key = format!("{base}/trajectory");
+    let mut trajectory =
+        request_patiently(session, &trajectory_key, None, opts.patience, &mut retries).await?;
     let mut patient = LegPressPatient::new(
         opts.knee,
         trajectory.ts,
@@ -174,14 +169,9 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
                 return Err(RobotError::Halted);
             }
             tokio::time::sleep(Duration::from_millis(200)).await;
-            trajectory = request_patiently(
-                session,
-                &format!("{base}/trajectory"),
-                None,
-                opts.patience,
-                &mut retries,
-            )
-            .await?;
+            trajectory =
+                request_patiently(session, &trajectory_key, None, opts.patience, &mut retries)
+                    .await?;
             continue;
         }
         halted_since = None;

@@ -219,6 +219,57 @@ const COLORS: [RGBColor; 6] = [
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
+/// One labelled line of a panel.
+struct Line {
+    label: String,
+    color: RGBColor,
+    width: u32,
+    points: Vec<(f64, f64)>,
+}
+
+/// A panel with caption, axis titles (with units), the given lines and a legend.
+fn line_panel(
+    area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+    caption: &str,
+    axes: (&str, &str),
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    lines: Vec<Line>,
+) -> PlotResult {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 16))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, y)?;
+    chart
+        .configure_mesh()
+        .x_desc(axes.0)
+        .y_desc(axes.1)
+        .draw()?;
+    for line in lines {
+        let style = line.color.stroke_width(line.width);
+        chart
+            .draw_series(LineSeries::new(line.points, style))?
+            .label(line.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+/// Points `(k ts, v_k)` of a sampled signal.
+fn over_time(v: &[f64], ts: f64) -> Vec<(f64, f64)> {
+    v.iter()
+        .enumerate()
+        .map(|(k, y)| (k as f64 * ts, *y))
+        .collect()
+}
+
 /// Fig. 4: M, alpha, Theta with reference, y over time for cycles 1, 3, 5 and 10 of AOILC on
 /// the normal knee.
 fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
@@ -246,63 +297,37 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
         ("plate position", "y [m]", false, 1),
     ];
     for (panel, (title, ylabel, is_output, ch)) in panels.iter().zip(specs) {
-        let series: Vec<(usize, Vec<f64>)> = cycles
+        let mut lines: Vec<Line> = cycles
             .iter()
-            .map(|&c| {
+            .enumerate()
+            .map(|(i, &c)| {
                 let v = if is_output {
                     &run[c - 1].output
                 } else {
                     &run[c - 1].input
                 };
-                (c, deinterleave(v, 2)[ch].clone())
+                Line {
+                    label: format!("cycle {c}"),
+                    color: COLORS[i % COLORS.len()],
+                    width: 2,
+                    points: over_time(&deinterleave(v, 2)[ch], ts),
+                }
             })
             .collect();
-        let reference = crate::reference::paper_theta(71, ts);
-        let mut all: Vec<f64> = series.iter().flat_map(|s| s.1.iter().copied()).collect();
         if is_output && ch == 1 {
-            all.extend(&reference);
+            lines.push(Line {
+                label: "reference".into(),
+                color: BLACK,
+                width: 1,
+                points: over_time(&crate::reference::paper_theta(71, ts), ts),
+            });
         }
+        let all: Vec<f64> = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.1))
+            .collect();
         let (lo, hi) = bounds(&all);
-        let mut chart = ChartBuilder::on(panel)
-            .caption(title, ("sans-serif", 16))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..7.0, lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc(ylabel)
-            .draw()?;
-        for (i, (c, v)) in series.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    v.iter().enumerate().map(|(k, y)| (k as f64 * ts, *y)),
-                    color.stroke_width(2),
-                ))?
-                .label(format!("cycle {c}"))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
-        if is_output && ch == 1 {
-            chart
-                .draw_series(LineSeries::new(
-                    reference
-                        .iter()
-                        .enumerate()
-                        .map(|(k, y)| (k as f64 * ts, *y)),
-                    BLACK.stroke_width(1),
-                ))?
-                .label("reference")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
+        line_panel(panel, title, ("t [s]", ylabel), 0.0..7.0, lo..hi, lines)?;
     }
     root.present()?;
     Ok(())
@@ -318,41 +343,38 @@ fn plot_fig5(result: &StudyResult, path: &Path) -> PlotResult {
     )?;
     let panels = root.split_evenly((3, 1));
     for (panel, (patient, _)) in panels.iter().zip(PATIENTS) {
-        let runs: Vec<_> = result.runs.iter().filter(|r| r.0 == patient).collect();
-        let n = runs.first().map_or(1, |r| r.2.len());
-        let hi = runs
+        let lines: Vec<Line> = result
+            .runs
             .iter()
-            .flat_map(|r| r.2.iter().map(|c| c.figures.rmse_m))
+            .filter(|r| r.0 == patient)
+            .enumerate()
+            .map(|(i, r)| Line {
+                label: r.1.clone(),
+                color: COLORS[i % COLORS.len()],
+                width: 2,
+                points: r
+                    .2
+                    .iter()
+                    .map(|c| (c.cycle as f64, c.figures.rmse_m))
+                    .collect(),
+            })
+            .collect();
+        let n = lines.first().map_or(1, |l| l.points.len());
+        let hi = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.1))
             .fold(0.0_f64, f64::max)
             * 1.05;
-        let mut chart = ChartBuilder::on(panel)
-            .caption(format!("{patient} knee"), ("sans-serif", 16))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(1.0..n as f64, 0.0..hi.max(1e-3))?;
-        chart
-            .configure_mesh()
-            .x_desc("cycle")
-            .y_desc("RMSE of M [Nm]")
-            .draw()?;
-        for (i, r) in runs.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    r.2.iter().map(|c| (c.cycle as f64, c.figures.rmse_m)),
-                    color.stroke_width(2),
-                ))?
-                .label(r.1.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
+        let caption = format!("{patient} knee");
+        let axes = ("cycle", "RMSE of M [Nm]");
+        line_panel(
+            panel,
+            &caption,
+            axes,
+            1.0..n as f64,
+            0.0..hi.max(1e-3),
+            lines,
+        )?;
     }
     root.present()?;
     Ok(())
