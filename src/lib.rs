@@ -2,8 +2,12 @@
 //!
 //! Layers (see `ARCHITECTURE.md`): [`model`] and [`solver`] are pure mathematics, [`law`]
 //! implements the paper's learning laws on top of them, [`problem`] is the offline JSON
-//! problem format of `rehab-ilc step`.
+//! problem format of `rehab-ilc step`; [`station`] holds the
+//! station rules, [`accounts`] the dashboard's accounts, [`storage`] the database, and
+//! [`service`] (Zenoh) and [`dashboard`] (HTTP) are thin adapters over them.
 
+pub mod accounts;
+pub mod dashboard;
 pub mod law;
 pub mod limits;
 pub mod metrics;

@@ -354,7 +354,7 @@ async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses(
     service
         .station("dev")
         .unwrap()
-        .set_state(rehab_ilc::protocol::LearningState::Halted, "test")
+        .control(rehab_ilc::station::Control::Halt, "test")
         .await
         .unwrap();
     let h: TrajectoryMsg =

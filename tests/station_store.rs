@@ -6,7 +6,9 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
 use rehab_ilc::signal::{deinterleave, interleave};
 use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
-use rehab_ilc::storage::{AcceptedCycle, SqliteStore, Store, StoreError, StoredSession};
+use rehab_ilc::storage::{
+    AcceptedCycle, AuditEntry, Effect, SqliteStore, Store, StoreError, StoredSession,
+};
 
 /// The real SQLite store with a switch that makes commits fail (a full disk, say).
 struct Flaky {
@@ -24,8 +26,18 @@ impl Store for Flaky {
     fn state(&mut self, s: &str) -> Result<Option<String>, StoreError> {
         self.inner.state(s)
     }
-    fn record_state(&mut self, s: &str, st: &str, by: &str) -> Result<(), StoreError> {
-        self.inner.record_state(s, st, by)
+    fn overrides(&mut self, s: &str) -> Result<Option<String>, StoreError> {
+        self.inner.overrides(s)
+    }
+    fn record_action(
+        &mut self,
+        a: &AuditEntry,
+        e: &[Effect<'_>],
+    ) -> Result<Option<i64>, StoreError> {
+        self.inner.record_action(a, e)
+    }
+    fn audit_trail(&mut self, s: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
+        self.inner.audit_trail(s)
     }
     fn active_session(&mut self, s: &str) -> Result<Option<StoredSession>, StoreError> {
         self.inner.active_session(s)

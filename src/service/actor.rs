@@ -1,11 +1,13 @@
 //! One task per station: cycles of a station are handled strictly in order, the solve runs on
 //! the blocking pool, and stations never wait for each other.
 
+use std::sync::Arc;
+
 use tokio::sync::{mpsc, oneshot, watch};
 
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, LearningState, StatusMsg, TrajectoryMsg};
-use crate::station::Station;
-use crate::storage::{SharedStore, SqliteStore};
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
+use crate::station::{Control, ControlError, Station, StationSnapshot};
+use crate::storage::{AcceptedCycle, SharedStore, SqliteStore};
 
 /// What readers see of a station without waiting for its queue.
 #[derive(Debug, Clone, PartialEq)]
@@ -14,12 +16,28 @@ pub struct View {
     pub trajectory: TrajectoryMsg,
     /// Status.
     pub status: StatusMsg,
+    /// Limits, reference, latest cycles and figures (shared between readers).
+    pub snapshot: Arc<StationSnapshot>,
 }
+
+/// Every accepted cycle of a station's active session (for export).
+#[derive(Debug, Clone)]
+pub struct SessionExport {
+    /// Session id.
+    pub session: i64,
+    /// Patient pseudonym.
+    pub patient: String,
+    /// Accepted cycles, oldest first.
+    pub cycles: Vec<AcceptedCycle>,
+}
+
+type ControlReply = oneshot::Sender<Result<bool, ControlError>>;
 
 enum Command {
     Submit(CycleMsg, oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>),
     RobotOnline(bool),
-    SetState(LearningState, String, oneshot::Sender<Result<(), String>>),
+    Control(Control, String, ControlReply),
+    Export(oneshot::Sender<SessionExport>),
 }
 
 /// Handle of a running station task.
@@ -41,10 +59,7 @@ impl StationHandle {
     /// Starts the task owning `station`, writing through the shared store.
     pub fn spawn(station: Station, store: SharedStore<SqliteStore>) -> Self {
         let (tx, mut rx) = mpsc::channel::<Command>(256);
-        let (view_tx, view) = watch::channel(View {
-            trajectory: station.trajectory(),
-            status: station.status(),
-        });
+        let (view_tx, view) = watch::channel(view_of(&station));
         tokio::spawn(async move {
             let mut slot = Some((station, store));
             while let Some(cmd) = rx.recv().await {
@@ -76,12 +91,17 @@ impl StationHandle {
                         station.set_robot_online(online);
                         publish(&view_tx, &station);
                     }
-                    Command::SetState(state, by, reply) => {
-                        let r = station
-                            .set_state(state, &by, &mut store)
-                            .map_err(|e| e.to_string());
+                    Command::Control(command, user, reply) => {
+                        let r = station.control(&command, &user, &mut store);
                         publish(&view_tx, &station);
                         let _ = reply.send(r);
+                    }
+                    Command::Export(reply) => {
+                        let _ = reply.send(SessionExport {
+                            session: station.snapshot().session,
+                            patient: station.config().spec.patient.clone(),
+                            cycles: station.accepted().to_vec(),
+                        });
                     }
                 }
                 slot = Some((station, store));
@@ -106,14 +126,23 @@ impl StationHandle {
         let _ = self.tx.send(Command::RobotOnline(online)).await;
     }
 
-    /// Pauses, resumes or halts the station.
-    pub async fn set_state(&self, state: LearningState, by: &str) -> Result<(), String> {
+    /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves
+    /// once it is stored. `Ok(false)`: it changed nothing.
+    pub async fn control(&self, command: Control, user: &str) -> Result<bool, ControlError> {
+        let stopped = || ControlError::Store(crate::storage::StoreError("station task stopped".into()));
         let (tx, rx) = oneshot::channel();
         self.tx
-            .send(Command::SetState(state, by.to_string(), tx))
+            .send(Command::Control(command, user.to_string(), tx))
             .await
-            .map_err(|_| "station task stopped".to_string())?;
-        rx.await.map_err(|_| "station task stopped".to_string())?
+            .map_err(|_| stopped())?;
+        rx.await.map_err(|_| stopped())?
+    }
+
+    /// Every accepted cycle of the active session, in order.
+    pub async fn export(&self) -> Option<SessionExport> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(Command::Export(tx)).await.ok()?;
+        rx.await.ok()
     }
 
     /// The current view.
@@ -127,9 +156,14 @@ impl StationHandle {
     }
 }
 
-fn publish(tx: &watch::Sender<View>, station: &Station) {
-    let _ = tx.send(View {
+fn view_of(station: &Station) -> View {
+    View {
         trajectory: station.trajectory(),
         status: station.status(),
-    });
+        snapshot: Arc::new(station.snapshot()),
+    }
+}
+
+fn publish(tx: &watch::Sender<View>, station: &Station) {
+    let _ = tx.send(view_of(station));
 }

@@ -9,7 +9,7 @@
 mod actor;
 mod config;
 
-pub use actor::{StationHandle, View};
+pub use actor::{SessionExport, StationHandle, View};
 pub use config::{ServeConfig, ZenohSettings};
 
 use std::collections::HashMap;

@@ -43,6 +43,18 @@ pub struct StationSpec {
     /// reference around it.
     #[serde(default = "default_theta_op")]
     pub theta_op: f64,
+    /// Alarm threshold on the measured |M| [Nm] (default 40), in (0, 150]; therapists may
+    /// change it from the dashboard.
+    #[serde(default = "default_moment_alarm")]
+    pub moment_alarm: f64,
+}
+
+/// Default alarm threshold on |M| [Nm]: above every simulated knee's first cycle (varus
+/// 25.9 Nm), well below the plausibility bound of 150 Nm.
+pub const DEFAULT_MOMENT_ALARM: f64 = 40.0;
+
+fn default_moment_alarm() -> f64 {
+    DEFAULT_MOMENT_ALARM
 }
 
 fn default_samples() -> usize {
@@ -74,6 +86,7 @@ impl StationSpec {
             model: None,
             y_op: default_y_op(),
             theta_op: default_theta_op(),
+            moment_alarm: default_moment_alarm(),
         }
     }
 }
@@ -197,6 +210,14 @@ impl StationConfig {
                 &id,
                 "y_op",
                 format!("{} lies outside the device's y limits", spec.y_op),
+            ));
+        }
+        let m = spec.moment_alarm;
+        if !(m.is_finite() && m > 0.0 && m <= super::validate::M_RANGE.1) {
+            return Err(field(
+                &id,
+                "moment_alarm",
+                format!("{m} Nm is not in (0, {}]", super::validate::M_RANGE.1),
             ));
         }
         Ok(Self {

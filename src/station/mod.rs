@@ -2,15 +2,19 @@
 //! Zenoh or HTTP; storage is reached through [`crate::storage::Store`].
 
 mod config;
+mod control;
 mod id;
 mod safety;
+mod snapshot;
 #[allow(clippy::module_inception)]
 mod station;
 mod validate;
 
+pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
 pub use config::{within_device, ConfigError, StationConfig, StationSpec};
 pub use id::StationId;
 pub use safety::SafetyEnvelope;
+pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
 pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE};
 pub use validate::{
     check_payload, deviation, Refusal, APPLIED_MARGIN, ISSUED_TOLERANCE, M_RANGE, THETA_RANGE,

@@ -4,6 +4,7 @@
 use nalgebra::DVector;
 use thiserror::Error;
 
+use super::control::{check_moment_alarm, law_for, StoredOverrides};
 use super::safety::SafetyEnvelope;
 use super::validate::{check_payload, deviation, Refusal};
 use super::StationConfig;
@@ -34,22 +35,29 @@ pub const CONVERGED_ALPHA_CHANGE: f64 = 0.01;
 
 /// A station and its active session.
 pub struct Station {
-    config: StationConfig,
-    device: InputLimits,
-    envelope: SafetyEnvelope,
-    system: LiftedSystem,
+    pub(super) config: StationConfig,
+    pub(super) device: InputLimits,
+    pub(super) envelope: SafetyEnvelope,
+    pub(super) system: LiftedSystem,
     reference: DVector<f64>,
-    law: Box<dyn LearningLaw>,
-    session: i64,
-    history: Vec<CycleRecord>,
-    accepted: Vec<AcceptedCycle>,
-    trajectory: TrajectoryMsg,
-    state: LearningState,
-    alarms: Vec<AlarmMsg>,
+    pub(super) law: Box<dyn LearningLaw>,
+    pub(super) session: i64,
+    pub(super) history: Vec<CycleRecord>,
+    pub(super) accepted: Vec<AcceptedCycle>,
+    pub(super) trajectory: TrajectoryMsg,
+    /// The trajectory issued for the pending cycle before a limits override replaced it (the
+    /// robot may be running it).
+    pub(super) superseded: Option<TrajectoryMsg>,
+    pub(super) state: LearningState,
+    pub(super) alarms: Vec<AlarmMsg>,
     robot_online: bool,
+    /// Alarm threshold on |M| [Nm].
+    pub(super) moment_alarm: f64,
+    /// Therapist overrides in force.
+    pub(super) overrides: StoredOverrides,
 }
 
-fn state_name(s: LearningState) -> &'static str {
+pub(super) fn state_name(s: LearningState) -> &'static str {
     match s {
         LearningState::Learning | LearningState::Converged => "learning",
         LearningState::Paused => "paused",
@@ -59,9 +67,11 @@ fn state_name(s: LearningState) -> &'static str {
 
 impl Station {
     /// Opens a station: resumes its active session from `store`, or starts one with the
-    /// documented first trajectory. Records the configuration if it changed.
+    /// documented first trajectory. Records the configuration if it changed; applies the
+    /// therapist overrides stored for this configuration (a changed configuration drops them,
+    /// with an alarm).
     pub fn open(
-        config: StationConfig,
+        mut config: StationConfig,
         device: &InputLimits,
         store: &mut dyn Store,
     ) -> Result<Self, StationError> {
@@ -70,6 +80,27 @@ impl Station {
         let spec_json = serde_json::to_string(&config.spec).map_err(|e| invalid(e.to_string()))?;
         if store.config(&id)?.as_deref() != Some(spec_json.as_str()) {
             store.record_config(&id, &spec_json, "config-file")?;
+        }
+        let mut alarms = Vec::new();
+        let mut moment_alarm = config.spec.moment_alarm;
+        let mut overrides = StoredOverrides {
+            base: spec_json.clone(),
+            ..StoredOverrides::default()
+        };
+        if let Some(text) = store.overrides(&id)? {
+            match apply_overrides(&text, &spec_json, &mut config, device) {
+                Ok(Some((o, m))) => {
+                    overrides = o;
+                    moment_alarm = m;
+                }
+                Ok(None) => {}
+                Err(why) => alarms.push(AlarmMsg {
+                    priority: "medium".into(),
+                    code: "overrides_dropped".into(),
+                    message: format!("the therapist overrides no longer apply: {why}"),
+                    cycle: 0,
+                }),
+            }
         }
         let (samples, ts) = (config.spec.samples, config.spec.ts);
         let system = LiftedSystem::from_channels(&config.model, samples, ts)
@@ -81,7 +112,6 @@ impl Station {
             Some("halted") => LearningState::Halted,
             _ => LearningState::Learning,
         };
-        let mut alarms = Vec::new();
         let (session, accepted, trajectory) = match store.active_session(&id)? {
             Some(s) if envelope.check(&s.trajectory).is_ok() => (s.id, s.cycles, s.trajectory),
             Some(s) => {
@@ -133,9 +163,12 @@ impl Station {
             history,
             accepted,
             trajectory,
+            superseded: None,
             state,
             alarms,
             robot_online: false,
+            moment_alarm,
+            overrides,
         })
     }
 
@@ -202,16 +235,24 @@ impl Station {
         self.robot_online = online;
     }
 
-    /// Changes the learning state (pause, resume, halt) and records who did it.
-    pub fn set_state(
-        &mut self,
-        state: LearningState,
-        by: &str,
-        store: &mut dyn Store,
-    ) -> Result<(), StoreError> {
-        store.record_state(self.id(), state_name(state), by)?;
-        self.state = state;
-        Ok(())
+    /// Station limits in force.
+    pub fn limits(&self) -> &InputLimits {
+        &self.config.limits
+    }
+
+    /// The device's hard limits.
+    pub fn device(&self) -> &InputLimits {
+        &self.device
+    }
+
+    /// Alarm threshold on |M| [Nm].
+    pub fn moment_alarm(&self) -> f64 {
+        self.moment_alarm
+    }
+
+    /// The lifted reference `[r_M, r_Theta]` per sample, interleaved.
+    pub fn reference(&self) -> &DVector<f64> {
+        &self.reference
     }
 
     /// Handles a finished cycle: validates it, learns from it, checks the next trajectory
@@ -255,7 +296,12 @@ impl Station {
         }
         check_payload(msg, self.config.spec.samples, &self.device)?;
 
-        let flag = deviation(msg, &self.trajectory);
+        let flag = deviation(msg, &self.trajectory).filter(|_| {
+            // after a limits override, running the trajectory it replaced is no deviation
+            self.superseded
+                .as_ref()
+                .is_none_or(|old| deviation(msg, old).is_some())
+        });
         let learn = flag.is_none()
             && matches!(
                 self.state,
@@ -319,8 +365,21 @@ impl Station {
                 LearningState::Learning
             };
         }
+        let max_abs_m = accepted.metrics.max_abs_m;
         self.accepted.push(accepted);
         self.trajectory = next;
+        self.superseded = None;
+        if max_abs_m > self.moment_alarm {
+            self.raise(
+                "high",
+                "moment_above_threshold",
+                format!(
+                    "max |M| {max_abs_m:.2} Nm exceeds the alarm threshold {:.2} Nm",
+                    self.moment_alarm
+                ),
+                expected,
+            );
+        }
         if let Some(f) = flag {
             self.raise("medium", "input_deviation", f, expected);
         }
@@ -340,7 +399,7 @@ impl Station {
         });
     }
 
-    fn current_input(&self) -> DVector<f64> {
+    pub(super) fn current_input(&self) -> DVector<f64> {
         interleave(&[self.trajectory.alpha.clone(), self.trajectory.y.clone()])
     }
 
@@ -399,4 +458,30 @@ pub fn trajectory_msg(station: &str, cycle: u64, ts: f64, input: &DVector<f64>) 
         y: ch.next().unwrap_or_default(),
         halt: false,
     }
+}
+
+/// Applies stored overrides (JSON) to `config` if they were made on `spec_json`; returns them
+/// with the moment threshold, `None` if they belong to another configuration, or why they are
+/// unusable now.
+fn apply_overrides(
+    text: &str,
+    spec_json: &str,
+    config: &mut StationConfig,
+    device: &InputLimits,
+) -> Result<Option<(StoredOverrides, f64)>, String> {
+    let o: StoredOverrides = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    if o.base != spec_json {
+        return Err("the configuration file changed since they were made".into());
+    }
+    if let Some(l) = &o.limits {
+        let limits = l.to_limits().map_err(|e| e.to_string())?;
+        super::within_device(&limits, device).map_err(|e| e.to_string())?;
+        config.limits = limits;
+    }
+    if let Some(name) = o.law {
+        config.law = law_for(name, &config.spec.law).map_err(|e| e.to_string())?;
+    }
+    let m = check_moment_alarm(o.moment_alarm.unwrap_or(config.spec.moment_alarm))
+        .map_err(|e| e.to_string())?;
+    Ok(Some((o, m)))
 }

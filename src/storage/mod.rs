@@ -3,8 +3,10 @@
 //! Every accepted cycle, every issued trajectory and every configuration change is committed
 //! before the service replies.
 
+mod accounts;
 mod sqlite;
 
+pub use accounts::{AccountStore, LoginRecord, UserRecord};
 pub use sqlite::SqliteStore;
 
 use std::sync::{Arc, Mutex};
@@ -42,6 +44,56 @@ pub struct StoredSession {
     pub trajectory: TrajectoryMsg,
 }
 
+/// One attributable action (who, when, on which station, old and new value), kept
+/// append-only: the database refuses to change or delete an entry.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct AuditEntry {
+    /// Unix time [s]; set by the store when the entry is written.
+    pub at: f64,
+    /// Account name, or `config-file` / `system` for changes not made by a person.
+    pub user: String,
+    /// Station id (empty for account actions).
+    pub station: String,
+    /// What was done: `pause`, `resume`, `halt`, `reset`, `law`, `limits`, `user_add`, ...
+    pub action: String,
+    /// Value before (JSON or text).
+    pub old: String,
+    /// Value after (JSON or text).
+    pub new: String,
+}
+
+impl AuditEntry {
+    /// An entry to be time-stamped by the store.
+    pub fn new(user: &str, station: &str, action: &str, old: String, new: String) -> Self {
+        Self {
+            at: 0.0,
+            user: user.into(),
+            station: station.into(),
+            action: action.into(),
+            old,
+            new,
+        }
+    }
+}
+
+/// What an audited action changes; written in one transaction with its audit entry.
+#[derive(Debug, Clone, Copy)]
+pub enum Effect<'a> {
+    /// The learning state becomes `learning`, `paused` or `halted`.
+    State(&'a str),
+    /// The station's therapist overrides (JSON) replace the previous ones.
+    Overrides(&'a str),
+    /// The pending trajectory of a session is replaced.
+    Reissue(i64, &'a TrajectoryMsg),
+    /// A new session starts (ending the active one) with its first trajectory.
+    NewSession {
+        /// Patient pseudonym.
+        patient: &'a str,
+        /// First trajectory.
+        first: &'a TrajectoryMsg,
+    },
+}
+
 /// The storage interface the station logic needs.
 pub trait Store: Send {
     /// The latest stored configuration (JSON) of a station, if any.
@@ -50,8 +102,17 @@ pub trait Store: Send {
     fn record_config(&mut self, station: &str, config: &str, by: &str) -> Result<(), StoreError>;
     /// The latest recorded learning state (`learning`, `paused`, `halted`), if any.
     fn state(&mut self, station: &str) -> Result<Option<String>, StoreError>;
-    /// Records a learning-state change with who made it.
-    fn record_state(&mut self, station: &str, state: &str, by: &str) -> Result<(), StoreError>;
+    /// The latest therapist overrides (JSON), if any.
+    fn overrides(&mut self, station: &str) -> Result<Option<String>, StoreError>;
+    /// Applies `effects` and appends `audit`, all or nothing. Returns the id of a session
+    /// started by [`Effect::NewSession`].
+    fn record_action(
+        &mut self,
+        audit: &AuditEntry,
+        effects: &[Effect<'_>],
+    ) -> Result<Option<i64>, StoreError>;
+    /// The audit trail, oldest first; of one station, or all of it.
+    fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError>;
     /// The active session, if any.
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError>;
     /// Starts a new session (ending any active one) with its first trajectory.
@@ -82,7 +143,7 @@ impl<S> Clone for SharedStore<S> {
     }
 }
 
-impl<S: Store> SharedStore<S> {
+impl<S> SharedStore<S> {
     /// Shares `store`.
     pub fn new(store: S) -> Self {
         Self(Arc::new(Mutex::new(store)))
@@ -107,8 +168,18 @@ impl<S: Store> Store for SharedStore<S> {
     fn state(&mut self, station: &str) -> Result<Option<String>, StoreError> {
         self.with(|s| s.state(station))
     }
-    fn record_state(&mut self, station: &str, state: &str, by: &str) -> Result<(), StoreError> {
-        self.with(|s| s.record_state(station, state, by))
+    fn overrides(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.with(|s| s.overrides(station))
+    }
+    fn record_action(
+        &mut self,
+        audit: &AuditEntry,
+        effects: &[Effect<'_>],
+    ) -> Result<Option<i64>, StoreError> {
+        self.with(|s| s.record_action(audit, effects))
+    }
+    fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
+        self.with(|s| s.audit_trail(station))
     }
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
         self.with(|s| s.active_session(station))
@@ -131,5 +202,29 @@ impl<S: Store> Store for SharedStore<S> {
         next: &TrajectoryMsg,
     ) -> Result<(), StoreError> {
         self.with(|s| s.commit_cycle(session, cycle, next))
+    }
+}
+
+impl<S: AccountStore> AccountStore for SharedStore<S> {
+    fn user(&mut self, name: &str) -> Result<Option<UserRecord>, StoreError> {
+        self.with(|s| s.user(name))
+    }
+    fn users(&mut self) -> Result<Vec<UserRecord>, StoreError> {
+        self.with(|s| s.users())
+    }
+    fn put_user(&mut self, user: &UserRecord, audit: &AuditEntry) -> Result<(), StoreError> {
+        self.with(|s| s.put_user(user, audit))
+    }
+    fn delete_user(&mut self, name: &str, audit: &AuditEntry) -> Result<bool, StoreError> {
+        self.with(|s| s.delete_user(name, audit))
+    }
+    fn put_login(&mut self, login: &LoginRecord) -> Result<(), StoreError> {
+        self.with(|s| s.put_login(login))
+    }
+    fn login(&mut self, token_hash: &str) -> Result<Option<LoginRecord>, StoreError> {
+        self.with(|s| s.login(token_hash))
+    }
+    fn delete_login(&mut self, token_hash: &str) -> Result<(), StoreError> {
+        self.with(|s| s.delete_login(token_hash))
     }
 }

@@ -6,7 +6,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use rusqlite::{params, Connection, OptionalExtension};
 
-use super::{AcceptedCycle, Store, StoreError, StoredSession};
+use super::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
 use crate::protocol::{CycleMetrics, CycleMsg, TrajectoryMsg};
 
 const SCHEMA: &str = "
@@ -41,6 +41,25 @@ CREATE TABLE IF NOT EXISTS cycles (
     metrics TEXT NOT NULL,
     PRIMARY KEY (session, cycle)
 );
+CREATE TABLE IF NOT EXISTS overrides (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    station TEXT NOT NULL,
+    at REAL NOT NULL,
+    overrides TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS audit (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    at REAL NOT NULL,
+    user TEXT NOT NULL,
+    station TEXT NOT NULL,
+    action TEXT NOT NULL,
+    old TEXT NOT NULL,
+    new TEXT NOT NULL
+);
+CREATE TRIGGER IF NOT EXISTS audit_no_update BEFORE UPDATE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit trail is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS audit_no_delete BEFORE DELETE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit trail is append-only'); END;
 CREATE TABLE IF NOT EXISTS trajectories (
     session INTEGER NOT NULL REFERENCES sessions(id),
     cycle INTEGER NOT NULL,
@@ -50,17 +69,62 @@ CREATE TABLE IF NOT EXISTS trajectories (
 );
 ";
 
-/// A connection to the service database. Each station actor opens its own; SQLite's locking
-/// serialises the writers.
+/// A connection to the service database (shared by the stations through
+/// [`super::SharedStore`]).
 pub struct SqliteStore {
-    conn: Connection,
+    pub(super) conn: Connection,
 }
 
-fn err(e: impl std::fmt::Display) -> StoreError {
+pub(super) fn err(e: impl std::fmt::Display) -> StoreError {
     StoreError(e.to_string())
 }
 
-fn now() -> f64 {
+/// Appends an audit entry inside `tx`.
+pub(super) fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
+    tx.execute(
+        "INSERT INTO audit (at, user, station, action, old, new) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        params![now(), a.user, a.station, a.action, a.old, a.new],
+    )
+    .map(|_| ())
+    .map_err(err)
+}
+
+fn insert_trajectory(tx: &Connection, session: i64, t: &TrajectoryMsg) -> Result<(), StoreError> {
+    tx.execute(
+        "INSERT OR REPLACE INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
+        params![
+            session,
+            t.cycle as i64,
+            now(),
+            serde_json::to_string(t).map_err(err)?
+        ],
+    )
+    .map(|_| ())
+    .map_err(err)
+}
+
+fn insert_session(
+    tx: &Connection,
+    station: &str,
+    patient: &str,
+    first: &TrajectoryMsg,
+) -> Result<i64, StoreError> {
+    tx.execute(
+        "UPDATE sessions SET active = 0 WHERE station = ?1",
+        params![station],
+    )
+    .map_err(err)?;
+    tx.execute(
+        "INSERT INTO sessions (station, patient, started_at, active) VALUES (?1, ?2, ?3, 1)",
+        params![station, patient, now()],
+    )
+    .map_err(err)?;
+    let id = tx.last_insert_rowid();
+    insert_trajectory(tx, id, first)?;
+    Ok(id)
+}
+
+pub(super) fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
@@ -83,6 +147,7 @@ impl SqliteStore {
         conn.pragma_update(None, "foreign_keys", "ON")
             .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
+        conn.execute_batch(super::accounts::SCHEMA).map_err(err)?;
         Ok(Self { conn })
     }
 }
@@ -120,14 +185,72 @@ impl Store for SqliteStore {
             .map_err(err)
     }
 
-    fn record_state(&mut self, station: &str, state: &str, by: &str) -> Result<(), StoreError> {
+    fn overrides(&mut self, station: &str) -> Result<Option<String>, StoreError> {
         self.conn
-            .execute(
-                "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
-                params![station, now(), by, state],
+            .query_row(
+                "SELECT overrides FROM overrides WHERE station = ?1 ORDER BY id DESC LIMIT 1",
+                params![station],
+                |r| r.get(0),
             )
-            .map(|_| ())
+            .optional()
             .map_err(err)
+    }
+
+    fn record_action(
+        &mut self,
+        audit: &AuditEntry,
+        effects: &[Effect<'_>],
+    ) -> Result<Option<i64>, StoreError> {
+        let tx = self.conn.transaction().map_err(err)?;
+        let mut session = None;
+        for effect in effects {
+            match *effect {
+                Effect::State(state) => {
+                    tx.execute(
+                        "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
+                        params![audit.station, now(), audit.user, state],
+                    )
+                    .map_err(err)?;
+                }
+                Effect::Overrides(json) => {
+                    tx.execute(
+                        "INSERT INTO overrides (station, at, overrides) VALUES (?1, ?2, ?3)",
+                        params![audit.station, now(), json],
+                    )
+                    .map_err(err)?;
+                }
+                Effect::Reissue(id, t) => insert_trajectory(&tx, id, t)?,
+                Effect::NewSession { patient, first } => {
+                    session = Some(insert_session(&tx, &audit.station, patient, first)?);
+                }
+            }
+        }
+        insert_audit(&tx, audit)?;
+        tx.commit().map_err(err)?;
+        Ok(session)
+    }
+
+    fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT at, user, station, action, old, new FROM audit
+                 WHERE ?1 IS NULL OR station = ?1 ORDER BY id",
+            )
+            .map_err(err)?;
+        let rows = stmt
+            .query_map(params![station], |r| {
+                Ok(AuditEntry {
+                    at: r.get(0)?,
+                    user: r.get(1)?,
+                    station: r.get(2)?,
+                    action: r.get(3)?,
+                    old: r.get(4)?,
+                    new: r.get(5)?,
+                })
+            })
+            .map_err(err)?;
+        rows.collect::<Result<_, _>>().map_err(err)
     }
 
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
@@ -189,44 +312,13 @@ impl Store for SqliteStore {
         first: &TrajectoryMsg,
     ) -> Result<i64, StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
-        tx.execute(
-            "UPDATE sessions SET active = 0 WHERE station = ?1",
-            params![station],
-        )
-        .map_err(err)?;
-        tx.execute(
-            "INSERT INTO sessions (station, patient, started_at, active) VALUES (?1, ?2, ?3, 1)",
-            params![station, patient, now()],
-        )
-        .map_err(err)?;
-        let id = tx.last_insert_rowid();
-        tx.execute(
-            "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-            params![
-                id,
-                first.cycle as i64,
-                now(),
-                serde_json::to_string(first).map_err(err)?
-            ],
-        )
-        .map_err(err)?;
+        let id = insert_session(&tx, station, patient, first)?;
         tx.commit().map_err(err)?;
         Ok(id)
     }
 
     fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError> {
-        self.conn
-            .execute(
-                "INSERT OR REPLACE INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-                params![
-                    session,
-                    trajectory.cycle as i64,
-                    now(),
-                    serde_json::to_string(trajectory).map_err(err)?
-                ],
-            )
-            .map(|_| ())
-            .map_err(err)
+        insert_trajectory(&self.conn, session, trajectory)
     }
 
     fn commit_cycle(

@@ -1,0 +1,263 @@
+//! Dashboard accounts: roles, Argon2id password hashes, logins with a CSRF token each, and
+//! the rate limit on failed logins. Knows nothing of HTTP; storage is reached through
+//! [`AccountStore`].
+
+mod limiter;
+
+pub use limiter::{LoginLimiter, MAX_FAILURES, WINDOW};
+
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use argon2::password_hash::{PasswordHash, PasswordHasher, SaltString};
+use argon2::{Argon2, PasswordVerifier};
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use thiserror::Error;
+
+use crate::storage::{AccountStore, AuditEntry, LoginRecord, StoreError, UserRecord};
+
+/// What an account may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Sees every page; changes nothing.
+    Viewer,
+    /// Also pauses, resumes, halts, resets, switches law and overrides limits.
+    Therapist,
+    /// Also manages accounts.
+    Admin,
+}
+
+impl Role {
+    /// `viewer`, `therapist` or `admin`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Therapist => "therapist",
+            Role::Admin => "admin",
+        }
+    }
+
+    /// Parses `viewer`, `therapist` or `admin`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "viewer" => Some(Role::Viewer),
+            "therapist" => Some(Role::Therapist),
+            "admin" => Some(Role::Admin),
+            _ => None,
+        }
+    }
+
+    /// May act on stations (therapists and admins).
+    pub fn can_act(self) -> bool {
+        self >= Role::Therapist
+    }
+}
+
+/// Shortest accepted password (characters).
+pub const MIN_PASSWORD: usize = 10;
+/// How long a login lasts [s] (one clinic shift).
+pub const LOGIN_SECONDS: f64 = 8.0 * 3600.0;
+
+/// Why an account operation failed.
+#[derive(Debug, Error)]
+pub enum AccountError {
+    /// The name is not 1-32 characters of `[a-z0-9._-]`.
+    #[error("a user name is 1-32 characters of [a-z0-9._-], got {0:?}")]
+    BadName(String),
+    /// The password is too short.
+    #[error("a password has at least {MIN_PASSWORD} characters")]
+    WeakPassword,
+    /// Hashing failed.
+    #[error("password hashing: {0}")]
+    Hash(String),
+    /// Name or password wrong (deliberately not saying which).
+    #[error("wrong user name or password")]
+    BadCredentials,
+    /// Storage failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// A logged-in account.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Login {
+    /// Account name.
+    pub user: String,
+    /// Its role (read at every request, so a changed role applies at once).
+    pub role: Role,
+    /// The CSRF token every state-changing request must carry.
+    pub csrf: String,
+}
+
+fn now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// `N` bytes from `rand`'s thread generator (ChaCha12 seeded and reseeded from the operating
+/// system: a cryptographically secure generator).
+fn random_bytes<const N: usize>() -> [u8; N] {
+    let mut bytes = [0u8; N];
+    rand::rng().fill_bytes(&mut bytes);
+    bytes
+}
+
+/// 32 random bytes as hex: cookie and CSRF tokens.
+pub fn random_token() -> String {
+    hex(&random_bytes::<32>())
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// SHA-256 of a token, as hex: what the database keeps instead of the token.
+pub fn token_hash(token: &str) -> String {
+    hex(&Sha256::digest(token.as_bytes()))
+}
+
+fn check_name(name: &str) -> Result<(), AccountError> {
+    let ok = !name.is_empty()
+        && name.len() <= 32
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b"._-".contains(&b));
+    if ok {
+        Ok(())
+    } else {
+        Err(AccountError::BadName(name.to_string()))
+    }
+}
+
+/// Argon2id hash (PHC string, random salt) of a password.
+pub fn hash_password(password: &str) -> Result<String, AccountError> {
+    if password.chars().count() < MIN_PASSWORD {
+        return Err(AccountError::WeakPassword);
+    }
+    let salt = SaltString::encode_b64(&random_bytes::<16>())
+        .map_err(|e| AccountError::Hash(e.to_string()))?;
+    Argon2::default()
+        .hash_password(password.as_bytes(), &salt)
+        .map(|h| h.to_string())
+        .map_err(|e| AccountError::Hash(e.to_string()))
+}
+
+fn verify(password: &str, hash: &str) -> bool {
+    PasswordHash::new(hash)
+        .map(|h| {
+            Argon2::default()
+                .verify_password(password.as_bytes(), &h)
+                .is_ok()
+        })
+        .unwrap_or(false)
+}
+
+/// Creates or replaces an account (audited as done by `by`).
+pub fn add_user(
+    store: &mut dyn AccountStore,
+    name: &str,
+    role: Role,
+    password: &str,
+    by: &str,
+) -> Result<(), AccountError> {
+    check_name(name)?;
+    let password_hash = hash_password(password)?;
+    let old = store
+        .user(name)?
+        .map(|u| u.role)
+        .unwrap_or_else(|| "none".into());
+    store.put_user(
+        &UserRecord {
+            name: name.to_string(),
+            role: role.as_str().to_string(),
+            password_hash,
+        },
+        &AuditEntry::new(by, "", "user_add", format!("{name}: {old}"), format!("{name}: {}", role.as_str())),
+    )?;
+    Ok(())
+}
+
+/// Deletes an account and ends its logins (audited); `false` if there was none.
+pub fn delete_user(
+    store: &mut dyn AccountStore,
+    name: &str,
+    by: &str,
+) -> Result<bool, AccountError> {
+    let old = store.user(name)?.map(|u| u.role).unwrap_or_default();
+    Ok(store.delete_user(
+        name,
+        &AuditEntry::new(by, "", "user_delete", format!("{name}: {old}"), "none".into()),
+    )?)
+}
+
+/// Checks a password and starts a login; returns the cookie token and the login. An unknown
+/// name costs the same hash computation as a wrong password.
+pub fn log_in(
+    store: &mut dyn AccountStore,
+    name: &str,
+    password: &str,
+) -> Result<(String, Login), AccountError> {
+    let user = store.user(name)?;
+    let hash = user.as_ref().map(|u| u.password_hash.as_str());
+    let ok = match hash {
+        Some(h) => verify(password, h),
+        None => {
+            // same work as a real check, so timing does not tell which names exist
+            let _ = verify(password, dummy_hash());
+            false
+        }
+    };
+    let (Some(user), true) = (user, ok) else {
+        return Err(AccountError::BadCredentials);
+    };
+    let role = Role::parse(&user.role).ok_or(AccountError::BadCredentials)?;
+    let token = random_token();
+    let csrf = random_token();
+    store.put_login(&LoginRecord {
+        token_hash: token_hash(&token),
+        user: user.name.clone(),
+        csrf: csrf.clone(),
+        expires: now() + LOGIN_SECONDS,
+    })?;
+    Ok((
+        token,
+        Login {
+            user: user.name,
+            role,
+            csrf,
+        },
+    ))
+}
+
+/// The login of a cookie token, if it exists, has not expired and its account still does.
+pub fn login_of(store: &mut dyn AccountStore, token: &str) -> Result<Option<Login>, StoreError> {
+    let Some(l) = store.login(&token_hash(token))? else {
+        return Ok(None);
+    };
+    if l.expires < now() {
+        store.delete_login(&l.token_hash)?;
+        return Ok(None);
+    }
+    let Some(user) = store.user(&l.user)? else {
+        return Ok(None);
+    };
+    Ok(Role::parse(&user.role).map(|role| Login {
+        user: user.name,
+        role,
+        csrf: l.csrf,
+    }))
+}
+
+/// Ends the login of a cookie token.
+pub fn log_out(store: &mut dyn AccountStore, token: &str) -> Result<(), StoreError> {
+    store.delete_login(&token_hash(token))
+}
+
+/// Argon2id hash of a random password, verified against when the name is unknown.
+fn dummy_hash() -> &'static str {
+    static HASH: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    HASH.get_or_init(|| hash_password(&random_token()).unwrap_or_default())
+}

@@ -1,0 +1,303 @@
+//! What a therapist can do to a station: pause, resume, halt, reset learning, switch law and
+//! override the safety limits. Every change is validated first, then stored together with its
+//! audit entry, and only then applied in memory; a refused change changes nothing.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::config::within_device;
+use super::safety::SafetyEnvelope;
+use super::station::{trajectory_msg, Station};
+use crate::law::LawConfig;
+use crate::limits::InputLimits;
+use crate::plant::nominal_first_input;
+use crate::problem::{LawName, LawSpec, LimitsSpec};
+use crate::protocol::LearningState;
+use crate::reference::paper_theta;
+use crate::solver::project_onto_limits;
+use crate::station::validate::M_RANGE;
+use crate::storage::{AuditEntry, Effect, Store, StoreError};
+
+/// A change of the safety limits; absent fields keep their current value. Units: alpha deg,
+/// y m, rates per sample (0.1 s), moment Nm.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsOverride {
+    /// `[min, max]` of alpha [deg].
+    #[serde(default)]
+    pub alpha: Option<[f64; 2]>,
+    /// `[min, max]` of y [m].
+    #[serde(default)]
+    pub y: Option<[f64; 2]>,
+    /// Largest `|alpha(k) - alpha(k-1)|` [deg per sample].
+    #[serde(default)]
+    pub alpha_rate: Option<f64>,
+    /// Largest `|y(k) - y(k-1)|` [m per sample].
+    #[serde(default)]
+    pub y_rate: Option<f64>,
+    /// Alarm threshold on |M| [Nm], in `(0, 150]`.
+    #[serde(default)]
+    pub moment_alarm: Option<f64>,
+}
+
+/// A therapist's command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Control {
+    /// Stop learning; the robot repeats the last trajectory.
+    Pause,
+    /// Learn again (from paused or halted).
+    Resume,
+    /// The next trajectory says `halt`; submissions are refused until resumed.
+    Halt,
+    /// Start a new session from the first trajectory; learning history is cleared.
+    Reset,
+    /// Switch the learning law (the configured weights if it is the configured law, otherwise
+    /// the paper's).
+    Law {
+        /// The law.
+        law: LawName,
+    },
+    /// Override the safety limits.
+    Limits(LimitsOverride),
+}
+
+impl Control {
+    /// The audit trail's word for it.
+    pub fn action(&self) -> &'static str {
+        match self {
+            Control::Pause => "pause",
+            Control::Resume => "resume",
+            Control::Halt => "halt",
+            Control::Reset => "reset",
+            Control::Law { .. } => "law",
+            Control::Limits(_) => "limits",
+        }
+    }
+}
+
+/// Why a command was not applied; nothing changed.
+#[derive(Debug, Error)]
+pub enum ControlError {
+    /// The command is not admissible (a value outside the device's hard limits, say).
+    #[error("{field}: {message}")]
+    Refused {
+        /// Offending field.
+        field: String,
+        /// Why.
+        message: String,
+    },
+    /// Storing the change failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+fn refused(field: &str, message: impl Into<String>) -> ControlError {
+    ControlError::Refused {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+/// The therapist's overrides of a station as stored (JSON), on top of the configuration
+/// `base` they were made on; a changed configuration file drops them.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StoredOverrides {
+    /// The station spec (JSON) the overrides apply to.
+    pub base: String,
+    /// Limits in force, if overridden.
+    pub limits: Option<LimitsSpec>,
+    /// Moment alarm threshold [Nm], if overridden.
+    pub moment_alarm: Option<f64>,
+    /// Law in force, if switched.
+    pub law: Option<LawName>,
+}
+
+/// The law config for `name`: the configured spec if it names that law, else the paper's.
+pub(super) fn law_for(name: LawName, configured: &LawSpec) -> Result<LawConfig, ControlError> {
+    let spec = if configured.kind == name {
+        configured.clone()
+    } else {
+        LawSpec::paper(name)
+    };
+    spec.to_config().map_err(|e| refused("law", e.to_string()))
+}
+
+/// Checks a moment alarm threshold.
+pub(super) fn check_moment_alarm(v: f64) -> Result<f64, ControlError> {
+    if v.is_finite() && v > 0.0 && v <= M_RANGE.1 {
+        Ok(v)
+    } else {
+        Err(refused(
+            "moment_alarm",
+            format!("{v} Nm is not in (0, {}]", M_RANGE.1),
+        ))
+    }
+}
+
+fn json<T: Serialize>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
+
+impl Station {
+    /// Applies a therapist's command on behalf of `user`: validated, stored with its audit
+    /// entry, then applied. A command that changes nothing (pausing a paused station) is
+    /// accepted and not audited. Returns whether anything changed.
+    pub fn control(
+        &mut self,
+        command: &Control,
+        user: &str,
+        store: &mut dyn Store,
+    ) -> Result<bool, ControlError> {
+        let id = self.id().to_string();
+        let audit = |old: String, new: String| {
+            AuditEntry::new(user, &id, command.action(), old, new)
+        };
+        match command {
+            Control::Pause | Control::Resume | Control::Halt => {
+                let target = match command {
+                    Control::Pause => LearningState::Paused,
+                    Control::Halt => LearningState::Halted,
+                    _ => LearningState::Learning,
+                };
+                let old = self.state;
+                let same = match target {
+                    LearningState::Learning => {
+                        matches!(old, LearningState::Learning | LearningState::Converged)
+                    }
+                    t => old == t,
+                };
+                if same {
+                    return Ok(false);
+                }
+                let name = super::station::state_name(target);
+                store.record_action(
+                    &audit(json(&old), json(&target)),
+                    &[Effect::State(name)],
+                )?;
+                self.state = target;
+                Ok(true)
+            }
+            Control::Reset => {
+                let ts = self.config.spec.ts;
+                let u0 = nominal_first_input(
+                    &paper_theta(self.config.spec.samples, ts),
+                    self.config.model[1],
+                    self.config.op,
+                    &self.config.limits,
+                );
+                let first = trajectory_msg(&id, 1, ts, &u0);
+                self.envelope
+                    .check(&first)
+                    .map_err(|e| refused("reset", format!("first trajectory: {e}")))?;
+                let old = format!(
+                    "session {} at cycle {}",
+                    self.session, self.trajectory.cycle
+                );
+                let session = store
+                    .record_action(
+                        &audit(old, "new session at cycle 1".into()),
+                        &[
+                            Effect::NewSession {
+                                patient: &self.config.spec.patient,
+                                first: &first,
+                            },
+                            Effect::State("learning"),
+                        ],
+                    )?
+                    .ok_or_else(|| StoreError("no session id returned".into()))?;
+                self.session = session;
+                self.history.clear();
+                self.accepted.clear();
+                self.trajectory = first;
+                self.superseded = None;
+                self.law = self.config.law.build();
+                self.state = LearningState::Learning;
+                self.alarms.clear();
+                Ok(true)
+            }
+            Control::Law { law } => {
+                let old = self.config.law.kind().as_str().to_string();
+                let config = law_for(*law, &self.config.spec.law)?;
+                if config.kind() == self.config.law.kind() {
+                    return Ok(false);
+                }
+                let new = config.kind().as_str().to_string();
+                let overrides = StoredOverrides {
+                    law: Some(*law),
+                    ..self.overrides.clone()
+                };
+                store.record_action(&audit(old, new), &[Effect::Overrides(&json(&overrides))])?;
+                self.law = config.build();
+                self.config.law = config;
+                self.overrides = overrides;
+                Ok(true)
+            }
+            Control::Limits(o) => self.override_limits(o, user, store),
+        }
+    }
+
+    fn override_limits(
+        &mut self,
+        o: &LimitsOverride,
+        user: &str,
+        store: &mut dyn Store,
+    ) -> Result<bool, ControlError> {
+        let current = LimitsSpec::from(&self.config.limits);
+        let spec = LimitsSpec {
+            alpha: o.alpha.unwrap_or(current.alpha),
+            y: o.y.unwrap_or(current.y),
+            alpha_rate: o.alpha_rate.unwrap_or(current.alpha_rate),
+            y_rate: o.y_rate.unwrap_or(current.y_rate),
+        };
+        let limits: InputLimits = spec
+            .to_limits()
+            .map_err(|e| refused(&e.field, e.message))?;
+        within_device(&limits, &self.device).map_err(|e| refused(&e.field, e.message))?;
+        let moment_alarm = check_moment_alarm(o.moment_alarm.unwrap_or(self.moment_alarm))?;
+        if limits == self.config.limits && moment_alarm == self.moment_alarm {
+            return Ok(false);
+        }
+        // the pending trajectory: the closest one within the new limits, checked again
+        let envelope = SafetyEnvelope::new(&limits, self.config.spec.samples);
+        let pending = self.current_input();
+        let projected = project_onto_limits(&self.system, &limits, &pending)
+            .map_err(|e| refused("limits", format!("no trajectory within them: {e}")))?;
+        let reissued = trajectory_msg(
+            self.id(),
+            self.trajectory.cycle,
+            self.config.spec.ts,
+            &projected,
+        );
+        envelope
+            .check(&reissued)
+            .map_err(|e| refused("limits", format!("recomputed trajectory: {e}")))?;
+        let changed = reissued != self.trajectory;
+        let overrides = StoredOverrides {
+            limits: Some(spec.clone()),
+            moment_alarm: Some(moment_alarm),
+            ..self.overrides.clone()
+        };
+        let old = serde_json::json!({ "limits": current, "moment_alarm": self.moment_alarm });
+        let new = serde_json::json!({ "limits": spec, "moment_alarm": moment_alarm });
+        let json_overrides = json(&overrides);
+        let mut effects = vec![Effect::Overrides(&json_overrides)];
+        if changed {
+            effects.push(Effect::Reissue(self.session, &reissued));
+        }
+        store.record_action(
+            &AuditEntry::new(user, self.id(), "limits", old.to_string(), new.to_string()),
+            &effects,
+        )?;
+        if changed {
+            // the robot may be running the old one: its submission is not a deviation
+            self.superseded = Some(std::mem::replace(&mut self.trajectory, reissued));
+        }
+        self.config.limits = limits;
+        self.envelope = envelope;
+        self.moment_alarm = moment_alarm;
+        self.overrides = overrides;
+        Ok(true)
+    }
+}
