@@ -28,6 +28,8 @@ enum Command {
     Identify(cli::study::IdentifyArgs),
     /// The paper's study: all laws on all patients, table, criteria and SVG plots.
     Reproduce(cli::study::ReproduceArgs),
+    /// Manage dashboard accounts (add, list, delete).
+    User(cli::user::UserArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
     Schema(cli::schema::SchemaArgs),
 }
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Step(args) => cli::step::run(&args),
         Command::Schema(args) => cli::schema::run(&args),
+        Command::User(args) => cli::user::run(&args),
         Command::Serve(args) => cli::serve::run(&args),
         Command::Robot(args) => cli::robot::run(&args),
         Command::Simulate(args) => cli::study::run_simulate(&args),

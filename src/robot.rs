@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::plant::{KneeType, LegPressPatient, SimulationOptions};
-use crate::protocol::{CycleMsg, ErrorMsg, TrajectoryMsg};
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, TrajectoryMsg};
 use crate::service::ZenohSettings;
 use crate::signal::{deinterleave, interleave};
 
@@ -192,16 +192,31 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         };
         let payload =
             serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
-        trajectory = request_patiently(
+        match request_patiently(
             session,
             &format!("{base}/cycle"),
             Some(payload),
             opts.patience,
             &mut retries,
         )
-        .await?;
-        report.accepted += 1;
-        report.trajectories.push(trajectory.clone());
+        .await
+        {
+            Ok(next) => {
+                trajectory = next;
+                report.accepted += 1;
+                report.trajectories.push(trajectory.clone());
+            }
+            // halted or reset by a therapist while this cycle ran: the cycle is not
+            // acknowledged; fetch what the station wants now (the hold pose, or cycle 1)
+            Err(RobotError::Refused(e))
+                if matches!(e.code, ErrorCode::Halted | ErrorCode::WrongCycle) =>
+            {
+                trajectory =
+                    request_patiently(session, &trajectory_key, None, opts.patience, &mut retries)
+                        .await?;
+            }
+            Err(e) => return Err(e),
+        }
     }
     report.retries = retries;
     Ok(report)

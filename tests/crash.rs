@@ -13,7 +13,7 @@ use rehab_ilc::service::{ZenohSettings, DATABASE};
 
 fn serve(config: &std::path::Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["serve", "--config"])
+        .args(["serve", "--dashboard", "127.0.0.1:0", "--config"])
         .arg(config)
         .stdout(Stdio::null())
         .stderr(Stdio::null())

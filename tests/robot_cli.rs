@@ -53,7 +53,7 @@ fn robot_exit_status_tells_what_happened() {
     )
     .unwrap();
     let mut serve = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["serve", "--config"])
+        .args(["serve", "--dashboard", "127.0.0.1:0", "--config"])
         .arg(&cfg)
         .stdout(Stdio::null())
         .stderr(Stdio::null())

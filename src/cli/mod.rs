@@ -5,3 +5,4 @@ pub mod schema;
 pub mod serve;
 pub mod step;
 pub mod study;
+pub mod user;

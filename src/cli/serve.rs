@@ -22,11 +22,17 @@ pub struct ServeArgs {
     /// Demo only: time compression of the virtual robots (7 s cycles take 7/speedup s).
     #[arg(long, default_value_t = 7.0)]
     pub speedup: f64,
+    /// Dashboard address, overriding `[dashboard] listen` (e.g. `127.0.0.1:8081`).
+    #[arg(long)]
+    pub dashboard: Option<String>,
+    /// Do not serve the dashboard.
+    #[arg(long)]
+    pub no_dashboard: bool,
 }
 
 /// Exit codes: 0 after Ctrl-C or SIGTERM, 1 if the service cannot start.
 pub fn run(args: &ServeArgs) -> ExitCode {
-    let config = match &args.config {
+    let mut config = match &args.config {
         None => ServeConfig::default(),
         Some(path) => match std::fs::read_to_string(path)
             .map_err(|e| e.to_string())
@@ -39,6 +45,12 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             }
         },
     };
+    if let Some(addr) = &args.dashboard {
+        config.dashboard.listen = addr.clone();
+    }
+    if args.no_dashboard {
+        config.dashboard.enabled = false;
+    }
     if config.stations.is_empty() {
         eprintln!("error: no [[station]] configured");
         return ExitCode::from(1);
@@ -66,6 +78,29 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             config.prefix,
             config.data_dir.join(rehab_ilc::service::DATABASE).display()
         );
+        if config.dashboard.enabled {
+            let listener = match tokio::net::TcpListener::bind(&config.dashboard.listen).await {
+                Ok(l) => l,
+                Err(e) => {
+                    eprintln!("error: dashboard on {}: {e}", config.dashboard.listen);
+                    service.close().await;
+                    return ExitCode::from(1);
+                }
+            };
+            let addr = listener
+                .local_addr()
+                .map_or(config.dashboard.listen.clone(), |a| a.to_string());
+            println!("dashboard on http://{addr}/");
+            if args.demo {
+                demo_account(&config);
+            }
+            let dashboard = service.dashboard(&config.dashboard);
+            tokio::spawn(async move {
+                if let Err(e) = dashboard.serve(listener).await {
+                    eprintln!("dashboard: {e}");
+                }
+            });
+        }
         if args.demo {
             start_demo_robots(&config, args.speedup);
         }
@@ -95,6 +130,29 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         service.close().await;
         ExitCode::SUCCESS
     })
+}
+
+/// Demo only: with no account in the database, creates `demo` (admin) with a random password
+/// and prints it once.
+fn demo_account(config: &ServeConfig) {
+    use rehab_ilc::storage::{AccountStore, SqliteStore};
+    let Ok(mut store) = SqliteStore::open(&config.data_dir.join(rehab_ilc::service::DATABASE))
+    else {
+        return;
+    };
+    if store.users().map(|u| u.is_empty()).unwrap_or(false) {
+        let password = rehab_ilc::accounts::random_token()[..16].to_string();
+        match rehab_ilc::accounts::add_user(
+            &mut store,
+            "demo",
+            rehab_ilc::accounts::Role::Admin,
+            &password,
+            "serve --demo",
+        ) {
+            Ok(()) => println!("demo account: user demo, password {password} (admin)"),
+            Err(e) => eprintln!("demo account: {e}"),
+        }
+    }
 }
 
 fn start_demo_robots(config: &ServeConfig, speedup: f64) {

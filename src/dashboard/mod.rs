@@ -1,1 +1,135 @@
+//! The therapists' dashboard: axum over the same stations the Zenoh service hosts. A thin
+//! adapter: every rule lives in [`crate::station`] (controls, limits, audit) and
+//! [`crate::accounts`] (logins); this module maps them to HTTP, pages and server-sent events.
+//!
+//! Pages: `/login`, `/` (overview), `/stations/{id}`, `/admin` (accounts). JSON API under
+//! `/api` (documented in `proto/README.md`). Assets are embedded in the binary.
 
+mod api;
+mod auth;
+mod export;
+mod pages;
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+
+use axum::http::{header, HeaderValue};
+use axum::routing::{delete, get, post};
+use axum::Router;
+use serde::{Deserialize, Serialize};
+use tokio::net::TcpListener;
+
+use crate::accounts::LoginLimiter;
+use crate::service::StationHandle;
+use crate::storage::{SharedStore, SqliteStore};
+
+/// Dashboard settings (`[dashboard]` in the service configuration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DashboardSettings {
+    /// Serve the dashboard (default true).
+    pub enabled: bool,
+    /// Address to bind (default `127.0.0.1:8080`: loopback only; put a TLS proxy in front
+    /// for other hosts, see `deploy/nginx-rehab-ilc.conf`).
+    pub listen: String,
+    /// Mark the session cookie `Secure` (set when served over HTTPS).
+    pub secure_cookie: bool,
+}
+
+impl Default for DashboardSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            listen: "127.0.0.1:8080".into(),
+            secure_cookie: false,
+        }
+    }
+}
+
+/// What the handlers share.
+#[derive(Clone)]
+pub struct Dashboard {
+    stations: Arc<HashMap<String, StationHandle>>,
+    store: SharedStore<SqliteStore>,
+    limiter: Arc<Mutex<LoginLimiter>>,
+    secure_cookie: bool,
+}
+
+impl Dashboard {
+    /// A dashboard over the stations of a running service and its database.
+    pub fn new(
+        stations: Arc<HashMap<String, StationHandle>>,
+        store: SharedStore<SqliteStore>,
+        settings: &DashboardSettings,
+    ) -> Self {
+        Self {
+            stations,
+            store,
+            limiter: Arc::new(Mutex::new(LoginLimiter::default())),
+            secure_cookie: settings.secure_cookie,
+        }
+    }
+
+    fn station_ids(&self) -> Vec<String> {
+        let mut ids: Vec<String> = self.stations.keys().cloned().collect();
+        ids.sort();
+        ids
+    }
+
+    /// The routes.
+    pub fn router(self) -> Router {
+        Router::new()
+            .route("/", get(pages::overview))
+            .route("/login", get(pages::login_page).post(auth::login))
+            .route("/stations/{id}", get(pages::station_page))
+            .route("/admin", get(pages::admin_page))
+            .route("/assets/app.js", get(pages::app_js))
+            .route("/assets/style.css", get(pages::style_css))
+            .route("/api/logout", post(auth::logout))
+            .route("/api/me", get(api::me))
+            .route("/api/stations", get(api::stations))
+            .route("/api/events", get(api::overview_events))
+            .route("/api/stations/{id}", get(api::station))
+            .route("/api/stations/{id}/events", get(api::station_events))
+            .route("/api/stations/{id}/control", post(api::control))
+            .route("/api/stations/{id}/audit", get(api::station_audit))
+            .route("/api/stations/{id}/audit.csv", get(export::station_audit_csv))
+            .route("/api/stations/{id}/export.json", get(export::session_json))
+            .route("/api/stations/{id}/export.csv", get(export::session_csv))
+            .route("/api/audit", get(api::all_audit))
+            .route("/api/users", get(api::users).post(api::add_user))
+            .route("/api/users/{name}", delete(api::delete_user))
+            .layer(axum::middleware::map_response(security_headers))
+            .with_state(self)
+    }
+
+    /// Serves on `listener` until the task is dropped.
+    pub async fn serve(self, listener: TcpListener) -> std::io::Result<()> {
+        axum::serve(
+            listener,
+            self.router()
+                .into_make_service_with_connect_info::<SocketAddr>(),
+        )
+        .await
+    }
+}
+
+/// Headers on every response: no framing, no sniffing, scripts and styles only from here,
+/// nothing cached.
+async fn security_headers(mut r: axum::response::Response) -> axum::response::Response {
+    let h = r.headers_mut();
+    for (name, value) in [
+        (
+            header::CONTENT_SECURITY_POLICY,
+            "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; frame-ancestors 'none'; form-action 'self'",
+        ),
+        (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
+        (header::X_FRAME_OPTIONS, "DENY"),
+        (header::REFERRER_POLICY, "no-referrer"),
+        (header::CACHE_CONTROL, "no-store"),
+    ] {
+        h.insert(name, HeaderValue::from_static(value));
+    }
+    r
+}

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::dashboard::DashboardSettings;
 use crate::limits::InputLimits;
 use crate::problem::LimitsSpec;
 use crate::station::{StationId, StationSpec};
@@ -73,6 +74,9 @@ pub struct ServeConfig {
     /// The device's hard limits; station limits must lie within them (default Tab. B.1).
     #[serde(default)]
     pub device: Option<LimitsSpec>,
+    /// The therapists' dashboard (`[dashboard]`; default on, `127.0.0.1:8080`).
+    #[serde(default)]
+    pub dashboard: DashboardSettings,
     /// Hosted stations (`[[station]]` blocks).
     #[serde(default, rename = "station")]
     pub stations: Vec<StationSpec>,
@@ -105,6 +109,7 @@ impl Default for ServeConfig {
             data_dir: default_data_dir(),
             zenoh: ZenohSettings::default(),
             device: None,
+            dashboard: DashboardSettings::default(),
             stations,
         }
     }

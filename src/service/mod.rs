@@ -54,6 +54,7 @@ type Stations = Arc<HashMap<String, StationHandle>>;
 pub struct Service {
     session: zenoh::Session,
     stations: Stations,
+    store: SharedStore<SqliteStore>,
     tasks: Vec<JoinHandle<()>>,
 }
 
@@ -74,9 +75,9 @@ impl Service {
             }
             let station_config = StationConfig::new(spec.clone(), &device)
                 .map_err(|e| ServiceError::Config(e.to_string()))?;
-            let mut store = store.clone();
-            let station = Station::open(station_config, &device, &mut store)?;
-            stations.insert(id, StationHandle::spawn(station, store));
+            let mut station_store = store.clone();
+            let station = Station::open(station_config, &device, &mut station_store)?;
+            stations.insert(id, StationHandle::spawn(station, station_store));
         }
         let stations: Stations = Arc::new(stations);
         let zcfg = config.zenoh.to_zenoh().map_err(ServiceError::Config)?;
@@ -150,6 +151,7 @@ impl Service {
         Ok(Self {
             session,
             stations,
+            store,
             tasks,
         })
     }
@@ -157,6 +159,11 @@ impl Service {
     /// A hosted station.
     pub fn station(&self, id: &str) -> Option<&StationHandle> {
         self.stations.get(id)
+    }
+
+    /// The therapists' dashboard over these stations and this database.
+    pub fn dashboard(&self, settings: &crate::dashboard::DashboardSettings) -> crate::dashboard::Dashboard {
+        crate::dashboard::Dashboard::new(self.stations.clone(), self.store.clone(), settings)
     }
 
     /// Ids of the hosted stations.

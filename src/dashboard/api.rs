@@ -1,0 +1,259 @@
+//! The JSON API and the live event streams.
+
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::body::Bytes;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, StatusCode};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use tokio_stream::wrappers::WatchStream;
+use tokio_stream::{Stream, StreamExt, StreamMap};
+
+use super::auth::{blocking, may_act, may_admin, ApiError, Caller};
+use super::Dashboard;
+use crate::accounts::{self, AccountError, Role};
+use crate::service::{StationHandle, View};
+use crate::station::{Control, ControlError};
+use crate::storage::{AccountStore, AuditEntry, Store};
+
+pub(super) fn handle<'a>(state: &'a Dashboard, id: &str) -> Result<&'a StationHandle, ApiError> {
+    state
+        .stations
+        .get(id)
+        .ok_or_else(|| ApiError::NotFound(format!("no station {id:?} is hosted here")))
+}
+
+pub(super) fn parse<T: for<'de> Deserialize<'de>>(body: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        ApiError::Malformed(if path == "." {
+            e.inner().to_string()
+        } else {
+            format!("{path}: {}", e.inner())
+        })
+    })
+}
+
+/// `GET /api/me`: who is logged in, the role, and the CSRF token for the page's requests.
+pub async fn me(Caller(login): Caller) -> Json<Value> {
+    Json(json!({ "user": login.user, "role": login.role, "csrf": login.csrf }))
+}
+
+/// `GET /api/stations`: every station's status.
+pub async fn stations(State(state): State<Dashboard>, _: Caller) -> Json<Value> {
+    let all: Vec<_> = state
+        .station_ids()
+        .iter()
+        .filter_map(|id| state.stations.get(id))
+        .map(|h| h.view().status)
+        .collect();
+    Json(json!(all))
+}
+
+fn detail(view: &View) -> Value {
+    json!({ "status": view.status, "trajectory": view.trajectory, "snapshot": *view.snapshot })
+}
+
+/// `GET /api/stations/{id}`: status, next trajectory, limits, reference, latest cycles and
+/// figures.
+pub async fn station(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    Ok(Json(detail(&handle(&state, &id)?.view())))
+}
+
+fn sse<S>(stream: S) -> Sse<impl Stream<Item = Result<Event, Infallible>>>
+where
+    S: Stream<Item = Event> + Send + 'static,
+{
+    Sse::new(stream.map(Ok)).keep_alive(KeepAlive::new().interval(Duration::from_secs(15)))
+}
+
+/// `GET /api/events`: server-sent `status` events, one per station change (every station's
+/// current status first).
+pub async fn overview_events(
+    State(state): State<Dashboard>,
+    _: Caller,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let mut map = StreamMap::new();
+    for id in state.station_ids() {
+        if let Some(h) = state.stations.get(&id) {
+            map.insert(id, WatchStream::new(h.watch()));
+        }
+    }
+    sse(map.filter_map(|(_, view)| {
+        Event::default()
+            .event("status")
+            .json_data(&view.status)
+            .ok()
+    }))
+}
+
+/// `GET /api/stations/{id}/events`: server-sent `station` events with the whole detail of
+/// [`station`], on every change (the current one first).
+pub async fn station_events(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    let rx = handle(&state, &id)?.watch();
+    Ok(sse(WatchStream::new(rx).filter_map(|view| {
+        Event::default()
+            .event("station")
+            .json_data(detail(&view))
+            .ok()
+    })))
+}
+
+/// `POST /api/stations/{id}/control` (therapist or admin, CSRF header): a [`Control`] as
+/// JSON, e.g. `{"action": "limits", "alpha": [-1, 1]}`. Answers `{"changed": bool, "status"}`;
+/// 422 with the offending field when refused (nothing changed).
+pub async fn control(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    let h = handle(&state, &id)?;
+    may_act(&login, &headers)?;
+    let command: Control = parse(&body)?;
+    let changed = h
+        .control(command, &login.user)
+        .await
+        .map_err(|e| match e {
+            ControlError::Refused { field, message } => ApiError::Refused { field, message },
+            ControlError::Store(e) => ApiError::Storage(e.to_string()),
+        })?;
+    let view = h.view();
+    Ok(Json(json!({ "changed": changed, "status": view.status, "snapshot": *view.snapshot })))
+}
+
+pub(super) async fn audit_of(
+    state: &Dashboard,
+    station: Option<String>,
+) -> Result<Vec<AuditEntry>, ApiError> {
+    let mut store = state.store.clone();
+    blocking(move || Ok(store.audit_trail(station.as_deref())?)).await
+}
+
+/// `GET /api/stations/{id}/audit`: the station's audit trail, oldest first.
+pub async fn station_audit(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<Vec<AuditEntry>>, ApiError> {
+    handle(&state, &id)?;
+    Ok(Json(audit_of(&state, Some(id)).await?))
+}
+
+/// `GET /api/audit` (admin): the whole audit trail, accounts included.
+pub async fn all_audit(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+) -> Result<Json<Vec<AuditEntry>>, ApiError> {
+    if login.role != Role::Admin {
+        return Err(ApiError::Forbidden("only admins read the whole trail".into()));
+    }
+    Ok(Json(audit_of(&state, None).await?))
+}
+
+#[derive(Serialize)]
+struct UserView {
+    name: String,
+    role: String,
+}
+
+/// `GET /api/users` (admin): accounts and roles (never hashes).
+pub async fn users(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+) -> Result<Json<Value>, ApiError> {
+    if login.role != Role::Admin {
+        return Err(ApiError::Forbidden("only admins manage accounts".into()));
+    }
+    let mut store = state.store.clone();
+    let users = blocking(move || Ok(store.users()?)).await?;
+    let users: Vec<UserView> = users
+        .into_iter()
+        .map(|u| UserView {
+            name: u.name,
+            role: u.role,
+        })
+        .collect();
+    Ok(Json(json!(users)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewUser {
+    name: String,
+    role: Role,
+    password: String,
+}
+
+fn account_error(e: AccountError) -> ApiError {
+    match e {
+        AccountError::BadName(_) => ApiError::Refused {
+            field: "name".into(),
+            message: e.to_string(),
+        },
+        AccountError::WeakPassword => ApiError::Refused {
+            field: "password".into(),
+            message: e.to_string(),
+        },
+        other => ApiError::Storage(other.to_string()),
+    }
+}
+
+/// `POST /api/users` (admin, CSRF header): `{"name", "role", "password"}` creates or
+/// replaces an account.
+pub async fn add_user(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<StatusCode, ApiError> {
+    may_admin(&login, &headers)?;
+    let u: NewUser = parse(&body)?;
+    let mut store = state.store.clone();
+    blocking(move || {
+        accounts::add_user(&mut store, &u.name, u.role, &u.password, &login.user)
+            .map_err(account_error)
+    })
+    .await?;
+    Ok(StatusCode::CREATED)
+}
+
+/// `DELETE /api/users/{name}` (admin, CSRF header). Admins cannot delete themselves.
+pub async fn delete_user(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    Path(name): Path<String>,
+    headers: HeaderMap,
+) -> Result<StatusCode, ApiError> {
+    may_admin(&login, &headers)?;
+    if name == login.user {
+        return Err(ApiError::Refused {
+            field: "name".into(),
+            message: "an admin cannot delete their own account".into(),
+        });
+    }
+    let mut store = state.store.clone();
+    let found = blocking(move || {
+        accounts::delete_user(&mut store, &name, &login.user).map_err(account_error)
+    })
+    .await?;
+    if found {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound("no such account".into()))
+    }
+}

@@ -1,0 +1,284 @@
+// rehab-ilc dashboard script, written for this project (no third-party code, no build step).
+// Pages: data-page="overview" | "station" | "admin" | "login" on <body>.
+"use strict";
+
+const SVG = "http://www.w3.org/2000/svg";
+let me = null; // {user, role, csrf}
+
+function el(tag, attrs, text) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, v);
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+function fmt(v, digits) {
+  return v === null || v === undefined || !isFinite(v) ? "–" : Number(v).toFixed(digits);
+}
+
+async function api(method, path, body) {
+  const headers = { "Content-Type": "application/json" };
+  if (me && method !== "GET") headers["X-CSRF-Token"] = me.csrf;
+  const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body), credentials: "same-origin" });
+  if (r.status === 401) { location.href = "/login"; throw new Error("log in first"); }
+  const text = await r.text();
+  const data = text ? JSON.parse(text) : null;
+  if (!r.ok) throw new Error((data && data.field ? data.field + ": " : "") + (data ? data.message : r.statusText));
+  return data;
+}
+
+// ---- plots (SVG, drawn here) ----------------------------------------------------------------
+
+function niceTicks(lo, hi, n) {
+  const span = hi - lo || 1;
+  const raw = span / n;
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((s) => s >= raw) || raw;
+  const ticks = [];
+  for (let t = Math.ceil(lo / step) * step; t <= hi + step * 1e-9; t += step) ticks.push(+t.toPrecision(12));
+  return ticks;
+}
+
+// spec: {title, xlabel, ylabel, series: [{x, y, color, opacity, width, dash, label}],
+//        hlines: [{y, color, dash, label}]}
+function plot(svg, spec) {
+  while (svg.firstChild) svg.removeChild(svg.firstChild);
+  const W = svg.clientWidth || 480, H = svg.clientHeight || 260;
+  svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
+  const m = { l: 58, r: 12, t: 24, b: 40 };
+  const xs = [], ys = [];
+  for (const s of spec.series) { s.x.forEach((v) => isFinite(v) && xs.push(v)); s.y.forEach((v) => isFinite(v) && ys.push(v)); }
+  for (const h of spec.hlines || []) if (isFinite(h.y)) ys.push(h.y);
+  const add = (tag, attrs, text) => { const e = document.createElementNS(SVG, tag); for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v); if (text !== undefined) e.textContent = text; svg.appendChild(e); return e; };
+  add("text", { x: m.l, y: 15, class: "title" }, spec.title);
+  if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
+  let [x0, x1] = [Math.min(...xs), Math.max(...xs)], [y0, y1] = [Math.min(...ys), Math.max(...ys)];
+  if (x0 === x1) { x0 -= 1; x1 += 1; }
+  if (y0 === y1) { y0 -= 1; y1 += 1; }
+  const pad = (y1 - y0) * 0.06; y0 -= pad; y1 += pad;
+  const X = (v) => m.l + ((v - x0) / (x1 - x0)) * (W - m.l - m.r);
+  const Y = (v) => H - m.b - ((v - y0) / (y1 - y0)) * (H - m.t - m.b);
+  const g = add("g", { class: "grid" });
+  for (const t of niceTicks(x0, x1, 7)) {
+    const l = document.createElementNS(SVG, "line"); l.setAttribute("x1", X(t)); l.setAttribute("x2", X(t)); l.setAttribute("y1", m.t); l.setAttribute("y2", H - m.b); g.appendChild(l);
+    add("text", { x: X(t), y: H - m.b + 14, "text-anchor": "middle" }, String(t));
+  }
+  for (const t of niceTicks(y0, y1, 5)) {
+    const l = document.createElementNS(SVG, "line"); l.setAttribute("x1", m.l); l.setAttribute("x2", W - m.r); l.setAttribute("y1", Y(t)); l.setAttribute("y2", Y(t)); g.appendChild(l);
+    add("text", { x: m.l - 5, y: Y(t) + 4, "text-anchor": "end" }, String(t));
+  }
+  add("rect", { x: m.l, y: m.t, width: W - m.l - m.r, height: H - m.t - m.b, fill: "none", stroke: "#888" });
+  add("text", { x: (W + m.l) / 2, y: H - 6, "text-anchor": "middle" }, spec.xlabel);
+  add("text", { x: 12, y: (H - m.b + m.t) / 2, transform: `rotate(-90 12 ${(H - m.b + m.t) / 2})`, "text-anchor": "middle" }, spec.ylabel);
+  for (const h of spec.hlines || []) {
+    if (!isFinite(h.y)) continue;
+    add("line", { x1: m.l, x2: W - m.r, y1: Y(h.y), y2: Y(h.y), stroke: h.color, "stroke-dasharray": h.dash || "6 4", "stroke-width": 1.5 });
+  }
+  for (const s of spec.series) {
+    const pts = s.x.map((x, i) => (isFinite(x) && isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
+    add("polyline", { points: pts.join(" "), fill: "none", stroke: s.color, "stroke-width": s.width || 1.5, "stroke-opacity": s.opacity === undefined ? 1 : s.opacity, "stroke-dasharray": s.dash || "none" });
+  }
+  // legend: labelled series and lines
+  const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
+  items.forEach((it, i) => {
+    const lx = W - m.r - 150, ly = m.t + 12 + i * 14;
+    add("line", { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: it.color, "stroke-width": 2, "stroke-dasharray": it.dash || "none" });
+    add("text", { x: lx + 22, y: ly }, it.label);
+  });
+}
+
+// ---- overview ---------------------------------------------------------------------------
+
+function alarmClass(status) {
+  if (status.alarms.some((a) => a.priority === "high")) return "alarm-high";
+  if (status.alarms.some((a) => a.priority === "medium")) return "alarm-medium";
+  return "";
+}
+
+function overviewRow(s) {
+  const tr = el("tr", { id: "row-" + s.station, class: alarmClass(s) });
+  const link = el("td"); link.appendChild(el("a", { href: "/stations/" + encodeURIComponent(s.station) }, s.station));
+  tr.appendChild(link);
+  const last = s.last || {};
+  const cells = [s.patient, s.robot_online ? "online" : "offline", String(s.cycle), s.law, s.state,
+    fmt(last.max_abs_m, 2), fmt(last.rmse_m, 3), fmt(last.rmse_theta, 3),
+    s.alarms.map((a) => `${a.priority}: ${a.code}`).join("; ") || "none"];
+  const names = ["patient", "robot", "cycle", "law", "state", "max-m", "rmse-m", "rmse-theta", "alarms"];
+  cells.forEach((c, i) => tr.appendChild(el("td", { class: names[i] }, c)));
+  return tr;
+}
+
+async function overviewPage() {
+  const body = document.querySelector("#stations tbody");
+  const put = (s) => {
+    const row = overviewRow(s), old = document.getElementById(row.id);
+    if (old) old.replaceWith(row); else body.appendChild(row);
+  };
+  (await api("GET", "/api/stations")).forEach(put);
+  const es = new EventSource("/api/events");
+  es.addEventListener("status", (e) => put(JSON.parse(e.data)));
+}
+
+// ---- station page ---------------------------------------------------------------------------
+
+const COLORS = { latest: "#1f5fbf", ref: "#d1495b", limit: "#6a4c93", m: "#1f5fbf", theta: "#2a9d8f" };
+
+function cyclePlot(svgId, title, ylabel, recent, key, ts, extra) {
+  const n = recent.length;
+  const series = recent.map((c, i) => ({
+    x: c[key].map((_, k) => k * ts), y: c[key], color: COLORS.latest,
+    opacity: i === n - 1 ? 1 : 0.12 + (0.45 * (i + 1)) / n, width: i === n - 1 ? 2 : 1,
+    label: i === n - 1 ? `cycle ${c.cycle}` : (i === 0 && n > 1 ? `cycles ${recent[0].cycle}–${recent[n - 2].cycle}` : undefined),
+  }));
+  plot(document.getElementById(svgId), { title, xlabel: "time [s]", ylabel, series: (extra.series || []).concat(series), hlines: extra.hlines || [] });
+}
+
+function renderStation(d) {
+  const s = d.status, snap = d.snapshot, ts = snap.ts;
+  const state = document.getElementById("state");
+  state.textContent = s.state; state.className = "badge " + s.state;
+  const robot = document.getElementById("robot");
+  robot.textContent = "robot " + (s.robot_online ? "online" : "offline"); robot.className = "badge " + (s.robot_online ? "online" : "offline");
+  document.getElementById("summary").textContent =
+    `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` + (d.trajectory.halt ? " · next trajectory: HALT" : "");
+  const alarms = document.getElementById("alarms"); alarms.replaceChildren();
+  s.alarms.forEach((a) => alarms.appendChild(el("li", { class: a.priority }, `${a.priority.toUpperCase()} ${a.code} (cycle ${a.cycle}): ${a.message}`)));
+  const recent = snap.recent, L = snap.limits;
+  const tRef = snap.reference_theta.map((_, k) => k * ts);
+  cyclePlot("plot-m", "Knee adduction moment M", "M [Nm]", recent, "m", ts, {
+    hlines: [{ y: snap.moment_alarm, color: "#a4161a", label: `alarm ±${snap.moment_alarm} Nm` }, { y: -snap.moment_alarm, color: "#a4161a" }],
+    series: [{ x: tRef, y: snap.reference_m, color: COLORS.ref, dash: "4 3", label: "reference" }],
+  });
+  cyclePlot("plot-theta", "Knee flexion Θ", "Θ [deg]", recent, "theta", ts, {
+    series: [{ x: tRef, y: snap.reference_theta, color: COLORS.ref, dash: "4 3", label: "reference" }],
+  });
+  const next = d.trajectory;
+  const nextSeries = (key) => [{ x: next[key].map((_, k) => k * ts), y: next[key], color: "#f4a261", dash: "2 2", label: `next (cycle ${next.cycle})` }];
+  cyclePlot("plot-alpha", "Plate tilt α", "α [deg]", recent, "alpha", ts, {
+    hlines: [{ y: L.alpha[0], color: COLORS.limit, label: `limits [${L.alpha[0]}, ${L.alpha[1]}] deg` }, { y: L.alpha[1], color: COLORS.limit }],
+    series: nextSeries("alpha"),
+  });
+  cyclePlot("plot-y", "Plate position y", "y [m]", recent, "y", ts, {
+    hlines: [{ y: L.y[0], color: COLORS.limit, label: `limits [${L.y[0]}, ${L.y[1]}] m` }, { y: L.y[1], color: COLORS.limit }],
+    series: nextSeries("y"),
+  });
+  const cyc = snap.metrics.map((mm) => mm.cycle);
+  plot(document.getElementById("plot-rmse-m"), { title: "Convergence: RMSE of M per cycle", xlabel: "cycle", ylabel: "RMSE M [Nm]",
+    series: [{ x: cyc, y: snap.metrics.map((mm) => mm.rmse_m), color: COLORS.m, width: 2, label: "RMSE M" }] });
+  plot(document.getElementById("plot-rmse-theta"), { title: "Convergence: RMSE of Θ per cycle", xlabel: "cycle", ylabel: "RMSE Θ [deg]",
+    series: [{ x: cyc, y: snap.metrics.map((mm) => mm.rmse_theta), color: COLORS.theta, width: 2, label: "RMSE Θ" }] });
+
+  const D = snap.device;
+  const lim = document.getElementById("limits");
+  lim.replaceChildren();
+  const hdr = el("tr"); ["", "in force", "device hard limit"].forEach((h) => hdr.appendChild(el("th", {}, h))); lim.appendChild(hdr);
+  [["alpha [deg]", `[${L.alpha[0]}, ${L.alpha[1]}]`, `[${D.alpha[0]}, ${D.alpha[1]}]`, "lim-alpha"],
+   ["y [m]", `[${L.y[0]}, ${L.y[1]}]`, `[${D.y[0]}, ${D.y[1]}]`, "lim-y"],
+   ["alpha rate [deg/sample]", String(L.alpha_rate), String(D.alpha_rate), "lim-alpha-rate"],
+   ["y rate [m/sample]", String(L.y_rate), String(D.y_rate), "lim-y-rate"],
+   ["moment alarm [Nm]", String(snap.moment_alarm), "150", "lim-moment"]].forEach(([a, b, c, id]) => {
+    const tr = el("tr", { id }); tr.appendChild(el("td", {}, a)); tr.appendChild(el("td", { class: "value" }, b)); tr.appendChild(el("td", {}, c)); lim.appendChild(tr);
+  });
+  const last = s.last;
+  const diag = document.getElementById("diagnostics"); diag.replaceChildren();
+  [["last cycle", last ? String(last.cycle) : "–"], ["step status", last ? last.status : "–"],
+   ["lambda", last ? fmt(last.lambda, 4) : "–"], ["solve time [ms]", last ? fmt(last.solve_seconds * 1000, 2) : "–"],
+   ["max |M| [Nm]", last ? fmt(last.max_abs_m, 3) : "–"], ["RMS alpha change [deg]", last ? fmt(last.rms_alpha_change, 4) : "–"]].forEach(([a, b]) => {
+    const tr = el("tr"); tr.appendChild(el("th", {}, a)); tr.appendChild(el("td", {}, b)); diag.appendChild(tr);
+  });
+  const form = document.getElementById("limits-form");
+  if (form && !form.dataset.filled) {
+    form.dataset.filled = "1";
+    document.getElementById("alpha-min").value = L.alpha[0]; document.getElementById("alpha-max").value = L.alpha[1];
+    document.getElementById("y-min").value = L.y[0]; document.getElementById("y-max").value = L.y[1];
+    document.getElementById("alpha-rate").value = L.alpha_rate; document.getElementById("y-rate").value = L.y_rate;
+    document.getElementById("moment-alarm").value = snap.moment_alarm;
+    document.getElementById("law").value = s.law;
+  }
+  const dev = document.getElementById("device-limits");
+  if (dev) dev.textContent = `Device: alpha [${D.alpha[0]}, ${D.alpha[1]}] deg, y [${D.y[0]}, ${D.y[1]}] m, rates ${D.alpha_rate} deg / ${D.y_rate} m per sample; moment alarm (0, 150] Nm.`;
+}
+
+async function refreshAudit(id) {
+  const rows = await api("GET", `/api/stations/${encodeURIComponent(id)}/audit`);
+  const body = document.querySelector("#audit tbody"); body.replaceChildren();
+  rows.slice().reverse().forEach((a) => {
+    const tr = el("tr");
+    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, a.old, a.new].forEach((c) => tr.appendChild(el("td", {}, c)));
+    body.appendChild(tr);
+  });
+}
+
+async function stationPage() {
+  const id = document.body.dataset.station;
+  const msg = document.getElementById("control-message");
+  const say = (text, ok) => { if (msg) { msg.textContent = text; msg.className = ok ? "ok" : "error"; } };
+  const send = async (command) => {
+    try {
+      const r = await api("POST", `/api/stations/${encodeURIComponent(id)}/control`, command);
+      say(r.changed ? `${command.action}: done` : `${command.action}: nothing to change`, true);
+      await refreshAudit(id);
+    } catch (e) { say(`${command.action} refused: ${e.message}`, false); }
+  };
+  document.querySelectorAll("#controls button[data-action]").forEach((b) => b.addEventListener("click", () => {
+    const a = b.dataset.action;
+    if (a === "reset" && !confirm(`Reset learning of station ${id}? A new session starts at cycle 1.`)) return;
+    send({ action: a });
+  }));
+  const lawForm = document.getElementById("law-form");
+  if (lawForm) lawForm.addEventListener("submit", (e) => { e.preventDefault(); send({ action: "law", law: document.getElementById("law").value }); });
+  const limForm = document.getElementById("limits-form");
+  if (limForm) limForm.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const v = (i) => Number(document.getElementById(i).value);
+    send({ action: "limits", alpha: [v("alpha-min"), v("alpha-max")], y: [v("y-min"), v("y-max")],
+      alpha_rate: v("alpha-rate"), y_rate: v("y-rate"), moment_alarm: v("moment-alarm") });
+  });
+  renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`));
+  await refreshAudit(id);
+  const es = new EventSource(`/api/stations/${encodeURIComponent(id)}/events`);
+  es.addEventListener("station", (e) => renderStation(JSON.parse(e.data)));
+  window.addEventListener("resize", async () => renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)));
+}
+
+// ---- admin ----------------------------------------------------------------------------------
+
+async function adminPage() {
+  const msg = document.getElementById("user-message");
+  const load = async () => {
+    const body = document.querySelector("#users tbody"); body.replaceChildren();
+    for (const u of await api("GET", "/api/users")) {
+      const tr = el("tr"); tr.appendChild(el("td", {}, u.name)); tr.appendChild(el("td", {}, u.role));
+      const td = el("td"), b = el("button", { type: "button" }, "Delete");
+      b.addEventListener("click", async () => { try { await api("DELETE", "/api/users/" + encodeURIComponent(u.name)); msg.textContent = `deleted ${u.name}`; load(); } catch (e) { msg.textContent = e.message; } });
+      td.appendChild(b); tr.appendChild(td); body.appendChild(tr);
+    }
+    const audit = document.querySelector("#all-audit tbody"); audit.replaceChildren();
+    (await api("GET", "/api/audit")).slice().reverse().forEach((a) => {
+      const tr = el("tr");
+      [new Date(a.at * 1000).toLocaleString(), a.user, a.station, a.action, a.old, a.new].forEach((c) => tr.appendChild(el("td", {}, c)));
+      audit.appendChild(tr);
+    });
+  };
+  document.getElementById("user-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    try {
+      await api("POST", "/api/users", { name: document.getElementById("new-name").value, role: document.getElementById("new-role").value, password: document.getElementById("new-password").value });
+      msg.textContent = "saved"; document.getElementById("new-password").value = ""; load();
+    } catch (err) { msg.textContent = err.message; }
+  });
+  load();
+}
+
+// ---- start ----------------------------------------------------------------------------------
+
+(async () => {
+  const pageName = document.body.dataset.page;
+  if (pageName === "login") return;
+  me = await api("GET", "/api/me");
+  const out = document.getElementById("logout");
+  if (out) out.addEventListener("click", async () => { await api("POST", "/api/logout"); location.href = "/login"; });
+  if (pageName === "overview") overviewPage();
+  if (pageName === "station") stationPage();
+  if (pageName === "admin") adminPage();
+})();

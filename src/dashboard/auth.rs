@@ -1,0 +1,257 @@
+//! Logins over HTTP: the session cookie (HttpOnly, SameSite=Strict), the CSRF header on every
+//! state-changing request, role checks and the failed-login rate limit.
+
+use std::net::SocketAddr;
+use std::time::Instant;
+
+use axum::extract::{ConnectInfo, FromRequestParts, State};
+use axum::http::request::Parts;
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Redirect, Response};
+use axum::{Form, Json};
+use serde::Deserialize;
+use serde_json::json;
+
+use super::pages;
+use super::Dashboard;
+use crate::accounts::{self, AccountError, Login, LOGIN_SECONDS};
+use crate::storage::StoreError;
+
+/// Name of the session cookie.
+pub const COOKIE: &str = "rehab_session";
+/// Header that must carry the login's CSRF token on every state-changing request.
+pub const CSRF_HEADER: &str = "x-csrf-token";
+
+/// A refused API request, answered as `{"error": code, "message": ..., "field": ...}`.
+#[derive(Debug)]
+pub enum ApiError {
+    /// No valid login (401).
+    Unauthenticated,
+    /// Logged in, but the role may not do this (403).
+    Forbidden(String),
+    /// The CSRF token is missing or wrong (403).
+    Csrf,
+    /// No such station or account (404).
+    NotFound(String),
+    /// The body is not valid JSON of the expected shape (400).
+    Malformed(String),
+    /// A value is not admissible; nothing changed (422).
+    Refused {
+        /// Offending field.
+        field: String,
+        /// Why.
+        message: String,
+    },
+    /// Storage failed; nothing changed (500).
+    Storage(String),
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        ApiError::Storage(e.to_string())
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let (status, code, message, field) = match self {
+            ApiError::Unauthenticated => (
+                StatusCode::UNAUTHORIZED,
+                "unauthenticated",
+                "log in first".to_string(),
+                None,
+            ),
+            ApiError::Forbidden(m) => (StatusCode::FORBIDDEN, "forbidden", m, None),
+            ApiError::Csrf => (
+                StatusCode::FORBIDDEN,
+                "csrf",
+                format!("missing or wrong {CSRF_HEADER} header"),
+                None,
+            ),
+            ApiError::NotFound(m) => (StatusCode::NOT_FOUND, "not_found", m, None),
+            ApiError::Malformed(m) => (StatusCode::BAD_REQUEST, "malformed", m, None),
+            ApiError::Refused { field, message } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "refused",
+                message,
+                Some(field),
+            ),
+            ApiError::Storage(m) => (StatusCode::INTERNAL_SERVER_ERROR, "storage", m, None),
+        };
+        let mut body = json!({ "error": code, "message": message });
+        if let Some(f) = field {
+            body["field"] = json!(f);
+        }
+        (status, Json(body)).into_response()
+    }
+}
+
+/// Runs blocking store work (SQLite, Argon2) off the async threads.
+pub async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::Storage(e.to_string()))?
+}
+
+fn cookie_token(headers: &HeaderMap) -> Option<String> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|kv| kv.trim().split_once('='))
+        .find(|(k, _)| *k == COOKIE)
+        .map(|(_, v)| v.to_string())
+}
+
+/// The login of a request's cookie, if any.
+pub async fn login_of(state: &Dashboard, headers: &HeaderMap) -> Result<Option<Login>, ApiError> {
+    let Some(token) = cookie_token(headers) else {
+        return Ok(None);
+    };
+    let mut store = state.store.clone();
+    blocking(move || Ok(accounts::login_of(&mut store, &token)?)).await
+}
+
+/// A logged-in caller of the API (401 otherwise).
+pub struct Caller(pub Login);
+
+impl FromRequestParts<Dashboard> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &Dashboard) -> Result<Self, ApiError> {
+        login_of(state, &parts.headers)
+            .await?
+            .map(Caller)
+            .ok_or(ApiError::Unauthenticated)
+    }
+}
+
+fn csrf_ok(login: &Login, headers: &HeaderMap) -> bool {
+    let Some(sent) = headers.get(CSRF_HEADER).and_then(|v| v.to_str().ok()) else {
+        return false;
+    };
+    // compare without an early exit
+    sent.len() == login.csrf.len()
+        && sent
+            .bytes()
+            .zip(login.csrf.bytes())
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
+}
+
+/// A therapist or admin with the right CSRF token: who may change a station.
+pub fn may_act(login: &Login, headers: &HeaderMap) -> Result<(), ApiError> {
+    if !login.role.can_act() {
+        return Err(ApiError::Forbidden(format!(
+            "{} is a {}; only therapists and admins may change a station",
+            login.user,
+            login.role.as_str()
+        )));
+    }
+    if !csrf_ok(login, headers) {
+        return Err(ApiError::Csrf);
+    }
+    Ok(())
+}
+
+/// An admin with the right CSRF token: who may manage accounts.
+pub fn may_admin(login: &Login, headers: &HeaderMap) -> Result<(), ApiError> {
+    if login.role != accounts::Role::Admin {
+        return Err(ApiError::Forbidden("only admins manage accounts".into()));
+    }
+    if !csrf_ok(login, headers) {
+        return Err(ApiError::Csrf);
+    }
+    Ok(())
+}
+
+/// The login form.
+#[derive(Debug, Deserialize)]
+pub struct LoginForm {
+    name: String,
+    password: String,
+}
+
+/// `POST /login`: checks the password (rate-limited per name and per client address) and
+/// sets the session cookie.
+pub async fn login(
+    State(state): State<Dashboard>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Form(form): Form<LoginForm>,
+) -> Response {
+    let ip = peer.ip().to_string();
+    let name = form.name.trim().to_string();
+    let keys = |name: &str| [format!("user:{name}"), format!("ip:{ip}")];
+    let checked = {
+        let k = keys(&name);
+        match state.limiter.lock() {
+            Ok(mut l) => l.check(&[&k[0], &k[1]], Instant::now()),
+            Err(_) => Ok(()),
+        }
+    };
+    if let Err(wait) = checked {
+        let mut r = pages::login_html(Some("Too many failed logins; wait and try again."))
+            .into_response();
+        *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
+        if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
+            r.headers_mut().insert(header::RETRY_AFTER, v);
+        }
+        return r;
+    }
+    let mut store = state.store.clone();
+    let (n, p) = (name.clone(), form.password);
+    let result = blocking(move || match accounts::log_in(&mut store, &n, &p) {
+        Ok(ok) => Ok(Some(ok)),
+        Err(AccountError::BadCredentials) => Ok(None),
+        Err(e) => Err(ApiError::Storage(e.to_string())),
+    })
+    .await;
+    match result {
+        Ok(Some((token, _))) => {
+            let secure = if state.secure_cookie { "; Secure" } else { "" };
+            let cookie = format!(
+                "{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}{secure}",
+                LOGIN_SECONDS as u64
+            );
+            let mut r = Redirect::to("/").into_response();
+            if let Ok(v) = HeaderValue::from_str(&cookie) {
+                r.headers_mut().insert(header::SET_COOKIE, v);
+            }
+            r
+        }
+        Ok(None) => {
+            let k = keys(&name);
+            if let Ok(mut l) = state.limiter.lock() {
+                l.fail(&[&k[0], &k[1]], Instant::now());
+            }
+            let mut r = pages::login_html(Some("Wrong user name or password.")).into_response();
+            *r.status_mut() = StatusCode::UNAUTHORIZED;
+            r
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+/// `POST /api/logout` (CSRF header required): ends the login and clears the cookie.
+pub async fn logout(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    if !csrf_ok(&login, &headers) {
+        return Err(ApiError::Csrf);
+    }
+    if let Some(token) = cookie_token(&headers) {
+        let mut store = state.store.clone();
+        blocking(move || Ok(accounts::log_out(&mut store, &token)?)).await?;
+    }
+    let mut r = StatusCode::NO_CONTENT.into_response();
+    r.headers_mut().insert(
+        header::SET_COOKIE,
+        HeaderValue::from_static("rehab_session=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0"),
+    );
+    Ok(r)
+}

@@ -1,0 +1,132 @@
+//! Downloads: a session's cycles as CSV and JSON, a station's audit trail as CSV.
+
+use std::fmt::Write;
+
+use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+
+use super::api::{audit_of, handle};
+use super::auth::{ApiError, Caller};
+use super::Dashboard;
+use crate::service::SessionExport;
+
+fn download(body: String, mime: &'static str, name: String) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, mime.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}\""),
+            ),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+async fn session(state: &Dashboard, id: &str) -> Result<SessionExport, ApiError> {
+    handle(state, id)?
+        .export()
+        .await
+        .ok_or_else(|| ApiError::Storage("station task stopped".into()))
+}
+
+/// CSV text: one row per sample, the cycle's figures repeated on each of its rows.
+pub fn session_csv_text(station: &str, s: &SessionExport, ts: f64) -> String {
+    let mut out = String::from(
+        "station,session,patient,cycle,sample,t_s,alpha_deg,y_m,m_nm,theta_deg,learned,flag,rmse_m_nm,rmse_theta_deg,max_abs_m_nm,status,lambda\n",
+    );
+    for c in &s.cycles {
+        let m = &c.metrics;
+        let flag = c.flag.as_deref().unwrap_or("").replace(['"', ','], " ");
+        let lambda = m.lambda.map(|l| l.to_string()).unwrap_or_default();
+        for k in 0..c.msg.alpha.len() {
+            let _ = writeln!(
+                out,
+                "{station},{},{},{},{k},{:.3},{},{},{},{},{},{flag},{},{},{},{},{lambda}",
+                s.session,
+                s.patient,
+                c.msg.cycle,
+                k as f64 * ts,
+                c.msg.alpha[k],
+                c.msg.y.get(k).copied().unwrap_or(f64::NAN),
+                c.msg.m.get(k).copied().unwrap_or(f64::NAN),
+                c.msg.theta.get(k).copied().unwrap_or(f64::NAN),
+                c.learned,
+                m.rmse_m,
+                m.rmse_theta,
+                m.max_abs_m,
+                m.status,
+            );
+        }
+    }
+    out
+}
+
+/// `GET /api/stations/{id}/export.csv`.
+pub async fn session_csv(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let s = session(&state, &id).await?;
+    let ts = handle(&state, &id)?.view().snapshot.ts;
+    let name = format!("{id}-session-{}.csv", s.session);
+    Ok(download(session_csv_text(&id, &s, ts), "text/csv", name))
+}
+
+/// `GET /api/stations/{id}/export.json`.
+pub async fn session_json(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let s = session(&state, &id).await?;
+    let cycles: Vec<_> = s
+        .cycles
+        .iter()
+        .map(|c| {
+            json!({
+                "cycle": c.msg.cycle, "learned": c.learned, "flag": c.flag,
+                "alpha": c.msg.alpha, "y": c.msg.y, "m": c.msg.m, "theta": c.msg.theta,
+                "metrics": c.metrics,
+            })
+        })
+        .collect();
+    let body = json!({
+        "station": id, "session": s.session, "patient": s.patient,
+        "units": {"alpha": "deg", "y": "m", "m": "Nm", "theta": "deg"},
+        "cycles": cycles,
+    });
+    let name = format!("{id}-session-{}.json", s.session);
+    Ok(download(body.to_string(), "application/json", name))
+}
+
+fn csv_field(s: &str) -> String {
+    format!("\"{}\"", s.replace('"', "\"\""))
+}
+
+/// `GET /api/stations/{id}/audit.csv`.
+pub async fn station_audit_csv(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    handle(&state, &id)?;
+    let mut out = String::from("at_unix_s,user,station,action,old,new\n");
+    for a in audit_of(&state, Some(id.clone())).await? {
+        let _ = writeln!(
+            out,
+            "{:.3},{},{},{},{},{}",
+            a.at,
+            csv_field(&a.user),
+            csv_field(&a.station),
+            csv_field(&a.action),
+            csv_field(&a.old),
+            csv_field(&a.new)
+        );
+    }
+    Ok(download(out, "text/csv", format!("{id}-audit.csv")))
+}

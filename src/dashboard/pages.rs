@@ -1,0 +1,164 @@
+//! HTML pages: server-rendered skeletons that the embedded script (`assets/app.js`, written
+//! here, no third-party code) fills from the API and keeps live with server-sent events.
+
+use axum::extract::{Path, State};
+use axum::http::{header, HeaderMap};
+use axum::response::{Html, IntoResponse, Redirect, Response};
+
+use super::api::handle;
+use super::auth::login_of;
+use super::Dashboard;
+use crate::accounts::Role;
+
+const APP_JS: &str = include_str!("assets/app.js");
+const STYLE_CSS: &str = include_str!("assets/style.css");
+
+/// `GET /assets/app.js`.
+pub async fn app_js() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8")], APP_JS)
+}
+
+/// `GET /assets/style.css`.
+pub async fn style_css() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/css; charset=utf-8")], STYLE_CSS)
+}
+
+/// Escapes text for HTML.
+pub fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&#39;")
+}
+
+fn page(title: &str, body_attrs: &str, user: Option<(&str, Role)>, main: &str) -> Html<String> {
+    let who = match user {
+        Some((name, role)) => format!(
+            r#"<nav><a href="/">Stations</a>{admin}<span class="who">{name} ({role})</span><button id="logout" type="button">Log out</button></nav>"#,
+            admin = if role == Role::Admin {
+                r#"<a href="/admin">Accounts</a>"#
+            } else {
+                ""
+            },
+            name = escape(name),
+            role = role.as_str(),
+        ),
+        None => String::new(),
+    };
+    Html(format!(
+        r#"<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{title} · rehab-ilc</title><link rel="stylesheet" href="/assets/style.css"></head>
+<body {body_attrs}><header><h1>rehab-ilc</h1>{who}</header>
+<main>{main}</main><script src="/assets/app.js"></script></body></html>"#,
+        title = escape(title),
+    ))
+}
+
+/// The login page, with an optional message.
+pub fn login_html(message: Option<&str>) -> Html<String> {
+    let msg = message
+        .map(|m| format!(r#"<p class="error" id="login-error">{}</p>"#, escape(m)))
+        .unwrap_or_default();
+    page(
+        "Log in",
+        r#"data-page="login""#,
+        None,
+        &format!(
+            r#"<form class="login" method="post" action="/login">
+<h2>Log in</h2>{msg}
+<label>User name <input name="name" id="name" autocomplete="username" required></label>
+<label>Password <input name="password" id="password" type="password" autocomplete="current-password" required></label>
+<button type="submit" id="login">Log in</button></form>"#
+        ),
+    )
+}
+
+/// `GET /login`.
+pub async fn login_page() -> Html<String> {
+    login_html(None)
+}
+
+/// `GET /`: every station at a glance.
+pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    page(
+        "Stations",
+        r#"data-page="overview""#,
+        Some((&login.user, login.role)),
+        r#"<h2>Stations</h2>
+<table id="stations" class="grid"><thead><tr><th>Station</th><th>Patient</th><th>Robot</th><th>Cycle</th><th>Law</th><th>State</th><th>max |M| [Nm]</th><th>RMSE M [Nm]</th><th>RMSE Θ [deg]</th><th>Alarms</th></tr></thead><tbody></tbody></table>
+<p class="hint">Updates live; a red row has a high-priority alarm.</p>"#,
+    )
+    .into_response()
+}
+
+/// `GET /stations/{id}`: live plots, diagnostics, controls, audit trail, export.
+pub async fn station_page(
+    State(state): State<Dashboard>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    if handle(&state, &id).is_err() {
+        return (axum::http::StatusCode::NOT_FOUND, "no such station").into_response();
+    }
+    let id = escape(&id);
+    let controls = if login.role.can_act() {
+        r#"<section id="controls"><h3>Controls</h3>
+<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="reset" id="btn-reset">Reset learning</button></div>
+<form id="law-form"><label>Law <select id="law"><option value="ptype">P-type</option><option value="hoilc">HOILC</option><option value="noilc">NOILC</option><option value="roilc">ROILC</option><option value="aoilc">AOILC</option></select></label><button type="submit" id="btn-law">Switch law</button></form>
+<form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
+<label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
+<label>y min [m] <input id="y-min" type="number" step="any"></label><label>y max [m] <input id="y-max" type="number" step="any"></label>
+<label>alpha rate [deg/sample] <input id="alpha-rate" type="number" step="any"></label><label>y rate [m/sample] <input id="y-rate" type="number" step="any"></label>
+<label>moment alarm [Nm] <input id="moment-alarm" type="number" step="any"></label>
+<p id="device-limits" class="hint"></p><button type="submit" id="btn-limits">Apply limits</button></fieldset></form>
+<p id="control-message" role="status"></p></section>"#
+    } else {
+        r#"<section id="controls"><p class="hint">Viewer: controls are for therapists.</p></section>"#
+    };
+    page(
+        &format!("Station {id}"),
+        &format!(r#"data-page="station" data-station="{id}""#),
+        Some((&login.user, login.role)),
+        &format!(
+            r#"<h2>Station {id} <span id="state" class="badge"></span> <span id="robot" class="badge"></span></h2>
+<p id="summary"></p><ul id="alarms" class="alarms"></ul>
+<div class="plots"><svg id="plot-m" class="plot"></svg><svg id="plot-theta" class="plot"></svg><svg id="plot-alpha" class="plot"></svg><svg id="plot-y" class="plot"></svg><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div>
+<section><h3>Limits in force</h3><table id="limits" class="grid"></table></section>
+<section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section>
+{controls}
+<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Action</th><th>Old</th><th>New</th></tr></thead><tbody></tbody></table>
+<p><a href="/api/stations/{id}/audit.csv" id="audit-csv">Audit trail (CSV)</a> · <a href="/api/stations/{id}/export.csv" id="export-csv">Session cycles (CSV)</a> · <a href="/api/stations/{id}/export.json" id="export-json">Session cycles (JSON)</a></p></section>"#
+        ),
+    )
+    .into_response()
+}
+
+/// `GET /admin`: accounts (admins only).
+pub async fn admin_page(State(state): State<Dashboard>, headers: HeaderMap) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    if login.role != Role::Admin {
+        return (axum::http::StatusCode::FORBIDDEN, "admins only").into_response();
+    }
+    page(
+        "Accounts",
+        r#"data-page="admin""#,
+        Some((&login.user, login.role)),
+        r#"<h2>Accounts</h2><table id="users" class="grid"><thead><tr><th>Name</th><th>Role</th><th></th></tr></thead><tbody></tbody></table>
+<form id="user-form"><h3>Add or replace an account</h3><label>Name <input id="new-name" required></label>
+<label>Role <select id="new-role"><option>viewer</option><option>therapist</option><option>admin</option></select></label>
+<label>Password <input id="new-password" type="password" required></label><button type="submit">Save</button></form>
+<p id="user-message" role="status"></p>
+<h3>Audit trail (all)</h3><table id="all-audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Station</th><th>Action</th><th>Old</th><th>New</th></tr></thead><tbody></tbody></table>"#,
+    )
+    .into_response()
+}
