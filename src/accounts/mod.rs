@@ -175,7 +175,13 @@ pub fn add_user(
             role: role.as_str().to_string(),
             password_hash,
         },
-        &AuditEntry::new(by, "", "user_add", format!("{name}: {old}"), format!("{name}: {}", role.as_str())),
+        &AuditEntry::new(
+            by,
+            "",
+            "user_add",
+            format!("{name}: {old}"),
+            format!("{name}: {}", role.as_str()),
+        ),
     )?;
     Ok(())
 }
@@ -189,7 +195,13 @@ pub fn delete_user(
     let old = store.user(name)?.map(|u| u.role).unwrap_or_default();
     Ok(store.delete_user(
         name,
-        &AuditEntry::new(by, "", "user_delete", format!("{name}: {old}"), "none".into()),
+        &AuditEntry::new(
+            by,
+            "",
+            "user_delete",
+            format!("{name}: {old}"),
+            "none".into(),
+        ),
     )?)
 }
 

@@ -100,7 +100,10 @@ fn run_inner(args: &UserArgs) -> Result<(), String> {
     };
     let mut store =
         SqliteStore::open(&config.data_dir.join(DATABASE)).map_err(|e| e.to_string())?;
-    let by = format!("cli:{}", std::env::var("USER").unwrap_or_else(|_| "unknown".into()));
+    let by = format!(
+        "cli:{}",
+        std::env::var("USER").unwrap_or_else(|_| "unknown".into())
+    );
     match &args.command {
         UserCommand::Add { name, role } => {
             let password = read_password()?;

@@ -125,15 +125,14 @@ pub async fn control(
     let h = handle(&state, &id)?;
     may_act(&login, &headers)?;
     let command: Control = parse(&body)?;
-    let changed = h
-        .control(command, &login.user)
-        .await
-        .map_err(|e| match e {
-            ControlError::Refused { field, message } => ApiError::Refused { field, message },
-            ControlError::Store(e) => ApiError::Storage(e.to_string()),
-        })?;
+    let changed = h.control(command, &login.user).await.map_err(|e| match e {
+        ControlError::Refused { field, message } => ApiError::Refused { field, message },
+        ControlError::Store(e) => ApiError::Storage(e.to_string()),
+    })?;
     let view = h.view();
-    Ok(Json(json!({ "changed": changed, "status": view.status, "snapshot": *view.snapshot })))
+    Ok(Json(
+        json!({ "changed": changed, "status": view.status, "snapshot": *view.snapshot }),
+    ))
 }
 
 pub(super) async fn audit_of(
@@ -160,7 +159,9 @@ pub async fn all_audit(
     Caller(login): Caller,
 ) -> Result<Json<Vec<AuditEntry>>, ApiError> {
     if login.role != Role::Admin {
-        return Err(ApiError::Forbidden("only admins read the whole trail".into()));
+        return Err(ApiError::Forbidden(
+            "only admins read the whole trail".into(),
+        ));
     }
     Ok(Json(audit_of(&state, None).await?))
 }

@@ -193,8 +193,8 @@ pub async fn login(
         }
     };
     if let Err(wait) = checked {
-        let mut r = pages::login_html(Some("Too many failed logins; wait and try again."))
-            .into_response();
+        let mut r =
+            pages::login_html(Some("Too many failed logins; wait and try again.")).into_response();
         *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
         if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
             r.headers_mut().insert(header::RETRY_AFTER, v);

@@ -94,7 +94,10 @@ impl Dashboard {
             .route("/api/stations/{id}/events", get(api::station_events))
             .route("/api/stations/{id}/control", post(api::control))
             .route("/api/stations/{id}/audit", get(api::station_audit))
-            .route("/api/stations/{id}/audit.csv", get(export::station_audit_csv))
+            .route(
+                "/api/stations/{id}/audit.csv",
+                get(export::station_audit_csv),
+            )
             .route("/api/stations/{id}/export.json", get(export::session_json))
             .route("/api/stations/{id}/export.csv", get(export::session_csv))
             .route("/api/audit", get(api::all_audit))

@@ -129,7 +129,8 @@ impl StationHandle {
     /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves
     /// once it is stored. `Ok(false)`: it changed nothing.
     pub async fn control(&self, command: Control, user: &str) -> Result<bool, ControlError> {
-        let stopped = || ControlError::Store(crate::storage::StoreError("station task stopped".into()));
+        let stopped =
+            || ControlError::Store(crate::storage::StoreError("station task stopped".into()));
         let (tx, rx) = oneshot::channel();
         self.tx
             .send(Command::Control(command, user.to_string(), tx))

@@ -162,7 +162,10 @@ impl Service {
     }
 
     /// The therapists' dashboard over these stations and this database.
-    pub fn dashboard(&self, settings: &crate::dashboard::DashboardSettings) -> crate::dashboard::Dashboard {
+    pub fn dashboard(
+        &self,
+        settings: &crate::dashboard::DashboardSettings,
+    ) -> crate::dashboard::Dashboard {
         crate::dashboard::Dashboard::new(self.stations.clone(), self.store.clone(), settings)
     }
 

@@ -151,9 +151,8 @@ impl Station {
         store: &mut dyn Store,
     ) -> Result<bool, ControlError> {
         let id = self.id().to_string();
-        let audit = |old: String, new: String| {
-            AuditEntry::new(user, &id, command.action(), old, new)
-        };
+        let audit =
+            |old: String, new: String| AuditEntry::new(user, &id, command.action(), old, new);
         match command {
             Control::Pause | Control::Resume | Control::Halt => {
                 let target = match command {
@@ -172,10 +171,7 @@ impl Station {
                     return Ok(false);
                 }
                 let name = super::station::state_name(target);
-                store.record_action(
-                    &audit(json(&old), json(&target)),
-                    &[Effect::State(name)],
-                )?;
+                store.record_action(&audit(json(&old), json(&target)), &[Effect::State(name)])?;
                 self.state = target;
                 Ok(true)
             }
@@ -251,9 +247,7 @@ impl Station {
             alpha_rate: o.alpha_rate.unwrap_or(current.alpha_rate),
             y_rate: o.y_rate.unwrap_or(current.y_rate),
         };
-        let limits: InputLimits = spec
-            .to_limits()
-            .map_err(|e| refused(&e.field, e.message))?;
+        let limits: InputLimits = spec.to_limits().map_err(|e| refused(&e.field, e.message))?;
         within_device(&limits, &self.device).map_err(|e| refused(&e.field, e.message))?;
         let moment_alarm = check_moment_alarm(o.moment_alarm.unwrap_or(self.moment_alarm))?;
         if limits == self.config.limits && moment_alarm == self.moment_alarm {

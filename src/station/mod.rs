@@ -10,8 +10,8 @@ mod snapshot;
 mod station;
 mod validate;
 
-pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
 pub use config::{within_device, ConfigError, StationConfig, StationSpec};
+pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
 pub use id::StationId;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};

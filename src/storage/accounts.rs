@@ -126,10 +126,7 @@ impl AccountStore for SqliteStore {
 
     fn put_login(&mut self, login: &LoginRecord) -> Result<(), StoreError> {
         self.conn
-            .execute(
-                "DELETE FROM logins WHERE expires < ?1",
-                params![now()],
-            )
+            .execute("DELETE FROM logins WHERE expires < ?1", params![now()])
             .map_err(err)?;
         self.conn
             .execute(
@@ -160,7 +157,10 @@ impl AccountStore for SqliteStore {
 
     fn delete_login(&mut self, token_hash: &str) -> Result<(), StoreError> {
         self.conn
-            .execute("DELETE FROM logins WHERE token_hash = ?1", params![token_hash])
+            .execute(
+                "DELETE FROM logins WHERE token_hash = ?1",
+                params![token_hash],
+            )
             .map(|_| ())
             .map_err(err)
     }

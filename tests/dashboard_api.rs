@@ -1,0 +1,544 @@
+//! The dashboard's HTTP API against a real service (Zenoh on TCP loopback, SQLite, Argon2):
+//! who may do what, what a refused request leaves behind, and that an override reaches the
+//! robot's side.
+
+mod common;
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use common::{add_account, config, free_port, robot, session, trajectory, Running};
+use rehab_ilc::accounts::{Role, MAX_FAILURES};
+use rehab_ilc::plant::KneeType;
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
+use rehab_ilc::robot::run_robot;
+use rehab_ilc::service::DATABASE;
+use reqwest::StatusCode;
+use serde_json::{json, Value};
+
+const PASSWORD: &str = "correct horse battery";
+
+fn http() -> reqwest::Client {
+    reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap()
+}
+
+/// A logged-in browser-like client: its cookie and CSRF token.
+struct Login {
+    cookie: String,
+    csrf: String,
+    set_cookie: String,
+}
+
+async fn log_in(base: &str, name: &str, password: &str) -> Result<Login, StatusCode> {
+    let r = http()
+        .post(format!("{base}/login"))
+        .form(&[("name", name), ("password", password)])
+        .send()
+        .await
+        .unwrap();
+    if r.status() != StatusCode::SEE_OTHER {
+        return Err(r.status());
+    }
+    let set_cookie = r.headers()["set-cookie"].to_str().unwrap().to_string();
+    let cookie = set_cookie.split(';').next().unwrap().to_string();
+    let me: Value = http()
+        .get(format!("{base}/api/me"))
+        .header("cookie", &cookie)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    Ok(Login {
+        cookie,
+        csrf: me["csrf"].as_str().unwrap().to_string(),
+        set_cookie,
+    })
+}
+
+async fn control(
+    base: &str,
+    login: Option<&Login>,
+    csrf: Option<&str>,
+    station: &str,
+    body: &str,
+) -> (StatusCode, Value) {
+    let mut req = http()
+        .post(format!("{base}/api/stations/{station}/control"))
+        .header("content-type", "application/json")
+        .body(body.to_string());
+    if let Some(l) = login {
+        req = req.header("cookie", &l.cookie);
+    }
+    if let Some(c) = csrf {
+        req = req.header("x-csrf-token", c);
+    }
+    let r = req.send().await.unwrap();
+    let status = r.status();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+async fn get_json(base: &str, login: &Login, path: &str) -> Value {
+    let r = http()
+        .get(format!("{base}{path}"))
+        .header("cookie", &login.cookie)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK, "{path}");
+    r.json().await.unwrap()
+}
+
+fn audit_rows(dir: &std::path::Path) -> i64 {
+    let conn = rusqlite::Connection::open(dir.join(DATABASE)).unwrap();
+    conn.query_row("SELECT COUNT(*) FROM audit WHERE station != ''", [], |r| {
+        r.get(0)
+    })
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn anonymous_viewer_and_forged_requests_are_refused_and_change_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    add_account(dir.path(), "vera", Role::Viewer, PASSWORD);
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    let before = run.service.station("s1").unwrap().view();
+
+    // no login: 401 on the API, pages redirect to the login page
+    let r = http()
+        .get(format!("{base}/api/stations"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    let r = http()
+        .get(format!("{base}/stations/s1"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::SEE_OTHER);
+    assert_eq!(r.headers()["location"], "/login");
+    for body in [
+        r#"{"action":"halt"}"#,
+        r#"{"action":"limits","alpha":[-1,1]}"#,
+    ] {
+        let (s, v) = control(&base, None, None, "s1", body).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{v}");
+        assert_eq!(v["error"], "unauthenticated");
+    }
+
+    // the cookie is HttpOnly and SameSite=Strict
+    let vera = log_in(&base, "vera", PASSWORD).await.unwrap();
+    assert!(vera.set_cookie.contains("HttpOnly"), "{}", vera.set_cookie);
+    assert!(
+        vera.set_cookie.contains("SameSite=Strict"),
+        "{}",
+        vera.set_cookie
+    );
+
+    // a viewer sees but cannot act, even with the right CSRF token
+    let all = get_json(&base, &vera, "/api/stations").await;
+    assert_eq!(all[0]["station"], "s1");
+    for body in [
+        r#"{"action":"halt"}"#,
+        r#"{"action":"pause"}"#,
+        r#"{"action":"reset"}"#,
+        r#"{"action":"law","law":"noilc"}"#,
+        r#"{"action":"limits","alpha":[-1,1]}"#,
+    ] {
+        let (s, v) = control(&base, Some(&vera), Some(&vera.csrf), "s1", body).await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{body}: {v}");
+        assert_eq!(v["error"], "forbidden");
+    }
+    let r = http()
+        .post(format!("{base}/api/users"))
+        .header("cookie", &vera.cookie)
+        .header("x-csrf-token", &vera.csrf)
+        .body(r#"{"name":"eve","role":"admin","password":"0123456789ab"}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+
+    // a therapist without, or with another login's, CSRF token: refused
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+    let (s, v) = control(&base, Some(&tom), None, "s1", r#"{"action":"halt"}"#).await;
+    assert_eq!(
+        (s, v["error"].as_str()),
+        (StatusCode::FORBIDDEN, Some("csrf"))
+    );
+    let (s, _) = control(
+        &base,
+        Some(&tom),
+        Some(&vera.csrf),
+        "s1",
+        r#"{"action":"halt"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    // a therapist may not manage accounts
+    let r = http()
+        .post(format!("{base}/api/users"))
+        .header("cookie", &tom.cookie)
+        .header("x-csrf-token", &tom.csrf)
+        .body(r#"{"name":"eve","role":"admin","password":"0123456789ab"}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+    // unknown station and malformed body: typed errors
+    let (s, v) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "nope",
+        r#"{"action":"halt"}"#,
+    )
+    .await;
+    assert_eq!(
+        (s, v["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+    let (s, v) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"explode"}"#,
+    )
+    .await;
+    assert_eq!(
+        (s, v["error"].as_str()),
+        (StatusCode::BAD_REQUEST, Some("malformed"))
+    );
+
+    // nothing changed anywhere
+    assert_eq!(run.service.station("s1").unwrap().view(), before);
+    assert_eq!(audit_rows(dir.path()), 0);
+    let s = session(run.zenoh_port).await;
+    assert_eq!(trajectory(&s, "s1").await, before.trajectory);
+    s.close().await.unwrap();
+
+    // after logging out the cookie is worthless
+    let r = http()
+        .post(format!("{base}/api/logout"))
+        .header("cookie", &tom.cookie)
+        .header("x-csrf-token", &tom.csrf)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    let r = http()
+        .get(format!("{base}/api/me"))
+        .header("cookie", &tom.cookie)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    let port = run.zenoh_port;
+    // learn a few cycles so that alpha moves away from zero
+    run_robot(&robot("s1", KneeType::Varus, 3, 1, port))
+        .await
+        .unwrap();
+    let s = session(port).await;
+    let pending = trajectory(&s, "s1").await;
+    let reach = pending.alpha.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+    assert!(reach > 0.5, "alpha reaches only {reach} deg");
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+
+    // outside the device's hard limits [-2.5, 2.5] deg, 0.3 deg/sample: refused, nothing changes
+    for (body, field) in [
+        (
+            json!({"action": "limits", "alpha": [-3.0, 1.0]}),
+            "limits.alpha",
+        ),
+        (
+            json!({"action": "limits", "alpha_rate": 0.5}),
+            "limits.alpha_rate",
+        ),
+        (json!({"action": "limits", "y": [0.6, 0.7]}), "limits.y"),
+        (
+            json!({"action": "limits", "alpha": [1.0, -1.0]}),
+            "limits.alpha",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": 500.0}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": -1.0}),
+            "moment_alarm",
+        ),
+    ] {
+        let (st, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", &body.to_string()).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert_eq!(v["field"], field, "{body}: {v}");
+    }
+    assert_eq!(trajectory(&s, "s1").await, pending);
+    assert_eq!(audit_rows(dir.path()), 0);
+
+    // a valid override: half the current reach
+    let bound = (reach / 2.0 * 100.0).round() / 100.0;
+    let body = json!({"action": "limits", "alpha": [-bound, bound], "moment_alarm": 20.0});
+    let (st, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", &body.to_string()).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["changed"], true);
+    assert_eq!(v["snapshot"]["limits"]["alpha"], json!([-bound, bound]));
+
+    // audited: who, what, old and new value
+    let audit = get_json(&base, &tom, "/api/stations/s1/audit").await;
+    let entry = audit.as_array().unwrap().last().unwrap().clone();
+    assert_eq!(entry["user"], "tom");
+    assert_eq!(entry["action"], "limits");
+    let old: Value = serde_json::from_str(entry["old"].as_str().unwrap()).unwrap();
+    let new: Value = serde_json::from_str(entry["new"].as_str().unwrap()).unwrap();
+    assert_eq!(old["limits"]["alpha"], json!([-2.5, 2.5]));
+    assert_eq!(new["limits"]["alpha"], json!([-bound, bound]));
+    assert_eq!(new["moment_alarm"], json!(20.0));
+    assert!(entry["at"].as_f64().unwrap() > 1.7e9);
+
+    // the very next trajectory over Zenoh respects it (same cycle, recomputed) ...
+    let within = |t: &TrajectoryMsg| {
+        t.alpha.iter().all(|a| a.abs() <= bound + 1e-9)
+            && t.alpha
+                .windows(2)
+                .all(|w| (w[1] - w[0]).abs() <= 0.3 + 1e-9)
+    };
+    let next = trajectory(&s, "s1").await;
+    assert_eq!(next.cycle, pending.cycle);
+    assert!(within(&next), "{:?}", next.alpha);
+    // ... the robot still running the superseded trajectory is not flagged as deviating ...
+    let report = run_robot(&robot("s1", KneeType::Varus, 4, 1, port))
+        .await
+        .unwrap();
+    // ... and everything learned afterwards respects it too
+    assert!(report.trajectories.iter().all(within));
+    let status = &run.service.station("s1").unwrap().view().status;
+    assert!(
+        !status.alarms.iter().any(|a| a.code == "input_deviation"),
+        "{:?}",
+        status.alarms
+    );
+
+    // the override survives a restart of the service
+    s.close().await.unwrap();
+    run.stop().await;
+    let run = Running::start(&cfg).await;
+    let view = run.service.station("s1").unwrap().view();
+    assert_eq!(view.snapshot.limits.alpha, [-bound, bound]);
+    assert_eq!(view.snapshot.moment_alarm, 20.0);
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pause_halt_resume_law_reset_and_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let (base, port) = (run.base.clone(), run.zenoh_port);
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+    let act = |body: &'static str| {
+        let (base, tom) = (base.clone(), &tom);
+        async move {
+            let (st, v) = control(&base, Some(tom), Some(&tom.csrf), "s1", body).await;
+            assert_eq!(st, StatusCode::OK, "{body}: {v}");
+            v
+        }
+    };
+    run_robot(&robot("s1", KneeType::Normal, 2, 3, port))
+        .await
+        .unwrap();
+    let s = session(port).await;
+
+    // pause: the robot gets the same inputs again
+    assert_eq!(
+        act(r#"{"action":"pause"}"#).await["status"]["state"],
+        "paused"
+    );
+    assert_eq!(act(r#"{"action":"pause"}"#).await["changed"], false);
+    let before = trajectory(&s, "s1").await;
+    let r = run_robot(&robot("s1", KneeType::Normal, 1, 3, port))
+        .await
+        .unwrap();
+    let after = r.trajectories.last().unwrap();
+    assert_eq!(
+        (after.alpha.clone(), after.cycle),
+        (before.alpha.clone(), before.cycle + 1)
+    );
+
+    // halt: the next trajectory says halt; submissions are refused
+    assert_eq!(
+        act(r#"{"action":"halt"}"#).await["status"]["state"],
+        "halted"
+    );
+    let h = trajectory(&s, "s1").await;
+    assert!(h.halt);
+    let refused = common::get(
+        &s,
+        "rehab/s1/cycle",
+        Some(
+            serde_json::to_string(&CycleMsg {
+                cycle: h.cycle,
+                alpha: h.alpha.clone(),
+                y: h.y.clone(),
+                m: vec![0.0; h.alpha.len()],
+                theta: vec![-30.0; h.alpha.len()],
+            })
+            .unwrap(),
+        ),
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(refused.code, ErrorCode::Halted);
+
+    // resume, switch law
+    assert_eq!(
+        act(r#"{"action":"resume"}"#).await["status"]["state"],
+        "learning"
+    );
+    assert!(!trajectory(&s, "s1").await.halt);
+    assert_eq!(
+        act(r#"{"action":"law","law":"noilc"}"#).await["status"]["law"],
+        "noilc"
+    );
+    run_robot(&robot("s1", KneeType::Normal, 1, 3, port))
+        .await
+        .unwrap();
+
+    // export: every accepted cycle (4), one CSV row per sample
+    let r = http()
+        .get(format!("{base}/api/stations/s1/export.csv"))
+        .header("cookie", &tom.cookie)
+        .send()
+        .await
+        .unwrap();
+    assert!(r.headers()["content-disposition"]
+        .to_str()
+        .unwrap()
+        .contains("attachment"));
+    let csv = r.text().await.unwrap();
+    let mut lines = csv.lines();
+    assert!(lines
+        .next()
+        .unwrap()
+        .starts_with("station,session,patient,cycle,sample,t_s,alpha_deg"));
+    assert_eq!(lines.count(), 4 * 71);
+    let j = get_json(&base, &tom, "/api/stations/s1/export.json").await;
+    let cycles = j["cycles"].as_array().unwrap();
+    assert_eq!(cycles.len(), 4);
+    assert_eq!(
+        cycles[2]["learned"], false,
+        "the paused cycle is not learned"
+    );
+    assert_eq!(cycles[0]["m"].as_array().unwrap().len(), 71);
+    let audit_csv = http()
+        .get(format!("{base}/api/stations/s1/audit.csv"))
+        .header("cookie", &tom.cookie)
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(audit_csv.lines().count(), 1 + 4, "{audit_csv}"); // pause, halt, resume, law
+
+    // reset: a new session from cycle 1
+    let v = act(r#"{"action":"reset"}"#).await;
+    assert_eq!(v["status"]["cycle"], 1);
+    assert_eq!(v["snapshot"]["metrics"].as_array().unwrap().len(), 0);
+    assert_eq!(trajectory(&s, "s1").await.cycle, 1);
+    let actions: Vec<String> = get_json(&base, &tom, "/api/stations/s1/audit")
+        .await
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["action"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(actions, ["pause", "halt", "resume", "law", "reset"]);
+
+    // the trail cannot be rewritten
+    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    assert!(conn.execute("UPDATE audit SET user = 'x'", []).is_err());
+    assert!(conn.execute("DELETE FROM audit", []).is_err());
+    s.close().await.unwrap();
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    // the account is made by the command line, password on stdin
+    let cfg_file = dir.path().join("serve.toml");
+    std::fs::write(&cfg_file, format!("data_dir = {:?}\n", dir.path())).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args(["user", "add", "anna", "--role", "therapist", "--config"])
+        .arg(&cfg_file)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    writeln!(child.stdin.take().unwrap(), "{PASSWORD}").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // too short a password is refused
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args(["user", "add", "ben", "--role", "viewer", "--config"])
+        .arg(&cfg_file)
+        .stdin(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    writeln!(child.stdin.take().unwrap(), "short").unwrap();
+    assert!(!child.wait_with_output().unwrap().status.success());
+
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    assert!(log_in(&base, "anna", PASSWORD).await.is_ok());
+    for _ in 0..MAX_FAILURES {
+        assert_eq!(
+            log_in(&base, "anna", "wrong password").await.err(),
+            Some(StatusCode::UNAUTHORIZED)
+        );
+    }
+    // now even the right password waits
+    assert_eq!(
+        log_in(&base, "anna", PASSWORD).await.err(),
+        Some(StatusCode::TOO_MANY_REQUESTS)
+    );
+    // the hash is Argon2id, never the password
+    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    let hash: String = conn
+        .query_row(
+            "SELECT password_hash FROM users WHERE name = 'anna'",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert!(hash.starts_with("$argon2id$"), "{hash}");
+    assert!(!hash.contains(PASSWORD));
+    run.stop().await;
+}
