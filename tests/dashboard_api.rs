@@ -7,12 +7,13 @@ mod common;
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use common::{add_account, config, free_port, robot, session, trajectory, Running};
+use common::service::{add_account, config, free_port, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES};
-use rehab_ilc::plant::KneeType;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
 use rehab_ilc::service::DATABASE;
+use rehab_ilc::signal::{deinterleave, interleave};
 use reqwest::StatusCode;
 use serde_json::{json, Value};
 
@@ -324,18 +325,58 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
     let next = trajectory(&s, "s1").await;
     assert_eq!(next.cycle, pending.cycle);
     assert!(within(&next), "{:?}", next.alpha);
-    // ... the robot still running the superseded trajectory is not flagged as deviating ...
-    let report = run_robot(&robot("s1", KneeType::Varus, 4, 1, port))
+    // ... a robot that was still running the superseded trajectory: its cycle is accepted,
+    // not flagged as deviating, and learned from (rebased into the new limits) ...
+    let mut patient =
+        LegPressPatient::new(KneeType::Varus, pending.ts, SimulationOptions::default());
+    let out = patient.run(&interleave(&[pending.alpha.clone(), pending.y.clone()]));
+    let mut ch = deinterleave(&out, 2).into_iter();
+    let ran_old = CycleMsg {
+        cycle: pending.cycle,
+        alpha: pending.alpha.clone(),
+        y: pending.y.clone(),
+        m: ch.next().unwrap(),
+        theta: ch.next().unwrap(),
+    };
+    let reply = common::service::get(
+        &s,
+        "rehab/s1/cycle",
+        Some(serde_json::to_string(&ran_old).unwrap()),
+    )
+    .await
+    .unwrap();
+    let learned: TrajectoryMsg = serde_json::from_str(&reply).unwrap();
+    assert!(within(&learned), "{:?}", learned.alpha);
+    let m = run
+        .service
+        .station("s1")
+        .unwrap()
+        .view()
+        .status
+        .last
+        .unwrap();
+    assert_eq!((m.cycle, m.learned), (pending.cycle, true), "{m:?}");
+    assert_ne!(m.status, "law_failed");
+    // ... and everything learned afterwards respects it too
+    let report = run_robot(&robot("s1", KneeType::Varus, 3, 1, port))
         .await
         .unwrap();
-    // ... and everything learned afterwards respects it too
     assert!(report.trajectories.iter().all(within));
     let status = &run.service.station("s1").unwrap().view().status;
     assert!(
-        !status.alarms.iter().any(|a| a.code == "input_deviation"),
+        !status
+            .alarms
+            .iter()
+            .any(|a| a.code == "input_deviation" || a.code == "law_failed"),
         "{:?}",
         status.alarms
     );
+    // the cycle that ran the superseded trajectory is learned from, rebased into the limits
+    let snap = run.service.station("s1").unwrap().view().snapshot;
+    let after: Vec<_> = snap.metrics.iter().filter(|m| m.cycle > 3).collect();
+    assert_eq!(after.len(), 4);
+    assert!(after.iter().all(|m| m.learned), "{after:?}");
+    assert!(after.iter().all(|m| m.status != "law_failed"), "{after:?}");
 
     // the override survives a restart of the service
     s.close().await.unwrap();
@@ -391,7 +432,7 @@ async fn pause_halt_resume_law_reset_and_export() {
     );
     let h = trajectory(&s, "s1").await;
     assert!(h.halt);
-    let refused = common::get(
+    let refused = common::service::get(
         &s,
         "rehab/s1/cycle",
         Some(

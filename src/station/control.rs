@@ -269,7 +269,7 @@ impl Station {
             .map_err(|e| refused("limits", format!("recomputed trajectory: {e}")))?;
         let changed = reissued != self.trajectory;
         let overrides = StoredOverrides {
-            limits: Some(spec.clone()),
+            limits: Some(spec),
             moment_alarm: Some(moment_alarm),
             ..self.overrides.clone()
         };

@@ -17,6 +17,7 @@ use crate::protocol::{
 };
 use crate::reference::{paper_reference, paper_theta};
 use crate::signal::{deinterleave, interleave};
+use crate::solver::project_onto_limits;
 use crate::storage::{AcceptedCycle, Store, StoreError};
 
 /// Why a station cannot be opened.
@@ -300,14 +301,14 @@ impl Station {
             // after a limits override, running the trajectory it replaced is no deviation
             self.superseded
                 .as_ref()
-                .is_none_or(|old| deviation(msg, old).is_some())
+                .map_or(true, |old| deviation(msg, old).is_some())
         });
         let learn = flag.is_none()
             && matches!(
                 self.state,
                 LearningState::Learning | LearningState::Converged
             );
-        let record = record(msg);
+        let record = self.rebase(record(msg));
         let (mut next_input, mut status, mut lambda, mut seconds) =
             (self.current_input(), "repeated".to_string(), None, 0.0);
         let mut alarm = None;
@@ -397,6 +398,27 @@ impl Station {
             message,
             cycle,
         });
+    }
+
+    /// A cycle whose applied input lies outside the current limits (the robot ran the
+    /// trajectory a limits override superseded, or tracked a saturated bound with a small
+    /// error) is learned from as if the closest admissible input `u'` had been applied: the
+    /// output is moved by the nominal model, `y' = y + G (u' - u)`. The laws see the same
+    /// predicted error `e - G (u_next - u)` as without the shift (so the step is unchanged
+    /// in its tracking term), and their base input is admissible.
+    fn rebase(&self, mut r: CycleRecord) -> CycleRecord {
+        if self.config.limits.check(&r.input).is_ok() {
+            return r;
+        }
+        let admissible = project_onto_limits(&self.system, &self.config.limits, &r.input)
+            .unwrap_or_else(|_| {
+                let mut u = r.input.clone();
+                self.config.limits.clamp_forward(&mut u);
+                u
+            });
+        r.output += self.system.apply(&(&admissible - &r.input));
+        r.input = admissible;
+        r
     }
 
     pub(super) fn current_input(&self) -> DVector<f64> {

@@ -1,153 +1,64 @@
-//! Helpers shared by the tests that run the real service: free loopback ports, a service with
-//! its dashboard on TCP loopback, Zenoh client sessions and queries, accounts.
+//! Shared helpers of the integration tests.
 #![allow(dead_code)]
 
-use std::net::TcpListener;
-use std::path::Path;
-use std::time::Duration;
+pub mod service;
 
-use rehab_ilc::accounts::{self, Role};
-use rehab_ilc::dashboard::DashboardSettings;
-use rehab_ilc::plant::KneeType;
-use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
-use rehab_ilc::robot::RobotOptions;
-use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
-use rehab_ilc::station::{StationId, StationSpec};
-use rehab_ilc::storage::SqliteStore;
+use nalgebra::DVector;
+use rehab_ilc::law::{CycleRecord, LawConfig, StepContext, StepOutcome};
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::model::{FirstOrderChannel, LiftedSystem};
+use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
+use rehab_ilc::reference::{paper_reference, paper_theta};
 
-/// A port nobody listens on right now.
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A service configuration on `port` with `stations` (patients P-000, P-001, ...).
-pub fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
-    let mut c = ServeConfig {
-        data_dir: dir.to_path_buf(),
-        zenoh: ZenohSettings {
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            ..ZenohSettings::default()
-        },
-        stations: Vec::new(),
-        ..ServeConfig::default()
-    };
-    for (i, id) in stations.iter().enumerate() {
-        c.stations.push(StationSpec::new(
-            StationId::parse(id).unwrap(),
-            &format!("P-{i:03}"),
-        ));
-    }
-    c
-}
-
-/// Client settings connecting to a service on `port`.
-pub fn client(port: u16) -> ZenohSettings {
-    ZenohSettings {
-        listen: Vec::new(),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..ZenohSettings::default()
-    }
-}
-
-/// A virtual robot at full speed.
-pub fn robot(station: &str, knee: KneeType, cycles: u64, seed: u64, port: u16) -> RobotOptions {
-    RobotOptions {
-        station: station.into(),
-        knee,
-        cycles,
-        speedup: 0.0,
-        seed,
-        prefix: "rehab".into(),
-        zenoh: client(port),
-        patience: Duration::from_secs(20),
-    }
-}
-
-/// A Zenoh client session.
-pub async fn session(port: u16) -> zenoh::Session {
-    zenoh::open(client(port).to_zenoh().unwrap()).await.unwrap()
-}
-
-/// One query; `Ok(payload)` or `Err(ErrorMsg)`; panics when nobody answers.
-pub async fn get(
-    s: &zenoh::Session,
-    key: &str,
-    payload: Option<String>,
-) -> Result<String, ErrorMsg> {
-    for _ in 0..50 {
-        let mut g = s.get(key).timeout(Duration::from_secs(5));
-        if let Some(p) = payload.clone() {
-            g = g.payload(p);
-        }
-        let replies = g.await.unwrap();
-        if let Ok(reply) = replies.recv_async().await {
-            return match reply.result() {
-                Ok(sample) => {
-                    Ok(String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap())
-                }
-                Err(e) => Err(serde_json::from_slice(&e.payload().to_bytes()).unwrap()),
-            };
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await; // not connected yet
-    }
-    panic!("no answer on {key}");
-}
-
-/// The trajectory a robot fetches now over Zenoh.
-pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
-    serde_json::from_str(
-        &get(s, &format!("rehab/{station}/trajectory"), None)
-            .await
-            .unwrap(),
+/// The paper's set-up: N + 1 = 71, Ts = 0.1 s.
+pub fn paper_setup() -> (LiftedSystem, InputLimits, DVector<f64>) {
+    (
+        LiftedSystem::paper(71, 0.1).unwrap(),
+        InputLimits::paper(),
+        paper_reference(71, 0.1),
     )
-    .unwrap()
 }
 
-/// Creates an account directly in the service database.
-pub fn add_account(dir: &Path, name: &str, role: Role, password: &str) {
-    let mut store = SqliteStore::open(&dir.join(DATABASE)).unwrap();
-    accounts::add_user(&mut store, name, role, password, "test").unwrap();
+/// One cycle of a closed-loop run.
+pub struct Cycle {
+    pub record: CycleRecord,
+    pub error: DVector<f64>,
+    /// Outcome of the step computed after this cycle.
+    pub outcome: StepOutcome,
 }
 
-/// A running service with its dashboard on a free loopback port.
-pub struct Running {
-    pub service: Service,
-    pub base: String,
-    pub zenoh_port: u16,
-    dashboard: tokio::task::JoinHandle<()>,
-}
-
-impl Running {
-    /// Starts the service of `cfg` and its dashboard.
-    pub async fn start(cfg: &ServeConfig) -> Self {
-        let service = Service::start(cfg).await.unwrap();
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let base = format!("http://{}", listener.local_addr().unwrap());
-        let dashboard = service.dashboard(&DashboardSettings::default());
-        let dashboard = tokio::spawn(async move {
-            dashboard.serve(listener).await.unwrap();
+/// Runs `cycles` cycles of `law` against the mismatched linear plant from the nominal u_0.
+pub fn closed_loop(law: &LawConfig, cycles: usize) -> Vec<Cycle> {
+    let (sys, limits, r) = paper_setup();
+    let plant = LinearPlant::mismatched(0.1);
+    let mut law = law.build();
+    let mut input = nominal_first_input(
+        &paper_theta(71, 0.1),
+        FirstOrderChannel::PAPER_FLEXION,
+        OperatingPoint::PAPER,
+        &limits,
+    );
+    let mut history: Vec<CycleRecord> = Vec::new();
+    let mut out = Vec::new();
+    for _ in 0..cycles {
+        let output = plant.run(&input);
+        history.push(CycleRecord {
+            input: input.clone(),
+            output: output.clone(),
         });
-        let zenoh_port = cfg.zenoh.listen[0]
-            .rsplit(':')
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap();
-        Self {
-            service,
-            base,
-            zenoh_port,
-            dashboard,
-        }
+        let ctx = StepContext {
+            system: &sys,
+            limits: &limits,
+            reference: &r,
+            history: &history,
+        };
+        let outcome = law.next_input(&ctx).expect("law step");
+        input = outcome.input.clone();
+        out.push(Cycle {
+            record: history.last().unwrap().clone(),
+            error: &r - &output,
+            outcome,
+        });
     }
-
-    /// Stops both.
-    pub async fn stop(self) {
-        self.dashboard.abort();
-        self.service.close().await;
-    }
+    out
 }

@@ -1,0 +1,284 @@
+//! The dashboard in a real browser: headless Chromium (Debian's `chromium` and
+//! `chromium-driver`, installed by `.ci/run`) driven over WebDriver. A therapist logs in,
+//! watches a station learn live from a virtual robot, tightens alpha's bounds, halts the
+//! station; each effect is checked on the page and on the Zenoh side. Screenshots are saved
+//! under `target/screenshots/`.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::service::{add_account, config, free_port, robot, session, trajectory, Running};
+use fantoccini::{Client, ClientBuilder, Locator};
+use rehab_ilc::accounts::Role;
+use rehab_ilc::plant::KneeType;
+use rehab_ilc::robot::run_robot;
+use serde_json::json;
+
+const PASSWORD: &str = "correct horse battery";
+
+/// `chromedriver` on a free port, killed on drop.
+struct Driver(Child, u16);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start_driver() -> Driver {
+    let port = free_port();
+    let exe = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
+    let child = Command::new(&exe)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{exe}: {e} (install Debian's chromium-driver)"));
+    Driver(child, port)
+}
+
+async fn browser(driver: &Driver, profile: &std::path::Path) -> Client {
+    let args = [
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1400,1800",
+    ];
+    let mut args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    args.push(format!("--user-data-dir={}", profile.display()));
+    let binary = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    let caps = json!({ "goog:chromeOptions": { "binary": binary, "args": args } });
+    let caps = caps.as_object().unwrap().clone();
+    let start = Instant::now();
+    loop {
+        let mut b = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new());
+        b.capabilities(caps.clone());
+        match b.connect(&format!("http://127.0.0.1:{}", driver.1)).await {
+            Ok(c) => return c,
+            Err(e) if start.elapsed() < Duration::from_secs(20) => {
+                let _ = e;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => panic!("webdriver: {e}"),
+        }
+    }
+}
+
+fn shots() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/screenshots");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+async fn screenshot(c: &Client, name: &str) {
+    let png = c.screenshot().await.unwrap();
+    std::fs::write(shots().join(format!("{name}.png")), png).unwrap();
+}
+
+async fn text(c: &Client, css: &str) -> String {
+    match c.find(Locator::Css(css)).await {
+        Ok(e) => e.text().await.unwrap_or_default(),
+        Err(_) => String::new(),
+    }
+}
+
+/// Polls the page until `ok(text of css)` or 30 s pass.
+async fn wait_text(c: &Client, css: &str, what: &str, ok: impl Fn(&str) -> bool) -> String {
+    let start = Instant::now();
+    loop {
+        let t = text(c, css).await;
+        if ok(&t) {
+            return t;
+        }
+        if start.elapsed() > Duration::from_secs(30) {
+            screenshot(c, &format!("timeout-{}", what.replace(' ', "-"))).await;
+            panic!("{what}: {css} shows {t:?}");
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+fn next_cycle(summary: &str) -> u64 {
+    summary
+        .split("next cycle ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0)
+}
+
+async fn set_field(c: &Client, id: &str, value: &str) {
+    let e = c.find(Locator::Id(id)).await.unwrap();
+    e.clear().await.unwrap();
+    e.send_keys(value).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["station-1", "station-2"]);
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    let port = run.zenoh_port;
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+
+    // log in
+    c.goto(&format!("{base}/stations/station-1")).await.unwrap();
+    assert!(c.current_url().await.unwrap().path().ends_with("/login"));
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", "wrong password").await;
+    c.find(Locator::Id("login"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#login-error", "login refused", |t| t.contains("Wrong")).await;
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    c.find(Locator::Id("login"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#row-station-1 .state", "overview", |t| t == "learning").await;
+    assert!(text(&c, "#row-station-1 .robot").await.contains("offline"));
+
+    // a virtual robot starts: the overview turns it online and counts cycles, no reload
+    let mut opts = robot("station-1", KneeType::Varus, 10_000, 7, port);
+    opts.speedup = 35.0; // a 7 s cycle in 0.2 s
+    opts.patience = Duration::from_secs(60);
+    let robot_task = tokio::spawn(async move { run_robot(&opts).await });
+    wait_text(&c, "#row-station-1 .robot", "robot online", |t| {
+        t == "online"
+    })
+    .await;
+    wait_text(&c, "#row-station-1 .cycle", "overview counts", |t| {
+        t.parse::<u64>().unwrap_or(0) >= 3
+    })
+    .await;
+    screenshot(&c, "1-overview").await;
+
+    // the station page learns live
+    c.goto(&format!("{base}/stations/station-1")).await.unwrap();
+    let first = next_cycle(&wait_text(&c, "#summary", "station page", |t| next_cycle(t) > 0).await);
+    let later = wait_text(&c, "#summary", "live updates", |t| {
+        next_cycle(t) >= first + 3
+    })
+    .await;
+    assert!(next_cycle(&later) >= first + 3);
+    let lines = c
+        .find_all(Locator::Css("#plot-m polyline"))
+        .await
+        .unwrap()
+        .len();
+    assert!(lines >= 3, "M plot shows {lines} lines");
+    let legend = text(&c, "#plot-alpha").await;
+    assert!(legend.contains("limits [-2.5, 2.5] deg"), "{legend}");
+    screenshot(&c, "2-station-learning").await;
+
+    // an override outside the device's hard limits is refused on the page
+    set_field(&c, "alpha-max", "4").await;
+    c.find(Locator::Id("btn-limits"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#control-message", "refused override", |t| {
+        t.contains("refused")
+    })
+    .await;
+    assert!(text(&c, "#lim-alpha .value").await.contains("[-2.5, 2.5]"));
+
+    // tighten alpha's bounds: shown on the page, audited, respected over Zenoh
+    set_field(&c, "alpha-min", "-0.4").await;
+    set_field(&c, "alpha-max", "0.4").await;
+    c.find(Locator::Id("btn-limits"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#control-message", "override applied", |t| {
+        t.contains("limits: done")
+    })
+    .await;
+    wait_text(&c, "#lim-alpha .value", "limits shown", |t| {
+        t == "[-0.4, 0.4]"
+    })
+    .await;
+    wait_text(&c, "#audit tbody tr:first-child", "audited", |t| {
+        t.contains("tom") && t.contains("limits") && t.contains("[-0.4,0.4]")
+    })
+    .await;
+    wait_text(&c, "#plot-alpha", "limit lines", |t| {
+        t.contains("limits [-0.4, 0.4] deg")
+    })
+    .await;
+    let z = session(port).await;
+    let t = trajectory(&z, "station-1").await;
+    assert!(
+        t.alpha.iter().all(|a| a.abs() <= 0.4 + 1e-9),
+        "{:?}",
+        t.alpha
+    );
+    // the robot keeps learning within them
+    let at = next_cycle(&text(&c, "#summary").await);
+    wait_text(&c, "#summary", "learning within", |t| {
+        next_cycle(t) >= at + 2
+    })
+    .await;
+    let t = trajectory(&z, "station-1").await;
+    assert!(
+        t.alpha.iter().all(|a| a.abs() <= 0.4 + 1e-9),
+        "{:?}",
+        t.alpha
+    );
+    let alarms = text(&c, "#alarms").await;
+    assert!(!alarms.contains("law_failed"), "{alarms}");
+    screenshot(&c, "3-alpha-tightened").await;
+
+    // halt: one click, the page says halted, the robot's next trajectory says halt
+    c.find(Locator::Id("btn-halt"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#state", "halted badge", |t| t == "halted").await;
+    wait_text(&c, "#summary", "halt shown", |t| t.contains("HALT")).await;
+    let t = trajectory(&z, "station-1").await;
+    assert!(t.halt);
+    let status = run.service.station("station-1").unwrap().view().status;
+    assert_eq!(status.state, rehab_ilc::protocol::LearningState::Halted);
+    wait_text(&c, "#audit tbody tr:first-child", "halt audited", |t| {
+        t.contains("halt")
+    })
+    .await;
+    screenshot(&c, "4-halted").await;
+
+    // the other station was never touched
+    let other = run.service.station("station-2").unwrap().view();
+    assert_eq!(other.status.cycle, 1);
+    assert_eq!(other.snapshot.limits.alpha, [-2.5, 2.5]);
+
+    robot_task.abort();
+    z.close().await.unwrap();
+    c.close().await.unwrap();
+    drop(driver);
+    run.stop().await;
+}
