@@ -4,6 +4,7 @@ use schemars::schema_for;
 
 use crate::problem::{StepProblem, StepReply};
 use crate::protocol::{CycleMsg, ErrorMsg, StatusMsg, TrajectoryMsg};
+use crate::station::Control;
 
 /// `(file name, schema text)` of every interface schema.
 pub fn all() -> Vec<(&'static str, String)> {
@@ -25,5 +26,9 @@ pub fn all() -> Vec<(&'static str, String)> {
         ("cycle.schema.json", pretty(&schema_for!(CycleMsg))),
         ("error.schema.json", pretty(&schema_for!(ErrorMsg))),
         ("status.schema.json", pretty(&schema_for!(StatusMsg))),
+        (
+            "dashboard-control.schema.json",
+            pretty(&schema_for!(Control)),
+        ),
     ]
 }
