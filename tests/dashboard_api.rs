@@ -570,6 +570,18 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
         log_in(&base, "anna", PASSWORD).await.err(),
         Some(StatusCode::TOO_MANY_REQUESTS)
     );
+    // the client address is locked too: another account from it waits, and a forged
+    // X-Forwarded-For does not help (the service trusts it only behind a configured proxy)
+    add_account(dir.path(), "bob", Role::Viewer, PASSWORD);
+    let r = http()
+        .post(format!("{base}/login"))
+        .header("x-forwarded-for", "10.9.9.9")
+        .form(&[("name", "bob"), ("password", PASSWORD)])
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
+    assert!(r.headers().contains_key("retry-after"));
     // the hash is Argon2id, never the password
     let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
     let hash: String = conn

@@ -18,6 +18,19 @@ fn example_service_config_is_valid() {
         StationConfig::new(spec, &device).unwrap();
     }
     cfg.zenoh.to_zenoh().unwrap();
+    // the TLS proxy forwards to where the dashboard listens, and the cookie is Secure behind it
+    let nginx = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/nginx-rehab-ilc.conf"
+    ))
+    .unwrap();
+    assert!(cfg.dashboard.secure_cookie && cfg.dashboard.trust_forwarded_for);
+    let upstream = format!("proxy_pass http://{};", cfg.dashboard.listen);
+    assert_eq!(nginx.matches(upstream.as_str()).count(), 2, "{upstream}");
+    assert!(
+        nginx.contains("proxy_buffering off;"),
+        "SSE must not be buffered"
+    );
 }
 
 #[test]

@@ -180,9 +180,18 @@ pub struct LoginForm {
 pub async fn login(
     State(state): State<Dashboard>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
     Form(form): Form<LoginForm>,
 ) -> Response {
-    let ip = peer.ip().to_string();
+    let forwarded = headers
+        .get("x-forwarded-for")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.rsplit(',').next())
+        .map(|v| v.trim().to_string());
+    let ip = match forwarded {
+        Some(f) if state.trust_forwarded_for && peer.ip().is_loopback() => f,
+        _ => peer.ip().to_string(),
+    };
     let name = form.name.trim().to_string();
     let keys = |name: &str| [format!("user:{name}"), format!("ip:{ip}")];
     let checked = {

@@ -35,6 +35,9 @@ pub struct DashboardSettings {
     pub listen: String,
     /// Mark the session cookie `Secure` (set when served over HTTPS).
     pub secure_cookie: bool,
+    /// Behind a reverse proxy on loopback: take the client address for the login rate limit
+    /// from the last `X-Forwarded-For` entry (default false: the TCP peer).
+    pub trust_forwarded_for: bool,
 }
 
 impl Default for DashboardSettings {
@@ -43,6 +46,7 @@ impl Default for DashboardSettings {
             enabled: true,
             listen: "127.0.0.1:8080".into(),
             secure_cookie: false,
+            trust_forwarded_for: false,
         }
     }
 }
@@ -54,6 +58,7 @@ pub struct Dashboard {
     store: SharedStore<SqliteStore>,
     limiter: Arc<Mutex<LoginLimiter>>,
     secure_cookie: bool,
+    trust_forwarded_for: bool,
 }
 
 impl Dashboard {
@@ -68,6 +73,7 @@ impl Dashboard {
             store,
             limiter: Arc::new(Mutex::new(LoginLimiter::default())),
             secure_cookie: settings.secure_cookie,
+            trust_forwarded_for: settings.trust_forwarded_for,
         }
     }
 
