@@ -595,3 +595,99 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
     assert!(!hash.contains(PASSWORD));
     run.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    add_account(dir.path(), "ada", Role::Admin, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    let ada = log_in(&base, "ada", PASSWORD).await.unwrap();
+    let users = |body: Value| {
+        let (base, ada) = (base.clone(), &ada);
+        async move {
+            http()
+                .post(format!("{base}/api/users"))
+                .header("cookie", &ada.cookie)
+                .header("x-csrf-token", &ada.csrf)
+                .body(body.to_string())
+                .send()
+                .await
+                .unwrap()
+        }
+    };
+    let r = users(json!({"name": "tom", "role": "therapist", "password": PASSWORD})).await;
+    assert_eq!(r.status(), StatusCode::CREATED);
+    let r = users(json!({"name": "Tom Smith", "role": "viewer", "password": PASSWORD})).await;
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let r = users(json!({"name": "kim", "role": "viewer", "password": "short"})).await;
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let list = get_json(&base, &ada, "/api/users").await;
+    assert_eq!(
+        list,
+        json!([{"name": "ada", "role": "admin"}, {"name": "tom", "role": "therapist"}])
+    );
+
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+    let (s, _) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"pause"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    let delete = |name: &'static str| {
+        let (base, ada) = (base.clone(), &ada);
+        async move {
+            http()
+                .delete(format!("{base}/api/users/{name}"))
+                .header("cookie", &ada.cookie)
+                .header("x-csrf-token", &ada.csrf)
+                .send()
+                .await
+                .unwrap()
+                .status()
+        }
+    };
+    assert_eq!(delete("ada").await, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(delete("tom").await, StatusCode::NO_CONTENT);
+    assert_eq!(delete("tom").await, StatusCode::NOT_FOUND);
+    // tom's login ended with the account
+    let (s, _) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"resume"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    // the whole trail: account changes and the station action, attributed
+    let trail: Vec<(String, String)> = get_json(&base, &ada, "/api/audit")
+        .await
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            (
+                a["user"].as_str().unwrap().to_string(),
+                a["action"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let expected = [
+        ("test", "user_add"),
+        ("ada", "user_add"),
+        ("tom", "pause"),
+        ("ada", "user_delete"),
+    ];
+    let expected: Vec<(String, String)> = expected
+        .iter()
+        .map(|(u, a)| (u.to_string(), a.to_string()))
+        .collect();
+    assert_eq!(trail, expected);
+    run.stop().await;
+}
