@@ -3,7 +3,7 @@
 
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
+use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, TrajectoryMsg};
 use rehab_ilc::signal::{deinterleave, interleave};
 use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
 use rehab_ilc::storage::{
@@ -38,6 +38,9 @@ impl Store for Flaky {
     }
     fn audit_trail(&mut self, s: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.inner.audit_trail(s)
+    }
+    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
+        self.inner.alarms(session)
     }
     fn active_session(&mut self, s: &str) -> Result<Option<StoredSession>, StoreError> {
         self.inner.active_session(s)

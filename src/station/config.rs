@@ -47,6 +47,83 @@ pub struct StationSpec {
     /// change it from the dashboard.
     #[serde(default = "default_moment_alarm")]
     pub moment_alarm: f64,
+    /// Measured-data alarms, the law's deadline and what a fault does (`[station.safety]`).
+    #[serde(default)]
+    pub safety: SafetySpec,
+}
+
+/// What to do when the law errs, misses its deadline or proposes a trajectory that fails the
+/// safety envelope.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultPolicy {
+    /// Send the last trajectory that passed again (learning resumes at the next cycle).
+    Repeat,
+    /// Halt the station; a therapist must resume it.
+    Halt,
+}
+
+/// Safety settings of a station; every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetySpec {
+    /// Longest time the law may take for one step [ms] (default 1000; 1..=60000).
+    pub law_deadline_ms: u64,
+    /// On a law fault or an unsafe proposal: `repeat` (default) or `halt`.
+    pub on_law_fault: FaultPolicy,
+    /// Measured Theta outside `[min, max]` [deg] halts the station (default [-110, 0]).
+    pub theta_range: [f64; 2],
+    /// A per-sample change of measured M larger than this [Nm] is implausible and halts the
+    /// station (default 15).
+    pub max_jump_m: f64,
+    /// The same for Theta [deg] (default 10).
+    pub max_jump_theta: f64,
+    /// Samples the robot has between cycles to move from where the last cycle ended to the
+    /// next trajectory's start, at the rate limit (default 10: 1 s); a start farther away
+    /// fails the safety envelope.
+    pub start_transfer_samples: usize,
+}
+
+impl Default for SafetySpec {
+    fn default() -> Self {
+        Self {
+            law_deadline_ms: 1000,
+            on_law_fault: FaultPolicy::Repeat,
+            theta_range: [-110.0, 0.0],
+            max_jump_m: 15.0,
+            max_jump_theta: 10.0,
+            start_transfer_samples: 10,
+        }
+    }
+}
+
+impl SafetySpec {
+    fn check(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((format!("safety.{f}"), m));
+        if !(1..=60_000).contains(&self.law_deadline_ms) {
+            return bad("law_deadline_ms", "must lie in 1..=60000".into());
+        }
+        let [lo, hi] = self.theta_range;
+        let (plo, phi) = super::validate::THETA_RANGE;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi && lo >= plo && hi <= phi) {
+            return bad(
+                "theta_range",
+                format!("[{lo}, {hi}] must be increasing within [{plo}, {phi}]"),
+            );
+        }
+        for (f, v) in [
+            ("max_jump_m", self.max_jump_m),
+            ("max_jump_theta", self.max_jump_theta),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(f, format!("{v} must be positive"));
+            }
+        }
+        if self.start_transfer_samples == 0 {
+            return bad("start_transfer_samples", "must be at least 1".into());
+        }
+        Ok(())
+    }
 }
 
 /// Default alarm threshold on |M| [Nm]: above every simulated knee's first cycle (varus
@@ -87,6 +164,7 @@ impl StationSpec {
             y_op: default_y_op(),
             theta_op: default_theta_op(),
             moment_alarm: default_moment_alarm(),
+            safety: SafetySpec::default(),
         }
     }
 }
@@ -220,6 +298,9 @@ impl StationConfig {
                 format!("{m} Nm is not in (0, {}]", super::validate::M_RANGE.1),
             ));
         }
+        spec.safety
+            .check()
+            .map_err(|(f, message)| field(&id, &f, message))?;
         Ok(Self {
             op: OperatingPoint {
                 y_op: spec.y_op,

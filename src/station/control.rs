@@ -208,7 +208,7 @@ impl Station {
                 self.accepted.clear();
                 self.trajectory = first;
                 self.superseded = None;
-                self.law = self.config.law.build();
+                self.law = Some(self.config.law.build());
                 self.state = LearningState::Learning;
                 self.alarms.clear();
                 Ok(true)
@@ -225,7 +225,7 @@ impl Station {
                     ..self.overrides.clone()
                 };
                 store.record_action(&audit(old, new), &[Effect::Overrides(&json(&overrides))])?;
-                self.law = config.build();
+                self.law = Some(config.build());
                 self.config.law = config;
                 self.overrides = overrides;
                 Ok(true)
@@ -254,7 +254,11 @@ impl Station {
             return Ok(false);
         }
         // the pending trajectory: the closest one within the new limits, checked again
-        let envelope = SafetyEnvelope::new(&limits, self.config.spec.samples);
+        let envelope = SafetyEnvelope::new(
+            &limits,
+            self.config.spec.samples,
+            self.config.spec.safety.start_transfer_samples,
+        );
         let pending = self.current_input();
         let projected = project_onto_limits(&self.system, &limits, &pending)
             .map_err(|e| refused("limits", format!("no trajectory within them: {e}")))?;

@@ -3,6 +3,7 @@
 
 mod config;
 mod control;
+mod guard;
 mod id;
 mod safety;
 mod snapshot;
@@ -10,8 +11,9 @@ mod snapshot;
 mod station;
 mod validate;
 
-pub use config::{within_device, ConfigError, StationConfig, StationSpec};
+pub use config::{within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec};
 pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
+pub use guard::{run_law, LawFault, LawInput};
 pub use id::StationId;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};

@@ -10,14 +10,16 @@ use crate::protocol::TrajectoryMsg;
 pub struct SafetyEnvelope {
     samples: usize,
     bounds: [(f64, f64, f64); 2],
+    transfer: usize,
 }
 
 /// Slack allowed for floating-point rounding in the checks.
 const ROUNDING: f64 = 1e-9;
 
 impl SafetyEnvelope {
-    /// Envelope of a station's limits.
-    pub fn new(limits: &InputLimits, samples: usize) -> Self {
+    /// Envelope of a station's limits; the robot has `transfer` samples between cycles to
+    /// reach a trajectory's start (see [`SafetyEnvelope::check_start`]).
+    pub fn new(limits: &InputLimits, samples: usize, transfer: usize) -> Self {
         let c = limits.channels();
         Self {
             samples,
@@ -25,7 +27,30 @@ impl SafetyEnvelope {
                 (c[0].min, c[0].max, c[0].rate),
                 (c[1].min, c[1].max, c[1].rate),
             ],
+            transfer,
         }
+    }
+
+    /// Continuity with the hold pose: the robot rests at `(alpha, y)` (where the last cycle
+    /// ended) and may move at most `transfer` samples at the rate limit before the next
+    /// cycle starts, so `|start - pose| <= transfer * rate` per channel.
+    pub fn check_start(&self, t: &TrajectoryMsg, pose: (f64, f64)) -> Result<(), String> {
+        for (name, values, at, (_, _, rate)) in [
+            ("alpha", &t.alpha, pose.0, self.bounds[0]),
+            ("y", &t.y, pose.1, self.bounds[1]),
+        ] {
+            let Some(&start) = values.first() else {
+                return Err(format!("{name} is empty"));
+            };
+            let reach = rate * self.transfer as f64;
+            if !at.is_finite() || !((start - at).abs() <= reach + ROUNDING) {
+                return Err(format!(
+                    "{name} starts at {start}, {} from the hold pose {at}; reachable between cycles: {reach}",
+                    (start - at).abs()
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// `Ok` when the trajectory may be sent, otherwise why not.

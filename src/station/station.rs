@@ -1,14 +1,18 @@
 //! One training station: its configuration, its active session's learning state, and the
 //! rules by which a finished cycle becomes the next trajectory.
 
+use std::time::Duration;
+
 use nalgebra::DVector;
 use thiserror::Error;
 
+use super::config::FaultPolicy;
 use super::control::{check_moment_alarm, law_for, StoredOverrides};
+use super::guard::{run_law, LawFault, LawInput};
 use super::safety::SafetyEnvelope;
 use super::validate::{check_payload, deviation, Refusal};
 use super::StationConfig;
-use crate::law::{CycleRecord, LearningLaw, StepContext};
+use crate::law::{CycleRecord, LearningLaw, StepOutcome};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 use crate::plant::nominal_first_input;
@@ -41,7 +45,8 @@ pub struct Station {
     pub(super) envelope: SafetyEnvelope,
     pub(super) system: LiftedSystem,
     reference: DVector<f64>,
-    pub(super) law: Box<dyn LearningLaw>,
+    /// The law (taken while it runs on its thread; rebuilt if lost to a fault).
+    pub(super) law: Option<Box<dyn LearningLaw>>,
     pub(super) session: i64,
     pub(super) history: Vec<CycleRecord>,
     pub(super) accepted: Vec<AcceptedCycle>,
@@ -107,7 +112,11 @@ impl Station {
         let system = LiftedSystem::from_channels(&config.model, samples, ts)
             .map_err(|e| invalid(e.to_string()))?;
         let reference = paper_reference(samples, ts);
-        let envelope = SafetyEnvelope::new(&config.limits, samples);
+        let envelope = SafetyEnvelope::new(
+            &config.limits,
+            samples,
+            config.spec.safety.start_transfer_samples,
+        );
         let state = match store.state(&id)?.as_deref() {
             Some("paused") => LearningState::Paused,
             Some("halted") => LearningState::Halted,
@@ -148,13 +157,18 @@ impl Station {
                 (session, Vec::new(), first)
             }
         };
+        for a in store.alarms(session)? {
+            // the latest of each code, as when they were raised
+            alarms.retain(|b: &AlarmMsg| b.code != a.code);
+            alarms.push(a);
+        }
         let history = accepted
             .iter()
             .filter(|c| c.learned)
             .map(|c| record(&c.msg))
             .collect();
         Ok(Self {
-            law: config.law.build(),
+            law: Some(config.law.build()),
             device: device.clone(),
             config,
             envelope,
@@ -232,8 +246,21 @@ impl Station {
     }
 
     /// Records the robot's presence (from its liveliness token).
+    /// Losing the robot mid-session (cycles accepted, not halted) raises `robot_offline`;
+    /// its return clears it and the session continues where it stopped.
     pub fn set_robot_online(&mut self, online: bool) {
         self.robot_online = online;
+        if online {
+            self.alarms.retain(|a| a.code != "robot_offline");
+        } else if !self.accepted.is_empty() && self.state != LearningState::Halted {
+            let cycle = self.trajectory.cycle;
+            self.raise(
+                "medium",
+                "robot_offline",
+                format!("the robot's liveliness token vanished; cycle {cycle} is pending"),
+                cycle,
+            );
+        }
     }
 
     /// Station limits in force.
@@ -303,46 +330,74 @@ impl Station {
                 .as_ref()
                 .map_or(true, |old| deviation(msg, old).is_some())
         });
+        let measured = self.measured_alarm(msg);
         let learn = flag.is_none()
+            && measured.is_none()
             && matches!(
                 self.state,
                 LearningState::Learning | LearningState::Converged
             );
+        let policy = self.config.spec.safety.on_law_fault;
+        let mut alarms = Vec::new();
+        let mut halt: Option<String> = None;
+        if let Some(f) = &flag {
+            alarms.push(alarm("medium", "input_deviation", f.clone(), expected));
+        }
+        if let Some((code, message)) = measured {
+            halt = Some(format!("{code}: {message}"));
+            alarms.push(alarm("high", code, message, expected));
+        }
         let record = self.rebase(record(msg));
         let (mut next_input, mut status, mut lambda, mut seconds) =
             (self.current_input(), "repeated".to_string(), None, 0.0);
-        let mut alarm = None;
+        let mut fault = None;
         if learn {
             // taken back below if the commit fails
             self.history.push(record);
-            let ctx = StepContext {
-                system: &self.system,
-                limits: &self.config.limits,
-                reference: &self.reference,
-                history: &self.history,
-            };
-            match self.law.next_input(&ctx) {
-                Ok(out) => {
+            match self.step() {
+                Ok((out, took)) => {
                     next_input = out.input;
                     status = out.diagnostics.status.as_str().to_string();
                     lambda = out.diagnostics.lambda;
-                    seconds = out.diagnostics.solve_seconds;
+                    seconds = took;
                 }
-                Err(e) => {
-                    status = "law_failed".into();
-                    alarm = Some(("high", "law_failed", e.to_string()));
+                Err(f) => {
+                    status = f.code.to_string();
+                    fault = Some((f.code, f.message));
                 }
             }
         }
+        let end_pose = (
+            msg.alpha.last().copied().unwrap_or(f64::NAN),
+            msg.y.last().copied().unwrap_or(f64::NAN),
+        );
+        let repeat = TrajectoryMsg {
+            cycle: expected + 1,
+            ..self.trajectory.clone()
+        };
         let mut next = trajectory_msg(self.id(), expected + 1, self.config.spec.ts, &next_input);
-        if let Err(e) = self.envelope.check(&next) {
-            // never send it: repeat the trajectory that passed before
-            alarm = Some(("high", "unsafe_trajectory", e));
-            status = "repeated".into();
-            next = TrajectoryMsg {
-                cycle: expected + 1,
-                ..self.trajectory.clone()
-            };
+        if fault.is_none() {
+            if let Err(e) = self.envelope_check(&next, end_pose) {
+                // never send it: repeat the trajectory that passed before
+                fault = Some(("unsafe_trajectory", e));
+                status = "unsafe_trajectory".into();
+                next = repeat.clone();
+            }
+        } else {
+            next = repeat.clone();
+        }
+        if let Some((code, message)) = fault {
+            if policy == FaultPolicy::Halt && halt.is_none() {
+                halt = Some(format!("{code}: {message}"));
+            }
+            alarms.push(alarm("high", code, message, expected));
+        }
+        if halt.is_none() {
+            if let Err(e) = self.envelope_check(&next, end_pose) {
+                // not even the last trajectory may be sent from here: stop
+                halt = Some(format!("no safe trajectory: {e}"));
+                alarms.push(alarm("high", "no_safe_trajectory", e, expected));
+            }
         }
         let metrics = self.metrics(msg, &next, status, lambda, seconds, learn);
         let accepted = AcceptedCycle {
@@ -350,6 +405,8 @@ impl Station {
             learned: learn,
             flag: flag.clone(),
             metrics,
+            alarms: alarms.clone(),
+            halt: halt.clone(),
         };
         if let Err(e) = store.commit_cycle(self.session, &accepted, &next) {
             if learn {
@@ -359,35 +416,92 @@ impl Station {
         }
 
         // committed: now change the rest of the in-memory state
-        if self.state != LearningState::Paused {
+        if halt.is_some() {
+            self.state = LearningState::Halted;
+        } else if self.state != LearningState::Paused {
             self.state = if accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE && learn {
                 LearningState::Converged
             } else {
                 LearningState::Learning
             };
         }
-        let max_abs_m = accepted.metrics.max_abs_m;
         self.accepted.push(accepted);
         self.trajectory = next;
         self.superseded = None;
-        if max_abs_m > self.moment_alarm {
-            self.raise(
-                "high",
-                "moment_above_threshold",
-                format!(
-                    "max |M| {max_abs_m:.2} Nm exceeds the alarm threshold {:.2} Nm",
-                    self.moment_alarm
-                ),
-                expected,
-            );
-        }
-        if let Some(f) = flag {
-            self.raise("medium", "input_deviation", f, expected);
-        }
-        if let Some((p, code, m)) = alarm {
-            self.raise(p, code, m, expected);
+        for a in alarms {
+            self.raise(&a.priority, &a.code, a.message, a.cycle);
         }
         Ok(self.trajectory())
+    }
+
+    /// Runs the law on the history under the station's deadline; the law is rebuilt if it
+    /// was lost (panic, deadline).
+    fn step(&mut self) -> Result<(StepOutcome, f64), LawFault> {
+        let law = self.law.take().unwrap_or_else(|| self.config.law.build());
+        let input = LawInput {
+            system: self.system.clone(),
+            limits: self.config.limits.clone(),
+            reference: self.reference.clone(),
+            history: self.history.clone(),
+        };
+        let deadline = Duration::from_millis(self.config.spec.safety.law_deadline_ms);
+        let (law, result, seconds) = run_law(law, input, deadline);
+        self.law = Some(law.unwrap_or_else(|| self.config.law.build()));
+        result.map(|out| (out, seconds))
+    }
+
+    /// The safety envelope's verdict on `t` sent to a robot resting at `pose`.
+    fn envelope_check(&self, t: &TrajectoryMsg, pose: (f64, f64)) -> Result<(), String> {
+        self.envelope.check(t)?;
+        self.envelope.check_start(t, pose)
+    }
+
+    /// A measurement that must stop the station: |M| above the alarm threshold, Theta outside
+    /// its allowed range, or a sample-to-sample jump no leg produces.
+    fn measured_alarm(&self, msg: &CycleMsg) -> Option<(&'static str, String)> {
+        let s = &self.config.spec.safety;
+        let max_m = msg.m.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        if max_m > self.moment_alarm {
+            return Some((
+                "moment_above_threshold",
+                format!(
+                    "max |M| {max_m:.2} Nm exceeds the alarm threshold {:.2} Nm",
+                    self.moment_alarm
+                ),
+            ));
+        }
+        let [lo, hi] = s.theta_range;
+        if let Some((k, v)) = msg
+            .theta
+            .iter()
+            .enumerate()
+            .find(|(_, v)| **v < lo || **v > hi)
+        {
+            return Some((
+                "theta_out_of_range",
+                format!("Theta[{k}] = {v:.2} deg outside the allowed [{lo}, {hi}] deg"),
+            ));
+        }
+        for (name, values, limit, unit) in [
+            ("M", &msg.m, s.max_jump_m, "Nm"),
+            ("Theta", &msg.theta, s.max_jump_theta, "deg"),
+        ] {
+            if let Some((k, w)) = values
+                .windows(2)
+                .enumerate()
+                .find(|(_, w)| (w[1] - w[0]).abs() > limit)
+            {
+                return Some((
+                    "implausible_jump",
+                    format!(
+                        "{name} jumps {:.2} {unit} from sample {k} to {} (at most {limit} {unit})",
+                        w[1] - w[0],
+                        k + 1
+                    ),
+                ));
+            }
+        }
+        None
     }
 
     fn raise(&mut self, priority: &str, code: &str, message: String, cycle: u64) {
@@ -448,6 +562,15 @@ impl Station {
             solve_seconds,
             learned,
         }
+    }
+}
+
+fn alarm(priority: &str, code: &str, message: String, cycle: u64) -> AlarmMsg {
+    AlarmMsg {
+        priority: priority.into(),
+        code: code.into(),
+        message,
+        cycle,
     }
 }
 

@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 
 use thiserror::Error;
 
-use crate::protocol::{CycleMetrics, CycleMsg, TrajectoryMsg};
+use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, TrajectoryMsg};
 
 /// A storage failure; the operation that met it changed nothing.
 #[derive(Debug, Error)]
@@ -31,6 +31,11 @@ pub struct AcceptedCycle {
     pub flag: Option<String>,
     /// Figures of the cycle.
     pub metrics: CycleMetrics,
+    /// Alarms this cycle raised (stored with it).
+    pub alarms: Vec<AlarmMsg>,
+    /// Why this cycle halted the station, if it did (the halt is stored and audited with the
+    /// cycle, as done by `system`).
+    pub halt: Option<String>,
 }
 
 /// The active session of a station as stored.
@@ -111,6 +116,8 @@ pub trait Store: Send {
         audit: &AuditEntry,
         effects: &[Effect<'_>],
     ) -> Result<Option<i64>, StoreError>;
+    /// Every alarm raised in a session, oldest first.
+    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError>;
     /// The audit trail, oldest first; of one station, or all of it.
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError>;
     /// The active session, if any.
@@ -180,6 +187,9 @@ impl<S: Store> Store for SharedStore<S> {
     }
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.with(|s| s.audit_trail(station))
+    }
+    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
+        self.with(|s| s.alarms(session))
     }
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
         self.with(|s| s.active_session(station))

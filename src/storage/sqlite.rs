@@ -7,7 +7,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rusqlite::{params, Connection, OptionalExtension};
 
 use super::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
-use crate::protocol::{CycleMetrics, CycleMsg, TrajectoryMsg};
+use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, TrajectoryMsg};
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS config_changes (
@@ -40,6 +40,15 @@ CREATE TABLE IF NOT EXISTS cycles (
     flag TEXT,
     metrics TEXT NOT NULL,
     PRIMARY KEY (session, cycle)
+);
+CREATE TABLE IF NOT EXISTS alarms (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    cycle INTEGER NOT NULL,
+    at REAL NOT NULL,
+    priority TEXT NOT NULL,
+    code TEXT NOT NULL,
+    message TEXT NOT NULL
 );
 CREATE TABLE IF NOT EXISTS overrides (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -288,6 +297,8 @@ impl Store for SqliteStore {
                 learned,
                 flag,
                 metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
+                alarms: Vec::new(),
+                halt: None,
             });
         }
         let payload: String = self
@@ -352,6 +363,67 @@ impl Store for SqliteStore {
             ],
         )
         .map_err(err)?;
+        for a in &cycle.alarms {
+            tx.execute(
+                "INSERT INTO alarms (session, cycle, at, priority, code, message)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    session,
+                    a.cycle as i64,
+                    now(),
+                    a.priority,
+                    a.code,
+                    a.message
+                ],
+            )
+            .map_err(err)?;
+        }
+        if let Some(reason) = &cycle.halt {
+            let (station, state): (String, Option<String>) = tx
+                .query_row(
+                    "SELECT s.station, (SELECT state FROM state_changes c WHERE c.station = s.station
+                                        ORDER BY c.id DESC LIMIT 1)
+                     FROM sessions s WHERE s.id = ?1",
+                    params![session],
+                    |r| Ok((r.get(0)?, r.get(1)?)),
+                )
+                .map_err(err)?;
+            tx.execute(
+                "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, 'system', 'halted')",
+                params![station, now()],
+            )
+            .map_err(err)?;
+            insert_audit(
+                &tx,
+                &AuditEntry::new(
+                    "system",
+                    &station,
+                    "halt",
+                    state.unwrap_or_else(|| "learning".into()),
+                    format!("halted at cycle {}: {reason}", cycle.msg.cycle),
+                ),
+            )?;
+        }
         tx.commit().map_err(err)
+    }
+
+    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT priority, code, message, cycle FROM alarms WHERE session = ?1 ORDER BY id",
+            )
+            .map_err(err)?;
+        let rows = stmt
+            .query_map(params![session], |r| {
+                Ok(AlarmMsg {
+                    priority: r.get(0)?,
+                    code: r.get(1)?,
+                    message: r.get(2)?,
+                    cycle: r.get::<_, i64>(3)? as u64,
+                })
+            })
+            .map_err(err)?;
+        rows.collect::<Result<_, _>>().map_err(err)
     }
 }
