@@ -43,7 +43,7 @@ impl SafetyEnvelope {
                 return Err(format!("{name} is empty"));
             };
             let reach = rate * self.transfer as f64;
-            if !at.is_finite() || !((start - at).abs() <= reach + ROUNDING) {
+            if !at.is_finite() || !start.is_finite() || (start - at).abs() > reach + ROUNDING {
                 return Err(format!(
                     "{name} starts at {start}, {} from the hold pose {at}; reachable between cycles: {reach}",
                     (start - at).abs()
