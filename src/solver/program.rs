@@ -123,27 +123,51 @@ impl ConicProgram {
         }
         let a = CscMatrix::new_from_triplets(row, n, ai, aj, av);
 
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .tol_feas(1e-7)
-            .presolve_enable(false)
-            .build()
-            .map_err(|e| SolverError::Setup(e.to_string()))?;
-        let mut solver = DefaultSolver::new(&p, &self.q, &a, &b, &cones, settings)
-            .map_err(|e| SolverError::Setup(e.to_string()))?;
-        solver.solve();
-        let sol = &solver.solution;
-        let exact = match sol.status {
-            SolverStatus::Solved => true,
-            SolverStatus::AlmostSolved => false,
-            other => return Err(SolverError::Failed(format!("{other:?}"))),
-        };
-        Ok(Solution {
-            x: sol.x.clone(),
-            objective: sol.obj_val,
-            exact,
-            iterations: sol.iterations,
-        })
+        // the first attempt is tuned for speed; when Clarabel stalls numerically (seen on
+        // badly scaled random problems in the property tests) the same program is solved
+        // again with stronger regularisation, more refinement and reduced-accuracy fallback
+        let mut last = String::new();
+        for careful in [false, true] {
+            let mut builder = DefaultSettingsBuilder::default();
+            builder.verbose(false).tol_feas(1e-7).presolve_enable(false);
+            if careful {
+                builder
+                    .static_regularization_constant(1e-7)
+                    .iterative_refinement_max_iter(50)
+                    .iterative_refinement_reltol(1e-14)
+                    .max_step_fraction(0.95)
+                    .max_iter(400)
+                    .equilibrate_max_iter(50);
+            }
+            let settings = builder
+                .build()
+                .map_err(|e| SolverError::Setup(e.to_string()))?;
+            let mut solver = DefaultSolver::new(&p, &self.q, &a, &b, &cones, settings)
+                .map_err(|e| SolverError::Setup(e.to_string()))?;
+            solver.solve();
+            let sol = &solver.solution;
+            let exact = match sol.status {
+                SolverStatus::Solved => true,
+                SolverStatus::AlmostSolved => false,
+                SolverStatus::PrimalInfeasible
+                | SolverStatus::DualInfeasible
+                | SolverStatus::AlmostPrimalInfeasible
+                | SolverStatus::AlmostDualInfeasible => {
+                    return Err(SolverError::Failed(format!("{:?}", sol.status)))
+                }
+                other => {
+                    last = format!("{other:?}");
+                    continue;
+                }
+            };
+            return Ok(Solution {
+                x: sol.x.clone(),
+                objective: sol.obj_val,
+                exact,
+                iterations: sol.iterations,
+            });
+        }
+        Err(SolverError::Failed(last))
     }
 }
 

@@ -263,6 +263,13 @@ impl Station {
         }
     }
 
+    /// Replaces the learning law: a custom law, or a deliberately faulty one to test the
+    /// safety net. After a fault that loses it (panic, missed deadline) the configured law is
+    /// rebuilt; the status keeps naming the configured law.
+    pub fn replace_law(&mut self, law: Box<dyn LearningLaw>) {
+        self.law = Some(law);
+    }
+
     /// Station limits in force.
     pub fn limits(&self) -> &InputLimits {
         &self.config.limits
@@ -386,6 +393,12 @@ impl Station {
         } else {
             next = repeat.clone();
         }
+        let stepped = learn && fault.is_none();
+        if learn && !stepped {
+            // recorded, not learned: the next cycle repeats this input, and two cycles with
+            // the same input tell the learner nothing (AOILC would identify W from 0 / 0)
+            self.history.pop();
+        }
         if let Some((code, message)) = fault {
             if policy == FaultPolicy::Halt && halt.is_none() {
                 halt = Some(format!("{code}: {message}"));
@@ -399,17 +412,17 @@ impl Station {
                 alarms.push(alarm("high", "no_safe_trajectory", e, expected));
             }
         }
-        let metrics = self.metrics(msg, &next, status, lambda, seconds, learn);
+        let metrics = self.metrics(msg, &next, status, lambda, seconds, stepped);
         let accepted = AcceptedCycle {
             msg: msg.clone(),
-            learned: learn,
+            learned: stepped,
             flag: flag.clone(),
             metrics,
             alarms: alarms.clone(),
             halt: halt.clone(),
         };
         if let Err(e) = store.commit_cycle(self.session, &accepted, &next) {
-            if learn {
+            if stepped {
                 self.history.pop();
             }
             return Err(Refusal::new(ErrorCode::Storage, e.to_string()));
@@ -419,7 +432,7 @@ impl Station {
         if halt.is_some() {
             self.state = LearningState::Halted;
         } else if self.state != LearningState::Paused {
-            self.state = if accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE && learn {
+            self.state = if stepped && accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE {
                 LearningState::Converged
             } else {
                 LearningState::Learning

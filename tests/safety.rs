@@ -1,0 +1,374 @@
+//! The safety net around the learner: deliberately faulty laws injected through the same
+//! `LearningLaw` interface, measured-data alarms, and the envelope's checks as properties.
+
+use std::time::Duration;
+
+use nalgebra::DVector;
+use proptest::prelude::*;
+use rehab_ilc::law::{
+    Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome, StepStatus,
+};
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
+use rehab_ilc::signal::{deinterleave, interleave};
+use rehab_ilc::station::{
+    Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationId, StationSpec,
+};
+use rehab_ilc::storage::{SqliteStore, Store};
+
+/// What a faulty law does instead of learning.
+#[derive(Debug, Clone, Copy)]
+enum Fault {
+    Errs,
+    Nan,
+    OutsideBounds,
+    TooFast,
+    FarStart,
+    Slow,
+    Panics,
+}
+
+struct Faulty(Fault);
+
+fn outcome(input: DVector<f64>) -> StepOutcome {
+    StepOutcome {
+        input,
+        diagnostics: Diagnostics {
+            status: StepStatus::Direct,
+            lambda: None,
+            objective: None,
+            worst_case_objective: None,
+            uncertainty: None,
+            iterations: 0,
+            solve_seconds: 0.0,
+        },
+    }
+}
+
+impl LearningLaw for Faulty {
+    fn kind(&self) -> LawKind {
+        LawKind::Noilc
+    }
+    fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
+        let last = &ctx.history.last().unwrap().input;
+        let n = last.len();
+        let mut u = last.clone();
+        match self.0 {
+            Fault::Errs => return Err(LawError::Dimensions("injected fault".into())),
+            Fault::Nan => u[10] = f64::NAN,
+            Fault::OutsideBounds => u[20] = 3.0, // alpha beyond 2.5 deg
+            Fault::TooFast => u[20] += 0.29 + (u[18] - u[20]).abs().max(0.0) + 0.2,
+            Fault::FarStart => {
+                // a ramp down from 2.4 deg: within bounds and rates, but farther than 1.5 deg
+                // from the hold pose (the first trajectory's end, 0 deg)
+                for k in 0..n / 2 {
+                    u[2 * k] = (2.4 - 0.2 * k as f64).max(last[2 * k]);
+                }
+            }
+            Fault::Slow => std::thread::sleep(Duration::from_millis(400)),
+            Fault::Panics => panic!("injected panic"),
+        }
+        Ok(outcome(u))
+    }
+}
+
+fn spec(policy: FaultPolicy) -> StationSpec {
+    let mut s = StationSpec::new(StationId::parse("s").unwrap(), "P-001");
+    s.safety.law_deadline_ms = 100;
+    s.safety.start_transfer_samples = 5; // 1.5 deg, 0.1 m between cycles
+    s.safety.on_law_fault = policy;
+    s
+}
+
+fn open(dir: &std::path::Path, spec: StationSpec) -> (Station, SqliteStore) {
+    let device = InputLimits::paper();
+    let mut store = SqliteStore::open(&dir.join("db.sqlite")).unwrap();
+    let st = Station::open(
+        StationConfig::new(spec, &device).unwrap(),
+        &device,
+        &mut store,
+    )
+    .unwrap();
+    (st, store)
+}
+
+/// The cycle a simulated normal knee gives on trajectory `t`.
+fn run(p: &mut LegPressPatient, t: &TrajectoryMsg) -> CycleMsg {
+    let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
+    let mut ch = deinterleave(&y, 2).into_iter();
+    CycleMsg {
+        cycle: t.cycle,
+        alpha: t.alpha.clone(),
+        y: t.y.clone(),
+        m: ch.next().unwrap(),
+        theta: ch.next().unwrap(),
+    }
+}
+
+fn patient(ts: f64) -> LegPressPatient {
+    LegPressPatient::new(KneeType::Normal, ts, SimulationOptions::default())
+}
+
+fn stored_status(dir: &std::path::Path, cycle: u64) -> String {
+    let conn = rusqlite::Connection::open(dir.join("db.sqlite")).unwrap();
+    let m: String = conn
+        .query_row(
+            "SELECT metrics FROM cycles WHERE cycle = ?1",
+            [cycle as i64],
+            |r| r.get(0),
+        )
+        .unwrap();
+    serde_json::from_str::<serde_json::Value>(&m).unwrap()["status"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+#[test]
+fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recovers() {
+    for (fault, code) in [
+        (Fault::Errs, "law_failed"),
+        (Fault::Nan, "unsafe_trajectory"),
+        (Fault::OutsideBounds, "unsafe_trajectory"),
+        (Fault::TooFast, "unsafe_trajectory"),
+        (Fault::FarStart, "unsafe_trajectory"),
+        (Fault::Slow, "law_deadline"),
+        (Fault::Panics, "law_panicked"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+        st.replace_law(Box::new(Faulty(fault)));
+        let first = st.trajectory();
+        let mut p = patient(first.ts);
+        let next = st.submit(&run(&mut p, &first), &mut store).unwrap();
+        // the last trajectory that passed, for the next cycle
+        assert_eq!((next.cycle, next.halt), (2, false), "{fault:?}");
+        assert_eq!(
+            (&next.alpha, &next.y),
+            (&first.alpha, &first.y),
+            "{fault:?}"
+        );
+        let status = st.status();
+        assert!(
+            status
+                .alarms
+                .iter()
+                .any(|a| a.code == code && a.priority == "high"),
+            "{fault:?}: {:?}",
+            status.alarms
+        );
+        assert_eq!(
+            status.state,
+            LearningState::Learning,
+            "{fault:?}: a fault is no convergence"
+        );
+        assert!(
+            !st.accepted()[0].learned,
+            "{fault:?}: recorded, not learned"
+        );
+        // recorded with the cycle and in the alarm table
+        assert_eq!(stored_status(dir.path(), 1), code, "{fault:?}");
+        assert!(store.alarms(1).unwrap().iter().any(|a| a.code == code));
+        // a fault that lost the law (panic, deadline) rebuilds the configured one; the
+        // others keep the faulty law, so put the real one back as a therapist would
+        if !matches!(fault, Fault::Slow | Fault::Panics) {
+            st.replace_law(
+                StationConfig::new(spec(FaultPolicy::Repeat), &InputLimits::paper())
+                    .unwrap()
+                    .law
+                    .build(),
+            );
+        }
+        let learned = st.submit(&run(&mut p, &next), &mut store).unwrap();
+        let m2 = &st.accepted().last().unwrap().metrics;
+        assert_ne!(
+            learned.alpha,
+            next.alpha,
+            "{fault:?}: learning resumes {m2:?} {:?}",
+            st.status().alarms
+        );
+        assert!(st.accepted().last().unwrap().metrics.learned);
+    }
+}
+
+#[test]
+fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Halt));
+    st.replace_law(Box::new(Faulty(Fault::OutsideBounds)));
+    let first = st.trajectory();
+    let mut p = patient(first.ts);
+    let reply = st.submit(&run(&mut p, &first), &mut store).unwrap();
+    assert!(reply.halt);
+    assert_eq!(st.status().state, LearningState::Halted);
+    let audit = store.audit_trail(Some("s")).unwrap();
+    assert_eq!(audit.len(), 1);
+    assert_eq!(
+        (audit[0].user.as_str(), audit[0].action.as_str()),
+        ("system", "halt")
+    );
+    assert!(
+        audit[0].new.contains("unsafe_trajectory"),
+        "{}",
+        audit[0].new
+    );
+    drop(st);
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Halt));
+    assert_eq!(st.status().state, LearningState::Halted);
+    assert!(st.trajectory().halt);
+    assert!(st
+        .status()
+        .alarms
+        .iter()
+        .any(|a| a.code == "unsafe_trajectory"));
+    // only a therapist resumes
+    let next = run(&mut p, &st.trajectory());
+    assert_eq!(
+        st.submit(&next, &mut store).unwrap_err().code,
+        ErrorCode::Halted
+    );
+    st.control(&Control::Resume, "tom", &mut store).unwrap();
+    assert!(!st.trajectory().halt);
+}
+
+#[test]
+fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resumes() {
+    type Corrupt = fn(&mut CycleMsg);
+    let cases: [(&str, Corrupt); 3] = [
+        ("moment_above_threshold", |c| c.m[30] = 45.0),
+        ("theta_out_of_range", |c| c.theta[40] = 4.0),
+        ("implausible_jump", |c| c.m[50] += 16.0),
+    ];
+    for (code, corrupt) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+        let first = st.trajectory();
+        let mut p = patient(first.ts);
+        let mut c = run(&mut p, &first);
+        corrupt(&mut c);
+        let reply = st.submit(&c, &mut store).unwrap();
+        assert!(reply.halt, "{code}");
+        let status = st.status();
+        assert_eq!(status.state, LearningState::Halted, "{code}");
+        assert_eq!(
+            status.alarms[0].code, code,
+            "{code}: highest priority first"
+        );
+        assert_eq!(status.alarms[0].priority, "high");
+        assert!(
+            !st.accepted()[0].metrics.learned,
+            "{code}: not learned from"
+        );
+        let audit = store.audit_trail(Some("s")).unwrap();
+        assert_eq!(audit.last().unwrap().user, "system", "{code}");
+        // the robot's next submission is refused; the retry of this one gets the same answer
+        assert_eq!(st.submit(&c, &mut store).unwrap(), reply, "{code}");
+        st.control(&Control::Resume, "tom", &mut store).unwrap();
+        let t = st.trajectory();
+        assert!(!t.halt);
+        assert_eq!(
+            (t.cycle, &t.alpha),
+            (2, &first.alpha),
+            "{code}: nothing learned"
+        );
+    }
+    // a lower threshold set by a therapist applies to the very next cycle
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+    st.control(
+        &Control::Limits(rehab_ilc::station::LimitsOverride {
+            moment_alarm: Some(5.0),
+            ..Default::default()
+        }),
+        "tom",
+        &mut store,
+    )
+    .unwrap();
+    let first = st.trajectory();
+    let reply = st
+        .submit(&run(&mut patient(first.ts), &first), &mut store)
+        .unwrap();
+    assert!(
+        reply.halt,
+        "normal knee's first cycle reaches 8.5 Nm > 5 Nm"
+    );
+}
+
+fn limits() -> InputLimits {
+    InputLimits::paper()
+}
+
+/// A trajectory within the paper's limits: a random walk inside bounds at most `rate` per step.
+fn admissible() -> impl Strategy<Value = TrajectoryMsg> {
+    (
+        proptest::collection::vec(-1.0..1.0f64, 71),
+        proptest::collection::vec(-1.0..1.0f64, 71),
+        -2.5..2.5f64,
+        0.655..0.8f64,
+    )
+        .prop_map(|(da, dy, a0, y0)| {
+            let walk = |steps: &[f64], start: f64, lo: f64, hi: f64, rate: f64| {
+                let mut v = vec![start];
+                for s in &steps[1..] {
+                    let last = *v.last().unwrap();
+                    v.push((last + s * rate).clamp(lo, hi));
+                }
+                v
+            };
+            TrajectoryMsg {
+                station: "s".into(),
+                cycle: 1,
+                ts: 0.1,
+                alpha: walk(&da, a0, -2.5, 2.5, 0.3),
+                y: walk(&dy, y0, 0.655, 0.8, 0.02),
+                halt: false,
+            }
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(500))]
+
+    #[test]
+    fn the_envelope_passes_admissible_trajectories(t in admissible()) {
+        let env = SafetyEnvelope::new(&limits(), 71, 10);
+        prop_assert!(env.check(&t).is_ok());
+        // and agrees with the engine's own, separately written check
+        let u = interleave(&[t.alpha.clone(), t.y.clone()]);
+        prop_assert!(limits().check(&u).is_ok());
+        prop_assert!(env.check_start(&t, (t.alpha[0], t.y[0])).is_ok());
+    }
+
+    #[test]
+    fn the_envelope_refuses_any_single_violation(
+        t in admissible(),
+        k in 0usize..71,
+        which in 0usize..6,
+        amount in 0.001..5.0f64,
+    ) {
+        let env = SafetyEnvelope::new(&limits(), 71, 10);
+        let mut bad = t.clone();
+        match which {
+            0 => bad.alpha[k] = 2.5 + amount,
+            1 => bad.y[k] = 0.655 - amount / 50.0,
+            2 => bad.alpha[k] = f64::NAN,
+            3 => { bad.y.pop(); }
+            4 => {
+                // a step beyond the rate at k (k >= 1)
+                let k = k.max(1);
+                let dir = if bad.alpha[k - 1] > 0.0 { -1.0 } else { 1.0 };
+                bad.alpha[k] = bad.alpha[k - 1] + dir * (0.3 + amount.min(2.0));
+            }
+            _ => {
+                // a start the robot cannot reach from its pose in 10 samples (3 deg)
+                let pose = (t.alpha[0] + 3.0 + amount, t.y[0]);
+                prop_assert!(env.check_start(&bad, pose).is_err());
+                let pose = (t.alpha[0], t.y[0] - 0.2 - amount);
+                prop_assert!(env.check_start(&bad, pose).is_err());
+                return Ok(());
+            }
+        }
+        prop_assert!(env.check(&bad).is_err(), "{which} at {k} passed");
+    }
+}
