@@ -460,8 +460,25 @@ impl ProblemError {
     }
 }
 
+/// Most samples per cycle accepted anywhere (10 000: a 7 s cycle at 0.7 ms); a larger number
+/// is refused before anything is allocated for it.
+pub const MAX_SAMPLES: usize = 10_000;
+
+/// Largest `step` problem accepted [bytes] (16 MiB; a 701-sample problem with three cycles of
+/// history is about 0.2 MB). Larger input is refused before parsing.
+pub const MAX_PROBLEM_BYTES: usize = 16 << 20;
+
 /// Parses a problem, reporting the JSON path of any field that does not fit the format.
 pub fn parse_problem(json: &str) -> Result<StepProblem, ProblemError> {
+    if json.len() > MAX_PROBLEM_BYTES {
+        return Err(ProblemError::new(
+            "problem",
+            format!(
+                "{} bytes exceed the limit of {MAX_PROBLEM_BYTES}",
+                json.len()
+            ),
+        ));
+    }
     let de = &mut serde_json::Deserializer::from_str(json);
     serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
@@ -546,6 +563,15 @@ impl StepProblem {
     pub fn prepare(&self) -> Result<PreparedStep, ProblemError> {
         if self.samples < 2 {
             return Err(ProblemError::new("samples", "need at least 2 samples"));
+        }
+        if self.samples > MAX_SAMPLES {
+            return Err(ProblemError::new(
+                "samples",
+                format!(
+                    "at most {MAX_SAMPLES} samples per cycle, got {}",
+                    self.samples
+                ),
+            ));
         }
         if !(self.ts.is_finite() && self.ts > 0.0) {
             return Err(ProblemError::new(

@@ -76,11 +76,17 @@ pub enum ErrorCode {
     UnknownStation,
     /// The payload is not valid JSON of the expected shape.
     Malformed,
+    /// The payload is larger than any valid message (refused before parsing).
+    TooLarge,
     /// The station is halted; a therapist must resume it.
     Halted,
     /// The submission could not be stored; nothing was accepted. Retry.
     Storage,
 }
+
+/// Largest cycle payload accepted [bytes] (1 MiB; a valid 71-sample cycle is about 6 kB, a
+/// 10 000-sample one about 0.9 MB).
+pub const MAX_CYCLE_BYTES: usize = 1 << 20;
 
 /// Payload of `reply_err`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

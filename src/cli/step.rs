@@ -55,13 +55,18 @@ pub fn run(args: &StepArgs) -> ExitCode {
     }
 }
 
+/// Reads at most one byte more than the limit, so oversized input is refused without being
+/// read whole.
 fn read_input(file: Option<&PathBuf>) -> std::io::Result<String> {
+    let limit = rehab_ilc::problem::MAX_PROBLEM_BYTES as u64 + 1;
+    let mut s = String::new();
     match file {
-        Some(p) if p.as_os_str() != "-" => std::fs::read_to_string(p),
+        Some(p) if p.as_os_str() != "-" => {
+            std::fs::File::open(p)?.take(limit).read_to_string(&mut s)?;
+        }
         _ => {
-            let mut s = String::new();
-            std::io::stdin().read_to_string(&mut s)?;
-            Ok(s)
+            std::io::stdin().take(limit).read_to_string(&mut s)?;
         }
     }
+    Ok(s)
 }

@@ -51,6 +51,9 @@ impl Default for DashboardSettings {
     }
 }
 
+/// Largest request body [bytes]: every valid request is far smaller.
+pub const MAX_BODY_BYTES: usize = 64 << 10;
+
 /// What the handlers share.
 #[derive(Clone)]
 pub struct Dashboard {
@@ -109,6 +112,7 @@ impl Dashboard {
             .route("/api/audit", get(api::all_audit))
             .route("/api/users", get(api::users).post(api::add_user))
             .route("/api/users/{name}", delete(api::delete_user))
+            .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
             .layer(axum::middleware::map_response(security_headers))
             .with_state(self)
     }

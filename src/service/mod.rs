@@ -20,7 +20,7 @@ use tokio::task::JoinHandle;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg};
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, MAX_CYCLE_BYTES};
 use crate::station::{Station, StationConfig};
 use crate::storage::{SharedStore, SqliteStore};
 
@@ -215,11 +215,23 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
             Kind::Trajectory => json(&h.view().trajectory),
             Kind::Status => json(&h.view().status),
             Kind::Cycle => {
-                let bytes = query
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
+                let size = query.payload().map_or(0, |p| p.len());
+                let bytes = if size > MAX_CYCLE_BYTES {
+                    Vec::new()
+                } else {
+                    query
+                        .payload()
+                        .map(|p| p.to_bytes().into_owned())
+                        .unwrap_or_default()
+                };
                 match serde_json::from_slice::<CycleMsg>(&bytes) {
+                    _ if size > MAX_CYCLE_BYTES => Err(ErrorMsg {
+                        code: ErrorCode::TooLarge,
+                        message: format!(
+                            "{size} bytes exceed the limit of {MAX_CYCLE_BYTES}; nothing was parsed"
+                        ),
+                        expected_cycle: Some(h.view().trajectory.cycle),
+                    }),
                     Err(e) => Err(ErrorMsg {
                         code: ErrorCode::Malformed,
                         message: format!("not a cycle message: {e}"),

@@ -247,8 +247,12 @@ impl StationConfig {
                 "a pseudonym is 1-32 characters of [A-Za-z0-9_-] with at least one digit (e.g. P-017), never a name".into(),
             ));
         }
-        if spec.samples < 2 {
-            return Err(field(&id, "samples", "need at least 2 samples".into()));
+        if spec.samples < 2 || spec.samples > crate::problem::MAX_SAMPLES {
+            return Err(field(
+                &id,
+                "samples",
+                format!("need 2..={} samples", crate::problem::MAX_SAMPLES),
+            ));
         }
         if !(spec.ts.is_finite() && spec.ts > 0.0) {
             return Err(field(
