@@ -75,7 +75,7 @@ impl LearningLaw for Faulty {
 
 fn spec(policy: FaultPolicy) -> StationSpec {
     let mut s = StationSpec::new(StationId::parse("s").unwrap(), "P-001");
-    s.safety.law_deadline_ms = 100;
+    s.safety.law_deadline_ms = 5000;
     s.safety.start_transfer_samples = 5; // 1.5 deg, 0.1 m between cycles
     s.safety.on_law_fault = policy;
     s
@@ -137,7 +137,12 @@ fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recov
         (Fault::Panics, "law_panicked"),
     ] {
         let dir = tempfile::tempdir().unwrap();
-        let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+        let mut sp = spec(FaultPolicy::Repeat);
+        if matches!(fault, Fault::Slow) {
+            // the others get a generous deadline: a panic's backtrace can take a while
+            sp.safety.law_deadline_ms = 100;
+        }
+        let (mut st, mut store) = open(dir.path(), sp);
         st.replace_law(Box::new(Faulty(fault)));
         let first = st.trajectory();
         let mut p = patient(first.ts);
