@@ -1,129 +1,16 @@
 //! The station service over real Zenoh sessions on TCP loopback.
 
-use std::net::TcpListener;
+mod common;
+
 use std::path::Path;
 use std::time::Duration;
 
-use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use common::service::{config, free_port, get, offline, robot, session};
+
+use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
-use rehab_ilc::robot::{run_robot, RobotOptions};
-use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
-use rehab_ilc::signal::{deinterleave, interleave};
-use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
-use rehab_ilc::storage::SqliteStore;
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
-    let mut c = ServeConfig {
-        data_dir: dir.to_path_buf(),
-        zenoh: ZenohSettings {
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            ..ZenohSettings::default()
-        },
-        stations: Vec::new(),
-        ..ServeConfig::default()
-    };
-    for (i, id) in stations.iter().enumerate() {
-        c.stations.push(StationSpec::new(
-            StationId::parse(id).unwrap(),
-            &format!("P-{i:03}"),
-        ));
-    }
-    c
-}
-
-fn client(port: u16) -> ZenohSettings {
-    ZenohSettings {
-        listen: Vec::new(),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..ZenohSettings::default()
-    }
-}
-
-fn robot(station: &str, knee: KneeType, cycles: u64, seed: u64, port: u16) -> RobotOptions {
-    RobotOptions {
-        station: station.into(),
-        knee,
-        cycles,
-        speedup: 0.0,
-        seed,
-        prefix: "rehab".into(),
-        zenoh: client(port),
-        patience: Duration::from_secs(20),
-    }
-}
-
-/// The same station run offline: station logic and patient in-process, no network.
-fn offline(
-    station: &str,
-    patient: &str,
-    knee: KneeType,
-    cycles: u64,
-    seed: u64,
-) -> Vec<TrajectoryMsg> {
-    let dir = tempfile::tempdir().unwrap();
-    let device = rehab_ilc::limits::InputLimits::paper();
-    let spec = StationSpec::new(StationId::parse(station).unwrap(), patient);
-    let cfg = StationConfig::new(spec, &device).unwrap();
-    let mut store = SqliteStore::open(&dir.path().join("offline.sqlite")).unwrap();
-    let mut st = Station::open(cfg, &device, &mut store).unwrap();
-    let mut t = st.trajectory();
-    let mut p = LegPressPatient::new(
-        knee,
-        t.ts,
-        SimulationOptions {
-            seed,
-            ..SimulationOptions::default()
-        },
-    );
-    let mut out = vec![t.clone()];
-    for _ in 0..cycles {
-        let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-        let mut ch = deinterleave(&y, 2).into_iter();
-        let msg = CycleMsg {
-            cycle: t.cycle,
-            alpha: t.alpha.clone(),
-            y: t.y.clone(),
-            m: ch.next().unwrap(),
-            theta: ch.next().unwrap(),
-        };
-        t = st.submit(&msg, &mut store).unwrap();
-        out.push(t.clone());
-    }
-    out
-}
-
-async fn session(port: u16) -> zenoh::Session {
-    zenoh::open(client(port).to_zenoh().unwrap()).await.unwrap()
-}
-
-/// One query; `Ok(payload)` or `Err(ErrorMsg)`; panics when nobody answers.
-async fn get(s: &zenoh::Session, key: &str, payload: Option<String>) -> Result<String, ErrorMsg> {
-    for _ in 0..50 {
-        let mut g = s.get(key).timeout(Duration::from_secs(5));
-        if let Some(p) = payload.clone() {
-            g = g.payload(p);
-        }
-        let replies = g.await.unwrap();
-        if let Ok(reply) = replies.recv_async().await {
-            return match reply.result() {
-                Ok(sample) => {
-                    Ok(String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap())
-                }
-                Err(e) => Err(serde_json::from_slice(&e.payload().to_bytes()).unwrap()),
-            };
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await; // not connected yet
-    }
-    panic!("no answer on {key}");
-}
+use rehab_ilc::robot::run_robot;
+use rehab_ilc::service::{Service, DATABASE};
 
 async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
     serde_json::from_str(

@@ -116,3 +116,31 @@ fn a_failed_commit_changes_nothing() {
     }
     assert_eq!(flaky.accepted().len(), 4);
 }
+
+#[test]
+fn a_long_session_stays_small_in_memory_and_reopens_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut long, mut store) = station(dir.path(), "long.sqlite");
+    let (mut reopened, mut store2) = station(dir.path(), "reopened.sqlite");
+    let mut p1 = LegPressPatient::new(KneeType::Varus, 0.1, SimulationOptions::default());
+    let mut p2 = p1.clone();
+    let (mut t1, mut t2) = (long.trajectory(), reopened.trajectory());
+    for cycle in 1..=150 {
+        let (m1, m2) = (run(&mut p1, &t1), run(&mut p2, &t2));
+        t1 = long.submit(&m1, &mut store).unwrap();
+        t2 = reopened.submit(&m2, &mut store2).unwrap();
+        assert_eq!(t1, t2, "cycle {cycle}");
+        if cycle % 50 == 0 {
+            // a restart rebuilds the trimmed in-memory state from the store
+            drop(reopened);
+            (reopened, store2) = station(dir.path(), "reopened.sqlite");
+            assert_eq!(reopened.trajectory(), t2);
+        }
+    }
+    assert!(long.accepted().len() <= 2 * rehab_ilc::station::KEEP_CYCLES);
+    assert_eq!(long.snapshot().metrics.len(), 150);
+    assert_eq!(
+        store.active_session("s").unwrap().unwrap().cycles.len(),
+        150
+    );
+}

@@ -7,7 +7,7 @@ use tokio::sync::{mpsc, oneshot, watch};
 
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
 use crate::station::{Control, ControlError, Station, StationSnapshot};
-use crate::storage::{AcceptedCycle, SharedStore, SqliteStore};
+use crate::storage::{AcceptedCycle, SharedStore, SqliteStore, Store};
 
 /// What readers see of a station without waiting for its queue.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,11 +97,22 @@ impl StationHandle {
                         let _ = reply.send(r);
                     }
                     Command::Export(reply) => {
-                        let _ = reply.send(SessionExport {
-                            session: station.snapshot().session,
-                            patient: station.config().spec.patient.clone(),
-                            cycles: station.accepted().to_vec(),
-                        });
+                        // every cycle, from the store (memory holds only the latest)
+                        let id = station.id().to_string();
+                        let joined = tokio::task::spawn_blocking(move || {
+                            let r = store.active_session(&id);
+                            (store, r)
+                        })
+                        .await;
+                        let Ok((sto, session)) = joined else { break };
+                        store = sto;
+                        if let Ok(Some(s)) = session {
+                            let _ = reply.send(SessionExport {
+                                session: s.id,
+                                patient: station.config().spec.patient.clone(),
+                                cycles: s.cycles,
+                            });
+                        }
                     }
                 }
                 slot = Some((station, store));

@@ -206,6 +206,7 @@ impl Station {
                 self.session = session;
                 self.history.clear();
                 self.accepted.clear();
+                self.metrics.clear();
                 self.trajectory = first;
                 self.superseded = None;
                 self.law = Some(self.config.law.build());

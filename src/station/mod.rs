@@ -17,7 +17,9 @@ pub use guard::{run_law, LawFault, LawInput};
 pub use id::StationId;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
-pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE};
+pub use station::{
+    trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES, KEEP_HISTORY,
+};
 pub use validate::{
     check_payload, deviation, Refusal, APPLIED_MARGIN, ISSUED_TOLERANCE, M_RANGE, THETA_RANGE,
 };

@@ -11,7 +11,7 @@ use super::control::{check_moment_alarm, law_for, StoredOverrides};
 use super::guard::{run_law, LawFault, LawInput};
 use super::safety::SafetyEnvelope;
 use super::validate::{check_payload, deviation, Refusal};
-use super::StationConfig;
+use super::{StationConfig, METRICS_HISTORY};
 use crate::law::{CycleRecord, LearningLaw, StepOutcome};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
@@ -35,6 +35,19 @@ pub enum StationError {
     Invalid(String, String),
 }
 
+/// Accepted cycles kept in memory: enough for the retry rule (the last one) and the live
+/// plots (the last five); a long session stays flat in memory.
+pub const KEEP_CYCLES: usize = 32;
+/// Learned cycles kept for the law (HOILC uses three, AOILC two, the others one).
+pub const KEEP_HISTORY: usize = 16;
+
+/// Keeps the last `keep` of `v`, trimming in batches so that pushes stay O(1) amortised.
+fn trim<T>(v: &mut Vec<T>, keep: usize) {
+    if v.len() > 2 * keep {
+        v.drain(..v.len() - keep);
+    }
+}
+
 /// RMS change of alpha below which a learning station counts as converged [deg].
 pub const CONVERGED_ALPHA_CHANGE: f64 = 0.01;
 
@@ -49,7 +62,11 @@ pub struct Station {
     pub(super) law: Option<Box<dyn LearningLaw>>,
     pub(super) session: i64,
     pub(super) history: Vec<CycleRecord>,
+    /// The latest accepted cycles (at most [`KEEP_CYCLES`] after trimming; all of them are
+    /// in the store).
     pub(super) accepted: Vec<AcceptedCycle>,
+    /// Figures of the accepted cycles (the latest [`METRICS_HISTORY`]).
+    pub(super) metrics: Vec<CycleMetrics>,
     pub(super) trajectory: TrajectoryMsg,
     /// The trajectory issued for the pending cycle before a limits override replaced it (the
     /// robot may be running it).
@@ -162,11 +179,16 @@ impl Station {
             alarms.retain(|b: &AlarmMsg| b.code != a.code);
             alarms.push(a);
         }
-        let history = accepted
+        let mut history: Vec<CycleRecord> = accepted
             .iter()
             .filter(|c| c.learned)
             .map(|c| record(&c.msg))
             .collect();
+        trim(&mut history, KEEP_HISTORY);
+        let mut metrics: Vec<CycleMetrics> = accepted.iter().map(|c| c.metrics.clone()).collect();
+        trim(&mut metrics, METRICS_HISTORY);
+        let mut accepted = accepted;
+        trim(&mut accepted, KEEP_CYCLES);
         Ok(Self {
             law: Some(config.law.build()),
             device: device.clone(),
@@ -177,6 +199,7 @@ impl Station {
             session,
             history,
             accepted,
+            metrics,
             trajectory,
             superseded: None,
             state,
@@ -206,7 +229,8 @@ impl Station {
         }
     }
 
-    /// Accepted cycles of the active session.
+    /// The latest accepted cycles of the active session (at least the last
+    /// [`KEEP_CYCLES`]; the store holds all of them).
     pub fn accepted(&self) -> &[AcceptedCycle] {
         &self.accepted
     }
@@ -438,7 +462,11 @@ impl Station {
                 LearningState::Learning
             };
         }
+        self.metrics.push(accepted.metrics.clone());
+        trim(&mut self.metrics, METRICS_HISTORY);
         self.accepted.push(accepted);
+        trim(&mut self.accepted, KEEP_CYCLES);
+        trim(&mut self.history, KEEP_HISTORY);
         self.trajectory = next;
         self.superseded = None;
         for a in alarms {

@@ -7,10 +7,13 @@ use std::time::Duration;
 
 use rehab_ilc::accounts::{self, Role};
 use rehab_ilc::dashboard::DashboardSettings;
-use rehab_ilc::plant::KneeType;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::CycleMsg;
 use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
 use rehab_ilc::robot::RobotOptions;
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
+use rehab_ilc::signal::{deinterleave, interleave};
+use rehab_ilc::station::{Station, StationConfig};
 use rehab_ilc::station::{StationId, StationSpec};
 use rehab_ilc::storage::SqliteStore;
 
@@ -149,4 +152,44 @@ impl Running {
         self.dashboard.abort();
         self.service.close().await;
     }
+}
+
+/// The same station run offline: station logic and patient in-process, no network.
+pub fn offline(
+    station: &str,
+    patient: &str,
+    knee: KneeType,
+    cycles: u64,
+    seed: u64,
+) -> Vec<TrajectoryMsg> {
+    let dir = tempfile::tempdir().unwrap();
+    let device = rehab_ilc::limits::InputLimits::paper();
+    let spec = StationSpec::new(StationId::parse(station).unwrap(), patient);
+    let cfg = StationConfig::new(spec, &device).unwrap();
+    let mut store = SqliteStore::open(&dir.path().join("offline.sqlite")).unwrap();
+    let mut st = Station::open(cfg, &device, &mut store).unwrap();
+    let mut t = st.trajectory();
+    let mut p = LegPressPatient::new(
+        knee,
+        t.ts,
+        SimulationOptions {
+            seed,
+            ..SimulationOptions::default()
+        },
+    );
+    let mut out = vec![t.clone()];
+    for _ in 0..cycles {
+        let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
+        let mut ch = deinterleave(&y, 2).into_iter();
+        let msg = CycleMsg {
+            cycle: t.cycle,
+            alpha: t.alpha.clone(),
+            y: t.y.clone(),
+            m: ch.next().unwrap(),
+            theta: ch.next().unwrap(),
+        };
+        t = st.submit(&msg, &mut store).unwrap();
+        out.push(t.clone());
+    }
+    out
 }
