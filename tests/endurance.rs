@@ -53,7 +53,11 @@ async fn load_200_stations_for_two_minutes() {
     let cfg = config(dir.path(), free_port(), &refs);
     let run = Running::start(&cfg).await;
     // the virtual robots share one client session (one controller host)
-    let s = Arc::new(zenoh::open(client(run.zenoh_port).to_zenoh().unwrap()).await.unwrap());
+    let s = Arc::new(
+        zenoh::open(client(run.zenoh_port).to_zenoh().unwrap())
+            .await
+            .unwrap(),
+    );
     let stop = Instant::now() + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
     for (i, id) in ids.iter().enumerate() {
@@ -68,7 +72,9 @@ async fn load_200_stations_for_two_minutes() {
                 },
             );
             let mut t: TrajectoryMsg = serde_json::from_str(
-                &get(&s, &format!("rehab/{id}/trajectory"), None).await.unwrap(),
+                &get(&s, &format!("rehab/{id}/trajectory"), None)
+                    .await
+                    .unwrap(),
             )
             .unwrap();
             let (mut acked, mut latencies) = (0u64, Vec::new());
@@ -128,7 +134,9 @@ async fn load_200_stations_for_two_minutes() {
         )
         .unwrap();
     let rows: Vec<(String, i64, i64, i64, i64)> = stmt
-        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)))
+        .query_map([], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+        })
         .unwrap()
         .map(|r| r.unwrap())
         .collect();
@@ -155,7 +163,10 @@ async fn load_200_stations_for_two_minutes() {
     // flat: the last third of the run grows by less than 10 %
     let third = memory.len() * 2 / 3;
     let (mid, end) = (memory[third].1, memory.last().unwrap().1);
-    assert!(end < mid * 1.10, "memory grew from {mid:.0} to {end:.0} MiB");
+    assert!(
+        end < mid * 1.10,
+        "memory grew from {mid:.0} to {end:.0} MiB"
+    );
 }
 
 fn serve(config: &std::path::Path) -> Child {
@@ -182,7 +193,9 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
         dir.path()
     );
     for (i, id) in stations.iter().enumerate() {
-        text.push_str(&format!("[[station]]\nid = \"{id}\"\npatient = \"P-{i:03}\"\n"));
+        text.push_str(&format!(
+            "[[station]]\nid = \"{id}\"\npatient = \"P-{i:03}\"\n"
+        ));
     }
     std::fs::write(&cfg_path, text).unwrap();
     let mut child = serve(&cfg_path);
@@ -204,7 +217,11 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
     }
     let mut reports = Vec::new();
     for r in robots {
-        reports.push(r.await.unwrap().expect("robot finished across the restarts"));
+        reports.push(
+            r.await
+                .unwrap()
+                .expect("robot finished across the restarts"),
+        );
     }
     let elapsed = started.elapsed().as_secs_f64();
     child.kill().unwrap();
@@ -227,7 +244,11 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
                 |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
             )
             .unwrap();
-        assert_eq!((n, distinct, hi), (cycles as i64, cycles as i64, cycles as i64), "{id}");
+        assert_eq!(
+            (n, distinct, hi),
+            (cycles as i64, cycles as i64, cycles as i64),
+            "{id}"
+        );
         // learning continued exactly as in an uninterrupted run
         let reference = offline(id, &format!("P-{i:03}"), KNEES[i % 3], cycles, i as u64);
         assert_eq!(report.trajectories, reference, "{id}");

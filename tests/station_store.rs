@@ -138,7 +138,10 @@ fn a_long_session_stays_small_in_memory_and_reopens_identically() {
         }
     }
     assert!(long.accepted().len() <= 2 * rehab_ilc::station::KEEP_CYCLES);
-    assert_eq!(long.snapshot().metrics.len(), 150);
+    assert_eq!(
+        long.snapshot().metrics.len(),
+        150.min(rehab_ilc::station::METRICS_HISTORY)
+    );
     assert_eq!(
         store.active_session("s").unwrap().unwrap().cycles.len(),
         150

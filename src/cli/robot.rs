@@ -29,6 +29,10 @@ pub struct RobotArgs {
     /// Zenoh endpoint of the service or router.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     pub connect: Vec<String>,
+    /// Zenoh configuration file (JSON5) with this robot's TLS client certificate, e.g.
+    /// `deploy/zenoh-robot-tls.json5`; `--connect` overrides its endpoints.
+    #[arg(long)]
+    pub zenoh_config: Option<std::path::PathBuf>,
     /// Key-expression prefix.
     #[arg(long, default_value = "rehab")]
     pub prefix: String,
@@ -57,6 +61,7 @@ pub fn run(args: &RobotArgs) -> ExitCode {
         zenoh: ZenohSettings {
             listen: Vec::new(),
             connect: args.connect.clone(),
+            config_file: args.zenoh_config.clone(),
             ..ZenohSettings::default()
         },
         patience: Duration::from_secs_f64(args.patience.max(0.0)),

@@ -21,6 +21,10 @@ pub struct ZenohSettings {
     pub connect: Vec<String>,
     /// Multicast scouting (default off: explicit endpoints only).
     pub multicast_scouting: bool,
+    /// A zenoh configuration file (JSON5) to start from, for TLS and access control (see
+    /// `deploy/zenoh-service-tls.json5`); `mode`, `listen`, `connect` and scouting above
+    /// override it.
+    pub config_file: Option<std::path::PathBuf>,
 }
 
 impl Default for ZenohSettings {
@@ -30,6 +34,7 @@ impl Default for ZenohSettings {
             listen: vec!["tcp/127.0.0.1:7447".into()],
             connect: Vec::new(),
             multicast_scouting: false,
+            config_file: None,
         }
     }
 }
@@ -37,7 +42,11 @@ impl Default for ZenohSettings {
 impl ZenohSettings {
     /// The zenoh configuration.
     pub fn to_zenoh(&self) -> Result<zenoh::Config, String> {
-        let mut c = zenoh::Config::default();
+        let mut c = match &self.config_file {
+            None => zenoh::Config::default(),
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| format!("zenoh config {}: {e}", path.display()))?,
+        };
         let entries = [
             ("mode", serde_json::json!(self.mode)),
             ("listen/endpoints", serde_json::json!(self.listen)),

@@ -11,7 +11,7 @@ use crate::signal::deinterleave;
 /// Cycles of full data kept in a snapshot (the latest last).
 pub const RECENT_CYCLES: usize = 5;
 /// Per-cycle figures kept in memory and in a snapshot (the latest last).
-pub const METRICS_HISTORY: usize = 500;
+pub const METRICS_HISTORY: usize = 200;
 
 /// A station's supervisory picture. Units: alpha deg, y m, M Nm, Theta deg, ts s.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -54,7 +54,7 @@ impl Station {
                 .skip(accepted.len().saturating_sub(RECENT_CYCLES))
                 .map(|c| c.msg.clone())
                 .collect(),
-            metrics: self.metrics.clone(),
+            metrics: self.metrics.iter().cloned().collect(),
         }
     }
 }

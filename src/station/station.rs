@@ -1,6 +1,7 @@
 //! One training station: its configuration, its active session's learning state, and the
 //! rules by which a finished cycle becomes the next trajectory.
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use nalgebra::DVector;
@@ -65,8 +66,8 @@ pub struct Station {
     /// The latest accepted cycles (at most [`KEEP_CYCLES`] after trimming; all of them are
     /// in the store).
     pub(super) accepted: Vec<AcceptedCycle>,
-    /// Figures of the accepted cycles (the latest [`METRICS_HISTORY`]).
-    pub(super) metrics: Vec<CycleMetrics>,
+    /// Figures of the accepted cycles (exactly the latest [`METRICS_HISTORY`]).
+    pub(super) metrics: VecDeque<CycleMetrics>,
     pub(super) trajectory: TrajectoryMsg,
     /// The trajectory issued for the pending cycle before a limits override replaced it (the
     /// robot may be running it).
@@ -185,8 +186,11 @@ impl Station {
             .map(|c| record(&c.msg))
             .collect();
         trim(&mut history, KEEP_HISTORY);
-        let mut metrics: Vec<CycleMetrics> = accepted.iter().map(|c| c.metrics.clone()).collect();
-        trim(&mut metrics, METRICS_HISTORY);
+        let metrics: VecDeque<CycleMetrics> = accepted
+            .iter()
+            .skip(accepted.len().saturating_sub(METRICS_HISTORY))
+            .map(|c| c.metrics.clone())
+            .collect();
         let mut accepted = accepted;
         trim(&mut accepted, KEEP_CYCLES);
         Ok(Self {
@@ -462,8 +466,10 @@ impl Station {
                 LearningState::Learning
             };
         }
-        self.metrics.push(accepted.metrics.clone());
-        trim(&mut self.metrics, METRICS_HISTORY);
+        if self.metrics.len() == METRICS_HISTORY {
+            self.metrics.pop_front();
+        }
+        self.metrics.push_back(accepted.metrics.clone());
         self.accepted.push(accepted);
         trim(&mut self.accepted, KEEP_CYCLES);
         trim(&mut self.history, KEEP_HISTORY);

@@ -1,0 +1,194 @@
+//! Zenoh over mutual TLS with per-station access control, using the configurations in
+//! `deploy/` and certificates generated at test time: a robot reaches its own station; it
+//! cannot read or write another station; a peer without a valid certificate cannot connect.
+
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::service::{config, free_port};
+use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair};
+use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
+use rehab_ilc::service::{Service, ZenohSettings};
+
+/// A certificate authority.
+struct Ca {
+    cert: rcgen::Certificate,
+    key: KeyPair,
+}
+
+fn ca(name: &str) -> Ca {
+    let key = KeyPair::generate().unwrap();
+    let mut p = CertificateParams::new(Vec::<String>::new()).unwrap();
+    p.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    p.distinguished_name.push(DnType::CommonName, name);
+    Ca {
+        cert: p.self_signed(&key).unwrap(),
+        key,
+    }
+}
+
+/// Writes `<name>.pem` and `<name>.key`: a leaf for `localhost` with common name `cn`.
+fn leaf(dir: &Path, name: &str, cn: &str, by: &Ca) {
+    let key = KeyPair::generate().unwrap();
+    let mut p = CertificateParams::new(vec!["localhost".to_string()]).unwrap();
+    p.distinguished_name.push(DnType::CommonName, cn);
+    let cert = p.signed_by(&key, &by.cert, &by.key).unwrap();
+    std::fs::write(dir.join(format!("{name}.pem")), cert.pem()).unwrap();
+    std::fs::write(dir.join(format!("{name}.key")), key.serialize_pem()).unwrap();
+}
+
+/// A deploy/ template with the test's paths and port.
+fn from_template(template: &str, tls: &Path, port: u16, robot: &str) -> String {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("deploy")
+            .join(template),
+    )
+    .unwrap();
+    text.replace(
+        "/etc/rehab-ilc/tls/robot.",
+        &format!("{}/{robot}.", tls.display()),
+    )
+    .replace("/etc/rehab-ilc/tls/", &format!("{}/", tls.display()))
+    .replace("localhost:7447", &format!("localhost:{port}"))
+}
+
+async fn robot_session(
+    dir: &Path,
+    tls: &Path,
+    port: u16,
+    robot: &str,
+) -> zenoh::Result<zenoh::Session> {
+    let file = dir.join(format!("{robot}.json5"));
+    std::fs::write(
+        &file,
+        from_template("zenoh-robot-tls.json5", tls, port, robot),
+    )
+    .unwrap();
+    let settings = ZenohSettings {
+        mode: "client".into(),
+        listen: Vec::new(),
+        connect: vec![format!("tls/localhost:{port}")],
+        config_file: Some(file),
+        ..ZenohSettings::default()
+    };
+    zenoh::open(settings.to_zenoh().unwrap()).await
+}
+
+/// `Some(payload)` of the first reply, `None` when nothing answers within 2 s.
+async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Option<String> {
+    for _ in 0..3 {
+        let mut g = s.get(key).timeout(Duration::from_secs(2));
+        if let Some(p) = payload.clone() {
+            g = g.payload(p);
+        }
+        let replies = g.await.ok()?;
+        if let Ok(reply) = replies.recv_async().await {
+            return Some(match reply.result() {
+                Ok(sample) => String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap(),
+                Err(e) => String::from_utf8(e.payload().to_bytes().into_owned()).unwrap(),
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    None
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robots_reach_only_their_station_and_strangers_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let tls = dir.path().join("tls");
+    std::fs::create_dir_all(&tls).unwrap();
+    let clinic = ca("rehab-ilc test clinic CA");
+    let stranger = ca("some other CA");
+    std::fs::write(tls.join("ca.pem"), clinic.cert.pem()).unwrap();
+    leaf(&tls, "service", "rehab-service", &clinic);
+    leaf(&tls, "robot-station-1", "robot-station-1", &clinic);
+    leaf(&tls, "rogue", "robot-station-1", &stranger);
+
+    let port = free_port();
+    let service_file = dir.path().join("service.json5");
+    std::fs::write(
+        &service_file,
+        from_template("zenoh-service-tls.json5", &tls, port, ""),
+    )
+    .unwrap();
+    let mut cfg = config(dir.path(), port, &["station-1", "station-2"]);
+    cfg.zenoh = ZenohSettings {
+        listen: vec![format!("tls/localhost:{port}")],
+        config_file: Some(service_file),
+        ..ZenohSettings::default()
+    };
+    let service = Service::start(&cfg).await.unwrap();
+
+    // the station-1 robot reaches station 1 over mutual TLS
+    let robot = robot_session(dir.path(), &tls, port, "robot-station-1")
+        .await
+        .unwrap();
+    let t: TrajectoryMsg = serde_json::from_str(
+        &ask(&robot, "rehab/station-1/trajectory", None)
+            .await
+            .expect("own station answers"),
+    )
+    .unwrap();
+    assert_eq!(t.station, "station-1");
+
+    // ... but can neither read nor write station 2
+    assert_eq!(ask(&robot, "rehab/station-2/trajectory", None).await, None);
+    let other = service.station("station-2").unwrap().view();
+    let n = other.trajectory.alpha.len();
+    let forged = CycleMsg {
+        cycle: 1,
+        alpha: other.trajectory.alpha.clone(),
+        y: other.trajectory.y.clone(),
+        m: vec![1.0; n],
+        theta: vec![-40.0; n],
+    };
+    let answer = ask(
+        &robot,
+        "rehab/station-2/cycle",
+        Some(serde_json::to_string(&forged).unwrap()),
+    )
+    .await;
+    assert_eq!(answer, None);
+    assert_eq!(
+        service.station("station-2").unwrap().view(),
+        other,
+        "station 2 unchanged"
+    );
+    robot.close().await.unwrap();
+
+    // a certificate from another CA, or none at all: no connection
+    assert!(robot_session(dir.path(), &tls, port, "rogue")
+        .await
+        .is_err());
+    let plain = ZenohSettings {
+        mode: "client".into(),
+        listen: Vec::new(),
+        connect: vec![format!("tls/localhost:{port}")],
+        ..ZenohSettings::default()
+    };
+    let mut c = plain.to_zenoh().unwrap();
+    c.insert_json5(
+        "transport/link/tls/root_ca_certificate",
+        &format!("{:?}", tls.join("ca.pem").display().to_string()),
+    )
+    .unwrap();
+    assert!(zenoh::open(c).await.is_err(), "no client certificate");
+    // and plain TCP to a TLS listener gets nowhere either
+    let tcp = ZenohSettings {
+        mode: "client".into(),
+        listen: Vec::new(),
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..ZenohSettings::default()
+    };
+    let opened = tokio::time::timeout(
+        Duration::from_secs(10),
+        zenoh::open(tcp.to_zenoh().unwrap()),
+    )
+    .await;
+    assert!(!matches!(opened, Ok(Ok(_))), "plain tcp connected");
+    service.close().await;
+}
