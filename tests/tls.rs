@@ -98,6 +98,9 @@ async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Option<S
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn robots_reach_only_their_station_and_strangers_are_refused() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .try_init();
     let dir = tempfile::tempdir().unwrap();
     let tls = dir.path().join("tls");
     std::fs::create_dir_all(&tls).unwrap();
