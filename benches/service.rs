@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{LawName, LawSpec};
-use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
+use rehab_ilc::protocol::TrajectoryMsg;
+use rehab_ilc::robot::run_cycle;
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings};
-use rehab_ilc::signal::{deinterleave, interleave};
 use rehab_ilc::station::{StationId, StationSpec};
 
 async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> TrajectoryMsg {
@@ -32,15 +32,7 @@ async fn station_loop(s: zenoh::Session, id: String, cycles: usize) -> Vec<f64> 
     let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
     let mut lat = Vec::with_capacity(cycles);
     for _ in 0..cycles {
-        let y = patient.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-        let mut ch = deinterleave(&y, 2).into_iter();
-        let msg = CycleMsg {
-            cycle: t.cycle,
-            alpha: t.alpha.clone(),
-            y: t.y.clone(),
-            m: ch.next().unwrap(),
-            theta: ch.next().unwrap(),
-        };
+        let msg = run_cycle(&mut patient, &t);
         let payload = serde_json::to_string(&msg).unwrap();
         let start = Instant::now();
         t = ask(&s, &format!("rehab/{id}/cycle"), Some(payload)).await;

@@ -137,6 +137,20 @@ pub async fn run_robot(opts: &RobotOptions) -> Result<RobotReport, RobotError> {
     result
 }
 
+/// Runs one cycle of `trajectory` on a simulated patient, the robot applying the trajectory
+/// exactly: the finished cycle as the robot submits it.
+pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> CycleMsg {
+    let input = interleave(&[trajectory.alpha.clone(), trajectory.y.clone()]);
+    let mut y = deinterleave(&patient.run(&input), 2).into_iter();
+    CycleMsg {
+        cycle: trajectory.cycle,
+        alpha: trajectory.alpha.clone(),
+        y: trajectory.y.clone(),
+        m: y.next().unwrap_or_default(),
+        theta: y.next().unwrap_or_default(),
+    }
+}
+
 async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotReport, RobotError> {
     let base = format!("{}/{}", opts.prefix, opts.station);
     let _token = session
@@ -175,21 +189,11 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             continue;
         }
         halted_since = None;
-        // run the cycle: the robot applies the trajectory exactly
-        let input = interleave(&[trajectory.alpha.clone(), trajectory.y.clone()]);
-        let output = patient.run(&input);
+        let msg = run_cycle(&mut patient, &trajectory);
         if opts.speedup > 0.0 {
             let cycle_s = (trajectory.alpha.len().saturating_sub(1)) as f64 * trajectory.ts;
             tokio::time::sleep(Duration::from_secs_f64(cycle_s / opts.speedup)).await;
         }
-        let mut y = deinterleave(&output, 2).into_iter();
-        let msg = CycleMsg {
-            cycle: trajectory.cycle,
-            alpha: trajectory.alpha.clone(),
-            y: trajectory.y.clone(),
-            m: y.next().unwrap_or_default(),
-            theta: y.next().unwrap_or_default(),
-        };
         let payload =
             serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
         match request_patiently(

@@ -123,6 +123,15 @@ fn next_cycle(summary: &str) -> u64 {
         .unwrap_or(0)
 }
 
+async fn click(c: &Client, id: &str) {
+    c.find(Locator::Id(id))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
 async fn set_field(c: &Client, id: &str, value: &str) {
     let e = c.find(Locator::Id(id)).await.unwrap();
     e.clear().await.unwrap();
@@ -145,21 +154,11 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     assert!(c.current_url().await.unwrap().path().ends_with("/login"));
     set_field(&c, "name", "tom").await;
     set_field(&c, "password", "wrong password").await;
-    c.find(Locator::Id("login"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "login").await;
     wait_text(&c, "#login-error", "login refused", |t| t.contains("Wrong")).await;
     set_field(&c, "name", "tom").await;
     set_field(&c, "password", PASSWORD).await;
-    c.find(Locator::Id("login"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "login").await;
     wait_text(&c, "#row-station-1 .state", "overview", |t| t == "learning").await;
     assert!(text(&c, "#row-station-1 .robot").await.contains("offline"));
 
@@ -198,12 +197,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
 
     // an override outside the device's hard limits is refused on the page
     set_field(&c, "alpha-max", "4").await;
-    c.find(Locator::Id("btn-limits"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "btn-limits").await;
     wait_text(&c, "#control-message", "refused override", |t| {
         t.contains("refused")
     })
@@ -213,12 +207,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     // tighten alpha's bounds: shown on the page, audited, respected over Zenoh
     set_field(&c, "alpha-min", "-0.4").await;
     set_field(&c, "alpha-max", "0.4").await;
-    c.find(Locator::Id("btn-limits"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "btn-limits").await;
     wait_text(&c, "#control-message", "override applied", |t| {
         t.contains("limits: done")
     })
@@ -259,12 +248,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     screenshot(&c, "3-alpha-tightened").await;
 
     // halt: one click, the page says halted, the robot's next trajectory says halt
-    c.find(Locator::Id("btn-halt"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "btn-halt").await;
     wait_text(&c, "#state", "halted badge", |t| t == "halted").await;
     wait_text(&c, "#summary", "halt shown", |t| t.contains("HALT")).await;
     let t = trajectory(&z, "station-1").await;

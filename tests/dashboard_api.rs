@@ -13,7 +13,6 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
 use rehab_ilc::service::DATABASE;
-use rehab_ilc::signal::{deinterleave, interleave};
 use reqwest::StatusCode;
 use serde_json::{json, Value};
 
@@ -329,15 +328,7 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
     // not flagged as deviating, and learned from (rebased into the new limits) ...
     let mut patient =
         LegPressPatient::new(KneeType::Varus, pending.ts, SimulationOptions::default());
-    let out = patient.run(&interleave(&[pending.alpha.clone(), pending.y.clone()]));
-    let mut ch = deinterleave(&out, 2).into_iter();
-    let ran_old = CycleMsg {
-        cycle: pending.cycle,
-        alpha: pending.alpha.clone(),
-        y: pending.y.clone(),
-        m: ch.next().unwrap(),
-        theta: ch.next().unwrap(),
-    };
+    let ran_old = rehab_ilc::robot::run_cycle(&mut patient, &pending);
     let reply = common::service::get(
         &s,
         "rehab/s1/cycle",

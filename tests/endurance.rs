@@ -16,10 +16,9 @@ use std::time::{Duration, Instant};
 use common::service::{client, config, free_port, get, offline, robot, Running};
 use rand::{Rng, SeedableRng};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
-use rehab_ilc::robot::run_robot;
+use rehab_ilc::protocol::TrajectoryMsg;
+use rehab_ilc::robot::{run_cycle, run_robot};
 use rehab_ilc::service::DATABASE;
-use rehab_ilc::signal::{deinterleave, interleave};
 
 fn rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -79,15 +78,7 @@ async fn load_200_stations_for_two_minutes() {
             .unwrap();
             let (mut acked, mut latencies) = (0u64, Vec::new());
             while Instant::now() < stop {
-                let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-                let mut ch = deinterleave(&y, 2).into_iter();
-                let msg = CycleMsg {
-                    cycle: t.cycle,
-                    alpha: t.alpha.clone(),
-                    y: t.y.clone(),
-                    m: ch.next().unwrap(),
-                    theta: ch.next().unwrap(),
-                };
+                let msg = run_cycle(&mut p, &t);
                 let started = Instant::now();
                 let reply = get(
                     &s,

@@ -11,7 +11,7 @@ use rehab_ilc::law::{
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
-use rehab_ilc::signal::{deinterleave, interleave};
+use rehab_ilc::signal::interleave;
 use rehab_ilc::station::{
     Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationId, StationSpec,
 };
@@ -95,15 +95,7 @@ fn open(dir: &std::path::Path, spec: StationSpec) -> (Station, SqliteStore) {
 
 /// The cycle a simulated normal knee gives on trajectory `t`.
 fn run(p: &mut LegPressPatient, t: &TrajectoryMsg) -> CycleMsg {
-    let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-    let mut ch = deinterleave(&y, 2).into_iter();
-    CycleMsg {
-        cycle: t.cycle,
-        alpha: t.alpha.clone(),
-        y: t.y.clone(),
-        m: ch.next().unwrap(),
-        theta: ch.next().unwrap(),
-    }
+    rehab_ilc::robot::run_cycle(p, t)
 }
 
 fn patient(ts: f64) -> LegPressPatient {

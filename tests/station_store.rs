@@ -4,7 +4,6 @@
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, TrajectoryMsg};
-use rehab_ilc::signal::{deinterleave, interleave};
 use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
 use rehab_ilc::storage::{
     AcceptedCycle, AuditEntry, Effect, SqliteStore, Store, StoreError, StoredSession,
@@ -80,15 +79,7 @@ fn station(dir: &std::path::Path, name: &str) -> (Station, Flaky) {
 }
 
 fn run(p: &mut LegPressPatient, t: &TrajectoryMsg) -> CycleMsg {
-    let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-    let mut ch = deinterleave(&y, 2).into_iter();
-    CycleMsg {
-        cycle: t.cycle,
-        alpha: t.alpha.clone(),
-        y: t.y.clone(),
-        m: ch.next().unwrap(),
-        theta: ch.next().unwrap(),
-    }
+    rehab_ilc::robot::run_cycle(p, t)
 }
 
 #[test]

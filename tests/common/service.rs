@@ -8,11 +8,9 @@ use std::time::Duration;
 use rehab_ilc::accounts::{self, Role};
 use rehab_ilc::dashboard::DashboardSettings;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::CycleMsg;
 use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
-use rehab_ilc::robot::RobotOptions;
+use rehab_ilc::robot::{run_cycle, RobotOptions};
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
-use rehab_ilc::signal::{deinterleave, interleave};
 use rehab_ilc::station::{Station, StationConfig};
 use rehab_ilc::station::{StationId, StationSpec};
 use rehab_ilc::storage::SqliteStore;
@@ -179,15 +177,7 @@ pub fn offline(
     );
     let mut out = vec![t.clone()];
     for _ in 0..cycles {
-        let y = p.run(&interleave(&[t.alpha.clone(), t.y.clone()]));
-        let mut ch = deinterleave(&y, 2).into_iter();
-        let msg = CycleMsg {
-            cycle: t.cycle,
-            alpha: t.alpha.clone(),
-            y: t.y.clone(),
-            m: ch.next().unwrap(),
-            theta: ch.next().unwrap(),
-        };
+        let msg = run_cycle(&mut p, &t);
         t = st.submit(&msg, &mut store).unwrap();
         out.push(t.clone());
     }
