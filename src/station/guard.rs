@@ -33,71 +33,107 @@ pub struct LawInput {
     pub history: Vec<CycleRecord>,
 }
 
-/// Runs `law` on `input`; waits at most `deadline`. Returns the law back (unless it was lost
-/// to a panic or is still running past the deadline) and the outcome with the time taken.
-pub fn run_law(
-    mut law: Box<dyn LearningLaw>,
-    input: LawInput,
-    deadline: Duration,
-) -> (
-    Option<Box<dyn LearningLaw>>,
-    Result<StepOutcome, LawFault>,
-    f64,
-) {
-    let (tx, rx) = mpsc::channel();
-    let start = Instant::now();
-    let spawned = std::thread::Builder::new()
+type Job = (Box<dyn LearningLaw>, LawInput);
+type Answer = (
+    Box<dyn LearningLaw>,
+    Result<StepOutcome, crate::law::LawError>,
+);
+
+/// The station's law thread, started on first use and kept between cycles (no thread start
+/// per step); abandoned when it misses a deadline or panics, and started afresh next time.
+#[derive(Default)]
+pub struct LawRunner {
+    worker: Option<(mpsc::Sender<Job>, mpsc::Receiver<Answer>)>,
+}
+
+fn spawn_worker() -> std::io::Result<(mpsc::Sender<Job>, mpsc::Receiver<Answer>)> {
+    let (job_tx, job_rx) = mpsc::channel::<Job>();
+    let (answer_tx, answer_rx) = mpsc::channel::<Answer>();
+    std::thread::Builder::new()
         .name("learning-law".into())
         .spawn(move || {
-            let ctx = StepContext {
-                system: &input.system,
-                limits: &input.limits,
-                reference: &input.reference,
-                history: &input.history,
+            while let Ok((mut law, input)) = job_rx.recv() {
+                let ctx = StepContext {
+                    system: &input.system,
+                    limits: &input.limits,
+                    reference: &input.reference,
+                    history: &input.history,
+                };
+                let result = law.next_input(&ctx);
+                if answer_tx.send((law, result)).is_err() {
+                    break; // abandoned after a missed deadline
+                }
+            }
+        })?;
+    Ok((job_tx, answer_rx))
+}
+
+impl LawRunner {
+    /// Runs `law` on `input`; waits at most `deadline`. Returns the law back (unless it was
+    /// lost to a panic or is still running past the deadline), the outcome, and the time
+    /// taken [s].
+    pub fn run(
+        &mut self,
+        law: Box<dyn LearningLaw>,
+        input: LawInput,
+        deadline: Duration,
+    ) -> (
+        Option<Box<dyn LearningLaw>>,
+        Result<StepOutcome, LawFault>,
+        f64,
+    ) {
+        let start = Instant::now();
+        let mut job = (law, input);
+        let (tx, rx) = loop {
+            let worker = match self.worker.take() {
+                Some(w) => w,
+                None => match spawn_worker() {
+                    Ok(w) => w,
+                    Err(e) => {
+                        let fault = LawFault {
+                            code: "law_failed",
+                            message: format!("could not start the law's thread: {e}"),
+                        };
+                        return (Some(job.0), Err(fault), 0.0);
+                    }
+                },
             };
-            let result = law.next_input(&ctx);
-            let _ = tx.send((law, result));
-        });
-    if let Err(e) = spawned {
-        return (
-            None,
-            Err(LawFault {
-                code: "law_failed",
-                message: format!("could not start the law's thread: {e}"),
-            }),
-            0.0,
-        );
-    }
-    let answer = rx.recv_timeout(deadline);
-    let seconds = start.elapsed().as_secs_f64();
-    match answer {
-        Ok((law, Ok(outcome))) => (Some(law), Ok(outcome), seconds),
-        Ok((law, Err(e))) => (
-            Some(law),
-            Err(LawFault {
-                code: "law_failed",
-                message: e.to_string(),
-            }),
-            seconds,
-        ),
-        Err(mpsc::RecvTimeoutError::Timeout) => (
-            None,
-            Err(LawFault {
-                code: "law_deadline",
-                message: format!(
-                    "the law took longer than its deadline of {} ms",
-                    deadline.as_millis()
-                ),
-            }),
-            seconds,
-        ),
-        Err(mpsc::RecvTimeoutError::Disconnected) => (
-            None,
-            Err(LawFault {
-                code: "law_panicked",
-                message: "the law panicked".into(),
-            }),
-            seconds,
-        ),
+            match worker.0.send(job) {
+                Ok(()) => break worker,
+                // the thread ended (a panic in an earlier step): start another
+                Err(mpsc::SendError(back)) => job = back,
+            }
+        };
+        let answer = rx.recv_timeout(deadline);
+        let seconds = start.elapsed().as_secs_f64();
+        match answer {
+            Ok((law, result)) => {
+                self.worker = Some((tx, rx));
+                let result = result.map_err(|e| LawFault {
+                    code: "law_failed",
+                    message: e.to_string(),
+                });
+                (Some(law), result, seconds)
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => (
+                None,
+                Err(LawFault {
+                    code: "law_deadline",
+                    message: format!(
+                        "the law took longer than its deadline of {} ms",
+                        deadline.as_millis()
+                    ),
+                }),
+                seconds,
+            ),
+            Err(mpsc::RecvTimeoutError::Disconnected) => (
+                None,
+                Err(LawFault {
+                    code: "law_panicked",
+                    message: "the law panicked".into(),
+                }),
+                seconds,
+            ),
+        }
     }
 }

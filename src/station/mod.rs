@@ -13,7 +13,7 @@ mod validate;
 
 pub use config::{within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec};
 pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
-pub use guard::{run_law, LawFault, LawInput};
+pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};

@@ -9,7 +9,7 @@ use thiserror::Error;
 
 use super::config::FaultPolicy;
 use super::control::{check_moment_alarm, law_for, StoredOverrides};
-use super::guard::{run_law, LawFault, LawInput};
+use super::guard::{LawFault, LawInput, LawRunner};
 use super::safety::SafetyEnvelope;
 use super::validate::{check_payload, deviation, Refusal};
 use super::{StationConfig, METRICS_HISTORY};
@@ -61,6 +61,8 @@ pub struct Station {
     reference: DVector<f64>,
     /// The law (taken while it runs on its thread; rebuilt if lost to a fault).
     pub(super) law: Option<Box<dyn LearningLaw>>,
+    /// The thread the law runs on.
+    runner: LawRunner,
     pub(super) session: i64,
     pub(super) history: Vec<CycleRecord>,
     /// The latest accepted cycles (at most [`KEEP_CYCLES`] after trimming; all of them are
@@ -195,6 +197,7 @@ impl Station {
         trim(&mut accepted, KEEP_CYCLES);
         Ok(Self {
             law: Some(config.law.build()),
+            runner: LawRunner::default(),
             device: device.clone(),
             config,
             envelope,
@@ -492,7 +495,7 @@ impl Station {
             history: self.history.clone(),
         };
         let deadline = Duration::from_millis(self.config.spec.safety.law_deadline_ms);
-        let (law, result, seconds) = run_law(law, input, deadline);
+        let (law, result, seconds) = self.runner.run(law, input, deadline);
         self.law = Some(law.unwrap_or_else(|| self.config.law.build()));
         result.map(|out| (out, seconds))
     }
