@@ -80,6 +80,10 @@ function plot(svg, spec) {
   }
   // legend: labelled series and lines
   const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
+  if (items.length) {
+    // a backdrop so the legend stays readable over the curves
+    add("rect", { x: W - m.r - 156, y: m.t + 2, width: 152, height: items.length * 14 + 4, fill: "#fff", "fill-opacity": 0.85, stroke: "#d5d9e0" });
+  }
   items.forEach((it, i) => {
     const lx = W - m.r - 150, ly = m.t + 12 + i * 14;
     add("line", { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: it.color, "stroke-width": 2, "stroke-dasharray": it.dash || "none" });
