@@ -424,7 +424,9 @@ impl Station {
         } else {
             next = repeat.clone();
         }
-        let stepped = learn && fault.is_none();
+        // `next` is the repeated trajectory exactly when there was a fault
+        let fell_back = fault.is_some();
+        let stepped = learn && !fell_back;
         if learn && !stepped {
             // recorded, not learned: the next cycle repeats this input, and two cycles with
             // the same input tell the learner nothing (AOILC would identify W from 0 / 0)
@@ -436,7 +438,7 @@ impl Station {
             }
             alarms.push(alarm("high", code, message, expected));
         }
-        if halt.is_none() {
+        if fell_back && halt.is_none() {
             if let Err(e) = self.envelope_check(&next, end_pose) {
                 // not even the last trajectory may be sent from here: stop
                 halt = Some(format!("no safe trajectory: {e}"));

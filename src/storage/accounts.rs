@@ -64,19 +64,22 @@ CREATE TABLE IF NOT EXISTS logins (
 );
 ";
 
+/// A `users` row selected as `name, role, password_hash`.
+fn user_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<UserRecord> {
+    Ok(UserRecord {
+        name: r.get(0)?,
+        role: r.get(1)?,
+        password_hash: r.get(2)?,
+    })
+}
+
 impl AccountStore for SqliteStore {
     fn user(&mut self, name: &str) -> Result<Option<UserRecord>, StoreError> {
         self.conn
             .query_row(
                 "SELECT name, role, password_hash FROM users WHERE name = ?1",
                 params![name],
-                |r| {
-                    Ok(UserRecord {
-                        name: r.get(0)?,
-                        role: r.get(1)?,
-                        password_hash: r.get(2)?,
-                    })
-                },
+                user_row,
             )
             .optional()
             .map_err(err)
@@ -87,15 +90,7 @@ impl AccountStore for SqliteStore {
             .conn
             .prepare("SELECT name, role, password_hash FROM users ORDER BY name")
             .map_err(err)?;
-        let rows = stmt
-            .query_map([], |r| {
-                Ok(UserRecord {
-                    name: r.get(0)?,
-                    role: r.get(1)?,
-                    password_hash: r.get(2)?,
-                })
-            })
-            .map_err(err)?;
+        let rows = stmt.query_map([], user_row).map_err(err)?;
         rows.collect::<Result<_, _>>().map_err(err)
     }
 
