@@ -5,11 +5,12 @@
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
 
+use rehab_ilc::app::{App, ServeConfig};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{LawName, LawSpec};
 use rehab_ilc::protocol::TrajectoryMsg;
 use rehab_ilc::robot::run_cycle;
-use rehab_ilc::service::{ServeConfig, Service, ZenohSettings};
+use rehab_ilc::service::ZenohSettings;
 use rehab_ilc::station::{StationId, StationSpec};
 
 async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> TrajectoryMsg {
@@ -66,7 +67,7 @@ async fn run(stations: usize, cycles: usize) {
         spec.law = LawSpec::paper(LawName::Noilc);
         cfg.stations.push(spec);
     }
-    let service = Service::start(&cfg).await.unwrap();
+    let service = App::start(&cfg).await.unwrap();
     let client = ZenohSettings {
         listen: Vec::new(),
         connect: vec![format!("tcp/127.0.0.1:{port}")],

@@ -82,6 +82,9 @@ pub enum ErrorCode {
     Halted,
     /// The submission could not be stored; nothing was accepted. Retry.
     Storage,
+    /// An internal fault of the service (a station task stopped, a reply could not be
+    /// encoded); nothing was accepted. Retry.
+    Internal,
 }
 
 /// Largest cycle payload accepted [bytes] (1 MiB; a valid 71-sample cycle is about 6 kB, a
@@ -131,21 +134,166 @@ pub struct CycleMetrics {
     pub rms_alpha_change: f64,
     /// The paper's lambda of the step (robust laws), null when undefined or infinite.
     pub lambda: Option<f64>,
-    /// Step status (`solved`, `stalled`, `repeated`, ...).
-    pub status: String,
+    /// How the step of this cycle ended.
+    pub status: CycleStatus,
     /// Time the law took [s].
     pub solve_seconds: f64,
     /// Whether the cycle was learned from.
     pub learned: bool,
 }
 
+/// How the learning step of a cycle ended: the law's own status, or why the last safe
+/// trajectory was repeated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CycleStatus {
+    /// The optimiser reached its tolerances.
+    Solved,
+    /// The optimiser stopped at reduced tolerances; the input still passed the limit check.
+    AlmostSolved,
+    /// Robust step whose optimum is no change.
+    Stalled,
+    /// Law without optimiser; its update was already within the limits.
+    Direct,
+    /// Law without optimiser; its update was projected onto the limits.
+    Projected,
+    /// Nothing was learned (paused, flagged or alarmed cycle): the trajectory is repeated.
+    Repeated,
+    /// The law returned an error; the last safe trajectory is repeated.
+    LawFailed,
+    /// The law panicked; the last safe trajectory is repeated.
+    LawPanicked,
+    /// The law missed its deadline; the last safe trajectory is repeated.
+    LawDeadline,
+    /// The law's proposal failed the safety envelope; the last safe trajectory is repeated.
+    UnsafeTrajectory,
+}
+
+/// Alarm priority (IEC 60601-1-8 style); ordered from the most urgent.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmPriority {
+    /// Immediate response needed; halts or faults.
+    High,
+    /// Prompt response needed.
+    Medium,
+    /// Awareness.
+    Low,
+}
+
+/// Stable codes of the alarms a station raises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmCode {
+    /// The applied input differs from the issued trajectory.
+    InputDeviation,
+    /// max |M| exceeded the moment alarm threshold (halts).
+    MomentAboveThreshold,
+    /// Theta left its allowed range (halts).
+    ThetaOutOfRange,
+    /// A sample-to-sample jump no leg produces (halts).
+    ImplausibleJump,
+    /// The robot's liveliness token vanished mid-session.
+    RobotOffline,
+    /// Stored therapist overrides no longer apply to the configuration.
+    OverridesDropped,
+    /// The stored trajectory violated the current limits and was clamped into them.
+    TrajectoryReissued,
+    /// The law returned an error.
+    LawFailed,
+    /// The law panicked.
+    LawPanicked,
+    /// The law missed its deadline.
+    LawDeadline,
+    /// The law's proposal failed the safety envelope.
+    UnsafeTrajectory,
+    /// Not even the last safe trajectory may be sent (halts).
+    NoSafeTrajectory,
+}
+
+/// Why a law gave no usable answer (a fault of the learning step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultCode {
+    /// The law returned an error.
+    LawFailed,
+    /// The law panicked.
+    LawPanicked,
+    /// The law missed its deadline.
+    LawDeadline,
+    /// The law's proposal failed the safety envelope.
+    UnsafeTrajectory,
+}
+
+impl FaultCode {
+    /// The alarm this fault raises.
+    pub fn alarm(self) -> AlarmCode {
+        match self {
+            Self::LawFailed => AlarmCode::LawFailed,
+            Self::LawPanicked => AlarmCode::LawPanicked,
+            Self::LawDeadline => AlarmCode::LawDeadline,
+            Self::UnsafeTrajectory => AlarmCode::UnsafeTrajectory,
+        }
+    }
+
+    /// The cycle status it leaves.
+    pub fn status(self) -> CycleStatus {
+        match self {
+            Self::LawFailed => CycleStatus::LawFailed,
+            Self::LawPanicked => CycleStatus::LawPanicked,
+            Self::LawDeadline => CycleStatus::LawDeadline,
+            Self::UnsafeTrajectory => CycleStatus::UnsafeTrajectory,
+        }
+    }
+}
+
+/// The stable snake_case name of a unit enum variant (its serde name), for text columns and
+/// messages. Panics never: every type passed here serialises to a JSON string.
+pub fn wire_name<T: Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => String::new(),
+    }
+}
+
+/// Parses a stable snake_case name (as [`wire_name`] wrote it).
+pub fn from_wire_name<T: for<'de> Deserialize<'de>>(s: &str) -> Option<T> {
+    serde_json::from_value(serde_json::Value::String(s.to_string())).ok()
+}
+
+impl std::fmt::Display for AlarmCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&wire_name(self))
+    }
+}
+
+impl std::fmt::Display for FaultCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&wire_name(self))
+    }
+}
+
+impl std::fmt::Display for CycleStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&wire_name(self))
+    }
+}
+
+impl std::fmt::Display for LearningState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&wire_name(self))
+    }
+}
+
 /// An alarm raised by a station.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AlarmMsg {
-    /// `high`, `medium` or `low`.
-    pub priority: String,
-    /// Stable snake_case word.
-    pub code: String,
+    /// Priority.
+    pub priority: AlarmPriority,
+    /// What it is about.
+    pub code: AlarmCode,
     /// Detail.
     pub message: String,
     /// Cycle it refers to.

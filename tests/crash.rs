@@ -6,10 +6,11 @@ use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use rehab_ilc::app::DATABASE;
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::StatusMsg;
 use rehab_ilc::robot::{run_robot, RobotOptions};
-use rehab_ilc::service::{ZenohSettings, DATABASE};
+use rehab_ilc::service::ZenohSettings;
 
 fn serve(config: &std::path::Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))

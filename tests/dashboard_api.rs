@@ -9,10 +9,10 @@ use std::process::{Command, Stdio};
 
 use common::service::{add_account, config, free_port, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES};
+use rehab_ilc::app::DATABASE;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
+use rehab_ilc::protocol::{AlarmCode, CycleMsg, CycleStatus, ErrorCode, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
-use rehab_ilc::service::DATABASE;
 use reqwest::StatusCode;
 use serde_json::{json, Value};
 
@@ -347,7 +347,7 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
         .last
         .unwrap();
     assert_eq!((m.cycle, m.learned), (pending.cycle, true), "{m:?}");
-    assert_ne!(m.status, "law_failed");
+    assert_ne!(m.status, CycleStatus::LawFailed);
     // ... and everything learned afterwards respects it too
     let report = run_robot(&robot("s1", KneeType::Varus, 3, 1, port))
         .await
@@ -358,7 +358,7 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
         !status
             .alarms
             .iter()
-            .any(|a| a.code == "input_deviation" || a.code == "law_failed"),
+            .any(|a| a.code == AlarmCode::InputDeviation || a.code == AlarmCode::LawFailed),
         "{:?}",
         status.alarms
     );
@@ -367,7 +367,10 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
     let after: Vec<_> = snap.metrics.iter().filter(|m| m.cycle > 3).collect();
     assert_eq!(after.len(), 4);
     assert!(after.iter().all(|m| m.learned), "{after:?}");
-    assert!(after.iter().all(|m| m.status != "law_failed"), "{after:?}");
+    assert!(
+        after.iter().all(|m| m.status != CycleStatus::LawFailed),
+        "{after:?}"
+    );
 
     // the override survives a restart of the service
     s.close().await.unwrap();

@@ -1,7 +1,7 @@
 //! The files in `deploy/` are valid: the example configuration parses and validates, the
 //! router configuration is accepted by zenoh.
 
-use rehab_ilc::service::ServeConfig;
+use rehab_ilc::app::ServeConfig;
 use rehab_ilc::station::StationConfig;
 
 #[test]

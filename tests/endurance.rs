@@ -15,10 +15,10 @@ use std::time::{Duration, Instant};
 
 use common::service::{client, config, free_port, get, offline, robot, Running};
 use rand::{Rng, SeedableRng};
+use rehab_ilc::app::DATABASE;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::TrajectoryMsg;
 use rehab_ilc::robot::{run_cycle, run_robot};
-use rehab_ilc::service::DATABASE;
 
 fn rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")

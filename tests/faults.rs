@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use common::service::{config, free_port, get, robot, session, trajectory, Running};
 use rehab_ilc::plant::KneeType;
-use rehab_ilc::protocol::{ErrorCode, StatusMsg, MAX_CYCLE_BYTES};
+use rehab_ilc::protocol::{AlarmCode, ErrorCode, StatusMsg, MAX_CYCLE_BYTES};
 use rehab_ilc::robot::run_robot;
 
 async fn status_until(
@@ -41,7 +41,7 @@ async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped
     // the robot's session ended mid-session (3 cycles done): offline, with an alarm
     let st = status_until(&s, "offline", |st| !st.robot_online).await;
     assert!(
-        st.alarms.iter().any(|a| a.code == "robot_offline"),
+        st.alarms.iter().any(|a| a.code == AlarmCode::RobotOffline),
         "{st:?}"
     );
     assert_eq!(st.cycle, 4);
@@ -66,7 +66,10 @@ async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped
     }
     .await;
     assert!(
-        !online.alarms.iter().any(|a| a.code == "robot_offline"),
+        !online
+            .alarms
+            .iter()
+            .any(|a| a.code == AlarmCode::RobotOffline),
         "{online:?}"
     );
     s.close().await.unwrap();

@@ -10,7 +10,9 @@ use rehab_ilc::law::{
 };
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
+use rehab_ilc::protocol::{
+    AlarmCode, AlarmPriority, CycleMsg, ErrorCode, LearningState, TrajectoryMsg,
+};
 use rehab_ilc::signal::interleave;
 use rehab_ilc::station::{
     Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationId, StationSpec,
@@ -120,13 +122,13 @@ fn stored_status(dir: &std::path::Path, cycle: u64) -> String {
 #[test]
 fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recovers() {
     for (fault, code) in [
-        (Fault::Errs, "law_failed"),
-        (Fault::Nan, "unsafe_trajectory"),
-        (Fault::OutsideBounds, "unsafe_trajectory"),
-        (Fault::TooFast, "unsafe_trajectory"),
-        (Fault::FarStart, "unsafe_trajectory"),
-        (Fault::Slow, "law_deadline"),
-        (Fault::Panics, "law_panicked"),
+        (Fault::Errs, AlarmCode::LawFailed),
+        (Fault::Nan, AlarmCode::UnsafeTrajectory),
+        (Fault::OutsideBounds, AlarmCode::UnsafeTrajectory),
+        (Fault::TooFast, AlarmCode::UnsafeTrajectory),
+        (Fault::FarStart, AlarmCode::UnsafeTrajectory),
+        (Fault::Slow, AlarmCode::LawDeadline),
+        (Fault::Panics, AlarmCode::LawPanicked),
     ] {
         let dir = tempfile::tempdir().unwrap();
         let mut sp = spec(FaultPolicy::Repeat);
@@ -151,7 +153,7 @@ fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recov
             status
                 .alarms
                 .iter()
-                .any(|a| a.code == code && a.priority == "high"),
+                .any(|a| a.code == code && a.priority == AlarmPriority::High),
             "{fault:?}: {:?}",
             status.alarms
         );
@@ -165,7 +167,7 @@ fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recov
             "{fault:?}: recorded, not learned"
         );
         // recorded with the cycle and in the alarm table
-        assert_eq!(stored_status(dir.path(), 1), code, "{fault:?}");
+        assert_eq!(stored_status(dir.path(), 1), code.to_string(), "{fault:?}");
         assert!(store.alarms(1).unwrap().iter().any(|a| a.code == code));
         // a fault that lost the law (panic, deadline) rebuilds the configured one; the
         // others keep the faulty law, so put the real one back as a therapist would
@@ -202,7 +204,7 @@ fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
     let audit = store.audit_trail(Some("s")).unwrap();
     assert_eq!(audit.len(), 1);
     assert_eq!(
-        (audit[0].user.as_str(), audit[0].action.as_str()),
+        (audit[0].user.as_str(), audit[0].action.as_str().as_str()),
         ("system", "halt")
     );
     assert!(
@@ -218,7 +220,7 @@ fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
         .status()
         .alarms
         .iter()
-        .any(|a| a.code == "unsafe_trajectory"));
+        .any(|a| a.code == AlarmCode::UnsafeTrajectory));
     // only a therapist resumes
     let next = run(&mut p, &st.trajectory());
     assert_eq!(
@@ -232,10 +234,10 @@ fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
 #[test]
 fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resumes() {
     type Corrupt = fn(&mut CycleMsg);
-    let cases: [(&str, Corrupt); 3] = [
-        ("moment_above_threshold", |c| c.m[30] = 45.0),
-        ("theta_out_of_range", |c| c.theta[40] = 4.0),
-        ("implausible_jump", |c| c.m[50] += 16.0),
+    let cases: [(AlarmCode, Corrupt); 3] = [
+        (AlarmCode::MomentAboveThreshold, |c| c.m[30] = 45.0),
+        (AlarmCode::ThetaOutOfRange, |c| c.theta[40] = 4.0),
+        (AlarmCode::ImplausibleJump, |c| c.m[50] += 16.0),
     ];
     for (code, corrupt) in cases {
         let dir = tempfile::tempdir().unwrap();
@@ -252,7 +254,7 @@ fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resum
             status.alarms[0].code, code,
             "{code}: highest priority first"
         );
-        assert_eq!(status.alarms[0].priority, "high");
+        assert_eq!(status.alarms[0].priority, AlarmPriority::High);
         assert!(
             !st.accepted()[0].metrics.learned,
             "{code}: not learned from"

@@ -7,10 +7,10 @@ use std::time::Duration;
 
 use common::service::{config, free_port, get, offline, robot, session};
 
+use rehab_ilc::app::{App, DATABASE};
 use rehab_ilc::plant::KneeType;
-use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
+use rehab_ilc::protocol::{AlarmCode, CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
-use rehab_ilc::service::{Service, DATABASE};
 
 async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
     serde_json::from_str(
@@ -31,7 +31,7 @@ fn cycles_in_db(dir: &Path) -> i64 {
 async fn a_session_over_the_network_equals_the_offline_run() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["normal"]))
+    let service = App::start(&config(dir.path(), port, &["normal"]))
         .await
         .unwrap();
     let report = run_robot(&robot("normal", KneeType::Normal, 6, 42, port))
@@ -73,7 +73,7 @@ fn code(r: Result<String, ErrorMsg>) -> (ErrorCode, Option<u64>) {
 async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["alpha-1", "beta-2"]))
+    let service = App::start(&config(dir.path(), port, &["alpha-1", "beta-2"]))
         .await
         .unwrap();
     // station beta-2 learns with a virtual robot while alpha-1 is bombarded
@@ -165,7 +165,7 @@ async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
 async fn robot_presence_follows_its_liveliness_token() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["s1"]))
+    let service = App::start(&config(dir.path(), port, &["s1"]))
         .await
         .unwrap();
     let s = session(port).await;
@@ -211,7 +211,7 @@ async fn robot_presence_follows_its_liveliness_token() {
 async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["dev"]))
+    let service = App::start(&config(dir.path(), port, &["dev"]))
         .await
         .unwrap();
     let s = session(port).await;
@@ -234,7 +234,10 @@ async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses(
     );
     let st = status(&s, "dev").await;
     assert!(!st.last.as_ref().unwrap().learned);
-    assert!(st.alarms.iter().any(|a| a.code == "input_deviation"));
+    assert!(st
+        .alarms
+        .iter()
+        .any(|a| a.code == AlarmCode::InputDeviation));
     assert_eq!(cycles_in_db(dir.path()), 1, "the flagged cycle is recorded");
 
     // halt: the trajectory says halt at the hold pose, submissions are refused
@@ -263,7 +266,7 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let cfg = config(dir.path(), port, &["tight"]);
-    let service = Service::start(&cfg).await.unwrap();
+    let service = App::start(&cfg).await.unwrap();
     run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
         .await
         .unwrap();
@@ -282,7 +285,7 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
         alpha_rate: 0.3,
         y_rate: 0.02,
     });
-    let service = Service::start(&tighter).await.unwrap();
+    let service = App::start(&tighter).await.unwrap();
     let view = service.station("tight").unwrap().view();
     assert_eq!(
         view.trajectory.cycle, before.cycle,
@@ -293,7 +296,7 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
         .status
         .alarms
         .iter()
-        .any(|a| a.code == "trajectory_reissued"));
+        .any(|a| a.code == AlarmCode::TrajectoryReissued));
     // and the robot keeps going within the new limits
     let report = run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
         .await

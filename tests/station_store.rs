@@ -3,7 +3,7 @@
 
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, TrajectoryMsg};
+use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
 use rehab_ilc::storage::{
     AcceptedCycle, AuditEntry, Effect, SqliteStore, Store, StoreError, StoredSession,
@@ -22,7 +22,7 @@ impl Store for Flaky {
     fn record_config(&mut self, s: &str, c: &str, by: &str) -> Result<(), StoreError> {
         self.inner.record_config(s, c, by)
     }
-    fn state(&mut self, s: &str) -> Result<Option<String>, StoreError> {
+    fn state(&mut self, s: &str) -> Result<Option<LearningState>, StoreError> {
         self.inner.state(s)
     }
     fn overrides(&mut self, s: &str) -> Result<Option<String>, StoreError> {
@@ -55,11 +55,12 @@ impl Store for Flaky {
         session: i64,
         c: &AcceptedCycle,
         next: &TrajectoryMsg,
+        action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         if self.fail {
             return Err(StoreError("disk full".into()));
         }
-        self.inner.commit_cycle(session, c, next)
+        self.inner.commit_cycle(session, c, next, action)
     }
 }
 

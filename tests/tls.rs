@@ -9,8 +9,9 @@ use std::time::Duration;
 
 use common::service::{config, free_port};
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair};
+use rehab_ilc::app::App;
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
-use rehab_ilc::service::{Service, ZenohSettings};
+use rehab_ilc::service::ZenohSettings;
 
 /// A certificate authority.
 struct Ca {
@@ -124,7 +125,7 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
         config_file: Some(service_file),
         ..ZenohSettings::default()
     };
-    let service = Service::start(&cfg).await.unwrap();
+    let service = App::start(&cfg).await.unwrap();
 
     // the station-1 robot reaches station 1 over mutual TLS
     let robot = robot_session(dir.path(), &tls, port, "robot-station-1")

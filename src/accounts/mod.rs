@@ -11,49 +11,11 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use argon2::password_hash::{PasswordHash, PasswordHasher, SaltString};
 use argon2::{Argon2, PasswordVerifier};
 use rand::RngCore;
-use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use thiserror::Error;
 
-use crate::storage::{AccountStore, AuditEntry, LoginRecord, StoreError, UserRecord};
-
-/// What an account may do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Role {
-    /// Sees every page; changes nothing.
-    Viewer,
-    /// Also pauses, resumes, halts, resets, switches law and overrides limits.
-    Therapist,
-    /// Also manages accounts.
-    Admin,
-}
-
-impl Role {
-    /// `viewer`, `therapist` or `admin`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Role::Viewer => "viewer",
-            Role::Therapist => "therapist",
-            Role::Admin => "admin",
-        }
-    }
-
-    /// Parses `viewer`, `therapist` or `admin`.
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "viewer" => Some(Role::Viewer),
-            "therapist" => Some(Role::Therapist),
-            "admin" => Some(Role::Admin),
-            _ => None,
-        }
-    }
-
-    /// May act on stations (therapists and admins).
-    pub fn can_act(self) -> bool {
-        self >= Role::Therapist
-    }
-}
+pub use crate::storage::Role;
+use crate::storage::{AccountStore, AuditAction, AuditEntry, LoginRecord, StoreError, UserRecord};
 
 /// Shortest accepted password (characters).
 pub const MIN_PASSWORD: usize = 10;
@@ -165,20 +127,17 @@ pub fn add_user(
 ) -> Result<(), AccountError> {
     check_name(name)?;
     let password_hash = hash_password(password)?;
-    let old = store
-        .user(name)?
-        .map(|u| u.role)
-        .unwrap_or_else(|| "none".into());
+    let old = store.user(name)?.map_or("none", |u| u.role.as_str());
     store.put_user(
         &UserRecord {
             name: name.to_string(),
-            role: role.as_str().to_string(),
+            role,
             password_hash,
         },
         &AuditEntry::new(
             by,
             "",
-            "user_add",
+            AuditAction::UserAdd,
             format!("{name}: {old}"),
             format!("{name}: {}", role.as_str()),
         ),
@@ -192,13 +151,13 @@ pub fn delete_user(
     name: &str,
     by: &str,
 ) -> Result<bool, AccountError> {
-    let old = store.user(name)?.map(|u| u.role).unwrap_or_default();
+    let old = store.user(name)?.map_or("", |u| u.role.as_str());
     Ok(store.delete_user(
         name,
         &AuditEntry::new(
             by,
             "",
-            "user_delete",
+            AuditAction::UserDelete,
             format!("{name}: {old}"),
             "none".into(),
         ),
@@ -225,7 +184,7 @@ pub fn log_in(
     let (Some(user), true) = (user, ok) else {
         return Err(AccountError::BadCredentials);
     };
-    let role = Role::parse(&user.role).ok_or(AccountError::BadCredentials)?;
+    let role = user.role;
     let token = random_token();
     let csrf = random_token();
     store.put_login(&LoginRecord {
@@ -256,9 +215,9 @@ pub fn login_of(store: &mut dyn AccountStore, token: &str) -> Result<Option<Logi
     let Some(user) = store.user(&l.user)? else {
         return Ok(None);
     };
-    Ok(Role::parse(&user.role).map(|role| Login {
+    Ok(Some(Login {
         user: user.name,
-        role,
+        role: user.role,
         csrf: l.csrf,
     }))
 }

@@ -5,9 +5,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Args;
+use rehab_ilc::app::{database_path, open_store, App, ServeConfig};
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::robot::{run_robot, RobotOptions};
-use rehab_ilc::service::{ServeConfig, Service, ZenohSettings};
+use rehab_ilc::service::ZenohSettings;
 
 /// Arguments of `rehab-ilc serve`.
 #[derive(Debug, Args)]
@@ -30,8 +31,20 @@ pub struct ServeArgs {
     pub no_dashboard: bool,
 }
 
+/// Log events (refusals, alarms, controls, robot presence; Zenoh's own) go to stderr through
+/// `tracing`; `RUST_LOG` selects them (default: `info` for rehab-ilc, `warn` for the rest).
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rehab_ilc=info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
 /// Exit codes: 0 after Ctrl-C or SIGTERM, 1 if the service cannot start.
 pub fn run(args: &ServeArgs) -> ExitCode {
+    init_logging();
     let mut config = match &args.config {
         None => ServeConfig::default(),
         Some(path) => match std::fs::read_to_string(path)
@@ -63,7 +76,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         }
     };
     runtime.block_on(async move {
-        let service = match Service::start(&config).await {
+        let service = match App::start(&config).await {
             Ok(s) => s,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -76,7 +89,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             service.station_ids().join(", "),
             config.zenoh.listen,
             config.prefix,
-            config.data_dir.join(rehab_ilc::service::DATABASE).display()
+            database_path(&config).display()
         );
         if config.dashboard.enabled {
             let listener = match tokio::net::TcpListener::bind(&config.dashboard.listen).await {
@@ -135,9 +148,8 @@ pub fn run(args: &ServeArgs) -> ExitCode {
 /// Demo only: with no account in the database, creates `demo` (admin) with a random password
 /// and prints it once.
 fn demo_account(config: &ServeConfig) {
-    use rehab_ilc::storage::{AccountStore, SqliteStore};
-    let Ok(mut store) = SqliteStore::open(&config.data_dir.join(rehab_ilc::service::DATABASE))
-    else {
+    use rehab_ilc::storage::AccountStore;
+    let Ok(mut store) = open_store(config) else {
         return;
     };
     if store.users().map(|u| u.is_empty()).unwrap_or(false) {

@@ -95,7 +95,7 @@ pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
                 "cycle": c.cycle, "rmse_m": f.rmse_m, "rmse_theta": f.rmse_theta,
                 "max_abs_m": f.max_abs_m, "max_abs_theta_error": f.max_abs_theta_error,
                 "rms_alpha_change": c.rms_alpha_change, "lambda": c.lambda,
-                "status": c.status, "solve_seconds": c.solve_seconds,
+                "status": c.status.as_str(), "solve_seconds": c.solve_seconds,
             });
             println!("{v}");
         } else {

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand, ValueEnum};
 use rehab_ilc::accounts::{self, Role};
-use rehab_ilc::service::{ServeConfig, DATABASE};
-use rehab_ilc::storage::{AccountStore, SqliteStore};
+use rehab_ilc::app::{open_store, ServeConfig};
+use rehab_ilc::storage::AccountStore;
 
 /// Arguments of `rehab-ilc user`.
 #[derive(Debug, Args)]
@@ -98,8 +98,7 @@ fn run_inner(args: &UserArgs) -> Result<(), String> {
             .map_err(|e| format!("{}: {e}", path.display()))
             .and_then(|t| ServeConfig::from_toml(&t))?,
     };
-    let mut store =
-        SqliteStore::open(&config.data_dir.join(DATABASE)).map_err(|e| e.to_string())?;
+    let mut store = open_store(&config).map_err(|e| e.to_string())?;
     let by = format!(
         "cli:{}",
         std::env::var("USER").unwrap_or_else(|_| "unknown".into())
@@ -113,7 +112,7 @@ fn run_inner(args: &UserArgs) -> Result<(), String> {
         }
         UserCommand::List => {
             for u in store.users().map_err(|e| e.to_string())? {
-                println!("{}\t{}", u.name, u.role);
+                println!("{}\t{}", u.name, u.role.as_str());
             }
         }
         UserCommand::Delete { name } => {

@@ -16,14 +16,14 @@ use tokio_stream::{Stream, StreamExt, StreamMap};
 use super::auth::{blocking, may_act, may_admin, ApiError, Caller};
 use super::Dashboard;
 use crate::accounts::{self, AccountError, Role};
-use crate::service::{StationHandle, View};
+use crate::host::{StationHandle, View};
 use crate::station::{Control, ControlError};
 use crate::storage::{AccountStore, AuditEntry, Store};
 
 pub(super) fn handle<'a>(state: &'a Dashboard, id: &str) -> Result<&'a StationHandle, ApiError> {
     state
         .stations
-        .get(id)
+        .station(id)
         .ok_or_else(|| ApiError::NotFound(format!("no station {id:?} is hosted here")))
 }
 
@@ -49,7 +49,7 @@ pub async fn stations(State(state): State<Dashboard>, _: Caller) -> Json<Value> 
     let all: Vec<_> = state
         .station_ids()
         .iter()
-        .filter_map(|id| state.stations.get(id))
+        .filter_map(|id| state.stations.station(id))
         .map(|h| h.view().status)
         .collect();
     Json(json!(all))
@@ -84,7 +84,7 @@ pub async fn overview_events(
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let mut map = StreamMap::new();
     for id in state.station_ids() {
-        if let Some(h) = state.stations.get(&id) {
+        if let Some(h) = state.stations.station(&id) {
             map.insert(id, WatchStream::new(h.watch()));
         }
     }
@@ -128,6 +128,7 @@ pub async fn control(
     let changed = h.control(command, &login.user).await.map_err(|e| match e {
         ControlError::Refused { field, message } => ApiError::Refused { field, message },
         ControlError::Store(e) => ApiError::Storage(e.to_string()),
+        ControlError::Internal(e) => ApiError::Internal(e),
     })?;
     let view = h.view();
     Ok(Json(
@@ -169,7 +170,7 @@ pub async fn all_audit(
 #[derive(Serialize)]
 struct UserView {
     name: String,
-    role: String,
+    role: Role,
 }
 
 /// `GET /api/users` (admin): accounts and roles (never hashes).

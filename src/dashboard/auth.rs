@@ -44,6 +44,8 @@ pub enum ApiError {
     },
     /// Storage failed; nothing changed (500).
     Storage(String),
+    /// An internal fault (a station's task stopped); nothing changed (500).
+    Internal(String),
 }
 
 impl From<StoreError> for ApiError {
@@ -77,6 +79,7 @@ impl IntoResponse for ApiError {
                 Some(field),
             ),
             ApiError::Storage(m) => (StatusCode::INTERNAL_SERVER_ERROR, "storage", m, None),
+            ApiError::Internal(m) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", m, None),
         };
         let mut body = json!({ "error": code, "message": message });
         if let Some(f) = field {
@@ -92,7 +95,7 @@ pub async fn blocking<T: Send + 'static>(
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f)
         .await
-        .map_err(|e| ApiError::Storage(e.to_string()))?
+        .map_err(|e| ApiError::Internal(e.to_string()))?
 }
 
 fn cookie_token(headers: &HeaderMap) -> Option<String> {

@@ -10,7 +10,7 @@ use serde_json::json;
 use super::api::{audit_of, handle};
 use super::auth::{ApiError, Caller};
 use super::Dashboard;
-use crate::service::SessionExport;
+use crate::host::SessionExport;
 
 fn download(body: String, mime: &'static str, name: String) -> Response {
     (
@@ -123,7 +123,7 @@ pub async fn station_audit_csv(
             a.at,
             csv_field(&a.user),
             csv_field(&a.station),
-            csv_field(&a.action),
+            csv_field(&a.action.as_str()),
             csv_field(&a.old),
             csv_field(&a.new)
         );

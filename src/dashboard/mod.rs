@@ -10,7 +10,6 @@ mod auth;
 mod export;
 mod pages;
 
-use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
@@ -21,8 +20,8 @@ use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 
 use crate::accounts::LoginLimiter;
-use crate::service::StationHandle;
-use crate::storage::{SharedStore, SqliteStore};
+use crate::host::StationHost;
+use crate::storage::SharedStore;
 
 /// Dashboard settings (`[dashboard]` in the service configuration).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,23 +56,19 @@ pub const MAX_BODY_BYTES: usize = 64 << 10;
 /// What the handlers share.
 #[derive(Clone)]
 pub struct Dashboard {
-    stations: Arc<HashMap<String, StationHandle>>,
-    store: SharedStore<SqliteStore>,
+    stations: StationHost,
+    store: SharedStore,
     limiter: Arc<Mutex<LoginLimiter>>,
     secure_cookie: bool,
     trust_forwarded_for: bool,
 }
 
 impl Dashboard {
-    /// A dashboard over the stations of a running service and its database.
-    pub fn new(
-        stations: Arc<HashMap<String, StationHandle>>,
-        store: SharedStore<SqliteStore>,
-        settings: &DashboardSettings,
-    ) -> Self {
+    /// A dashboard over the hosted stations and their database.
+    pub fn new(stations: StationHost, settings: &DashboardSettings) -> Self {
         Self {
+            store: stations.store(),
             stations,
-            store,
             limiter: Arc::new(Mutex::new(LoginLimiter::default())),
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
@@ -81,9 +76,7 @@ impl Dashboard {
     }
 
     fn station_ids(&self) -> Vec<String> {
-        let mut ids: Vec<String> = self.stations.keys().cloned().collect();
-        ids.sort();
-        ids
+        self.stations.ids()
     }
 
     /// The routes.

@@ -1,41 +1,29 @@
-//! `rehab-ilc serve`: the station service over Zenoh. A thin adapter: queries are parsed,
-//! routed to the station's task ([`actor`]) and answered; all rules live in [`crate::station`].
+//! The station service over Zenoh. A thin adapter over [`crate::host`]: queries are parsed,
+//! routed to the station's task and answered; all rules live in [`crate::station`].
 //!
 //! Key expressions (see `proto/README.md`): `<prefix>/<station>/trajectory` and
 //! `<prefix>/<station>/cycle` (queryables), `<prefix>/<station>/status` (queryable and
 //! published on every change), liveliness `<prefix>/<station>/robot` (robots) and
 //! `<prefix>/service/<instance>` (this service).
 
-mod actor;
 mod config;
 
-pub use actor::{SessionExport, StationHandle, View};
-pub use config::{ServeConfig, ZenohSettings};
-
-use std::collections::HashMap;
-use std::sync::Arc;
+pub use config::ZenohSettings;
 
 use thiserror::Error;
 use tokio::task::JoinHandle;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
+use crate::host::StationHost;
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, MAX_CYCLE_BYTES};
-use crate::station::{Station, StationConfig};
-use crate::storage::{SharedStore, SqliteStore};
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
 pub enum ServiceError {
-    /// Invalid configuration.
+    /// Invalid Zenoh settings.
     #[error("configuration: {0}")]
     Config(String),
-    /// A station could not be opened.
-    #[error(transparent)]
-    Station(#[from] crate::station::StationError),
-    /// Storage failed.
-    #[error(transparent)]
-    Store(#[from] crate::storage::StoreError),
     /// Zenoh failed.
     #[error("zenoh: {0}")]
     Zenoh(String),
@@ -45,44 +33,26 @@ fn zerr(e: impl std::fmt::Display) -> ServiceError {
     ServiceError::Zenoh(e.to_string())
 }
 
-/// File name of the database inside `data_dir`.
-pub const DATABASE: &str = "rehab-ilc.sqlite";
-
-type Stations = Arc<HashMap<String, StationHandle>>;
-
-/// A running service.
+/// A running Zenoh service over the hosted stations.
 pub struct Service {
     session: zenoh::Session,
-    stations: Stations,
-    store: SharedStore<SqliteStore>,
     tasks: Vec<JoinHandle<()>>,
 }
 
 impl Service {
-    /// Opens every station (resuming stored sessions), then declares the queryables, the
-    /// liveliness token and subscriber, and starts publishing status.
-    pub async fn start(config: &ServeConfig) -> Result<Self, ServiceError> {
-        let device = config.device_limits().map_err(ServiceError::Config)?;
-        let db = config.data_dir.join(DATABASE);
-        let store = SharedStore::new(SqliteStore::open(&db)?);
-        let mut stations = HashMap::new();
-        for spec in &config.stations {
-            let id = spec.id.to_string();
-            if stations.contains_key(&id) {
-                return Err(ServiceError::Config(format!(
-                    "station {id} is configured twice"
-                )));
-            }
-            let station_config = StationConfig::new(spec.clone(), &device)
-                .map_err(|e| ServiceError::Config(e.to_string()))?;
-            let mut station_store = store.clone();
-            let station = Station::open(station_config, &device, &mut station_store)?;
-            stations.insert(id, StationHandle::spawn(station, station_store));
-        }
-        let stations: Stations = Arc::new(stations);
-        let zcfg = config.zenoh.to_zenoh().map_err(ServiceError::Config)?;
+    /// Declares the queryables of every station of `host` under `prefix`, the service's
+    /// liveliness token `<prefix>/service/<instance>` and the robots' liveliness subscriber,
+    /// and starts publishing status.
+    pub async fn start(
+        zenoh: &ZenohSettings,
+        prefix: &str,
+        instance: &str,
+        host: &StationHost,
+    ) -> Result<Self, ServiceError> {
+        let stations = host.clone();
+        let zcfg = zenoh.to_zenoh().map_err(ServiceError::Config)?;
         let session = zenoh::open(zcfg).await.map_err(zerr)?;
-        let prefix = config.prefix.clone();
+        let prefix = prefix.to_string();
         let mut tasks = Vec::new();
 
         for (suffix, kind) in [
@@ -105,7 +75,7 @@ impl Service {
             }));
         }
 
-        for (id, handle) in stations.iter() {
+        for (id, handle) in stations.stations() {
             let mut rx = handle.watch();
             let session = session.clone();
             let key = format!("{prefix}/{id}/status");
@@ -131,7 +101,7 @@ impl Service {
             tasks.push(tokio::spawn(async move {
                 while let Ok(sample) = robots.recv_async().await {
                     if let Some(id) = station_of(sample.key_expr().as_str(), &prefix) {
-                        if let Some(h) = stations.get(id) {
+                        if let Some(h) = stations.station(id) {
                             h.robot_online(sample.kind() == SampleKind::Put).await;
                         }
                     }
@@ -140,7 +110,7 @@ impl Service {
         }
         let token = session
             .liveliness()
-            .declare_token(format!("{prefix}/service/{}", config.instance))
+            .declare_token(format!("{prefix}/service/{instance}"))
             .await
             .map_err(zerr)?;
         tasks.push(tokio::spawn(async move {
@@ -148,32 +118,7 @@ impl Service {
             let _token = token;
             std::future::pending::<()>().await;
         }));
-        Ok(Self {
-            session,
-            stations,
-            store,
-            tasks,
-        })
-    }
-
-    /// A hosted station.
-    pub fn station(&self, id: &str) -> Option<&StationHandle> {
-        self.stations.get(id)
-    }
-
-    /// The therapists' dashboard over these stations and this database.
-    pub fn dashboard(
-        &self,
-        settings: &crate::dashboard::DashboardSettings,
-    ) -> crate::dashboard::Dashboard {
-        crate::dashboard::Dashboard::new(self.stations.clone(), self.store.clone(), settings)
-    }
-
-    /// Ids of the hosted stations.
-    pub fn station_ids(&self) -> Vec<String> {
-        let mut ids: Vec<String> = self.stations.keys().cloned().collect();
-        ids.sort();
-        ids
+        Ok(Self { session, tasks })
     }
 
     /// Stops the tasks and closes the Zenoh session.
@@ -200,12 +145,12 @@ fn station_of<'a>(key: &'a str, prefix: &str) -> Option<&'a str> {
         .next()
 }
 
-async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
+async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
     let key = query.key_expr().clone();
     let id = station_of(key.as_str(), prefix)
         .unwrap_or_default()
         .to_string();
-    let result: Result<String, ErrorMsg> = match stations.get(&id) {
+    let result: Result<String, ErrorMsg> = match stations.station(&id) {
         None => Err(ErrorMsg {
             code: ErrorCode::UnknownStation,
             message: format!("no station {id:?} is hosted here"),
@@ -257,7 +202,7 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &Stations) {
 
 fn json<T: serde::Serialize>(v: &T) -> Result<String, ErrorMsg> {
     serde_json::to_string(v).map_err(|e| ErrorMsg {
-        code: ErrorCode::Storage,
+        code: ErrorCode::Internal,
         message: e.to_string(),
         expected_cycle: None,
     })

@@ -8,7 +8,7 @@ use thiserror::Error;
 
 use super::config::within_device;
 use super::safety::SafetyEnvelope;
-use super::station::{trajectory_msg, Station};
+use super::station::{stored_state, trajectory_msg, Overrides, Session, Station};
 use crate::law::LawConfig;
 use crate::limits::InputLimits;
 use crate::plant::nominal_first_input;
@@ -17,7 +17,7 @@ use crate::protocol::LearningState;
 use crate::reference::paper_theta;
 use crate::solver::project_onto_limits;
 use crate::station::validate::M_RANGE;
-use crate::storage::{AuditEntry, Effect, Store, StoreError};
+use crate::storage::{AuditAction, AuditEntry, Effect, Store, StoreError};
 
 /// A change of the safety limits; absent fields keep their current value. Units: alpha deg,
 /// y m, rates per sample (0.1 s), moment Nm.
@@ -65,14 +65,14 @@ pub enum Control {
 
 impl Control {
     /// The audit trail's word for it.
-    pub fn action(&self) -> &'static str {
+    pub fn action(&self) -> AuditAction {
         match self {
-            Control::Pause => "pause",
-            Control::Resume => "resume",
-            Control::Halt => "halt",
-            Control::Reset => "reset",
-            Control::Law { .. } => "law",
-            Control::Limits(_) => "limits",
+            Control::Pause => AuditAction::Pause,
+            Control::Resume => AuditAction::Resume,
+            Control::Halt => AuditAction::Halt,
+            Control::Reset => AuditAction::Reset,
+            Control::Law { .. } => AuditAction::Law,
+            Control::Limits(_) => AuditAction::Limits,
         }
     }
 }
@@ -91,6 +91,9 @@ pub enum ControlError {
     /// Storing the change failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The station could not be reached (its task stopped); nothing changed.
+    #[error("internal: {0}")]
+    Internal(String),
 }
 
 fn refused(field: &str, message: impl Into<String>) -> ControlError {
@@ -170,8 +173,10 @@ impl Station {
                 if same {
                     return Ok(false);
                 }
-                let name = super::station::state_name(target);
-                store.record_action(&audit(json(&old), json(&target)), &[Effect::State(name)])?;
+                store.record_action(
+                    &audit(json(&old), json(&target)),
+                    &[Effect::State(stored_state(target))],
+                )?;
                 self.state = target;
                 Ok(true)
             }
@@ -189,7 +194,7 @@ impl Station {
                     .map_err(|e| refused("reset", format!("first trajectory: {e}")))?;
                 let old = format!(
                     "session {} at cycle {}",
-                    self.session, self.trajectory.cycle
+                    self.session.id, self.session.trajectory.cycle
                 );
                 let session = store
                     .record_action(
@@ -199,19 +204,14 @@ impl Station {
                                 patient: &self.config.spec.patient,
                                 first: &first,
                             },
-                            Effect::State("learning"),
+                            Effect::State(LearningState::Learning),
                         ],
                     )?
                     .ok_or_else(|| StoreError("no session id returned".into()))?;
-                self.session = session;
-                self.history.clear();
-                self.accepted.clear();
-                self.metrics.clear();
-                self.trajectory = first;
-                self.superseded = None;
-                self.law = Some(self.config.law.build());
+                self.session = Session::start(session, first);
+                self.learner.reset(&self.config.law);
                 self.state = LearningState::Learning;
-                self.alarms.clear();
+                self.alarms.clear_all();
                 Ok(true)
             }
             Control::Law { law } => {
@@ -223,12 +223,12 @@ impl Station {
                 let new = config.kind().as_str().to_string();
                 let overrides = StoredOverrides {
                     law: Some(*law),
-                    ..self.overrides.clone()
+                    ..self.overrides.stored.clone()
                 };
                 store.record_action(&audit(old, new), &[Effect::Overrides(&json(&overrides))])?;
-                self.law = Some(config.build());
+                self.learner.replace_law(config.build());
                 self.config.law = config;
-                self.overrides = overrides;
+                self.overrides.stored = overrides;
                 Ok(true)
             }
             Control::Limits(o) => self.override_limits(o, user, store),
@@ -250,8 +250,8 @@ impl Station {
         };
         let limits: InputLimits = spec.to_limits().map_err(|e| refused(&e.field, e.message))?;
         within_device(&limits, &self.device).map_err(|e| refused(&e.field, e.message))?;
-        let moment_alarm = check_moment_alarm(o.moment_alarm.unwrap_or(self.moment_alarm))?;
-        if limits == self.config.limits && moment_alarm == self.moment_alarm {
+        let moment_alarm = check_moment_alarm(o.moment_alarm.unwrap_or(self.moment_alarm()))?;
+        if limits == self.config.limits && moment_alarm == self.moment_alarm() {
             return Ok(false);
         }
         // the pending trajectory: the closest one within the new limits, checked again
@@ -260,43 +260,52 @@ impl Station {
             self.config.spec.samples,
             self.config.spec.safety.start_transfer_samples,
         );
-        let pending = self.current_input();
-        let projected = project_onto_limits(&self.system, &limits, &pending)
+        let pending = self.session.input();
+        let projected = project_onto_limits(self.system(), &limits, &pending)
             .map_err(|e| refused("limits", format!("no trajectory within them: {e}")))?;
         let reissued = trajectory_msg(
             self.id(),
-            self.trajectory.cycle,
+            self.session.trajectory.cycle,
             self.config.spec.ts,
             &projected,
         );
         envelope
             .check(&reissued)
             .map_err(|e| refused("limits", format!("recomputed trajectory: {e}")))?;
-        let changed = reissued != self.trajectory;
+        let changed = reissued != self.session.trajectory;
         let overrides = StoredOverrides {
             limits: Some(spec),
             moment_alarm: Some(moment_alarm),
-            ..self.overrides.clone()
+            ..self.overrides.stored.clone()
         };
-        let old = serde_json::json!({ "limits": current, "moment_alarm": self.moment_alarm });
+        let old = serde_json::json!({ "limits": current, "moment_alarm": self.moment_alarm() });
         let new = serde_json::json!({ "limits": spec, "moment_alarm": moment_alarm });
         let json_overrides = json(&overrides);
         let mut effects = vec![Effect::Overrides(&json_overrides)];
         if changed {
-            effects.push(Effect::Reissue(self.session, &reissued));
+            effects.push(Effect::Reissue(self.session.id, &reissued));
         }
         store.record_action(
-            &AuditEntry::new(user, self.id(), "limits", old.to_string(), new.to_string()),
+            &AuditEntry::new(
+                user,
+                self.id(),
+                AuditAction::Limits,
+                old.to_string(),
+                new.to_string(),
+            ),
             &effects,
         )?;
         if changed {
             // the robot may be running the old one: its submission is not a deviation
-            self.superseded = Some(std::mem::replace(&mut self.trajectory, reissued));
+            self.session.superseded =
+                Some(std::mem::replace(&mut self.session.trajectory, reissued));
         }
         self.config.limits = limits;
         self.envelope = envelope;
-        self.moment_alarm = moment_alarm;
-        self.overrides = overrides;
+        self.overrides = Overrides {
+            stored: overrides,
+            moment_alarm,
+        };
         Ok(true)
     }
 }

@@ -11,12 +11,13 @@ use nalgebra::DVector;
 use crate::law::{CycleRecord, LearningLaw, StepContext, StepOutcome};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
+use crate::protocol::FaultCode;
 
 /// Why the law gave no usable answer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LawFault {
-    /// `law_failed`, `law_panicked` or `law_deadline`.
-    pub code: &'static str,
+    /// What went wrong.
+    pub code: FaultCode,
     /// Detail.
     pub message: String,
 }
@@ -91,7 +92,7 @@ impl LawRunner {
                     Ok(w) => w,
                     Err(e) => {
                         let fault = LawFault {
-                            code: "law_failed",
+                            code: FaultCode::LawFailed,
                             message: format!("could not start the law's thread: {e}"),
                         };
                         return (Some(job.0), Err(fault), 0.0);
@@ -110,7 +111,7 @@ impl LawRunner {
             Ok((law, result)) => {
                 self.worker = Some((tx, rx));
                 let result = result.map_err(|e| LawFault {
-                    code: "law_failed",
+                    code: FaultCode::LawFailed,
                     message: e.to_string(),
                 });
                 (Some(law), result, seconds)
@@ -118,7 +119,7 @@ impl LawRunner {
             Err(mpsc::RecvTimeoutError::Timeout) => (
                 None,
                 Err(LawFault {
-                    code: "law_deadline",
+                    code: FaultCode::LawDeadline,
                     message: format!(
                         "the law took longer than its deadline of {} ms",
                         deadline.as_millis()
@@ -129,7 +130,7 @@ impl LawRunner {
             Err(mpsc::RecvTimeoutError::Disconnected) => (
                 None,
                 Err(LawFault {
-                    code: "law_panicked",
+                    code: FaultCode::LawPanicked,
                     message: "the law panicked".into(),
                 }),
                 seconds,

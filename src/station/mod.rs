@@ -1,25 +1,27 @@
 //! Station logic: configuration, validation, safety check and learning state. Knows nothing of
 //! Zenoh or HTTP; storage is reached through [`crate::storage::Store`].
 
+mod alarms;
 mod config;
 mod control;
 mod guard;
 mod id;
+mod learner;
 mod safety;
 mod snapshot;
 #[allow(clippy::module_inception)]
 mod station;
+mod submit;
 mod validate;
 
 pub use config::{within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec};
 pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
 pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
+pub use learner::KEEP_HISTORY;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
-pub use station::{
-    trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES, KEEP_HISTORY,
-};
+pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES};
 pub use validate::{
     check_payload, deviation, Refusal, APPLIED_MARGIN, ISSUED_TOLERANCE, M_RANGE, THETA_RANGE,
 };

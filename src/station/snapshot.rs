@@ -42,7 +42,7 @@ impl Station {
         let accepted = self.accepted();
         let mut r = deinterleave(self.reference(), 2).into_iter();
         StationSnapshot {
-            session: self.session,
+            session: self.session.id,
             ts: self.config.spec.ts,
             limits: LimitsSpec::from(self.limits()),
             device: LimitsSpec::from(self.device()),
@@ -54,7 +54,7 @@ impl Station {
                 .skip(accepted.len().saturating_sub(RECENT_CYCLES))
                 .map(|c| c.msg.clone())
                 .collect(),
-            metrics: self.metrics.iter().cloned().collect(),
+            metrics: self.session.metrics.iter().cloned().collect(),
         }
     }
 }

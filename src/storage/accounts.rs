@@ -6,13 +6,53 @@ use rusqlite::{params, OptionalExtension};
 use super::sqlite::{err, insert_audit, now};
 use super::{AuditEntry, SqliteStore, StoreError};
 
+/// What an account may do.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Sees every page; changes nothing.
+    Viewer,
+    /// Also pauses, resumes, halts, resets, switches law and overrides limits.
+    Therapist,
+    /// Also manages accounts.
+    Admin,
+}
+
+impl Role {
+    /// `viewer`, `therapist` or `admin`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Therapist => "therapist",
+            Role::Admin => "admin",
+        }
+    }
+
+    /// Parses `viewer`, `therapist` or `admin`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "viewer" => Some(Role::Viewer),
+            "therapist" => Some(Role::Therapist),
+            "admin" => Some(Role::Admin),
+            _ => None,
+        }
+    }
+
+    /// May act on stations (therapists and admins).
+    pub fn can_act(self) -> bool {
+        self >= Role::Therapist
+    }
+}
+
 /// An account as stored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UserRecord {
     /// Login name.
     pub name: String,
-    /// `viewer`, `therapist` or `admin`.
-    pub role: String,
+    /// Its role.
+    pub role: Role,
     /// Argon2id hash in PHC string format (never the password).
     pub password_hash: String,
 }
@@ -68,7 +108,16 @@ CREATE TABLE IF NOT EXISTS logins (
 fn user_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<UserRecord> {
     Ok(UserRecord {
         name: r.get(0)?,
-        role: r.get(1)?,
+        role: {
+            let text: String = r.get(1)?;
+            Role::parse(&text).ok_or_else(|| {
+                rusqlite::Error::FromSqlConversionFailure(
+                    1,
+                    rusqlite::types::Type::Text,
+                    format!("unknown role {text:?}").into(),
+                )
+            })?
+        },
         password_hash: r.get(2)?,
     })
 }
@@ -98,7 +147,7 @@ impl AccountStore for SqliteStore {
         let tx = self.conn.transaction().map_err(err)?;
         tx.execute(
             "INSERT OR REPLACE INTO users (name, role, password_hash, changed_at) VALUES (?1, ?2, ?3, ?4)",
-            params![user.name, user.role, user.password_hash, now()],
+            params![user.name, user.role.as_str(), user.password_hash, now()],
         )
         .map_err(err)?;
         insert_audit(&tx, audit)?;

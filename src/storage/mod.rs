@@ -6,14 +6,14 @@
 mod accounts;
 mod sqlite;
 
-pub use accounts::{AccountStore, LoginRecord, UserRecord};
+pub use accounts::{AccountStore, LoginRecord, Role, UserRecord};
 pub use sqlite::SqliteStore;
 
 use std::sync::{Arc, Mutex};
 
 use thiserror::Error;
 
-use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, TrajectoryMsg};
+use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg};
 
 /// A storage failure; the operation that met it changed nothing.
 #[derive(Debug, Error)]
@@ -33,9 +33,6 @@ pub struct AcceptedCycle {
     pub metrics: CycleMetrics,
     /// Alarms this cycle raised (stored with it).
     pub alarms: Vec<AlarmMsg>,
-    /// Why this cycle halted the station, if it did (the halt is stored and audited with the
-    /// cycle, as done by `system`).
-    pub halt: Option<String>,
 }
 
 /// The active session of a station as stored.
@@ -59,8 +56,8 @@ pub struct AuditEntry {
     pub user: String,
     /// Station id (empty for account actions).
     pub station: String,
-    /// What was done: `pause`, `resume`, `halt`, `reset`, `law`, `limits`, `user_add`, ...
-    pub action: String,
+    /// What was done.
+    pub action: AuditAction,
     /// Value before (JSON or text).
     pub old: String,
     /// Value after (JSON or text).
@@ -69,23 +66,53 @@ pub struct AuditEntry {
 
 impl AuditEntry {
     /// An entry to be time-stamped by the store.
-    pub fn new(user: &str, station: &str, action: &str, old: String, new: String) -> Self {
+    pub fn new(user: &str, station: &str, action: AuditAction, old: String, new: String) -> Self {
         Self {
             at: 0.0,
             user: user.into(),
             station: station.into(),
-            action: action.into(),
+            action,
             old,
             new,
         }
     }
 }
 
+/// What an audited action did; stored as its snake_case name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AuditAction {
+    /// Learning paused.
+    Pause,
+    /// Learning resumed.
+    Resume,
+    /// Station halted (by a therapist, or by `system` on a measured-data alarm).
+    Halt,
+    /// New session from the first trajectory.
+    Reset,
+    /// Learning law switched.
+    Law,
+    /// Safety limits overridden.
+    Limits,
+    /// Account created or replaced.
+    UserAdd,
+    /// Account deleted.
+    UserDelete,
+}
+
+impl AuditAction {
+    /// The stable name stored and shown.
+    pub fn as_str(self) -> String {
+        crate::protocol::wire_name(&self)
+    }
+}
+
 /// What an audited action changes; written in one transaction with its audit entry.
 #[derive(Debug, Clone, Copy)]
 pub enum Effect<'a> {
-    /// The learning state becomes `learning`, `paused` or `halted`.
-    State(&'a str),
+    /// The learning state becomes `learning`, `paused` or `halted` (never `converged`:
+    /// that is a reading of the learning, not a state anybody sets).
+    State(LearningState),
     /// The station's therapist overrides (JSON) replace the previous ones.
     Overrides(&'a str),
     /// The pending trajectory of a session is replaced.
@@ -106,7 +133,7 @@ pub trait Store: Send {
     /// Records a configuration change (JSON) with who made it.
     fn record_config(&mut self, station: &str, config: &str, by: &str) -> Result<(), StoreError>;
     /// The latest recorded learning state (`learning`, `paused`, `halted`), if any.
-    fn state(&mut self, station: &str) -> Result<Option<String>, StoreError>;
+    fn state(&mut self, station: &str) -> Result<Option<LearningState>, StoreError>;
     /// The latest therapist overrides (JSON), if any.
     fn overrides(&mut self, station: &str) -> Result<Option<String>, StoreError>;
     /// Applies `effects` and appends `audit`, all or nothing. Returns the id of a session
@@ -131,48 +158,54 @@ pub trait Store: Send {
     ) -> Result<i64, StoreError>;
     /// Replaces the pending trajectory of a session (after the limits changed under it).
     fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError>;
-    /// Atomically stores an accepted cycle and the trajectory issued after it.
+    /// Atomically stores an accepted cycle, the trajectory issued after it and, if given, an
+    /// audited action taken with the cycle (its effects and entry, as [`Store::record_action`]).
     fn commit_cycle(
         &mut self,
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError>;
 }
 
-/// One store shared by several stations: each call takes the lock, so writers queue in
-/// order instead of colliding on SQLite's file lock (whose busy handler sleeps up to 100 ms).
-pub struct SharedStore<S>(Arc<Mutex<S>>);
+/// A whole database: the stations' store and the accounts' store in one backend.
+pub trait Database: Store + AccountStore {}
 
-impl<S> Clone for SharedStore<S> {
-    fn clone(&self) -> Self {
-        Self(Arc::clone(&self.0))
-    }
-}
+impl<T: Store + AccountStore> Database for T {}
 
-impl<S> SharedStore<S> {
+/// One database shared by every station and the dashboard: each call takes the lock, so
+/// writers queue in order instead of colliding on the backend's own locks (SQLite's busy
+/// handler sleeps up to 100 ms). The backend is chosen by the composition root.
+#[derive(Clone)]
+pub struct SharedStore(Arc<Mutex<dyn Database>>);
+
+impl SharedStore {
     /// Shares `store`.
-    pub fn new(store: S) -> Self {
+    pub fn new(store: impl Database + 'static) -> Self {
         Self(Arc::new(Mutex::new(store)))
     }
 
-    fn with<T>(&self, f: impl FnOnce(&mut S) -> Result<T, StoreError>) -> Result<T, StoreError> {
+    fn with<T>(
+        &self,
+        f: impl FnOnce(&mut dyn Database) -> Result<T, StoreError>,
+    ) -> Result<T, StoreError> {
         let mut guard = self
             .0
             .lock()
             .map_err(|_| StoreError("store lock poisoned".into()))?;
-        f(&mut guard)
+        f(&mut *guard)
     }
 }
 
-impl<S: Store> Store for SharedStore<S> {
+impl Store for SharedStore {
     fn config(&mut self, station: &str) -> Result<Option<String>, StoreError> {
         self.with(|s| s.config(station))
     }
     fn record_config(&mut self, station: &str, config: &str, by: &str) -> Result<(), StoreError> {
         self.with(|s| s.record_config(station, config, by))
     }
-    fn state(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+    fn state(&mut self, station: &str) -> Result<Option<LearningState>, StoreError> {
         self.with(|s| s.state(station))
     }
     fn overrides(&mut self, station: &str) -> Result<Option<String>, StoreError> {
@@ -210,12 +243,13 @@ impl<S: Store> Store for SharedStore<S> {
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
-        self.with(|s| s.commit_cycle(session, cycle, next))
+        self.with(|s| s.commit_cycle(session, cycle, next, action))
     }
 }
 
-impl<S: AccountStore> AccountStore for SharedStore<S> {
+impl AccountStore for SharedStore {
     fn user(&mut self, name: &str) -> Result<Option<UserRecord>, StoreError> {
         self.with(|s| s.user(name))
     }

@@ -7,7 +7,9 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rusqlite::{params, Connection, OptionalExtension};
 
 use super::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
-use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, TrajectoryMsg};
+use crate::protocol::{
+    from_wire_name, wire_name, AlarmMsg, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
+};
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS config_changes (
@@ -92,7 +94,7 @@ pub(super) fn err(e: impl std::fmt::Display) -> StoreError {
 pub(super) fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
     tx.execute(
         "INSERT INTO audit (at, user, station, action, old, new) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-        params![now(), a.user, a.station, a.action, a.old, a.new],
+        params![now(), a.user, a.station, a.action.as_str(), a.old, a.new],
     )
     .map(|_| ())
     .map_err(err)
@@ -131,6 +133,51 @@ fn insert_session(
     let id = tx.last_insert_rowid();
     insert_trajectory(tx, id, first)?;
     Ok(id)
+}
+
+/// A stored snake_case name read back as its enum; an unknown name is a storage error.
+fn named<T: for<'de> serde::Deserialize<'de>>(column: usize, text: String) -> rusqlite::Result<T> {
+    from_wire_name(&text).ok_or_else(|| {
+        rusqlite::Error::FromSqlConversionFailure(
+            column,
+            rusqlite::types::Type::Text,
+            format!("unknown name {text:?}").into(),
+        )
+    })
+}
+
+/// Applies `effects` and appends `audit` inside `tx`; the id of a session started by
+/// [`Effect::NewSession`].
+fn apply_action(
+    tx: &Connection,
+    audit: &AuditEntry,
+    effects: &[Effect<'_>],
+) -> Result<Option<i64>, StoreError> {
+    let mut session = None;
+    for effect in effects {
+        match *effect {
+            Effect::State(state) => {
+                tx.execute(
+                    "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
+                    params![audit.station, now(), audit.user, wire_name(&state)],
+                )
+                .map_err(err)?;
+            }
+            Effect::Overrides(json) => {
+                tx.execute(
+                    "INSERT INTO overrides (station, at, overrides) VALUES (?1, ?2, ?3)",
+                    params![audit.station, now(), json],
+                )
+                .map_err(err)?;
+            }
+            Effect::Reissue(id, t) => insert_trajectory(tx, id, t)?,
+            Effect::NewSession { patient, first } => {
+                session = Some(insert_session(tx, &audit.station, patient, first)?);
+            }
+        }
+    }
+    insert_audit(tx, audit)?;
+    Ok(session)
 }
 
 pub(super) fn now() -> f64 {
@@ -183,12 +230,12 @@ impl Store for SqliteStore {
             .map_err(err)
     }
 
-    fn state(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+    fn state(&mut self, station: &str) -> Result<Option<LearningState>, StoreError> {
         self.conn
             .query_row(
                 "SELECT state FROM state_changes WHERE station = ?1 ORDER BY id DESC LIMIT 1",
                 params![station],
-                |r| r.get(0),
+                |r| named(0, r.get(0)?),
             )
             .optional()
             .map_err(err)
@@ -211,30 +258,7 @@ impl Store for SqliteStore {
         effects: &[Effect<'_>],
     ) -> Result<Option<i64>, StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
-        let mut session = None;
-        for effect in effects {
-            match *effect {
-                Effect::State(state) => {
-                    tx.execute(
-                        "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
-                        params![audit.station, now(), audit.user, state],
-                    )
-                    .map_err(err)?;
-                }
-                Effect::Overrides(json) => {
-                    tx.execute(
-                        "INSERT INTO overrides (station, at, overrides) VALUES (?1, ?2, ?3)",
-                        params![audit.station, now(), json],
-                    )
-                    .map_err(err)?;
-                }
-                Effect::Reissue(id, t) => insert_trajectory(&tx, id, t)?,
-                Effect::NewSession { patient, first } => {
-                    session = Some(insert_session(&tx, &audit.station, patient, first)?);
-                }
-            }
-        }
-        insert_audit(&tx, audit)?;
+        let session = apply_action(&tx, audit, effects)?;
         tx.commit().map_err(err)?;
         Ok(session)
     }
@@ -253,7 +277,7 @@ impl Store for SqliteStore {
                     at: r.get(0)?,
                     user: r.get(1)?,
                     station: r.get(2)?,
-                    action: r.get(3)?,
+                    action: named(3, r.get(3)?)?,
                     old: r.get(4)?,
                     new: r.get(5)?,
                 })
@@ -298,7 +322,6 @@ impl Store for SqliteStore {
                 flag,
                 metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
                 alarms: Vec::new(),
-                halt: None,
             });
         }
         let payload: String = self
@@ -337,6 +360,7 @@ impl Store for SqliteStore {
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
         tx.execute(
@@ -371,38 +395,15 @@ impl Store for SqliteStore {
                     session,
                     a.cycle as i64,
                     now(),
-                    a.priority,
-                    a.code,
+                    wire_name(&a.priority),
+                    wire_name(&a.code),
                     a.message
                 ],
             )
             .map_err(err)?;
         }
-        if let Some(reason) = &cycle.halt {
-            let (station, state): (String, Option<String>) = tx
-                .query_row(
-                    "SELECT s.station, (SELECT state FROM state_changes c WHERE c.station = s.station
-                                        ORDER BY c.id DESC LIMIT 1)
-                     FROM sessions s WHERE s.id = ?1",
-                    params![session],
-                    |r| Ok((r.get(0)?, r.get(1)?)),
-                )
-                .map_err(err)?;
-            tx.execute(
-                "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, 'system', 'halted')",
-                params![station, now()],
-            )
-            .map_err(err)?;
-            insert_audit(
-                &tx,
-                &AuditEntry::new(
-                    "system",
-                    &station,
-                    "halt",
-                    state.unwrap_or_else(|| "learning".into()),
-                    format!("halted at cycle {}: {reason}", cycle.msg.cycle),
-                ),
-            )?;
+        if let Some((audit, effects)) = action {
+            apply_action(&tx, audit, effects)?;
         }
         tx.commit().map_err(err)
     }
@@ -417,8 +418,8 @@ impl Store for SqliteStore {
         let rows = stmt
             .query_map(params![session], |r| {
                 Ok(AlarmMsg {
-                    priority: r.get(0)?,
-                    code: r.get(1)?,
+                    priority: named(0, r.get(0)?)?,
+                    code: named(1, r.get(1)?)?,
                     message: r.get(2)?,
                     cycle: r.get::<_, i64>(3)? as u64,
                 })

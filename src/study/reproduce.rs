@@ -176,7 +176,10 @@ pub fn reproduce(
                 let run = simulate(law, knee, opts.cycles, sim)
                     .map_err(|e| format!("{patient}/{name}: {e}"))?;
                 let tail = &run[run.len() - (run.len() / 3).max(1)..];
-                stalls += run.iter().filter(|c| c.status == "stalled").count();
+                stalls += run
+                    .iter()
+                    .filter(|c| c.status == crate::law::StepStatus::Stalled)
+                    .count();
                 steps += run.len();
                 m += tail.iter().map(|c| c.figures.rmse_m).sum::<f64>() / tail.len() as f64;
                 t += tail.iter().map(|c| c.figures.rmse_theta).sum::<f64>() / tail.len() as f64;

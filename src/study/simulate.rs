@@ -30,7 +30,7 @@ pub struct SimCycle {
     /// The paper's lambda of the step after this cycle (robust laws).
     pub lambda: Option<f64>,
     /// Step status.
-    pub status: String,
+    pub status: crate::law::StepStatus,
     /// Time of the step after this cycle [s].
     pub solve_seconds: f64,
 }
@@ -86,7 +86,7 @@ pub fn simulate(
             figures: tracking(&reference, &output),
             rms_alpha_change: rms_change(alpha_now, alpha_next),
             lambda: step.diagnostics.lambda,
-            status: step.diagnostics.status.as_str().to_string(),
+            status: step.diagnostics.status,
             solve_seconds: seconds,
             input: input.clone(),
             output,

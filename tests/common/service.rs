@@ -6,11 +6,12 @@ use std::path::Path;
 use std::time::Duration;
 
 use rehab_ilc::accounts::{self, Role};
+use rehab_ilc::app::{App, ServeConfig, DATABASE};
 use rehab_ilc::dashboard::DashboardSettings;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_cycle, RobotOptions};
-use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
+use rehab_ilc::service::ZenohSettings;
 use rehab_ilc::station::{Station, StationConfig};
 use rehab_ilc::station::{StationId, StationSpec};
 use rehab_ilc::storage::SqliteStore;
@@ -115,7 +116,7 @@ pub fn add_account(dir: &Path, name: &str, role: Role, password: &str) {
 
 /// A running service with its dashboard on a free loopback port.
 pub struct Running {
-    pub service: Service,
+    pub service: App,
     pub base: String,
     pub zenoh_port: u16,
     dashboard: tokio::task::JoinHandle<()>,
@@ -124,7 +125,7 @@ pub struct Running {
 impl Running {
     /// Starts the service of `cfg` and its dashboard.
     pub async fn start(cfg: &ServeConfig) -> Self {
-        let service = Service::start(cfg).await.unwrap();
+        let service = App::start(cfg).await.unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let dashboard = service.dashboard(&DashboardSettings::default());

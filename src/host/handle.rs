@@ -1,0 +1,259 @@
+//! One task per station: its submissions and controls are handled strictly in order, each
+//! on the blocking pool (the law itself runs on the station's own thread under its deadline),
+//! and stations never wait for each other.
+
+use std::sync::Arc;
+
+use tokio::sync::{mpsc, oneshot, watch};
+
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
+use crate::station::{Control, ControlError, Station, StationSnapshot};
+use crate::storage::{AcceptedCycle, Store};
+
+/// What readers see of a station without waiting for its queue.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// Trajectory to run next.
+    pub trajectory: TrajectoryMsg,
+    /// Status.
+    pub status: StatusMsg,
+    /// Limits, reference, latest cycles and figures (shared between readers).
+    pub snapshot: Arc<StationSnapshot>,
+}
+
+/// Every accepted cycle of a station's active session (for export).
+#[derive(Debug, Clone)]
+pub struct SessionExport {
+    /// Session id.
+    pub session: i64,
+    /// Patient pseudonym.
+    pub patient: String,
+    /// Accepted cycles, oldest first.
+    pub cycles: Vec<AcceptedCycle>,
+}
+
+type ControlReply = oneshot::Sender<Result<bool, ControlError>>;
+
+enum Command {
+    Submit(CycleMsg, oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>),
+    RobotOnline(bool),
+    Control(Control, String, ControlReply),
+    Export(oneshot::Sender<SessionExport>),
+}
+
+/// Handle of a running station task.
+#[derive(Clone)]
+pub struct StationHandle {
+    tx: mpsc::Sender<Command>,
+    view: watch::Receiver<View>,
+}
+
+fn internal(message: &str) -> ErrorMsg {
+    ErrorMsg {
+        code: ErrorCode::Internal,
+        message: message.into(),
+        expected_cycle: None,
+    }
+}
+
+/// Runs `f` on the station and its store off the async threads; `None` if it panicked (the
+/// station is then lost to this task).
+async fn off_runtime<S: Store + 'static, T: Send + 'static>(
+    station: Station,
+    store: S,
+    f: impl FnOnce(&mut Station, &mut S) -> T + Send + 'static,
+) -> Option<(Station, S, T)> {
+    tokio::task::spawn_blocking(move || {
+        let (mut station, mut store) = (station, store);
+        let r = f(&mut station, &mut store);
+        (station, store, r)
+    })
+    .await
+    .ok()
+}
+
+impl StationHandle {
+    /// Starts the task owning `station`, writing through `store`.
+    pub fn spawn<S: Store + 'static>(station: Station, store: S) -> Self {
+        let (tx, mut rx) = mpsc::channel::<Command>(256);
+        let (view_tx, view) = watch::channel(view_of(&station));
+        tokio::spawn(async move {
+            let mut slot = Some((station, store));
+            while let Some(cmd) = rx.recv().await {
+                let Some((mut station, mut store)) = slot.take() else {
+                    break;
+                };
+                match cmd {
+                    Command::Submit(msg, reply) => {
+                        let cycle = msg.cycle;
+                        let Some((st, sto, result)) =
+                            off_runtime(station, store, move |st, sto| st.submit(&msg, sto)).await
+                        else {
+                            let _ = reply.send(Err(internal("station task panicked")));
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        log_submission(&station, cycle, &result);
+                        let result = result.map_err(|r| ErrorMsg {
+                            code: r.code,
+                            message: r.message,
+                            expected_cycle: r.expected_cycle,
+                        });
+                        publish(&view_tx, &station);
+                        let _ = reply.send(result);
+                    }
+                    Command::RobotOnline(online) => {
+                        tracing::info!(station = station.id(), online, "robot presence");
+                        station.set_robot_online(online);
+                        publish(&view_tx, &station);
+                    }
+                    Command::Control(command, user, reply) => {
+                        let Some((st, sto, result)) =
+                            off_runtime(station, store, move |st, sto| {
+                                let r = st.control(&command, &user, sto);
+                                match &r {
+                                    Ok(changed) => tracing::info!(
+                                        station = st.id(),
+                                        user = %user,
+                                        action = %command.action().as_str(),
+                                        changed,
+                                        "control"
+                                    ),
+                                    Err(e) => tracing::warn!(
+                                        station = st.id(),
+                                        user = %user,
+                                        action = %command.action().as_str(),
+                                        error = %e,
+                                        "control refused"
+                                    ),
+                                }
+                                r
+                            })
+                            .await
+                        else {
+                            let _ = reply
+                                .send(Err(ControlError::Internal("station task panicked".into())));
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        publish(&view_tx, &station);
+                        let _ = reply.send(result);
+                    }
+                    Command::Export(reply) => {
+                        // every cycle, from the store (memory holds only the latest)
+                        let Some((st, sto, session)) =
+                            off_runtime(station, store, |st, sto| sto.active_session(st.id()))
+                                .await
+                        else {
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        if let Ok(Some(s)) = session {
+                            let _ = reply.send(SessionExport {
+                                session: s.id,
+                                patient: station.config().spec.patient.clone(),
+                                cycles: s.cycles,
+                            });
+                        }
+                    }
+                }
+                slot = Some((station, store));
+            }
+        });
+        Self { tx, view }
+    }
+
+    /// Submits a finished cycle; resolves once it is committed (or refused).
+    pub async fn submit(&self, msg: CycleMsg) -> Result<TrajectoryMsg, ErrorMsg> {
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Command::Submit(msg, tx))
+            .await
+            .map_err(|_| internal("station task stopped"))?;
+        rx.await.map_err(|_| internal("station task stopped"))?
+    }
+
+    /// Records robot presence.
+    pub async fn robot_online(&self, online: bool) {
+        let _ = self.tx.send(Command::RobotOnline(online)).await;
+    }
+
+    /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves
+    /// once it is stored. `Ok(false)`: it changed nothing.
+    pub async fn control(&self, command: Control, user: &str) -> Result<bool, ControlError> {
+        let stopped = || ControlError::Internal("station task stopped".into());
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Command::Control(command, user.to_string(), tx))
+            .await
+            .map_err(|_| stopped())?;
+        rx.await.map_err(|_| stopped())?
+    }
+
+    /// Every accepted cycle of the active session, in order.
+    pub async fn export(&self) -> Option<SessionExport> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(Command::Export(tx)).await.ok()?;
+        rx.await.ok()
+    }
+
+    /// The current view.
+    pub fn view(&self) -> View {
+        self.view.borrow().clone()
+    }
+
+    /// A receiver that wakes on every change.
+    pub fn watch(&self) -> watch::Receiver<View> {
+        self.view.clone()
+    }
+}
+
+/// Logs a submission's outcome: refusals as warnings, the alarms a cycle raised as warnings
+/// (high priority as errors), accepted cycles at debug level.
+fn log_submission(
+    station: &Station,
+    cycle: u64,
+    result: &Result<TrajectoryMsg, crate::station::Refusal>,
+) {
+    match result {
+        Err(r) => tracing::warn!(
+            station = station.id(),
+            cycle,
+            code = %crate::protocol::wire_name(&r.code),
+            message = %r.message,
+            "cycle refused"
+        ),
+        Ok(next) => {
+            let Some(last) = station.accepted().last().filter(|c| c.msg.cycle == cycle) else {
+                return;
+            };
+            tracing::debug!(
+                station = station.id(),
+                cycle,
+                max_abs_m = last.metrics.max_abs_m,
+                status = %last.metrics.status,
+                halt = next.halt,
+                "cycle accepted"
+            );
+            for a in &last.alarms {
+                if a.priority == crate::protocol::AlarmPriority::High {
+                    tracing::error!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
+                } else {
+                    tracing::warn!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
+                }
+            }
+        }
+    }
+}
+
+fn view_of(station: &Station) -> View {
+    View {
+        trajectory: station.trajectory(),
+        status: station.status(),
+        snapshot: Arc::new(station.snapshot()),
+    }
+}
+
+fn publish(tx: &watch::Sender<View>, station: &Station) {
+    let _ = tx.send(view_of(station));
+}

@@ -1,0 +1,134 @@
+//! The learning state of a station's session: the nominal model and reference, the learned
+//! history, and the law that turns it into the next input (run by [`LawRunner`]).
+
+use std::time::Duration;
+
+use nalgebra::DVector;
+
+use super::guard::{LawFault, LawInput, LawRunner};
+use crate::law::{CycleRecord, LawConfig, LearningLaw, StepOutcome};
+use crate::limits::InputLimits;
+use crate::model::LiftedSystem;
+use crate::protocol::CycleMsg;
+use crate::signal::interleave;
+use crate::solver::project_onto_limits;
+
+/// Learned cycles kept for the law (HOILC uses three, AOILC two, the others one).
+pub const KEEP_HISTORY: usize = 16;
+
+/// Keeps the last `keep` of `v`, trimming in batches so that pushes stay O(1) amortised.
+pub(super) fn trim<T>(v: &mut Vec<T>, keep: usize) {
+    if v.len() > 2 * keep {
+        v.drain(..v.len() - keep);
+    }
+}
+
+/// A submitted cycle as the laws see it (lifted, interleaved per sample).
+pub(super) fn record(msg: &CycleMsg) -> CycleRecord {
+    CycleRecord {
+        input: interleave(&[msg.alpha.clone(), msg.y.clone()]),
+        output: interleave(&[msg.m.clone(), msg.theta.clone()]),
+    }
+}
+
+/// Model, reference, learned history and the law.
+pub(super) struct Learner {
+    /// Nominal lifted model G.
+    pub(super) system: LiftedSystem,
+    /// Lifted reference `[r_M, r_Theta]` per sample.
+    pub(super) reference: DVector<f64>,
+    /// The law (taken while it runs on its thread; rebuilt if lost to a fault).
+    law: Option<Box<dyn LearningLaw>>,
+    /// The thread the law runs on.
+    runner: LawRunner,
+    /// Learned cycles, oldest first (the last [`KEEP_HISTORY`] after trimming).
+    history: Vec<CycleRecord>,
+}
+
+impl Learner {
+    /// A learner over `history` with the law of `config`.
+    pub(super) fn new(
+        system: LiftedSystem,
+        reference: DVector<f64>,
+        config: &LawConfig,
+        mut history: Vec<CycleRecord>,
+    ) -> Self {
+        trim(&mut history, KEEP_HISTORY);
+        Self {
+            system,
+            reference,
+            law: Some(config.build()),
+            runner: LawRunner::default(),
+            history,
+        }
+    }
+
+    /// Forgets the history and starts the law of `config` afresh (a new session).
+    pub(super) fn reset(&mut self, config: &LawConfig) {
+        self.history.clear();
+        self.law = Some(config.build());
+    }
+
+    /// Replaces the law.
+    pub(super) fn replace_law(&mut self, law: Box<dyn LearningLaw>) {
+        self.law = Some(law);
+    }
+
+    /// Learns from `record` tentatively: runs the law of `config` on the history with it
+    /// under `deadline`. On success the record stays in the history until
+    /// [`Learner::forget_last`] takes it back; on a fault it is taken back at once (two cycles
+    /// with the same input tell the learner nothing; AOILC would identify W from 0 / 0).
+    pub(super) fn learn(
+        &mut self,
+        record: CycleRecord,
+        limits: &InputLimits,
+        config: &LawConfig,
+        deadline: Duration,
+    ) -> Result<(StepOutcome, f64), LawFault> {
+        self.history.push(record);
+        let law = self.law.take().unwrap_or_else(|| config.build());
+        let input = LawInput {
+            system: self.system.clone(),
+            limits: limits.clone(),
+            reference: self.reference.clone(),
+            history: self.history.clone(),
+        };
+        let (law, result, seconds) = self.runner.run(law, input, deadline);
+        self.law = Some(law.unwrap_or_else(|| config.build()));
+        if result.is_err() {
+            self.history.pop();
+        }
+        result.map(|out| (out, seconds))
+    }
+
+    /// Takes back the record of the last successful [`Learner::learn`] (its step was not
+    /// sent, or its commit failed).
+    pub(super) fn forget_last(&mut self) {
+        self.history.pop();
+    }
+
+    /// Keeps the history bounded.
+    pub(super) fn trim(&mut self) {
+        trim(&mut self.history, KEEP_HISTORY);
+    }
+
+    /// A cycle whose applied input lies outside `limits` (the robot ran the trajectory a
+    /// limits override superseded, or tracked a saturated bound with a small error) is
+    /// learned from as if the closest admissible input `u'` had been applied: the output is
+    /// moved by the nominal model, `y' = y + G (u' - u)`. The laws see the same predicted
+    /// error `e - G (u_next - u)` as without the shift (so the step is unchanged in its
+    /// tracking term), and their base input is admissible.
+    pub(super) fn rebase(&self, mut r: CycleRecord, limits: &InputLimits) -> CycleRecord {
+        if limits.check(&r.input).is_ok() {
+            return r;
+        }
+        let admissible = project_onto_limits(&self.system, limits, &r.input).unwrap_or_else(|_| {
+            let mut u = r.input.clone();
+            limits.clamp_forward(&mut u);
+            u
+        });
+        r.output += self.system.apply(&(&admissible - &r.input));
+        r.input = admissible;
+        r
+    }
+}

@@ -1,0 +1,313 @@
+//! What a finished cycle does to a station, as a pipeline:
+//! [`validate`](Station::admit) -> [`decide`](Station::decide) (learn, check the proposal,
+//! raise alarms) -> [`commit`](Station::commit) (one transaction) -> [`apply`](Station::apply)
+//! (memory). A refusal stops at the first two steps and changes nothing; a failed commit takes
+//! back what `decide` learned.
+
+use std::time::Duration;
+
+use super::alarms::{alarm, measured_alarm};
+use super::config::FaultPolicy;
+use super::learner::record;
+use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
+use super::validate::{check_payload, deviation, Refusal};
+use crate::law::StepStatus;
+use crate::protocol::{
+    wire_name, AlarmCode, AlarmMsg, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode,
+    FaultCode, LearningState, TrajectoryMsg,
+};
+use crate::signal::interleave;
+use crate::storage::{AcceptedCycle, AuditAction, AuditEntry, Effect, Store};
+
+/// Whether a valid submission is new or a retry of the last accepted one.
+enum Admission {
+    /// The cycle expected next.
+    New,
+    /// The last accepted cycle again, with the same data: same answer, nothing learned twice.
+    Retry,
+}
+
+/// What the station decided for an admitted cycle, before it is committed.
+struct Decision {
+    /// The cycle as it will be stored.
+    accepted: AcceptedCycle,
+    /// The trajectory for the next cycle (passed the safety envelope, or the station halts).
+    next: TrajectoryMsg,
+    /// Why the station halts with this cycle, if it does.
+    halt: Option<String>,
+}
+
+/// The law's step status as a cycle status.
+fn cycle_status(s: StepStatus) -> CycleStatus {
+    match s {
+        StepStatus::Solved => CycleStatus::Solved,
+        StepStatus::AlmostSolved => CycleStatus::AlmostSolved,
+        StepStatus::Stalled => CycleStatus::Stalled,
+        StepStatus::Direct => CycleStatus::Direct,
+        StepStatus::Projected => CycleStatus::Projected,
+    }
+}
+
+impl Station {
+    /// Handles a finished cycle: validates it, learns from it, checks the next trajectory
+    /// against the safety envelope, commits both to `store` and returns the next trajectory.
+    /// A refusal leaves the station and the store unchanged.
+    pub fn submit(
+        &mut self,
+        msg: &CycleMsg,
+        store: &mut dyn Store,
+    ) -> Result<TrajectoryMsg, Refusal> {
+        if let Admission::Retry = self.admit(msg)? {
+            return Ok(self.trajectory());
+        }
+        let decision = self.decide(msg);
+        self.commit(&decision, store)?;
+        self.apply(decision);
+        Ok(self.trajectory())
+    }
+
+    /// Validate: the cycle number (retry, duplicate, out of order), the station's state and
+    /// the payload (lengths, finiteness, plausible ranges).
+    fn admit(&self, msg: &CycleMsg) -> Result<Admission, Refusal> {
+        let expected = self.session.trajectory.cycle;
+        let refuse = |code, message| Refusal {
+            code,
+            message,
+            expected_cycle: Some(expected),
+        };
+        if let Some(last) = self.session.accepted.last() {
+            if msg.cycle == last.msg.cycle {
+                return if same_content(&last.msg, msg) {
+                    Ok(Admission::Retry)
+                } else {
+                    Err(refuse(
+                        ErrorCode::Duplicate,
+                        format!("cycle {} was already accepted with other data", msg.cycle),
+                    ))
+                };
+            }
+        }
+        if self.state == LearningState::Halted {
+            return Err(refuse(
+                ErrorCode::Halted,
+                "the station is halted; a therapist must resume it".into(),
+            ));
+        }
+        if msg.cycle != expected {
+            return Err(refuse(
+                ErrorCode::WrongCycle,
+                format!("cycle {} submitted, expected {expected}", msg.cycle),
+            ));
+        }
+        check_payload(msg, self.config.spec.samples, &self.device)?;
+        Ok(Admission::New)
+    }
+
+    /// Decide: the input-deviation flag and the measured-data alarms, the law's step (if the
+    /// cycle is learned from), the safety envelope's verdict on the proposal and the fault
+    /// policy. A learned record stays in the learner's history; [`Station::commit`] takes it
+    /// back if the commit fails.
+    fn decide(&mut self, msg: &CycleMsg) -> Decision {
+        let expected = self.session.trajectory.cycle;
+        let flag = deviation(msg, &self.session.trajectory).filter(|_| {
+            // after a limits override, running the trajectory it replaced is no deviation
+            self.session
+                .superseded
+                .as_ref()
+                .map_or(true, |old| deviation(msg, old).is_some())
+        });
+        let measured = measured_alarm(msg, &self.config.spec.safety, self.moment_alarm());
+        let learn = flag.is_none()
+            && measured.is_none()
+            && matches!(
+                self.state,
+                LearningState::Learning | LearningState::Converged
+            );
+        let mut alarms = Vec::new();
+        let mut halt: Option<String> = None;
+        if let Some(f) = &flag {
+            alarms.push(alarm(
+                AlarmPriority::Medium,
+                AlarmCode::InputDeviation,
+                f.clone(),
+                expected,
+            ));
+        }
+        if let Some((code, message)) = measured {
+            halt = Some(format!("{code}: {message}"));
+            alarms.push(alarm(AlarmPriority::High, code, message, expected));
+        }
+
+        let (mut next_input, mut status, mut lambda, mut seconds) =
+            (self.session.input(), CycleStatus::Repeated, None, 0.0);
+        let mut fault: Option<(FaultCode, String)> = None;
+        let mut stepped = false;
+        if learn {
+            let r = self.learner.rebase(record(msg), &self.config.limits);
+            let deadline = Duration::from_millis(self.config.spec.safety.law_deadline_ms);
+            match self
+                .learner
+                .learn(r, &self.config.limits, &self.config.law, deadline)
+            {
+                Ok((out, took)) => {
+                    next_input = out.input;
+                    status = cycle_status(out.diagnostics.status);
+                    lambda = out.diagnostics.lambda;
+                    seconds = took;
+                    stepped = true;
+                }
+                Err(f) => {
+                    status = f.code.status();
+                    fault = Some((f.code, f.message));
+                }
+            }
+        }
+        let end_pose = (
+            msg.alpha.last().copied().unwrap_or(f64::NAN),
+            msg.y.last().copied().unwrap_or(f64::NAN),
+        );
+        let repeat = TrajectoryMsg {
+            cycle: expected + 1,
+            ..self.session.trajectory.clone()
+        };
+        let mut next = trajectory_msg(self.id(), expected + 1, self.config.spec.ts, &next_input);
+        if fault.is_none() {
+            if let Err(e) = self.envelope_check(&next, end_pose) {
+                // never send it: repeat the trajectory that passed before
+                fault = Some((FaultCode::UnsafeTrajectory, e));
+                status = CycleStatus::UnsafeTrajectory;
+                next = repeat;
+            }
+        } else {
+            next = repeat;
+        }
+        // `next` is the repeated trajectory exactly when there was a fault
+        let fell_back = fault.is_some();
+        if stepped && fell_back {
+            // recorded, not learned: the next cycle repeats this input
+            self.learner.forget_last();
+            stepped = false;
+        }
+        if let Some((code, message)) = fault {
+            if self.config.spec.safety.on_law_fault == FaultPolicy::Halt && halt.is_none() {
+                halt = Some(format!("{code}: {message}"));
+            }
+            alarms.push(alarm(AlarmPriority::High, code.alarm(), message, expected));
+        }
+        if fell_back && halt.is_none() {
+            if let Err(e) = self.envelope_check(&next, end_pose) {
+                // not even the last trajectory may be sent from here: stop
+                halt = Some(format!("no safe trajectory: {e}"));
+                alarms.push(alarm(
+                    AlarmPriority::High,
+                    AlarmCode::NoSafeTrajectory,
+                    e,
+                    expected,
+                ));
+            }
+        }
+        let metrics = self.metrics(msg, &next, status, lambda, seconds, stepped);
+        Decision {
+            accepted: AcceptedCycle {
+                msg: msg.clone(),
+                learned: stepped,
+                flag,
+                metrics,
+                alarms,
+            },
+            next,
+            halt,
+        }
+    }
+
+    /// Commit: the cycle, the next trajectory, its alarms and, if the station halts, the halt
+    /// (state change and audit entry by `system`) in one transaction. On failure the learned
+    /// record is taken back and the submission is refused with `storage`.
+    fn commit(&mut self, d: &Decision, store: &mut dyn Store) -> Result<(), Refusal> {
+        let audit = d.halt.as_ref().map(|reason| {
+            AuditEntry::new(
+                "system",
+                self.id(),
+                AuditAction::Halt,
+                wire_name(&stored_state(self.state)),
+                format!("halted at cycle {}: {reason}", d.accepted.msg.cycle),
+            )
+        });
+        let effects = [Effect::State(LearningState::Halted)];
+        let action = audit.as_ref().map(|a| (a, &effects[..]));
+        store
+            .commit_cycle(self.session.id, &d.accepted, &d.next, action)
+            .map_err(|e| {
+                if d.accepted.learned {
+                    self.learner.forget_last();
+                }
+                Refusal::new(ErrorCode::Storage, e.to_string())
+            })
+    }
+
+    /// Apply: the committed decision becomes the station's state in memory.
+    fn apply(&mut self, d: Decision) {
+        if d.halt.is_some() {
+            self.state = LearningState::Halted;
+        } else if self.state != LearningState::Paused {
+            self.state = if d.accepted.learned
+                && d.accepted.metrics.rms_alpha_change < CONVERGED_ALPHA_CHANGE
+            {
+                LearningState::Converged
+            } else {
+                LearningState::Learning
+            };
+        }
+        let alarms: Vec<AlarmMsg> = d.accepted.alarms.clone();
+        self.session.push(d.accepted, d.next);
+        self.learner.trim();
+        for a in alarms {
+            self.alarms.raise(a);
+        }
+    }
+
+    /// The safety envelope's verdict on `t` sent to a robot resting at `pose`.
+    pub(super) fn envelope_check(&self, t: &TrajectoryMsg, pose: (f64, f64)) -> Result<(), String> {
+        self.envelope.check(t)?;
+        self.envelope.check_start(t, pose)
+    }
+
+    fn metrics(
+        &self,
+        msg: &CycleMsg,
+        next: &TrajectoryMsg,
+        status: CycleStatus,
+        lambda: Option<f64>,
+        solve_seconds: f64,
+        learned: bool,
+    ) -> CycleMetrics {
+        let y = interleave(&[msg.m.clone(), msg.theta.clone()]);
+        let f = crate::metrics::tracking(self.reference(), &y);
+        CycleMetrics {
+            cycle: msg.cycle,
+            rmse_m: f.rmse_m,
+            rmse_theta: f.rmse_theta,
+            max_abs_m: f.max_abs_m,
+            max_abs_theta_error: f.max_abs_theta_error,
+            rms_alpha_change: crate::metrics::rms_change(
+                &self.session.trajectory.alpha,
+                &next.alpha,
+            ),
+            lambda,
+            status,
+            solve_seconds,
+            learned,
+        }
+    }
+}
+
+fn same_content(a: &CycleMsg, b: &CycleMsg) -> bool {
+    let eq = |x: &[f64], y: &[f64]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    a.cycle == b.cycle
+        && eq(&a.alpha, &b.alpha)
+        && eq(&a.y, &b.y)
+        && eq(&a.m, &b.m)
+        && eq(&a.theta, &b.theta)
+}
