@@ -5,7 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DVector;
-use rehab_ilc::law::{CycleRecord, LawConfig, LawKind, StepContext};
+use rehab_ilc::law::{CycleRecord, LawConfig, LawName, StepContext};
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::model::{FirstOrderChannel, LiftedSystem};
 use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
@@ -61,7 +61,7 @@ fn bench(c: &mut Criterion) {
     group.sample_size(30);
     for samples in [71, 701] {
         let case = case(samples);
-        for kind in [LawKind::Noilc, LawKind::Roilc, LawKind::Aoilc] {
+        for kind in [LawName::Noilc, LawName::Roilc, LawName::Aoilc] {
             let mut law = LawConfig::paper(kind).build();
             group.bench_with_input(
                 BenchmarkId::new(kind.as_str(), samples),

@@ -8,12 +8,15 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::law::{AdaptiveWeight, CycleRecord, LawConfig, LawKind, StepContext, StepOutcome};
+use crate::law::{AdaptiveWeight, CycleRecord, LawConfig, StepContext, StepOutcome, AOILC_N_NOISE};
 use crate::limits::{ChannelLimits, InputLimits, LimitError};
 use crate::model::{FirstOrderChannel, LiftedSystem};
 use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
 use crate::solver::{TrackingWeights, UncertaintyWeight};
+
+/// Law names at the interface: the law registry's [`crate::law::LawName`].
+pub use crate::law::LawName;
 
 /// A learning step to compute from recorded cycles.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -150,34 +153,6 @@ impl From<&InputLimits> for LimitsSpec {
     }
 }
 
-/// Law names at the interface.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum LawName {
-    /// P-type, eq. (4).
-    Ptype,
-    /// Higher-order ILC, eq. (8).
-    Hoilc,
-    /// Norm-optimal ILC (Ketelhut et al. 2019).
-    Noilc,
-    /// Robust ILC, constant W (Son et al. 2013).
-    Roilc,
-    /// Adaptive robust ILC (W re-identified every cycle).
-    Aoilc,
-}
-
-impl From<LawName> for LawKind {
-    fn from(n: LawName) -> Self {
-        match n {
-            LawName::Ptype => LawKind::Ptype,
-            LawName::Hoilc => LawKind::Hoilc,
-            LawName::Noilc => LawKind::Noilc,
-            LawName::Roilc => LawKind::Roilc,
-            LawName::Aoilc => LawKind::Aoilc,
-        }
-    }
-}
-
 /// A number for every channel, or one list with one number per channel.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
@@ -218,7 +193,7 @@ pub enum UncertaintySpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LawSpec {
-    /// `ptype`, `hoilc`, `noilc`, `roilc` or `aoilc`.
+    /// The law, by its registry name ([`LawName`]).
     pub kind: LawName,
     /// Error weight per output channel `[q_M, q_Theta]` (noilc: 10, roilc/aoilc: 1).
     #[serde(default)]
@@ -232,15 +207,15 @@ pub struct LawSpec {
     /// HOILC learning factors, last cycle first (the paper: [0.08, 0.001, 0.0005]).
     #[serde(default)]
     pub gains: Option<Vec<f64>>,
-    /// W for roilc (constant) and aoilc (prior until two cycles exist); default `scale_model` 0.5.
+    /// W for roilc (constant) and aoilc, aoilc-n (prior until two cycles exist); default
+    /// `scale_model` 0.5.
     #[serde(default)]
     pub uncertainty: Option<UncertaintySpec>,
-    /// AOILC: safety factor (>= 1) on the identified bound; default 1.2.
+    /// AOILC, AOILC-N: safety factor (>= 1) on the identified bound; default 1.2.
     #[serde(default)]
     pub safety_factor: Option<f64>,
-    /// AOILC: measurement noise standard deviation `[M in Nm, Theta in deg]`; when given the law
-    /// is the variant AOILC-N (noise subtracted before W is identified, one uncertainty block
-    /// per channel, half steps once max |M| < 1 Nm; see `docs/reproduction.md`).
+    /// AOILC-N: measurement noise standard deviation `[M in Nm, Theta in deg]`, subtracted
+    /// before W is identified (see `docs/reproduction.md`); default `[0.05, 0.1]`.
     #[serde(default)]
     pub noise: Option<PerChannel>,
 }
@@ -264,7 +239,7 @@ impl LawSpec {
     /// not use are refused.
     pub fn to_config(&self) -> Result<LawConfig, ProblemError> {
         let spec = self;
-        let kind = LawKind::from(spec.kind);
+        let kind = spec.kind;
         let given = [
             ("learning_factor", spec.learning_factor.is_some()),
             ("gains", spec.gains.is_some()),
@@ -274,17 +249,18 @@ impl LawSpec {
             ("safety_factor", spec.safety_factor.is_some()),
             ("noise", spec.noise.is_some()),
         ];
-        let used: &[&str] = match kind {
-            LawKind::Ptype => &["learning_factor"],
-            LawKind::Hoilc => &["gains"],
-            LawKind::Noilc => &["learning_factor", "q_e", "q_delta"],
-            LawKind::Roilc => &["q_e", "q_delta", "uncertainty"],
-            LawKind::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor", "noise"],
-        };
+        let used = parameters(kind);
         if let Some((name, _)) = given.iter().find(|(n, g)| *g && !used.contains(n)) {
+            let hint = match (kind, *name) {
+                (LawName::Aoilc, "noise") => " (the noise-aware variant is the law aoilc-n)",
+                _ => "",
+            };
             return Err(ProblemError::new(
                 format!("law.{name}"),
-                format!("not a parameter of {}", kind.as_str()),
+                format!(
+                    "not a parameter of {kind}{hint}; its parameters: {}",
+                    used.join(", ")
+                ),
             ));
         }
         let mut config = LawConfig::paper(kind);
@@ -325,6 +301,20 @@ impl LawSpec {
             positive_all("law.uncertainty", w.factors(), true)?;
             Ok(w)
         };
+        // AOILC's W identification: the prior and the safety factor (AOILC-N adds the noise)
+        let adaptive_weight = |paper: &AdaptiveWeight| -> Result<AdaptiveWeight, ProblemError> {
+            let mut a = AdaptiveWeight::new(uncertainty(&paper.prior)?);
+            if let Some(s) = spec.safety_factor {
+                if !(s.is_finite() && s >= 1.0) {
+                    return Err(ProblemError::new(
+                        "law.safety_factor",
+                        format!("must be a finite number >= 1, got {s}"),
+                    ));
+                }
+                a.safety = s;
+            }
+            Ok(a)
+        };
         match &mut config {
             LawConfig::Ptype { learning_factor } => *learning_factor = eta(*learning_factor)?,
             LawConfig::Hoilc { gains } => {
@@ -362,25 +352,37 @@ impl LawSpec {
                 adaptive,
             } => {
                 *w = weights(w)?;
-                let mut a = AdaptiveWeight::new(uncertainty(&adaptive.prior)?);
-                if let Some(s) = spec.safety_factor {
-                    if !(s.is_finite() && s >= 1.0) {
-                        return Err(ProblemError::new(
-                            "law.safety_factor",
-                            format!("must be a finite number >= 1, got {s}"),
-                        ));
-                    }
-                    a.safety = s;
-                }
-                if let Some(n) = &spec.noise {
-                    let n = n.expand("law.noise")?;
-                    positive_all("law.noise", &n, true)?;
-                    a = a.noise_aware(n);
-                }
-                *adaptive = a;
+                *adaptive = adaptive_weight(adaptive)?;
+            }
+            LawConfig::AoilcN {
+                weights: w,
+                adaptive,
+            } => {
+                *w = weights(w)?;
+                let noise = match &spec.noise {
+                    Some(n) => n.expand("law.noise")?,
+                    None => adaptive
+                        .noise
+                        .clone()
+                        .unwrap_or_else(|| AOILC_N_NOISE.to_vec()),
+                };
+                positive_all("law.noise", &noise, true)?;
+                *adaptive = adaptive_weight(adaptive)?.noise_aware(noise);
             }
         }
         Ok(config)
+    }
+}
+
+/// The `law.` fields of the `step` format that a law takes (others are refused).
+pub fn parameters(law: LawName) -> &'static [&'static str] {
+    match law {
+        LawName::Ptype => &["learning_factor"],
+        LawName::Hoilc => &["gains"],
+        LawName::Noilc => &["learning_factor", "q_e", "q_delta"],
+        LawName::Roilc => &["q_e", "q_delta", "uncertainty"],
+        LawName::Aoilc => &["q_e", "q_delta", "uncertainty", "safety_factor"],
+        LawName::AoilcN => &["q_e", "q_delta", "uncertainty", "safety_factor", "noise"],
     }
 }
 
@@ -654,7 +656,7 @@ impl StepProblem {
 }
 
 /// Converts an outcome to the reply format.
-pub fn reply(kind: LawKind, outcome: &StepOutcome) -> StepReply {
+pub fn reply(kind: LawName, outcome: &StepOutcome) -> StepReply {
     let mut ch = deinterleave(&outcome.input, 2).into_iter();
     let alpha = ch.next().unwrap_or_default();
     let y = ch.next().unwrap_or_default();
@@ -663,13 +665,7 @@ pub fn reply(kind: LawKind, outcome: &StepOutcome) -> StepReply {
         alpha,
         y,
         diagnostics: DiagnosticsReply {
-            law: match kind {
-                LawKind::Ptype => LawName::Ptype,
-                LawKind::Hoilc => LawName::Hoilc,
-                LawKind::Noilc => LawName::Noilc,
-                LawKind::Roilc => LawName::Roilc,
-                LawKind::Aoilc => LawName::Aoilc,
-            },
+            law: kind,
             status: d.status.as_str().to_string(),
             lambda: d.lambda,
             objective: d.objective,

@@ -4,7 +4,7 @@
 mod common;
 
 use common::closed_loop;
-use rehab_ilc::law::{LawConfig, LawKind, StepStatus};
+use rehab_ilc::law::{LawConfig, LawName, StepStatus};
 use rehab_ilc::signal::channel_max_abs;
 use rehab_ilc::solver::{TrackingWeights, UncertaintyWeight};
 
@@ -31,14 +31,14 @@ fn assert_monotone(run: &[common::Cycle], law: &str) {
 
 #[test]
 fn first_cycle_matches_the_set_up() {
-    let run = closed_loop(&LawConfig::paper(LawKind::Noilc), 1);
+    let run = closed_loop(&LawConfig::paper(LawName::Noilc), 1);
     // the 8 Nm offset is the whole first-cycle moment (alpha = 0)
     assert!((max_abs_m(&run[0]) - 8.0).abs() < 1e-9);
 }
 
 #[test]
 fn noilc_error_never_grows_and_meets_the_moment_criterion_by_cycle_14() {
-    let run = closed_loop(&LawConfig::paper(LawKind::Noilc), CYCLES);
+    let run = closed_loop(&LawConfig::paper(LawName::Noilc), CYCLES);
     assert_monotone(&run, "noilc");
     let n = cycles_to_moment_criterion(&run).expect("noilc never met max|M| < 1 Nm");
     assert!(n <= 14, "noilc needed {n} cycles");
@@ -48,7 +48,7 @@ fn noilc_error_never_grows_and_meets_the_moment_criterion_by_cycle_14() {
 
 #[test]
 fn aoilc_error_never_grows_and_meets_the_moment_criterion_by_cycle_3() {
-    let run = closed_loop(&LawConfig::paper(LawKind::Aoilc), CYCLES);
+    let run = closed_loop(&LawConfig::paper(LawName::Aoilc), CYCLES);
     assert_monotone(&run, "aoilc");
     let n = cycles_to_moment_criterion(&run).expect("aoilc never met max|M| < 1 Nm");
     assert!(n <= 3, "aoilc needed {n} cycles");
@@ -64,7 +64,7 @@ fn aoilc_error_never_grows_and_meets_the_moment_criterion_by_cycle_3() {
 
 #[test]
 fn roilc_with_a_valid_bound_converges_like_aoilc() {
-    let run = closed_loop(&LawConfig::paper(LawKind::Roilc), CYCLES);
+    let run = closed_loop(&LawConfig::paper(LawName::Roilc), CYCLES);
     assert_monotone(&run, "roilc");
     let n = cycles_to_moment_criterion(&run).expect("roilc (W = 0.5 G) never met the criterion");
     assert!(n <= 3, "roilc needed {n} cycles");
@@ -89,7 +89,7 @@ fn roilc_with_a_conservative_bound_keeps_a_steady_state_error() {
     assert_eq!(cycles_to_moment_criterion(&run), Some(4));
     let last = max_abs_m(run.last().unwrap());
     assert!((0.05..0.07).contains(&last), "steady-state max|M| = {last}");
-    let adaptive = closed_loop(&LawConfig::paper(LawKind::Aoilc), CYCLES);
+    let adaptive = closed_loop(&LawConfig::paper(LawName::Aoilc), CYCLES);
     assert!(max_abs_m(adaptive.last().unwrap()) < last / 5.0);
 }
 
@@ -111,7 +111,7 @@ fn roilc_with_a_bound_above_the_model_stalls_at_the_first_cycle() {
 
 #[test]
 fn ptype_and_hoilc_contract_with_theta_error_in_radians() {
-    for kind in [LawKind::Ptype, LawKind::Hoilc] {
+    for kind in [LawName::Ptype, LawName::Hoilc] {
         let run = closed_loop(&LawConfig::paper(kind), CYCLES);
         assert_monotone(&run, kind.as_str());
         let n = cycles_to_moment_criterion(&run).expect("never met the moment criterion");

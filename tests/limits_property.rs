@@ -3,18 +3,12 @@
 
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
-use rehab_ilc::law::{CycleRecord, LawConfig, LawKind, StepContext};
+use rehab_ilc::law::{CycleRecord, LawConfig, LawName, StepContext};
 use rehab_ilc::limits::{ChannelLimits, InputLimits};
 use rehab_ilc::model::{LiftedSystem, StateSpace};
 use rehab_ilc::reference::paper_reference;
 
-const KINDS: [LawKind; 5] = [
-    LawKind::Ptype,
-    LawKind::Hoilc,
-    LawKind::Noilc,
-    LawKind::Roilc,
-    LawKind::Aoilc,
-];
+const KINDS: [LawName; 6] = LawName::ALL;
 
 prop_compose! {
     /// Limits inside the device's hard limits, as a therapist might set them.

@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use rehab_ilc::law::{LawConfig, LawKind};
+use rehab_ilc::law::{LawConfig, LawName};
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegParameters, LegPressPatient, SimulationOptions};
 use rehab_ilc::study::{identify_patient, reproduce, simulate, study_laws, ReproduceOptions};
@@ -63,7 +63,7 @@ fn identified_gains_at_the_normal_operating_point_match_the_paper() {
 fn first_cycles_match_the_paper_and_stay_compensable() {
     let peak = |knee| {
         let run = simulate(
-            &LawConfig::paper(LawKind::Aoilc),
+            &LawConfig::paper(LawName::Aoilc),
             knee,
             1,
             SimulationOptions::exact(),
@@ -117,7 +117,7 @@ fn every_law_learns_on_every_patient_within_the_limits() {
 
 #[test]
 fn different_seeds_give_different_measurements() {
-    let law = LawConfig::paper(LawKind::Noilc);
+    let law = LawConfig::paper(LawName::Noilc);
     let a = simulate(
         &law,
         KneeType::Normal,

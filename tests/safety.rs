@@ -6,7 +6,7 @@ use std::time::Duration;
 use nalgebra::DVector;
 use proptest::prelude::*;
 use rehab_ilc::law::{
-    Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome, StepStatus,
+    Diagnostics, LawError, LawName, LearningLaw, StepContext, StepOutcome, StepStatus,
 };
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
@@ -47,8 +47,8 @@ fn outcome(input: DVector<f64>) -> StepOutcome {
 }
 
 impl LearningLaw for Faulty {
-    fn kind(&self) -> LawKind {
-        LawKind::Noilc
+    fn kind(&self) -> LawName {
+        LawName::Noilc
     }
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
         let last = &ctx.history.last().unwrap().input;

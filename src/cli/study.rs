@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use rehab_ilc::law::{LawConfig, LawKind};
+use rehab_ilc::law::{LawConfig, LawName};
 use rehab_ilc::model::FirstOrderChannel;
 use rehab_ilc::plant::{KneeType, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
@@ -20,29 +20,6 @@ fn knee(s: &str) -> Result<KneeType, String> {
         .ok_or_else(|| format!("--patient must be varus, normal or valgus, got {s:?}"))
 }
 
-fn law(s: &str) -> Result<LawConfig, String> {
-    let kind = match s {
-        "ptype" => LawKind::Ptype,
-        "hoilc" => LawKind::Hoilc,
-        "noilc" => LawKind::Noilc,
-        "roilc" => LawKind::Roilc,
-        "aoilc" => LawKind::Aoilc,
-        "aoilc-n" => {
-            return Ok(rehab_ilc::study::study_laws()
-                .into_iter()
-                .find(|l| l.0 == "aoilc-n")
-                .map(|l| l.1)
-                .unwrap_or_else(|| LawConfig::paper(LawKind::Aoilc)))
-        }
-        _ => {
-            return Err(format!(
-                "--law must be ptype, hoilc, noilc, roilc, aoilc or aoilc-n, got {s:?}"
-            ))
-        }
-    };
-    Ok(LawConfig::paper(kind))
-}
-
 fn fail(e: impl std::fmt::Display) -> ExitCode {
     eprintln!("error: {e}");
     ExitCode::from(2)
@@ -54,9 +31,9 @@ pub struct SimulateArgs {
     /// varus, normal or valgus.
     #[arg(long)]
     pub patient: String,
-    /// ptype, hoilc, noilc, roilc, aoilc (or the variant aoilc-n).
-    #[arg(long)]
-    pub law: String,
+    /// The learning law.
+    #[arg(long, value_parser = super::law_parser())]
+    pub law: LawName,
     /// Cycles to run.
     #[arg(long, default_value_t = 10)]
     pub cycles: usize,
@@ -73,10 +50,11 @@ pub struct SimulateArgs {
 
 /// Runs the learning loop and prints one line per cycle.
 pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
-    let (knee, law) = match (knee(&args.patient), law(&args.law)) {
-        (Ok(k), Ok(l)) => (k, l),
-        (Err(e), _) | (_, Err(e)) => return fail(e),
+    let knee = match knee(&args.patient) {
+        Ok(k) => k,
+        Err(e) => return fail(e),
     };
+    let law = LawConfig::paper(args.law);
     let opts = SimulationOptions {
         seed: args.seed,
         ..SimulationOptions::default()

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use nalgebra::DVector;
 
-use super::{Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome, StepStatus};
+use super::{Diagnostics, LawError, LawName, LearningLaw, StepContext, StepOutcome, StepStatus};
 use crate::solver::project_onto_limits;
 
 /// Unit in which each output channel's error enters the update: M in Nm (factor 1), Theta in
@@ -27,19 +27,19 @@ pub const LEARNING_ERROR_UNITS: [f64; 2] = [1.0, PI / 180.0];
 ///   [`project_onto_limits`] (closest admissible input, range-scaled Euclidean distance).
 #[derive(Debug, Clone)]
 pub struct HigherOrderIlc {
-    kind: LawKind,
+    kind: LawName,
     gains: Vec<f64>,
 }
 
 impl HigherOrderIlc {
     /// `gains[p]` weighs the error of the cycle `p` cycles before the last (eta_1, eta_2, ...).
-    pub fn new(kind: LawKind, gains: Vec<f64>) -> Self {
+    pub fn new(kind: LawName, gains: Vec<f64>) -> Self {
         Self { kind, gains }
     }
 }
 
 impl LearningLaw for HigherOrderIlc {
-    fn kind(&self) -> LawKind {
+    fn kind(&self) -> LawName {
         self.kind
     }
 

@@ -5,11 +5,13 @@
 
 mod adaptive;
 mod hoilc;
+mod name;
 mod noilc;
 mod robust;
 
 pub use adaptive::{identify_scale_model, AdaptiveWeight};
 pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
+pub use name::{LawName, UnknownLaw};
 pub use noilc::NormOptimalIlc;
 pub use robust::{RobustIlc, UncertaintySource};
 
@@ -169,41 +171,17 @@ pub enum LawError {
     Solver(#[from] SolverError),
 }
 
-/// The five laws.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LawKind {
-    /// P-type, eq. (4).
-    Ptype,
-    /// Higher-order ILC, eq. (8).
-    Hoilc,
-    /// Norm-optimal ILC, Ketelhut et al. 2019.
-    Noilc,
-    /// Robust ILC with constant W, Son et al. 2013.
-    Roilc,
-    /// Adaptive robust ILC, W re-identified after every cycle.
-    Aoilc,
-}
-
-impl LawKind {
-    /// Stable lowercase name used at interfaces.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Ptype => "ptype",
-            Self::Hoilc => "hoilc",
-            Self::Noilc => "noilc",
-            Self::Roilc => "roilc",
-            Self::Aoilc => "aoilc",
-        }
-    }
-}
-
 /// The common interface of every law.
 pub trait LearningLaw: Send {
     /// Which law this is.
-    fn kind(&self) -> LawKind;
+    fn kind(&self) -> LawName;
     /// Computes `u_{j+1}` from the finished cycles.
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError>;
 }
+
+/// AOILC-N's default measurement noise standard deviation `[M in Nm, Theta in deg]`: that of
+/// the simulated patients ([`crate::plant::SimulationOptions::default`]).
+pub const AOILC_N_NOISE: [f64; 2] = [0.05, 0.1];
 
 /// A law and its parameters, as configured.
 #[derive(Debug, Clone, PartialEq)]
@@ -239,49 +217,64 @@ pub enum LawConfig {
         /// How W is re-identified; its prior is used until two cycles exist.
         adaptive: AdaptiveWeight,
     },
+    /// AOILC-N: AOILC with noise-aware identification, one uncertainty block per channel and
+    /// half steps once the moment criterion is met ([`AdaptiveWeight::noise_aware`]).
+    AoilcN {
+        /// q_e, q_delta.
+        weights: TrackingWeights,
+        /// How W is re-identified (noise-aware); its prior is used until two cycles exist.
+        adaptive: AdaptiveWeight,
+    },
 }
 
 impl LawConfig {
-    /// The paper's parameters (Tab. B.1) for a law kind; ROILC and AOILC start from
-    /// `W = 0.5 G`, a bound on a model whose gains are known to 50 %.
-    pub fn paper(kind: LawKind) -> Self {
+    /// The paper's parameters (Tab. B.1) for a law; ROILC and AOILC start from
+    /// `W = 0.5 G`, a bound on a model whose gains are known to 50 %. AOILC-N is AOILC with
+    /// the simulated patients' measurement noise ([`AOILC_N_NOISE`]).
+    pub fn paper(kind: LawName) -> Self {
         let robust = TrackingWeights {
             q_e: vec![1.0, 1.0],
             q_delta: vec![1e-3, 1e-3],
         };
         match kind {
-            LawKind::Ptype => Self::Ptype {
+            LawName::Ptype => Self::Ptype {
                 learning_factor: 0.08,
             },
-            LawKind::Hoilc => Self::Hoilc {
+            LawName::Hoilc => Self::Hoilc {
                 gains: vec![0.08, 0.001, 0.0005],
             },
-            LawKind::Noilc => Self::Noilc {
+            LawName::Noilc => Self::Noilc {
                 learning_factor: 0.7,
                 weights: TrackingWeights {
                     q_e: vec![10.0, 10.0],
                     q_delta: vec![1000.0, 1000.0],
                 },
             },
-            LawKind::Roilc => Self::Roilc {
+            LawName::Roilc => Self::Roilc {
                 weights: robust,
                 uncertainty: UncertaintyWeight::ScaleModel(vec![0.5, 0.5]),
             },
-            LawKind::Aoilc => Self::Aoilc {
+            LawName::Aoilc => Self::Aoilc {
                 weights: robust,
                 adaptive: AdaptiveWeight::new(UncertaintyWeight::ScaleModel(vec![0.5, 0.5])),
+            },
+            LawName::AoilcN => Self::AoilcN {
+                weights: robust,
+                adaptive: AdaptiveWeight::new(UncertaintyWeight::ScaleModel(vec![0.5, 0.5]))
+                    .noise_aware(AOILC_N_NOISE.to_vec()),
             },
         }
     }
 
     /// Which law.
-    pub fn kind(&self) -> LawKind {
+    pub fn kind(&self) -> LawName {
         match self {
-            Self::Ptype { .. } => LawKind::Ptype,
-            Self::Hoilc { .. } => LawKind::Hoilc,
-            Self::Noilc { .. } => LawKind::Noilc,
-            Self::Roilc { .. } => LawKind::Roilc,
-            Self::Aoilc { .. } => LawKind::Aoilc,
+            Self::Ptype { .. } => LawName::Ptype,
+            Self::Hoilc { .. } => LawName::Hoilc,
+            Self::Noilc { .. } => LawName::Noilc,
+            Self::Roilc { .. } => LawName::Roilc,
+            Self::Aoilc { .. } => LawName::Aoilc,
+            Self::AoilcN { .. } => LawName::AoilcN,
         }
     }
 
@@ -289,9 +282,9 @@ impl LawConfig {
     pub fn build(&self) -> Box<dyn LearningLaw> {
         match self {
             Self::Ptype { learning_factor } => {
-                Box::new(HigherOrderIlc::new(LawKind::Ptype, vec![*learning_factor]))
+                Box::new(HigherOrderIlc::new(LawName::Ptype, vec![*learning_factor]))
             }
-            Self::Hoilc { gains } => Box::new(HigherOrderIlc::new(LawKind::Hoilc, gains.clone())),
+            Self::Hoilc { gains } => Box::new(HigherOrderIlc::new(LawName::Hoilc, gains.clone())),
             Self::Noilc {
                 learning_factor,
                 weights,
@@ -307,6 +300,9 @@ impl LawConfig {
                 weights.clone(),
                 UncertaintySource::Adaptive(adaptive.clone()),
             )),
+            Self::AoilcN { weights, adaptive } => {
+                Box::new(RobustIlc::noise_aware(weights.clone(), adaptive.clone()))
+            }
         }
     }
 }

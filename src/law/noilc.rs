@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use super::{Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome, StepStatus};
+use super::{Diagnostics, LawError, LawName, LearningLaw, StepContext, StepOutcome, StepStatus};
 use crate::solver::{solve_norm_optimal, TrackingWeights};
 
 /// `u_{j+1} = u_j + eta du*`, `du* = argmin ||e_j - G du||^2_Qe + ||du||^2_Qd` subject to
@@ -27,8 +27,8 @@ impl NormOptimalIlc {
 }
 
 impl LearningLaw for NormOptimalIlc {
-    fn kind(&self) -> LawKind {
-        LawKind::Noilc
+    fn kind(&self) -> LawName {
+        LawName::Noilc
     }
 
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {

@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use super::{
-    AdaptiveWeight, Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome,
+    AdaptiveWeight, Diagnostics, LawError, LawName, LearningLaw, StepContext, StepOutcome,
     StepStatus,
 };
 use crate::solver::{solve_robust, solve_robust_structured, TrackingWeights, UncertaintyWeight};
@@ -22,23 +22,38 @@ pub enum UncertaintySource {
 /// (see [`crate::solver::solve_robust`]), eqs. (9)-(13).
 #[derive(Debug, Clone)]
 pub struct RobustIlc {
+    name: LawName,
     weights: TrackingWeights,
     source: UncertaintySource,
 }
 
 impl RobustIlc {
-    /// Robust law with weights Qe, Qd and a source of W.
+    /// Robust law with weights Qe, Qd and a source of W: ROILC (constant) or AOILC (adaptive).
     pub fn new(weights: TrackingWeights, source: UncertaintySource) -> Self {
-        Self { weights, source }
+        let name = match source {
+            UncertaintySource::Constant(_) => LawName::Roilc,
+            UncertaintySource::Adaptive(_) => LawName::Aoilc,
+        };
+        Self {
+            name,
+            weights,
+            source,
+        }
+    }
+
+    /// AOILC-N: the adaptive law with a noise-aware W ([`AdaptiveWeight::noise_aware`]).
+    pub fn noise_aware(weights: TrackingWeights, adaptive: AdaptiveWeight) -> Self {
+        Self {
+            name: LawName::AoilcN,
+            weights,
+            source: UncertaintySource::Adaptive(adaptive),
+        }
     }
 }
 
 impl LearningLaw for RobustIlc {
-    fn kind(&self) -> LawKind {
-        match self.source {
-            UncertaintySource::Constant(_) => LawKind::Roilc,
-            UncertaintySource::Adaptive(_) => LawKind::Aoilc,
-        }
+    fn kind(&self) -> LawName {
+        self.name
     }
 
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {

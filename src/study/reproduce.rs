@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use super::simulate::{simulate, SimCycle};
-use crate::law::{LawConfig, LawKind};
+use crate::law::{LawConfig, LawName};
 use crate::plant::{KneeType, SimulationOptions};
 use crate::signal::deinterleave;
 
@@ -25,24 +25,15 @@ pub struct ReproduceOptions {
 }
 
 /// A law of the study: name and configuration.
-pub type StudyLaw = (&'static str, LawConfig);
+pub type StudyLaw = (LawName, LawConfig);
 
-/// The laws of the study: the paper's five plus the variant AOILC-N.
+/// The laws of the study: every law of the registry (the paper's five plus the variant
+/// AOILC-N) with the paper's parameters.
 pub fn study_laws() -> Vec<StudyLaw> {
-    let mut variant = LawConfig::paper(LawKind::Aoilc);
-    if let LawConfig::Aoilc { adaptive, .. } = &mut variant {
-        *adaptive = adaptive
-            .clone()
-            .noise_aware(crate::plant::SimulationOptions::default().noise.to_vec());
-    }
-    vec![
-        ("ptype", LawConfig::paper(LawKind::Ptype)),
-        ("hoilc", LawConfig::paper(LawKind::Hoilc)),
-        ("noilc", LawConfig::paper(LawKind::Noilc)),
-        ("roilc", LawConfig::paper(LawKind::Roilc)),
-        ("aoilc", LawConfig::paper(LawKind::Aoilc)),
-        ("aoilc-n", variant),
-    ]
+    LawName::ALL
+        .into_iter()
+        .map(|name| (name, LawConfig::paper(name)))
+        .collect()
 }
 
 /// The patients of the study.
@@ -276,7 +267,7 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
     let Some((_, _, run)) = result
         .runs
         .iter()
-        .find(|r| r.0 == "normal" && r.1 == "aoilc")
+        .find(|r| r.0 == "normal" && r.1 == LawName::Aoilc.as_str())
     else {
         return Ok(());
     };
