@@ -162,7 +162,7 @@ pub struct StatusMsg {
     /// The cycle the station expects next.
     pub cycle: u64,
     /// Law name.
-    pub law: String,
+    pub law: crate::law::LawName,
     /// Learning state.
     pub state: LearningState,
     /// Whether the robot's liveliness token is present.

@@ -9,6 +9,7 @@ use super::api::handle;
 use super::auth::login_of;
 use super::Dashboard;
 use crate::accounts::Role;
+use crate::law::LawName;
 
 const APP_JS: &str = include_str!("assets/app.js");
 const STYLE_CSS: &str = include_str!("assets/style.css");
@@ -116,9 +117,11 @@ pub async fn station_page(
     }
     let id = escape(&id);
     let controls = if login.role.can_act() {
-        r#"<section id="controls"><h3>Controls</h3>
+        let options = law_options();
+        format!(
+            r#"<section id="controls"><h3>Controls</h3>
 <div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="reset" id="btn-reset">Reset learning</button></div>
-<form id="law-form"><label>Law <select id="law"><option value="ptype">P-type</option><option value="hoilc">HOILC</option><option value="noilc">NOILC</option><option value="roilc">ROILC</option><option value="aoilc">AOILC</option></select></label><button type="submit" id="btn-law">Switch law</button></form>
+<form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
 <form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
 <label>y min [m] <input id="y-min" type="number" step="any"></label><label>y max [m] <input id="y-max" type="number" step="any"></label>
@@ -126,8 +129,9 @@ pub async fn station_page(
 <label>moment alarm [Nm] <input id="moment-alarm" type="number" step="any"></label>
 <p id="device-limits" class="hint"></p><button type="submit" id="btn-limits">Apply limits</button></fieldset></form>
 <p id="control-message" role="status"></p></section>"#
+        )
     } else {
-        r#"<section id="controls"><p class="hint">Viewer: controls are for therapists.</p></section>"#
+        r#"<section id="controls"><p class="hint">Viewer: controls are for therapists.</p></section>"#.into()
     };
     page(
         &format!("Station {id}"),
@@ -145,6 +149,20 @@ pub async fn station_page(
         ),
     )
     .into_response()
+}
+
+/// The law selector's options: every law of the registry, by name and label.
+fn law_options() -> String {
+    LawName::ALL
+        .iter()
+        .map(|l| {
+            format!(
+                r#"<option value="{}">{}</option>"#,
+                escape(l.as_str()),
+                escape(l.label())
+            )
+        })
+        .collect()
 }
 
 /// `GET /admin`: accounts (admins only).

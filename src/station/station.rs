@@ -268,7 +268,7 @@ impl Station {
             station: self.id().to_string(),
             patient: self.config.spec.patient.clone(),
             cycle: self.trajectory.cycle,
-            law: self.config.law.kind().as_str().to_string(),
+            law: self.config.law.kind(),
             state: self.state,
             robot_online: self.robot_online,
             last: self.accepted.last().map(|c| c.metrics.clone()),
