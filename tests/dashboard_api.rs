@@ -682,3 +682,80 @@ async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
     assert_eq!(trail, expected);
     run.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_law_selector_lists_the_registry_and_an_unknown_law_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), free_port(), &["s1"]);
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(&cfg).await;
+    let base = run.base.clone();
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+
+    // the selector offers every law of the registry, by name and label
+    let page = http()
+        .get(format!("{base}/stations/s1"))
+        .header("cookie", &tom.cookie)
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    for law in rehab_ilc::law::LawName::ALL {
+        let option = format!(
+            r#"<option value="{}">{}</option>"#,
+            law.as_str(),
+            law.label()
+        );
+        assert!(page.contains(&option), "{option} missing");
+    }
+
+    // an unknown name is refused, naming the valid ones, and changes nothing
+    for body in [
+        r#"{"action":"law","law":"aoilc_n"}"#,
+        r#"{"action":"law","law":"AOILC"}"#,
+        r#"{"action":"law"}"#,
+    ] {
+        let (s, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", body).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{body}: {v}");
+        assert_eq!(v["error"], "malformed", "{v}");
+    }
+    let (_, v) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"law","law":"pid"}"#,
+    )
+    .await;
+    let message = v["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("expected one of: ptype, hoilc, noilc, roilc, aoilc, aoilc-n"),
+        "{v}"
+    );
+    assert_eq!(audit_rows(dir.path()), 0);
+    let all = get_json(&base, &tom, "/api/stations").await;
+    assert_eq!(all[0]["law"], "aoilc");
+
+    // aoilc-n is a law of its own: switched to, shown in the status, audited by name
+    let (s, v) = control(
+        &base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"law","law":"aoilc-n"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["changed"], true);
+    assert_eq!(v["status"]["law"], "aoilc-n");
+    let audit = get_json(&base, &tom, "/api/stations/s1/audit").await;
+    let entry = audit.as_array().unwrap().last().unwrap().clone();
+    assert_eq!(
+        (&entry["old"], &entry["new"]),
+        (&json!("aoilc"), &json!("aoilc-n"))
+    );
+    let all = get_json(&base, &tom, "/api/stations").await;
+    assert_eq!(all[0]["law"], "aoilc-n");
+}

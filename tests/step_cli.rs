@@ -3,6 +3,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
+use rehab_ilc::law::LawName;
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::problem::{solve_json, StepReply};
 use rehab_ilc::signal::interleave;
@@ -39,14 +40,14 @@ fn example() -> Value {
 
 #[test]
 fn example_problem_round_trips_for_every_law() {
-    for kind in ["ptype", "hoilc", "noilc", "roilc", "aoilc"] {
+    for kind in LawName::NAMES {
         let mut p = example();
         p["law"]["kind"] = Value::from(kind);
         match kind {
             "noilc" => {
                 p["law"] = serde_json::json!({"kind": kind, "q_e": 10.0, "q_delta": 1000.0});
             }
-            "roilc" | "aoilc" => {}
+            "roilc" | "aoilc" | "aoilc-n" => {}
             _ => p["law"] = serde_json::json!({"kind": kind}),
         }
         let (code, out, err) = step(&p.to_string());
@@ -54,9 +55,10 @@ fn example_problem_round_trips_for_every_law() {
         let reply: StepReply = serde_json::from_str(&out).unwrap();
         assert_eq!(reply.alpha.len(), 71);
         assert_eq!(reply.y.len(), 71);
+        assert_eq!(reply.diagnostics.law, kind.parse::<LawName>().unwrap());
         assert_eq!(
-            reply.diagnostics.law as u8,
-            serde_json::from_value::<rehab_ilc::problem::LawName>(Value::from(kind)).unwrap() as u8
+            serde_json::from_str::<Value>(&out).unwrap()["diagnostics"]["law"],
+            kind
         );
         InputLimits::paper()
             .check(&interleave(&[reply.alpha.clone(), reply.y.clone()]))
@@ -65,7 +67,7 @@ fn example_problem_round_trips_for_every_law() {
         let lib = solve_json(&p.to_string()).unwrap();
         assert_eq!(lib.alpha, reply.alpha, "{kind}");
         assert_eq!(lib.y, reply.y, "{kind}");
-        let robust = kind == "roilc" || kind == "aoilc";
+        let robust = matches!(kind, "roilc" | "aoilc" | "aoilc-n");
         assert_eq!(reply.diagnostics.worst_case_objective.is_some(), robust);
         assert_eq!(reply.diagnostics.lambda.is_some(), robust);
         if robust {
@@ -168,6 +170,90 @@ fn bad_problems_are_refused_with_the_field_named() {
     refused(
         |p| p["reference"] = serde_json::json!({"m": [0.0], "theta": [0.0]}),
         "reference.m",
+    );
+}
+
+#[test]
+fn an_unknown_law_is_refused_with_the_valid_names() {
+    for name in ["pid", "AOILC", "aoilc_n", ""] {
+        let mut p = example();
+        p["law"]["kind"] = Value::from(name);
+        let (code, out, err) = step(&p.to_string());
+        assert_eq!(code, 2, "{name:?}: {out}{err}");
+        assert!(err.contains("law.kind"), "{err}");
+        assert!(
+            err.contains("expected one of: ptype, hoilc, noilc, roilc, aoilc, aoilc-n"),
+            "{err}"
+        );
+    }
+    // the noise is AOILC-N's parameter, not a hidden switch on AOILC
+    let mut p = example();
+    p["law"]["noise"] = serde_json::json!([0.05, 0.1]);
+    let (code, _, err) = step(&p.to_string());
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("law.noise") && err.contains("aoilc-n"),
+        "{err}"
+    );
+}
+
+#[test]
+fn aoilc_n_is_a_named_law_with_the_paper_noise_by_default() {
+    let mut p = example();
+    p["law"]["kind"] = Value::from("aoilc-n");
+    let by_default = solve_json(&p.to_string()).unwrap();
+    assert_eq!(by_default.diagnostics.law, LawName::AoilcN);
+    p["law"]["noise"] = serde_json::json!([0.05, 0.1]);
+    let given = solve_json(&p.to_string()).unwrap();
+    assert_eq!((given.alpha, given.y), (by_default.alpha, by_default.y));
+    p["law"]["noise"] = serde_json::json!(-1.0);
+    let (code, _, err) = step(&p.to_string());
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("law.noise[0]"), "{err}");
+    // aoilc-n is not aoilc: it identifies W without the noise and steps per channel
+    let mut plain = example();
+    plain["law"]["kind"] = Value::from("aoilc");
+    let aoilc = solve_json(&plain.to_string()).unwrap();
+    assert_eq!(aoilc.diagnostics.law, LawName::Aoilc);
+    assert_ne!(
+        aoilc.diagnostics.uncertainty,
+        by_default.diagnostics.uncertainty
+    );
+}
+
+#[test]
+fn simulate_takes_every_registered_law_and_refuses_others_with_the_list() {
+    let simulate = |law: &str| {
+        Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+            .args(["simulate", "--patient", "normal", "--cycles", "2", "--json"])
+            .args(["--law", law])
+            .output()
+            .unwrap()
+    };
+    let out = simulate("aoilc-n");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(String::from_utf8(out.stdout).unwrap().lines().count(), 2);
+    for bad in ["aoilc_n", "pid", "AOILC"] {
+        let out = simulate(bad);
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(err.contains(&format!("'{bad}'")), "{err}");
+        for name in LawName::NAMES {
+            assert!(err.contains(name), "{bad}: {name} not listed in {err}");
+        }
+    }
+    let help = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args(["simulate", "--help"])
+        .output()
+        .unwrap();
+    let help = String::from_utf8(help.stdout).unwrap();
+    assert!(
+        help.contains("aoilc-n") && help.contains("AOILC-N"),
+        "{help}"
     );
 }
 

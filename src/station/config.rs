@@ -317,3 +317,48 @@ impl StationConfig {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn station(law: &str) -> Result<StationSpec, toml::de::Error> {
+        toml::from_str(&format!("id = \"s1\"\npatient = \"P-001\"\n[law]\n{law}\n"))
+    }
+
+    #[test]
+    fn every_registered_law_is_configured_by_name() {
+        for name in LawName::ALL {
+            let spec = station(&format!("kind = \"{name}\"")).unwrap();
+            let config = StationConfig::new(spec, &InputLimits::paper()).unwrap();
+            assert_eq!(config.law, LawConfig::paper(name), "{name}");
+        }
+        let spec = station("kind = \"aoilc-n\"\nnoise = [0.02, 0.2]").unwrap();
+        let config = StationConfig::new(spec, &InputLimits::paper()).unwrap();
+        match config.law {
+            LawConfig::AoilcN { adaptive, .. } => {
+                assert_eq!(adaptive.noise, Some(vec![0.02, 0.2]));
+            }
+            other => panic!("not aoilc-n: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn an_unknown_law_is_refused_with_the_valid_names() {
+        for bad in ["aoilc_n", "AOILC", "pid"] {
+            let e = station(&format!("kind = \"{bad}\""))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("expected one of: ptype, hoilc, noilc, roilc, aoilc, aoilc-n"),
+                "{bad}: {e}"
+            );
+        }
+        // noise is AOILC-N's parameter; on AOILC it is refused, naming the variant
+        let spec = station("kind = \"aoilc\"\nnoise = [0.05, 0.1]").unwrap();
+        let e = StationConfig::new(spec, &InputLimits::paper())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("law.noise") && e.contains("aoilc-n"), "{e}");
+    }
+}
