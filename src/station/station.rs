@@ -284,7 +284,7 @@ impl Station {
             station: self.id().to_string(),
             patient: self.config.spec.patient.clone(),
             cycle: self.session.trajectory.cycle,
-            law: self.config.law.kind().as_str().to_string(),
+            law: self.config.law.kind(),
             state: self.state,
             robot_online: self.robot_online,
             last: self.session.accepted.last().map(|c| c.metrics.clone()),
