@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::service::{add_account, config, free_port, robot, session, trajectory, Running};
+use common::service::{add_account, config, robot, session, trajectory, Running};
 use fantoccini::{Client, ClientBuilder, Locator};
 use rehab_ilc::accounts::Role;
 use rehab_ilc::plant::KneeType;
@@ -19,7 +19,7 @@ use serde_json::json;
 
 const PASSWORD: &str = "correct horse battery";
 
-/// `chromedriver` on a free port, killed on drop.
+/// `chromedriver` and its port, killed on drop.
 struct Driver(Child, u16);
 
 impl Drop for Driver {
@@ -29,16 +29,34 @@ impl Drop for Driver {
     }
 }
 
+/// Starts `chromedriver` on a port from `common::ports`; if it exits instead of listening (the
+/// port was taken after all), tries again on a fresh port.
 fn start_driver() -> Driver {
-    let port = free_port();
     let exe = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
-    let child = Command::new(&exe)
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{exe}: {e} (install Debian's chromium-driver)"));
-    Driver(child, port)
+    for _ in 0..common::ports::ATTEMPTS {
+        let port = common::ports::port();
+        let child = Command::new(&exe)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{exe}: {e} (install Debian's chromium-driver)"));
+        let mut driver = Driver(child, port);
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(20) {
+            if driver.0.try_wait().unwrap().is_some() {
+                break; // exited: most likely the port was taken
+            }
+            if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                return driver;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    panic!(
+        "{exe} did not listen on any of {} ports",
+        common::ports::ATTEMPTS
+    );
 }
 
 async fn browser(driver: &Driver, profile: &std::path::Path) -> Client {
@@ -141,9 +159,8 @@ async fn set_field(c: &Client, id: &str, value: &str) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["station-1", "station-2"]);
     add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["station-1", "station-2"])).await;
     let base = run.base.clone();
     let port = run.zenoh_port;
     let driver = start_driver();

@@ -2,24 +2,17 @@
 //! cycle is lost, the station continues at the right cycle, and the trajectories equal those of
 //! an uninterrupted run.
 
-use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
+mod common;
+
 use std::time::{Duration, Instant};
 
+use common::serve::{config_file, serve};
+use common::service::{client, robot};
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::StatusMsg;
-use rehab_ilc::robot::{run_robot, RobotOptions};
-use rehab_ilc::service::{ZenohSettings, DATABASE};
+use rehab_ilc::robot::run_robot;
 
-fn serve(config: &std::path::Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["serve", "--dashboard", "127.0.0.1:0", "--config"])
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
+const ARGS: &[&str] = &["--dashboard", "127.0.0.1:0"];
 
 async fn status(s: &zenoh::Session) -> Option<StatusMsg> {
     let replies = s
@@ -34,40 +27,15 @@ async fn status(s: &zenoh::Session) -> Option<StatusMsg> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_mid_session_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let config = dir.path().join("rehab-ilc.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "data_dir = {:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n[[station]]\nid = \"normal\"\npatient = \"P-000\"\n",
-            dir.path()
-        ),
-    )
-    .unwrap();
-    let mut child = serve(&config);
-    let client = ZenohSettings {
-        listen: Vec::new(),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..ZenohSettings::default()
-    };
-    let opts = RobotOptions {
-        station: "normal".into(),
-        knee: KneeType::Normal,
-        cycles: 12,
-        speedup: 70.0, // 0.1 s per cycle
-        seed: 5,
-        prefix: "rehab".into(),
-        zenoh: client.clone(),
-        patience: Duration::from_secs(60),
-    };
-    let robot = tokio::spawn(async move { run_robot(&opts).await });
+    let mut service = serve(ARGS, |port| config_file(dir.path(), port, &["normal"]));
+    let port = service.port;
+    let mut opts = robot("normal", KneeType::Normal, 12, 5, port);
+    opts.speedup = 70.0; // 0.1 s per cycle
+    opts.patience = Duration::from_secs(60);
+    let robot_task = tokio::spawn(async move { run_robot(&opts).await });
 
     // wait until the station is in the middle of the session, then kill -9
-    let watcher = zenoh::open(client.to_zenoh().unwrap()).await.unwrap();
+    let watcher = zenoh::open(client(port).to_zenoh().unwrap()).await.unwrap();
     let start = Instant::now();
     let killed_at = loop {
         if let Some(s) = status(&watcher).await {
@@ -81,14 +49,12 @@ async fn sigkill_mid_session_loses_nothing() {
         );
         tokio::time::sleep(Duration::from_millis(10)).await;
     };
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    service.kill(); // SIGKILL
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let mut child = serve(&config);
+    tokio::task::block_in_place(|| service.restart()); // waits until it serves
 
-    let report = robot.await.unwrap().expect("robot run after restart");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    let report = robot_task.await.unwrap().expect("robot run after restart");
+    service.kill();
     watcher.close().await.unwrap();
     assert!(killed_at < 12, "killed after the session ended");
     assert_eq!(report.accepted, 12);
@@ -96,44 +62,15 @@ async fn sigkill_mid_session_loses_nothing() {
 
     // an uninterrupted run of the same patient and seed, in a fresh service
     let dir2 = tempfile::tempdir().unwrap();
-    let port2 = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let config2 = dir2.path().join("rehab-ilc.toml");
-    std::fs::write(
-        &config2,
-        std::fs::read_to_string(&config)
-            .unwrap()
-            .replace(&format!("{port}"), &format!("{port2}"))
-            .replace(&format!("{:?}", dir.path()), &format!("{:?}", dir2.path())),
-    )
-    .unwrap();
-    let mut child2 = serve(&config2);
-    let reference = run_robot(&RobotOptions {
-        station: "normal".into(),
-        knee: KneeType::Normal,
-        cycles: 12,
-        speedup: 0.0,
-        seed: 5,
-        prefix: "rehab".into(),
-        zenoh: ZenohSettings {
-            listen: Vec::new(),
-            connect: vec![format!("tcp/127.0.0.1:{port2}")],
-            ..ZenohSettings::default()
-        },
-        patience: Duration::from_secs(30),
-    })
-    .await
-    .unwrap();
-    child2.kill().unwrap();
-    child2.wait().unwrap();
+    let mut service2 = serve(ARGS, |port| config_file(dir2.path(), port, &["normal"]));
+    let mut opts = robot("normal", KneeType::Normal, 12, 5, service2.port);
+    opts.patience = Duration::from_secs(30);
+    let reference = run_robot(&opts).await.unwrap();
+    service2.kill();
     assert_eq!(report.trajectories, reference.trajectories);
 
     // every accepted cycle is in the database exactly once
-    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
-    let (n, max): (i64, i64) = conn
+    let (n, max): (i64, i64) = common::service_db(dir.path())
         .query_row("SELECT COUNT(*), MAX(cycle) FROM cycles", [], |r| {
             Ok((r.get(0)?, r.get(1)?))
         })

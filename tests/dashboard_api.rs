@@ -7,12 +7,11 @@ mod common;
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use common::service::{add_account, config, free_port, robot, session, trajectory, Running};
+use common::service::{add_account, config, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
-use rehab_ilc::service::DATABASE;
 use reqwest::StatusCode;
 use serde_json::{json, Value};
 
@@ -94,20 +93,19 @@ async fn get_json(base: &str, login: &Login, path: &str) -> Value {
 }
 
 fn audit_rows(dir: &std::path::Path) -> i64 {
-    let conn = rusqlite::Connection::open(dir.join(DATABASE)).unwrap();
-    conn.query_row("SELECT COUNT(*) FROM audit WHERE station != ''", [], |r| {
-        r.get(0)
-    })
-    .unwrap()
+    common::service_db(dir)
+        .query_row("SELECT COUNT(*) FROM audit WHERE station != ''", [], |r| {
+            r.get(0)
+        })
+        .unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn anonymous_viewer_and_forged_requests_are_refused_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
     add_account(dir.path(), "vera", Role::Viewer, PASSWORD);
     add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let base = run.base.clone();
     let before = run.service.station("s1").unwrap().view();
 
@@ -248,9 +246,8 @@ async fn anonymous_viewer_and_forged_requests_are_refused_and_change_nothing() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_robot() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
     add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let base = run.base.clone();
     let port = run.zenoh_port;
     // learn a few cycles so that alpha moves away from zero
@@ -371,8 +368,9 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
 
     // the override survives a restart of the service
     s.close().await.unwrap();
+    let cfg = run.config.clone();
     run.stop().await;
-    let run = Running::start(&cfg).await;
+    let run = Running::restart(&cfg).await;
     let view = run.service.station("s1").unwrap().view();
     assert_eq!(view.snapshot.limits.alpha, [-bound, bound]);
     assert_eq!(view.snapshot.moment_alarm, 20.0);
@@ -382,9 +380,8 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pause_halt_resume_law_reset_and_export() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
     add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let (base, port) = (run.base.clone(), run.zenoh_port);
     let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
     let act = |body: &'static str| {
@@ -507,7 +504,7 @@ async fn pause_halt_resume_law_reset_and_export() {
     assert_eq!(actions, ["pause", "halt", "resume", "law", "reset"]);
 
     // the trail cannot be rewritten
-    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    let conn = common::service_db(dir.path());
     assert!(conn.execute("UPDATE audit SET user = 'x'", []).is_err());
     assert!(conn.execute("DELETE FROM audit", []).is_err());
     s.close().await.unwrap();
@@ -517,7 +514,6 @@ async fn pause_halt_resume_law_reset_and_export() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
     // the account is made by the command line, password on stdin
     let cfg_file = dir.path().join("serve.toml");
     std::fs::write(&cfg_file, format!("data_dir = {:?}\n", dir.path())).unwrap();
@@ -547,7 +543,7 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
     writeln!(child.stdin.take().unwrap(), "short").unwrap();
     assert!(!child.wait_with_output().unwrap().status.success());
 
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let base = run.base.clone();
     assert!(log_in(&base, "anna", PASSWORD).await.is_ok());
     for _ in 0..MAX_FAILURES {
@@ -574,7 +570,7 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
     assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
     assert!(r.headers().contains_key("retry-after"));
     // the hash is Argon2id, never the password
-    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    let conn = common::service_db(dir.path());
     let hash: String = conn
         .query_row(
             "SELECT password_hash FROM users WHERE name = 'anna'",
@@ -590,9 +586,8 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
     add_account(dir.path(), "ada", Role::Admin, PASSWORD);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let base = run.base.clone();
     let ada = log_in(&base, "ada", PASSWORD).await.unwrap();
     let users = |body: Value| {

@@ -9,16 +9,15 @@
 mod common;
 
 use std::collections::HashMap;
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::service::{client, config, free_port, get, offline, robot, Running};
+use common::serve::{config_file, serve};
+use common::service::{client, config, get, offline, robot, Running};
 use rand::{Rng, SeedableRng};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::TrajectoryMsg;
 use rehab_ilc::robot::{run_cycle, run_robot};
-use rehab_ilc::service::DATABASE;
 
 fn rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -49,8 +48,7 @@ async fn load_200_stations_for_two_minutes() {
     let dir = tempfile::tempdir().unwrap();
     let ids: Vec<String> = (0..stations).map(|i| format!("st-{i:03}")).collect();
     let refs: Vec<&str> = ids.iter().map(|s| s.as_str()).collect();
-    let cfg = config(dir.path(), free_port(), &refs);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &refs)).await;
     // the virtual robots share one client session (one controller host)
     let s = Arc::new(
         zenoh::open(client(run.zenoh_port).to_zenoh().unwrap())
@@ -117,7 +115,7 @@ async fn load_200_stations_for_two_minutes() {
     let total: u64 = acked.values().sum();
 
     // zero lost or duplicated: every acknowledged cycle is stored once, numbered 1..=n
-    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    let conn = common::service_db(dir.path());
     let mut stmt = conn
         .prepare(
             "SELECT s.station, COUNT(*), COUNT(DISTINCT c.cycle), MIN(c.cycle), MAX(c.cycle)
@@ -160,16 +158,6 @@ async fn load_200_stations_for_two_minutes() {
     );
 }
 
-fn serve(config: &std::path::Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["serve", "--no-dashboard", "--config"])
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "crash campaign: minutes; run on demand"]
 async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
@@ -177,19 +165,10 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
     let cycles = 150;
     let stations = ["varus", "normal", "valgus", "normal-2"];
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let cfg_path = dir.path().join("rehab-ilc.toml");
-    let mut text = format!(
-        "data_dir = {:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n",
-        dir.path()
-    );
-    for (i, id) in stations.iter().enumerate() {
-        text.push_str(&format!(
-            "[[station]]\nid = \"{id}\"\npatient = \"P-{i:03}\"\n"
-        ));
-    }
-    std::fs::write(&cfg_path, text).unwrap();
-    let mut child = serve(&cfg_path);
+    let mut service = serve(&["--no-dashboard"], |port| {
+        config_file(dir.path(), port, &stations)
+    });
+    let port = service.port;
     let started = Instant::now();
     let mut robots = Vec::new();
     for (i, id) in stations.iter().enumerate() {
@@ -201,10 +180,9 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
     for _ in 0..kills {
         tokio::time::sleep(Duration::from_millis(rng.random_range(150..900))).await;
-        child.kill().unwrap(); // SIGKILL
-        child.wait().unwrap();
+        service.kill(); // SIGKILL
         tokio::time::sleep(Duration::from_millis(rng.random_range(0..300))).await;
-        child = serve(&cfg_path);
+        tokio::task::block_in_place(|| service.restart());
     }
     let mut reports = Vec::new();
     for r in robots {
@@ -215,10 +193,9 @@ async fn twenty_sigkills_lose_nothing_and_learning_continues_identically() {
         );
     }
     let elapsed = started.elapsed().as_secs_f64();
-    child.kill().unwrap();
-    child.wait().unwrap();
+    service.kill();
 
-    let conn = rusqlite::Connection::open(dir.path().join(DATABASE)).unwrap();
+    let conn = common::service_db(dir.path());
     let integrity: String = conn
         .query_row("PRAGMA integrity_check", [], |r| r.get(0))
         .unwrap();

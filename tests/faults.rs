@@ -5,7 +5,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::service::{config, free_port, get, robot, session, trajectory, Running};
+use common::service::{config, get, robot, session, trajectory, Running};
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::{ErrorCode, StatusMsg, MAX_CYCLE_BYTES};
 use rehab_ilc::robot::run_robot;
@@ -30,8 +30,7 @@ async fn status_until(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let port = run.zenoh_port;
     let s = session(port).await;
     // before any cycle, a robot coming and going is no alarm
@@ -76,8 +75,7 @@ async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_oversized_payload_is_refused_before_parsing() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), free_port(), &["s1"]);
-    let run = Running::start(&cfg).await;
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let s = session(run.zenoh_port).await;
     let before = trajectory(&s, "s1").await;
     let huge = format!(

@@ -1,6 +1,8 @@
 //! The safety net around the learner: deliberately faulty laws injected through the same
 //! `LearningLaw` interface, measured-data alarms, and the envelope's checks as properties.
 
+mod common;
+
 use std::time::Duration;
 
 use nalgebra::DVector;
@@ -13,9 +15,9 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::signal::interleave;
 use rehab_ilc::station::{
-    Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationId, StationSpec,
+    Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationSpec,
 };
-use rehab_ilc::storage::{SqliteStore, Store};
+use rehab_ilc::storage::Store;
 
 /// What a faulty law does instead of learning.
 #[derive(Debug, Clone, Copy)]
@@ -74,23 +76,15 @@ impl LearningLaw for Faulty {
 }
 
 fn spec(policy: FaultPolicy) -> StationSpec {
-    let mut s = StationSpec::new(StationId::parse("s").unwrap(), "P-001");
+    let mut s = common::station::spec("s", "P-001");
     s.safety.law_deadline_ms = 5000;
     s.safety.start_transfer_samples = 5; // 1.5 deg, 0.1 m between cycles
     s.safety.on_law_fault = policy;
     s
 }
 
-fn open(dir: &std::path::Path, spec: StationSpec) -> (Station, SqliteStore) {
-    let device = InputLimits::paper();
-    let mut store = SqliteStore::open(&dir.join("db.sqlite")).unwrap();
-    let st = Station::open(
-        StationConfig::new(spec, &device).unwrap(),
-        &device,
-        &mut store,
-    )
-    .unwrap();
-    (st, store)
+fn open(dir: &std::path::Path, spec: StationSpec) -> (Station, impl Store) {
+    common::station::open(spec, &dir.join("db.sqlite"))
 }
 
 /// The cycle a simulated normal knee gives on trajectory `t`.
@@ -103,8 +97,7 @@ fn patient(ts: f64) -> LegPressPatient {
 }
 
 fn stored_status(dir: &std::path::Path, cycle: u64) -> String {
-    let conn = rusqlite::Connection::open(dir.join("db.sqlite")).unwrap();
-    let m: String = conn
+    let m: String = common::sql(&dir.join("db.sqlite"))
         .query_row(
             "SELECT metrics FROM cycles WHERE cycle = ?1",
             [cycle as i64],

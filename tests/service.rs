@@ -5,12 +5,11 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
-use common::service::{config, free_port, get, offline, robot, session};
+use common::service::{config, get, offline, restart, robot, session, start};
 
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
 use rehab_ilc::robot::run_robot;
-use rehab_ilc::service::{Service, DATABASE};
 
 async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
     serde_json::from_str(
@@ -22,18 +21,15 @@ async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
 }
 
 fn cycles_in_db(dir: &Path) -> i64 {
-    let conn = rusqlite::Connection::open(dir.join(DATABASE)).unwrap();
-    conn.query_row("SELECT COUNT(*) FROM cycles", [], |r| r.get(0))
+    common::service_db(dir)
+        .query_row("SELECT COUNT(*) FROM cycles", [], |r| r.get(0))
         .unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_over_the_network_equals_the_offline_run() {
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["normal"]))
-        .await
-        .unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["normal"])).await;
     let report = run_robot(&robot("normal", KneeType::Normal, 6, 42, port))
         .await
         .unwrap();
@@ -72,10 +68,7 @@ fn code(r: Result<String, ErrorMsg>) -> (ErrorCode, Option<u64>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["alpha-1", "beta-2"]))
-        .await
-        .unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["alpha-1", "beta-2"])).await;
     // station beta-2 learns with a virtual robot while alpha-1 is bombarded
     let beta_opts = robot("beta-2", KneeType::Valgus, 8, 7, port);
     let beta = tokio::spawn(async move { run_robot(&beta_opts).await });
@@ -164,10 +157,7 @@ async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn robot_presence_follows_its_liveliness_token() {
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["s1"]))
-        .await
-        .unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["s1"])).await;
     let s = session(port).await;
     assert!(!status(&s, "s1").await.robot_online);
     let robot = session(port).await;
@@ -210,10 +200,7 @@ async fn robot_presence_follows_its_liveliness_token() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses() {
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let service = Service::start(&config(dir.path(), port, &["dev"]))
-        .await
-        .unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["dev"])).await;
     let s = session(port).await;
     let key = "rehab/dev/cycle";
     let t1: TrajectoryMsg =
@@ -261,9 +248,7 @@ async fn a_deviating_applied_input_is_recorded_but_not_learned_and_halt_refuses(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_them() {
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
-    let cfg = config(dir.path(), port, &["tight"]);
-    let service = Service::start(&cfg).await.unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["tight"])).await;
     run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
         .await
         .unwrap();
@@ -282,7 +267,7 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
         alpha_rate: 0.3,
         y_rate: 0.02,
     });
-    let service = Service::start(&tighter).await.unwrap();
+    let service = restart(&tighter).await;
     let view = service.station("tight").unwrap().view();
     assert_eq!(
         view.trajectory.cycle, before.cycle,
@@ -305,5 +290,30 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
             t.cycle
         );
     }
+    service.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_start_on_a_taken_port_is_retried_on_a_fresh_one() {
+    let dir = tempfile::tempdir().unwrap();
+    // someone else listens on the port the first attempt gets
+    let taken = common::ports::port();
+    let _squatter = std::net::TcpListener::bind(("127.0.0.1", taken)).unwrap();
+    let mut attempts = Vec::new();
+    let (service, port) = start(|port| {
+        attempts.push(port);
+        let port = if attempts.len() == 1 { taken } else { port };
+        config(dir.path(), port, &["s1"])
+    })
+    .await;
+    assert_eq!(
+        attempts.len(),
+        2,
+        "one refused start, then one on a fresh port"
+    );
+    assert_ne!(port, taken);
+    let s = session(port).await;
+    assert_eq!(status(&s, "s1").await.cycle, 1, "the service answers there");
+    s.close().await.unwrap();
     service.close().await;
 }

@@ -1,21 +1,20 @@
 //! A commit that fails leaves the station as it was: the same submission, retried once the
 //! database works again, gives the trajectory an undisturbed station gives.
 
-use rehab_ilc::limits::InputLimits;
+mod common;
+
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, TrajectoryMsg};
-use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
-use rehab_ilc::storage::{
-    AcceptedCycle, AuditEntry, Effect, SqliteStore, Store, StoreError, StoredSession,
-};
+use rehab_ilc::station::Station;
+use rehab_ilc::storage::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
 
-/// The real SQLite store with a switch that makes commits fail (a full disk, say).
-struct Flaky {
-    inner: SqliteStore,
+/// The real store with a switch that makes commits fail (a full disk, say).
+struct Flaky<S> {
+    inner: S,
     fail: bool,
 }
 
-impl Store for Flaky {
+impl<S: Store> Store for Flaky<S> {
     fn config(&mut self, s: &str) -> Result<Option<String>, StoreError> {
         self.inner.config(s)
     }
@@ -63,18 +62,12 @@ impl Store for Flaky {
     }
 }
 
-fn station(dir: &std::path::Path, name: &str) -> (Station, Flaky) {
-    let device = InputLimits::paper();
-    let cfg = StationConfig::new(
-        StationSpec::new(StationId::parse("s").unwrap(), "P-001"),
-        &device,
-    )
-    .unwrap();
+fn station(dir: &std::path::Path, name: &str) -> (Station, Flaky<impl Store>) {
     let mut store = Flaky {
-        inner: SqliteStore::open(&dir.join(name)).unwrap(),
+        inner: common::station::store(&dir.join(name)),
         fail: false,
     };
-    let st = Station::open(cfg, &device, &mut store).unwrap();
+    let st = common::station::open_on(common::station::spec("s", "P-001"), &mut store);
     (st, store)
 }
 

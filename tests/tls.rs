@@ -7,10 +7,10 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
-use common::service::{config, free_port};
+use common::service::{config, start};
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
-use rehab_ilc::service::{Service, ZenohSettings};
+use rehab_ilc::service::ZenohSettings;
 
 /// A certificate authority.
 struct Ca {
@@ -111,20 +111,22 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
     leaf(&tls, "robot-station-1", "robot-station-1", &clinic);
     leaf(&tls, "rogue", "robot-station-1", &stranger);
 
-    let port = free_port();
-    let service_file = dir.path().join("service.json5");
-    std::fs::write(
-        &service_file,
-        from_template("zenoh-service-tls.json5", &tls, port, ""),
-    )
-    .unwrap();
-    let mut cfg = config(dir.path(), port, &["station-1", "station-2"]);
-    cfg.zenoh = ZenohSettings {
-        listen: vec![format!("tls/localhost:{port}")],
-        config_file: Some(service_file),
-        ..ZenohSettings::default()
-    };
-    let service = Service::start(&cfg).await.unwrap();
+    let (service, port) = start(|port| {
+        let service_file = dir.path().join("service.json5");
+        std::fs::write(
+            &service_file,
+            from_template("zenoh-service-tls.json5", &tls, port, ""),
+        )
+        .unwrap();
+        let mut cfg = config(dir.path(), port, &["station-1", "station-2"]);
+        cfg.zenoh = ZenohSettings {
+            listen: vec![format!("tls/localhost:{port}")],
+            config_file: Some(service_file),
+            ..ZenohSettings::default()
+        };
+        cfg
+    })
+    .await;
 
     // the station-1 robot reaches station 1 over mutual TLS
     let robot = robot_session(dir.path(), &tls, port, "robot-station-1")

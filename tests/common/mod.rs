@@ -1,7 +1,15 @@
-//! Shared helpers of the integration tests.
+//! Shared helpers of the integration tests: loopback ports ([`ports`]), stations and their
+//! store ([`station`]), the service in-process ([`service`]) and as a child process
+//! ([`serve`]), the paper's set-up and closed-loop runs (here). Each test binary uses a part
+//! of them.
 #![allow(dead_code)]
 
+pub mod ports;
+pub mod serve;
 pub mod service;
+pub mod station;
+
+use std::path::Path;
 
 use nalgebra::DVector;
 use rehab_ilc::law::{CycleRecord, LawConfig, StepContext, StepOutcome};
@@ -61,4 +69,14 @@ pub fn closed_loop(law: &LawConfig, cycles: usize) -> Vec<Cycle> {
         });
     }
     out
+}
+
+/// A plain SQL connection to the database file `db`, for tests that look at what was stored.
+pub fn sql(db: &Path) -> rusqlite::Connection {
+    rusqlite::Connection::open(db).unwrap()
+}
+
+/// A plain SQL connection to the service database in `dir`.
+pub fn service_db(dir: &Path) -> rusqlite::Connection {
+    sql(&dir.join(rehab_ilc::service::DATABASE))
 }

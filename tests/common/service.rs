@@ -1,28 +1,17 @@
-//! Helpers of the tests that run the real service: free loopback ports, a service with
-//! its dashboard on TCP loopback, Zenoh client sessions and queries, accounts.
+//! Helpers of the tests that run the real service: a service (with or without its
+//! dashboard) on a loopback port from [`super::ports`], Zenoh client sessions and queries,
+//! accounts, and the same station run offline.
 
-use std::net::TcpListener;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
+use super::{ports, station};
 use rehab_ilc::accounts::{self, Role};
 use rehab_ilc::dashboard::DashboardSettings;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_cycle, RobotOptions};
 use rehab_ilc::service::{ServeConfig, Service, ZenohSettings, DATABASE};
-use rehab_ilc::station::{Station, StationConfig};
-use rehab_ilc::station::{StationId, StationSpec};
-use rehab_ilc::storage::SqliteStore;
-
-/// A port nobody listens on right now.
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// A service configuration on `port` with `stations` (patients P-000, P-001, ...).
 pub fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
@@ -36,10 +25,7 @@ pub fn config(dir: &Path, port: u16, stations: &[&str]) -> ServeConfig {
         ..ServeConfig::default()
     };
     for (i, id) in stations.iter().enumerate() {
-        c.stations.push(StationSpec::new(
-            StationId::parse(id).unwrap(),
-            &format!("P-{i:03}"),
-        ));
+        c.stations.push(station::spec(id, &format!("P-{i:03}")));
     }
     c
 }
@@ -109,38 +95,92 @@ pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
 
 /// Creates an account directly in the service database.
 pub fn add_account(dir: &Path, name: &str, role: Role, password: &str) {
-    let mut store = SqliteStore::open(&dir.join(DATABASE)).unwrap();
+    let mut store = station::store(&dir.join(DATABASE));
     accounts::add_user(&mut store, name, role, password, "test").unwrap();
 }
 
-/// A running service with its dashboard on a free loopback port.
+/// Starts the service of `make(port)` on a fresh port from [`ports::port`]; a start refused
+/// because the address is in use (taken since the port was checked) is retried on another
+/// fresh port. Returns the service and its Zenoh port.
+pub async fn start(mut make: impl FnMut(u16) -> ServeConfig) -> (Service, u16) {
+    let mut last = String::new();
+    for _ in 0..ports::ATTEMPTS {
+        let port = ports::port();
+        match Service::start(&make(port)).await {
+            Ok(service) => return (service, port),
+            Err(e) if ports::in_use(&e.to_string()) => last = e.to_string(),
+            Err(e) => panic!("service did not start: {e}"),
+        }
+    }
+    panic!("no free port in {} attempts: {last}", ports::ATTEMPTS);
+}
+
+/// Starts the service of `cfg` again on its own port (after a stop); retries for a while if
+/// the port is still held.
+pub async fn restart(cfg: &ServeConfig) -> Service {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        match Service::start(cfg).await {
+            Ok(service) => return service,
+            Err(e) if ports::in_use(&e.to_string()) && Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            Err(e) => panic!("service did not restart: {e}"),
+        }
+    }
+}
+
+/// The Zenoh port of a configuration made by [`config`].
+pub fn zenoh_port(cfg: &ServeConfig) -> u16 {
+    cfg.zenoh.listen[0]
+        .rsplit(':')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// A running service with its dashboard on a loopback port the dashboard's listener holds
+/// from the start (bound to port 0, never let go).
 pub struct Running {
     pub service: Service,
     pub base: String,
     pub zenoh_port: u16,
+    /// Its configuration, to restart it with.
+    pub config: ServeConfig,
     dashboard: tokio::task::JoinHandle<()>,
 }
 
 impl Running {
-    /// Starts the service of `cfg` and its dashboard.
-    pub async fn start(cfg: &ServeConfig) -> Self {
-        let service = Service::start(cfg).await.unwrap();
+    /// Starts the service of `make(port)` on a fresh port (see [`start`]) and its dashboard.
+    pub async fn start(mut make: impl FnMut(u16) -> ServeConfig) -> Self {
+        let mut config = None;
+        let (service, _) = start(|port| {
+            let c = make(port);
+            config = Some(c.clone());
+            c
+        })
+        .await;
+        Self::with(service, config.unwrap()).await
+    }
+
+    /// Starts the service of `cfg` again on its own port (see [`restart`]) and its dashboard.
+    pub async fn restart(cfg: &ServeConfig) -> Self {
+        Self::with(restart(cfg).await, cfg.clone()).await
+    }
+
+    async fn with(service: Service, config: ServeConfig) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let dashboard = service.dashboard(&DashboardSettings::default());
         let dashboard = tokio::spawn(async move {
             dashboard.serve(listener).await.unwrap();
         });
-        let zenoh_port = cfg.zenoh.listen[0]
-            .rsplit(':')
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap();
         Self {
             service,
             base,
-            zenoh_port,
+            zenoh_port: zenoh_port(&config),
+            config,
             dashboard,
         }
     }
@@ -161,11 +201,10 @@ pub fn offline(
     seed: u64,
 ) -> Vec<TrajectoryMsg> {
     let dir = tempfile::tempdir().unwrap();
-    let device = rehab_ilc::limits::InputLimits::paper();
-    let spec = StationSpec::new(StationId::parse(station).unwrap(), patient);
-    let cfg = StationConfig::new(spec, &device).unwrap();
-    let mut store = SqliteStore::open(&dir.path().join("offline.sqlite")).unwrap();
-    let mut st = Station::open(cfg, &device, &mut store).unwrap();
+    let (mut st, mut store) = super::station::open(
+        super::station::spec(station, patient),
+        &dir.path().join("offline.sqlite"),
+    );
     let mut t = st.trajectory();
     let mut p = LegPressPatient::new(
         knee,

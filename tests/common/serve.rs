@@ -1,0 +1,156 @@
+//! `rehab-ilc serve` as a child process, on a port from [`super::ports`]: started, waited for
+//! until it serves, retried on a fresh port when its Zenoh listener finds the address taken,
+//! and killed when dropped.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use super::ports;
+
+/// How long a child may take to say it serves.
+const READY: Duration = Duration::from_secs(60);
+
+/// Writes `dir/rehab-ilc.toml`: the database in `dir`, Zenoh listening on `port`, and
+/// `stations` (patients P-000, P-001, ..., as in [`super::service::config`]).
+pub fn config_file(dir: &Path, port: u16, stations: &[&str]) -> PathBuf {
+    let mut text = format!(
+        "data_dir = {:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n",
+        dir
+    );
+    for (i, id) in stations.iter().enumerate() {
+        text.push_str(&format!(
+            "[[station]]\nid = \"{id}\"\npatient = \"P-{i:03}\"\n"
+        ));
+    }
+    let path = dir.join("rehab-ilc.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A running `rehab-ilc serve`.
+pub struct Served {
+    child: Option<Child>,
+    /// Its Zenoh port.
+    pub port: u16,
+    args: Vec<String>,
+    config: PathBuf,
+}
+
+/// Starts `rehab-ilc serve <args> --config <make(port)>` on a fresh port; `make` writes the
+/// configuration for a port and returns its path. Returns once the service serves.
+pub fn serve(args: &[&str], mut make: impl FnMut(u16) -> PathBuf) -> Served {
+    let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+    let mut last = String::new();
+    for _ in 0..ports::ATTEMPTS {
+        let port = ports::port();
+        let config = make(port);
+        match spawn(&args, &config) {
+            Ok(child) => {
+                return Served {
+                    child: Some(child),
+                    port,
+                    args,
+                    config,
+                }
+            }
+            Err(e) if ports::in_use(&e) => last = e,
+            Err(e) => panic!("rehab-ilc serve did not start: {e}"),
+        }
+    }
+    panic!(
+        "rehab-ilc serve: no free port in {} attempts: {last}",
+        ports::ATTEMPTS
+    );
+}
+
+impl Served {
+    /// Kills it with SIGKILL and reaps it.
+    pub fn kill(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            child.kill().unwrap();
+            child.wait().unwrap();
+        }
+    }
+
+    /// Starts it again on the same port and configuration (after [`Self::kill`]); retries
+    /// for a while if the port is still held.
+    pub fn restart(&mut self) {
+        self.kill();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            match spawn(&self.args, &self.config) {
+                Ok(child) => {
+                    self.child = Some(child);
+                    return;
+                }
+                Err(e) if ports::in_use(&e) && Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                Err(e) => panic!("rehab-ilc serve did not restart on {}: {e}", self.port),
+            }
+        }
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Spawns the child and waits for its "serving" line; `Err(stderr)` if it exits first.
+fn spawn(args: &[String], config: &Path) -> Result<Child, String> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .arg("serve")
+        .args(args)
+        .arg("--config")
+        .arg(config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (ready, serving) = mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        // the first line says it serves; the rest is drained so the child never blocks
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.starts_with("rehab-ilc serving") {
+                let _ = ready.send(());
+            }
+        }
+    });
+    let mut stderr = child.stderr.take().unwrap();
+    let errors = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = stderr.read_to_string(&mut text);
+        text
+    });
+    let start = Instant::now();
+    loop {
+        match serving.recv_timeout(Duration::from_millis(50)) {
+            Ok(()) => return Ok(child),
+            Err(mpsc::RecvTimeoutError::Timeout) if start.elapsed() < READY => {
+                if child.try_wait().unwrap().is_none() {
+                    continue;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("rehab-ilc serve did not serve within {READY:?}");
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => {}
+        }
+        // it exited (or closed its output) without serving
+        let _ = child.kill();
+        let status = child.wait().unwrap();
+        let text = errors.join().unwrap_or_default();
+        return Err(format!("{status}: {text}"));
+    }
+}
