@@ -40,6 +40,4 @@ pub struct QpStep {
     pub exact: bool,
     /// Interior-point iterations.
     pub iterations: u32,
-    /// Set-up plus solve time [s].
-    pub seconds: f64,
 }

@@ -31,7 +31,6 @@ pub fn solve_norm_optimal(
     error: &DVector<f64>,
     weights: &TrackingWeights,
 ) -> Result<QpStep, SolverError> {
-    let start = std::time::Instant::now();
     // Unconstrained optimum of decoupled first-order channels: the answer itself when it
     // respects every limit, and the first guess of the active limit rows otherwise.
     let guess = super::channels::norm_optimal(system, error, weights);
@@ -44,7 +43,6 @@ pub fn solve_norm_optimal(
                 objective,
                 exact: true,
                 iterations: 0,
-                seconds: start.elapsed().as_secs_f64(),
             });
         }
     }
@@ -65,7 +63,6 @@ pub fn solve_norm_optimal(
         objective: sol.objective,
         exact: sol.exact,
         iterations: sol.iterations,
-        seconds: start.elapsed().as_secs_f64(),
     })
 }
 

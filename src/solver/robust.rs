@@ -91,7 +91,6 @@ pub fn solve_robust(
     weights: &TrackingWeights,
     w: &UncertaintyWeight,
 ) -> Result<RobustStep, SolverError> {
-    let start = std::time::Instant::now();
     let unconstrained = super::channels::robust(system, error, weights, w);
     let candidate = match fast_path(system, limits, base, error, weights, w, &unconstrained) {
         Some(c) => c,
@@ -124,7 +123,6 @@ pub fn solve_robust(
             objective: candidate.objective,
             exact: candidate.exact,
             iterations: candidate.iterations,
-            seconds: start.elapsed().as_secs_f64(),
         },
         lambda,
         stalled,
@@ -152,7 +150,6 @@ pub fn solve_robust_structured(
     let Some(ab) = system.decoupled_channels() else {
         return solve_robust(system, limits, base, error, weights, w);
     };
-    let start = std::time::Instant::now();
     let (l, n1) = (system.inputs(), system.samples());
     let setup = |e: String| SolverError::Setup(e);
     let slice = |v: &DVector<f64>, c: usize| {
@@ -202,7 +199,6 @@ pub fn solve_robust_structured(
             objective,
             exact,
             iterations,
-            seconds: start.elapsed().as_secs_f64(),
         },
         lambda: if stalled { None } else { lambda },
         stalled,
