@@ -9,7 +9,10 @@ use rehab_ilc::limits::{ChannelLimits, InputLimits};
 use rehab_ilc::model::{LiftedSystem, StateSpace};
 use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
 use rehab_ilc::reference::paper_theta;
-use rehab_ilc::solver::{solve_norm_optimal, solve_robust, TrackingWeights, UncertaintyWeight};
+use rehab_ilc::solver::{
+    solve_norm_optimal, solve_robust, NoilcProblem, RobustProblem, TrackingWeights,
+    UncertaintyStructure, UncertaintyWeight,
+};
 
 /// The paper's model written with `C = 2 I` and `B / 2`: the same G, but not in the
 /// decoupled form, so the solver takes the recursion path.
@@ -68,8 +71,15 @@ fn noilc_optimum_is_the_same_in_both_parameterisations() {
         q_delta: vec![1000.0, 1000.0],
     };
     for (limits, base, e) in problems() {
-        let a = solve_norm_optimal(&fast, &limits, &base, &e, &w).unwrap();
-        let b = solve_norm_optimal(&general, &limits, &base, &e, &w).unwrap();
+        let problem = |system| NoilcProblem {
+            system,
+            limits: &limits,
+            base: &base,
+            error: &e,
+            weights: &w,
+        };
+        let a = solve_norm_optimal(&problem(&fast)).unwrap();
+        let b = solve_norm_optimal(&problem(&general)).unwrap();
         let rel = (a.objective - b.objective).abs() / b.objective;
         assert!(rel < 1e-7, "objectives {} vs {}", a.objective, b.objective);
     }
@@ -92,8 +102,19 @@ fn robust_optimum_is_the_same_in_both_parameterisations() {
             UncertaintyWeight::ScaleModel(vec![0.3, 0.4]),
             UncertaintyWeight::ScaleIdentity(vec![2.0, 50.0]),
         ] {
-            let a = solve_robust(&fast, &limits, &base, &e, &w, &unc).unwrap();
-            let b = solve_robust(&general, &limits, &base, &e, &w, &unc).unwrap();
+            let problem = |system| RobustProblem {
+                nominal: NoilcProblem {
+                    system,
+                    limits: &limits,
+                    base: &base,
+                    error: &e,
+                    weights: &w,
+                },
+                weight: &unc,
+                structure: UncertaintyStructure::SingleBlock,
+            };
+            let a = solve_robust(&problem(&fast)).unwrap();
+            let b = solve_robust(&problem(&general)).unwrap();
             let rel = (a.worst_case - b.worst_case).abs() / b.worst_case;
             assert!(
                 rel < 1e-7,

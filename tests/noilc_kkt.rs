@@ -5,9 +5,27 @@ use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 use rehab_ilc::limits::{ChannelLimits, InputLimits};
 use rehab_ilc::model::LiftedSystem;
-use rehab_ilc::solver::{solve_norm_optimal, TrackingWeights};
+use rehab_ilc::solver::{solve_norm_optimal, NoilcProblem, QpStep, TrackingWeights};
 
 /// Rows `a'du <= b` of (9d), (9e) on `base + du`, in raw units.
+/// The solver's NOILC step, which must exist for these problems.
+fn solve(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    base: &DVector<f64>,
+    error: &DVector<f64>,
+    weights: &TrackingWeights,
+) -> QpStep {
+    solve_norm_optimal(&NoilcProblem {
+        system,
+        limits,
+        base,
+        error,
+        weights,
+    })
+    .unwrap()
+}
+
 fn constraints(limits: &InputLimits, base: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
     let n = base.len();
     let l = limits.len();
@@ -118,7 +136,7 @@ proptest! {
         limits.clamp_forward(&mut base);
         let e = DVector::from_fn(2 * samples, |i, _| amp[i % amp.len()]);
         let w = TrackingWeights { q_e: vec![q_e, q_e], q_delta: vec![q_d, q_d] };
-        let step = solve_norm_optimal(&sys, &limits, &base, &e, &w).unwrap();
+        let step = solve(&sys, &limits, &base, &e, &w);
 
         let g = sys.dense();
         let qd = DMatrix::from_diagonal_element(2 * samples, 2 * samples, q_d);
@@ -146,7 +164,7 @@ fn kkt_check_rejects_a_suboptimal_answer() {
         q_e: vec![10.0, 10.0],
         q_delta: vec![1000.0, 1000.0],
     };
-    let step = solve_norm_optimal(&sys, &limits, &base, &e, &w).unwrap();
+    let step = solve(&sys, &limits, &base, &e, &w);
     let g = sys.dense();
     let h = (g.transpose() * &g * 10.0 + DMatrix::from_diagonal_element(16, 16, 1000.0)) * 2.0;
     let f = g.transpose() * &e * 20.0;

@@ -11,7 +11,10 @@ use rehab_ilc::limits::InputLimits;
 use rehab_ilc::model::LiftedSystem;
 use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
 use rehab_ilc::reference::paper_theta;
-use rehab_ilc::solver::{solve_robust, worst_case_cost, TrackingWeights, UncertaintyWeight};
+use rehab_ilc::solver::{
+    solve_robust, NoilcProblem, RobustProblem, TrackingWeights, UncertaintyStructure,
+    UncertaintyWeight,
+};
 
 fn first_cycle() -> (LiftedSystem, InputLimits, DVector<f64>, DVector<f64>) {
     let (sys, limits, r) = paper_setup();
@@ -23,6 +26,28 @@ fn first_cycle() -> (LiftedSystem, InputLimits, DVector<f64>, DVector<f64>) {
     );
     let e = &r - LinearPlant::mismatched(0.1).run(&u0);
     (sys, limits, u0, e)
+}
+
+/// The paper's robust step (one uncertainty block) on the given data.
+fn single_block<'a>(
+    system: &'a LiftedSystem,
+    limits: &'a InputLimits,
+    base: &'a DVector<f64>,
+    error: &'a DVector<f64>,
+    weights: &'a TrackingWeights,
+    weight: &'a UncertaintyWeight,
+) -> RobustProblem<'a> {
+    RobustProblem {
+        nominal: NoilcProblem {
+            system,
+            limits,
+            base,
+            error,
+            weights,
+        },
+        weight,
+        structure: UncertaintyStructure::SingleBlock,
+    }
 }
 
 fn weights(q: f64) -> TrackingWeights {
@@ -65,7 +90,8 @@ fn robust_optimum_equals_the_closed_form_for_scalar_qe() {
             UncertaintyWeight::ScaleModel(vec![0.2, 0.6]),
             UncertaintyWeight::ScaleIdentity(vec![0.5, 20.0]),
         ] {
-            let step = solve_robust(&sys, &limits, &u0, &e, &weights(q), &w).unwrap();
+            let wts = weights(q);
+            let step = solve_robust(&single_block(&sys, &limits, &u0, &e, &wts, &w)).unwrap();
             let exact = closed_form(&sys, &e, &step.step.du, q, &w);
             // the solver's t^2 + du'Qd du is the worst case at its own answer
             let rel = (step.step.objective - exact).abs() / exact;
@@ -95,7 +121,8 @@ fn robust_optimum_beats_random_feasible_perturbations() {
         q_delta: vec![1e-3, 1e-2],
     };
     let w = UncertaintyWeight::ScaleModel(vec![0.4, 0.3]);
-    let step = solve_robust(&sys, &limits, &u0, &e, &wts, &w).unwrap();
+    let problem = single_block(&sys, &limits, &u0, &e, &wts, &w);
+    let step = solve_robust(&problem).unwrap();
     let best = step.worst_case;
     let mut rng = StdRng::seed_from_u64(7);
     for i in 0..4000 {
@@ -109,7 +136,7 @@ fn robust_optimum_beats_random_feasible_perturbations() {
         limits.clamp_forward(&mut u);
         limits.check(&u).unwrap();
         let du = u - &u0;
-        let cost = worst_case_cost(&sys, &e, &du, &wts, &w);
+        let cost = problem.worst_case_cost(&du);
         assert!(
             cost >= best * (1.0 - 1e-9),
             "perturbation {i} improved {best} to {cost}"
@@ -121,14 +148,14 @@ fn robust_optimum_beats_random_feasible_perturbations() {
 fn worst_case_cost_matches_sampled_worst_directions() {
     // max over ||v|| <= ||W du|| of ||e_hat - v||^2_Qe, with unequal weights: no sampled v
     // exceeds it, and the best sampled v comes close.
-    let (sys, _, _, e) = first_cycle();
+    let (sys, limits, u0, e) = first_cycle();
     let wts = TrackingWeights {
         q_e: vec![1.0, 5.0],
         q_delta: vec![0.0, 0.0],
     };
     let du = DVector::from_fn(142, |i, _| if i % 2 == 0 { 0.5 } else { -0.01 });
     let w = UncertaintyWeight::ScaleModel(vec![0.3, 0.3]);
-    let value = worst_case_cost(&sys, &e, &du, &wts, &w);
+    let value = single_block(&sys, &limits, &u0, &e, &wts, &w).worst_case_cost(&du);
     let e_hat = &e - sys.apply(&du);
     let rho = w.apply(&sys, &du).norm();
     let q = |i: usize| if i % 2 == 0 { 1.0 } else { 5.0 };
@@ -153,15 +180,8 @@ fn worst_case_cost_matches_sampled_worst_directions() {
 #[test]
 fn a_bound_larger_than_the_model_stalls_cleanly() {
     let (sys, limits, u0, e) = first_cycle();
-    let step = solve_robust(
-        &sys,
-        &limits,
-        &u0,
-        &e,
-        &weights(1.0),
-        &UncertaintyWeight::ScaleModel(vec![1.5, 1.5]),
-    )
-    .unwrap();
+    let (wts, w) = (weights(1.0), UncertaintyWeight::ScaleModel(vec![1.5, 1.5]));
+    let step = solve_robust(&single_block(&sys, &limits, &u0, &e, &wts, &w)).unwrap();
     assert!(step.stalled);
     assert_eq!(step.lambda, None);
     assert!(step.step.du.iter().all(|&v| v == 0.0));
@@ -172,15 +192,8 @@ fn a_bound_larger_than_the_model_stalls_cleanly() {
 fn a_converged_error_stalls_without_solver_failure() {
     let (sys, limits, u0, _) = first_cycle();
     let e = DVector::zeros(142);
-    let step = solve_robust(
-        &sys,
-        &limits,
-        &u0,
-        &e,
-        &weights(1.0),
-        &UncertaintyWeight::ScaleModel(vec![0.2, 0.2]),
-    )
-    .unwrap();
+    let (wts, w) = (weights(1.0), UncertaintyWeight::ScaleModel(vec![0.2, 0.2]));
+    let step = solve_robust(&single_block(&sys, &limits, &u0, &e, &wts, &w)).unwrap();
     assert!(step.stalled);
     assert_eq!(step.worst_case, 0.0);
 }
@@ -195,7 +208,8 @@ proptest! {
         let mut rng = StdRng::seed_from_u64(seed);
         let e = DVector::from_fn(142, |i, _| e0[i] * rng.random_range(0.2..1.5) + rng.random_range(-1.0..1.0));
         let wt = UncertaintyWeight::ScaleModel(vec![w, w]);
-        let step = solve_robust(&sys, &limits, &u0, &e, &weights(q), &wt).unwrap();
+        let wts = weights(q);
+        let step = solve_robust(&single_block(&sys, &limits, &u0, &e, &wts, &wt)).unwrap();
         let exact = closed_form(&sys, &e, &step.step.du, q, &wt);
         prop_assert!((step.worst_case - exact).abs() <= 1e-9 * exact.max(1.0));
         if !step.stalled {
@@ -238,8 +252,12 @@ fn structured_robust_step_is_the_per_channel_optimum() {
         q_delta: vec![1e-3, 1e-3],
     };
     let w = UncertaintyWeight::ScaleModel(wf.to_vec());
-    let step =
-        rehab_ilc::solver::solve_robust_structured(&sys, &limits, &u0, &e, &wts, &w).unwrap();
+    let single = single_block(&sys, &limits, &u0, &e, &wts, &w);
+    let step = solve_robust(&RobustProblem {
+        structure: UncertaintyStructure::PerChannel,
+        ..single
+    })
+    .unwrap();
     let best = structured_closed_form(&sys, &e, &step.step.du, q, wf);
     assert!(
         (step.worst_case - best).abs() < 1e-9 * best,
@@ -247,7 +265,7 @@ fn structured_robust_step_is_the_per_channel_optimum() {
         step.worst_case
     );
     // never worse than the single-block optimum measured by the structured cost
-    let single = solve_robust(&sys, &limits, &u0, &e, &wts, &w).unwrap();
+    let single = solve_robust(&single).unwrap();
     assert!(best <= structured_closed_form(&sys, &e, &single.step.du, q, wf) * (1.0 + 1e-9));
     let mut rng = StdRng::seed_from_u64(11);
     for i in 0..1000 {

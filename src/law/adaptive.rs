@@ -44,7 +44,7 @@ pub struct AdaptiveWeight {
     /// does in stochastic ILC. 1 keeps the paper's behaviour.
     pub settled_gain: f64,
     /// AOILC-N only: one uncertainty block per output channel
-    /// ([`crate::solver::solve_robust_structured`]) instead of the paper's single block.
+    /// ([`crate::solver::UncertaintyStructure::PerChannel`]) instead of the paper's single block.
     pub structured: bool,
 }
 

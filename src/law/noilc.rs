@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use super::{Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome, StepStatus};
-use crate::solver::{solve_norm_optimal, TrackingWeights};
+use crate::solver::{solve_norm_optimal, NoilcProblem, TrackingWeights};
 
 /// `u_{j+1} = u_j + eta du*`, `du* = argmin ||e_j - G du||^2_Qe + ||du||^2_Qd` subject to
 /// (9d), (9e) on `u_j + du` (paper: eta = 0.7, q_e = 10, q_delta = 1000).
@@ -36,7 +36,13 @@ impl LearningLaw for NormOptimalIlc {
         let start = Instant::now();
         let last = ctx.last()?;
         let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
-        let step = solve_norm_optimal(ctx.system, ctx.limits, &last.input, &e, &self.weights)?;
+        let step = solve_norm_optimal(&NoilcProblem {
+            system: ctx.system,
+            limits: ctx.limits,
+            base: &last.input,
+            error: &e,
+            weights: &self.weights,
+        })?;
         let mut input = &last.input + step.du * self.learning_factor;
         ctx.limits.clamp_forward(&mut input);
         Ok(StepOutcome {

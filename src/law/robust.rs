@@ -7,7 +7,10 @@ use super::{
     AdaptiveWeight, Diagnostics, LawError, LawKind, LearningLaw, StepContext, StepOutcome,
     StepStatus,
 };
-use crate::solver::{solve_robust, solve_robust_structured, TrackingWeights, UncertaintyWeight};
+use crate::solver::{
+    solve_robust, NoilcProblem, RobustProblem, TrackingWeights, UncertaintyStructure,
+    UncertaintyWeight,
+};
 
 /// Where the uncertainty weight of a step comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,13 +53,21 @@ impl LearningLaw for RobustIlc {
         };
         let last = ctx.last()?;
         let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
-        let structured = matches!(&self.source, UncertaintySource::Adaptive(a) if a.structured);
-        let solve = if structured {
-            solve_robust_structured
-        } else {
-            solve_robust
+        let structure = match &self.source {
+            UncertaintySource::Adaptive(a) if a.structured => UncertaintyStructure::PerChannel,
+            _ => UncertaintyStructure::SingleBlock,
         };
-        let step = solve(ctx.system, ctx.limits, &last.input, &e, &self.weights, &w)?;
+        let step = solve_robust(&RobustProblem {
+            nominal: NoilcProblem {
+                system: ctx.system,
+                limits: ctx.limits,
+                base: &last.input,
+                error: &e,
+                weights: &self.weights,
+            },
+            weight: &w,
+            structure,
+        })?;
         let gain = match &self.source {
             UncertaintySource::Adaptive(a) if a.settled(ctx) => a.settled_gain,
             _ => 1.0,

@@ -20,8 +20,8 @@
 
 use nalgebra::DVector;
 
-use super::{TrackingWeights, UncertaintyWeight};
-use crate::model::LiftedSystem;
+use super::{NoilcProblem, RobustProblem, UncertaintyWeight};
+use crate::signal::{deinterleave, interleave};
 
 /// Solution of one channel's tridiagonal system.
 struct ChannelStep {
@@ -67,45 +67,33 @@ fn solve_channel(a: f64, b: f64, e: &[f64], beta: f64, gamma_z: f64, gamma_u: f6
     ChannelStep { z, du }
 }
 
-/// Per-channel slices of a lifted vector.
-fn channel(v: &DVector<f64>, m: usize, c: usize) -> Vec<f64> {
-    v.iter().skip(c).step_by(m).copied().collect()
-}
-
-fn lift(channels: &[Vec<f64>]) -> DVector<f64> {
-    crate::signal::interleave(channels)
-}
-
 /// Unconstrained NOILC minimiser, or `None` when the model is not decoupled first-order.
-pub(super) fn norm_optimal(
-    system: &LiftedSystem,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-) -> Option<DVector<f64>> {
-    let ab = system.decoupled_channels()?;
-    let m = ab.len();
+pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<DVector<f64>> {
+    let ab = problem.system.decoupled_channels()?;
+    let weights = problem.weights;
+    let errors = deinterleave(problem.error, ab.len());
     let du: Vec<Vec<f64>> = ab
         .iter()
+        .zip(&errors)
         .enumerate()
-        .map(|(c, &(a, b))| {
-            let e = channel(error, m, c);
-            solve_channel(a, b, &e, weights.q_e[c], 0.0, weights.q_delta[c]).du
-        })
+        .map(|(c, (&(a, b), e))| solve_channel(a, b, e, weights.q_e[c], 0.0, weights.q_delta[c]).du)
         .collect();
-    Some(lift(&du))
+    Some(interleave(&du))
 }
 
 /// Unconstrained robust minimiser and the paper's lambda (`None`: the minimum lies at
 /// `lambda -> infinity`, i.e. no change), or `None` overall when the structure does not apply.
-pub(super) fn robust(
-    system: &LiftedSystem,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
-) -> Option<(DVector<f64>, Option<f64>)> {
+pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Option<f64>)> {
+    let NoilcProblem {
+        system,
+        error,
+        weights,
+        ..
+    } = problem.nominal;
+    let w = problem.weight;
     let ab = system.decoupled_channels()?;
     let m = ab.len();
-    let errors: Vec<Vec<f64>> = (0..m).map(|c| channel(error, m, c)).collect();
+    let errors = deinterleave(error, m);
     let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
     // phi'(mu) by the envelope theorem, with the channel solutions at mu
     let evaluate = |mu: f64| -> (f64, Vec<Vec<f64>>) {
@@ -161,5 +149,6 @@ pub(super) fn robust(
         }
     }
     let mu = mu_of(0.5 * (lo + hi));
-    Some((lift(&evaluate(mu).1), Some(mu)))
+    Some((interleave(&evaluate(mu).1), Some(mu)))
 }
+

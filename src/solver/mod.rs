@@ -10,10 +10,10 @@ mod program;
 mod projection;
 mod robust;
 
-pub use noilc::{solve_norm_optimal, TrackingWeights};
+pub use noilc::{solve_norm_optimal, NoilcProblem, TrackingWeights};
 pub use projection::project_onto_limits;
 pub use robust::{
-    solve_robust, solve_robust_structured, worst_case_cost, RobustStep, UncertaintyWeight,
+    solve_robust, RobustProblem, RobustStep, UncertaintyStructure, UncertaintyWeight,
 };
 
 use thiserror::Error;

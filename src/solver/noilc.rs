@@ -18,25 +18,52 @@ pub struct TrackingWeights {
     pub q_delta: Vec<f64>,
 }
 
-/// Solves `min ||e - G du||^2_Qe + ||du||^2_Qd` subject to (9d) and (9e) on `base + du`.
+/// One norm-optimal step (Ketelhut et al. 2019): the data of
+/// `min_du ||e - G du||^2_Qe + ||du||^2_Qd` subject to (9d) and (9e) on `base + du`,
+/// with the weights of eq. (15).
 ///
-/// `e = r - y_j` is the last tracking error, `base = u_j` the last input. The returned `du` is
-/// the full minimiser; the NOILC law applies `eta * du`. Decoupled first-order channels first
-/// try the unconstrained tridiagonal solution of [`super::channels`], which is the constrained
-/// optimum whenever it respects every limit; otherwise Clarabel solves the QP.
-pub fn solve_norm_optimal(
-    system: &LiftedSystem,
-    limits: &InputLimits,
-    base: &DVector<f64>,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-) -> Result<QpStep, SolverError> {
+/// Also the nominal part of a [`super::RobustProblem`], which replaces `G` by `G + Delta W`.
+#[derive(Debug, Clone, Copy)]
+pub struct NoilcProblem<'a> {
+    /// Nominal lifted model `G` (eq. 14).
+    pub system: &'a LiftedSystem,
+    /// Limits (9d), (9e) that `base + du` must satisfy.
+    pub limits: &'a InputLimits,
+    /// The input the step builds on, `u_j` (the last applied input, within the limits).
+    pub base: &'a DVector<f64>,
+    /// The last tracking error `e = r - y_j` (eq. 5).
+    pub error: &'a DVector<f64>,
+    /// `Qe` and `Qd`.
+    pub weights: &'a TrackingWeights,
+}
+
+impl NoilcProblem<'_> {
+    /// The predicted error `e_hat = e - G du` after a change `du`.
+    pub(super) fn predicted_error(&self, du: &DVector<f64>) -> DVector<f64> {
+        self.error - self.system.apply(du)
+    }
+}
+
+/// Solves the [`NoilcProblem`].
+///
+/// The returned `du` is the full minimiser; the NOILC law applies `eta * du`. Decoupled
+/// first-order channels first try the unconstrained tridiagonal solution of
+/// [`super::channels`], which is the constrained optimum whenever it respects every limit;
+/// otherwise Clarabel solves the QP.
+pub fn solve_norm_optimal(problem: &NoilcProblem<'_>) -> Result<QpStep, SolverError> {
+    let NoilcProblem {
+        system,
+        limits,
+        base,
+        error,
+        weights,
+    } = *problem;
     // Unconstrained optimum of decoupled first-order channels: the answer itself when it
     // respects every limit, and the first guess of the active limit rows otherwise.
-    let guess = super::channels::norm_optimal(system, error, weights);
+    let guess = super::channels::norm_optimal(problem);
     if let Some(du) = &guess {
         if limits.check_with(&(base + du), 0.0).is_ok() {
-            let e_hat = error - system.apply(du);
+            let e_hat = problem.predicted_error(du);
             let objective = weighted(&e_hat, &weights.q_e) + weighted(du, &weights.q_delta);
             return Ok(QpStep {
                 du: du.clone(),
@@ -66,8 +93,9 @@ pub fn solve_norm_optimal(
     })
 }
 
-/// `sum_i w_(i mod channels) v_i^2`.
-fn weighted(v: &DVector<f64>, w: &[f64]) -> f64 {
+/// `sum_i w_(i mod channels) v_i^2`: `||v||^2_W` for the diagonal weight `W` that repeats the
+/// per-channel factors `w` at every sample.
+pub(super) fn weighted(v: &DVector<f64>, w: &[f64]) -> f64 {
     v.iter()
         .enumerate()
         .map(|(i, x)| w[i % w.len()] * x * x)
@@ -96,3 +124,4 @@ fn add_tracking_cost(
     }
     constant
 }
+

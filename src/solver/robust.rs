@@ -3,8 +3,8 @@
 //! The paper's min-max problem (A.1) is
 //! `min_du max_{||Delta|| <= 1} ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd`.
 //! By the S-lemma its inner maximum equals `min_{mu > max q} e_hat'(Qe^-1 - mu^-1 I)^-1 e_hat +
-//! mu ||W du||^2` with `e_hat = e - G du` (eq. A.11, `mu` is the paper's `lambda`). DESIGN.md
-//! section 2 rewrites this, linear in `(du, t, lambda)`, as
+//! mu ||W du||^2` with `e_hat = e - G du` (eq. A.11, `mu` is the paper's `lambda`). Written
+//! linear in `(du, t, lambda)`, with one rotated cone per output channel, this is
 //!
 //! ```text
 //! minimize    t^2 + du' Qd du
@@ -15,14 +15,20 @@
 //!
 //! whose optimum is the global optimum of (A.1); `t` is the square root of the worst-case
 //! tracking cost and the paper's multiplier is `lambda_paper = t / lambda`.
+//!
+//! Under the per-channel structure ([`UncertaintyStructure::PerChannel`], beyond the paper)
+//! the problem splits into one such program per output channel; every channel is solved by the
+//! same single-block code and the answers are joined.
 
 use nalgebra::DVector;
 
 use super::layout::{with_limit_rows, LimitRow, StepLayout};
+use super::noilc::weighted;
 use super::program::{Cone, ConicProgram, Row};
-use super::{QpStep, SolverError, TrackingWeights};
+use super::{NoilcProblem, QpStep, SolverError, TrackingWeights};
 use crate::limits::InputLimits;
-use crate::model::LiftedSystem;
+use crate::model::{LiftedSystem, StateSpace};
+use crate::signal::{deinterleave, interleave};
 
 /// The additive uncertainty weight W of (A.2), `W in R^{m(N+1) x l(N+1)}`.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,57 +66,175 @@ impl UncertaintyWeight {
             Self::ScaleModel(w) | Self::ScaleIdentity(w) => w,
         }
     }
+
+    /// The same kind of weight restricted to channel `c` (a one-channel weight).
+    fn channel(&self, c: usize) -> Self {
+        match self {
+            Self::ScaleModel(w) => Self::ScaleModel(vec![w[c]]),
+            Self::ScaleIdentity(w) => Self::ScaleIdentity(vec![w[c]]),
+        }
+    }
+}
+
+/// How the uncertainty `Delta` of (A.2) is partitioned into blocks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum UncertaintyStructure {
+    /// One full block, `||Delta|| <= 1`, as in the paper (A.1), (A.2) (ROILC and AOILC).
+    #[default]
+    SingleBlock,
+    /// `Delta = diag(Delta_1, ..., Delta_m)`, one block per output channel, each
+    /// `||Delta_c|| <= 1`; block c maps channel c of `W du` into output channel c (AOILC-N,
+    /// beyond the paper).
+    ///
+    /// For decoupled first-order channels (with `W = diag(w_c) G` or `diag(w_c) I` and the
+    /// per-channel limits (9d), (9e)) the worst case
+    /// `sum_c max_{||v_c|| <= ||(W du)_c||} q_c ||e_hat_c - v_c||^2` separates: each channel is
+    /// its own robust step with its own multiplier. With the paper's single block the largest
+    /// channel error (Theta's, in degrees over 71 samples) dominates `||e_hat||` and the worst
+    /// case then forbids the small moment corrections that are left late in a session; per
+    /// channel they stay allowed.
+    ///
+    /// Only decoupled first-order channels are split; any other model is solved and evaluated
+    /// as [`UncertaintyStructure::SingleBlock`].
+    PerChannel,
+}
+
+/// One robust step: the data of the min-max problem (A.1),
+/// `min_du max_Delta ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd` subject to (9d), (9e) on
+/// `base + du`, `Delta` ranging over the blocks of `structure`, each of norm at most 1.
+#[derive(Debug, Clone, Copy)]
+pub struct RobustProblem<'a> {
+    /// `G`, the limits, `u_j`, `e` and `Qe`, `Qd`: the norm-optimal problem made robust.
+    pub nominal: NoilcProblem<'a>,
+    /// The uncertainty weight `W` of (A.2).
+    pub weight: &'a UncertaintyWeight,
+    /// The block structure of `Delta`.
+    pub structure: UncertaintyStructure,
+}
+
+impl RobustProblem<'_> {
+    /// The per-channel recursions `(a_c, b_c)` when the problem splits into one problem per
+    /// output channel (per-channel structure and decoupled first-order channels), else `None`.
+    fn channel_split(&self) -> Option<Vec<(f64, f64)>> {
+        match self.structure {
+            UncertaintyStructure::SingleBlock => None,
+            UncertaintyStructure::PerChannel => self.nominal.system.decoupled_channels(),
+        }
+    }
+
+    /// The exact worst-case cost at a given `du` over the uncertainty set of this problem:
+    /// `max_Delta ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd`, `e_hat = e - G du`.
+    ///
+    /// - single block (`||Delta|| <= 1`): `max_{||v|| <= ||W du||} ||e_hat - v||^2_Qe +
+    ///   ||du||^2_Qd`, the worst case of (A.1);
+    /// - per channel (decoupled channels only, see [`UncertaintyStructure::PerChannel`]):
+    ///   `sum_c max_{||v_c|| <= ||(W du)_c||} q_c ||e_hat_c - v_c||^2 + ||du||^2_Qd
+    ///   = sum_c q_c (||e_hat_c|| + ||(W du)_c||)^2 + ||du||^2_Qd`, exact for the
+    ///   block-diagonal set (the blocks vary independently).
+    ///
+    /// Evaluated without the conic solver: by the S-lemma the maximum over one block is
+    /// `min_{mu > max q} phi(mu)`, `phi(mu) = sum_c mu q_c E_c / (mu - q_c) + mu rho^2` with
+    /// `E_c = ||e_hat_c||^2` over the block's channels, `rho` the norm of the block's part of
+    /// `W du`; `phi` is convex and its derivative `rho^2 - sum_c q_c^2 E_c / (mu - q_c)^2`
+    /// increases, so bisection finds the minimiser. For `Qe = q I` the single block gives
+    /// `q (||e_hat|| + ||W du||)^2` (for q = 1: `(||e_hat|| + ||W du||)^2`).
+    pub fn worst_case_cost(&self, du: &DVector<f64>) -> f64 {
+        let (system, weights) = (self.nominal.system, self.nominal.weights);
+        let m = system.outputs();
+        let e_hat = self.nominal.predicted_error(du);
+        let w_du = self.weight.apply(system, du);
+        let energy: Vec<f64> = (0..m)
+            .map(|c| e_hat.iter().skip(c).step_by(m).map(|v| v * v).sum())
+            .collect();
+        let penalty = weighted(du, &weights.q_delta);
+        let tracking = match self.channel_split() {
+            None => block_worst_case(&weights.q_e, &energy, w_du.norm_squared()),
+            Some(_) => deinterleave(&w_du, m)
+                .into_iter()
+                .enumerate()
+                .map(|(c, v)| {
+                    let rho2 = DVector::from_vec(v).norm_squared();
+                    block_worst_case(&weights.q_e[c..=c], &energy[c..=c], rho2)
+                })
+                .sum(),
+        };
+        tracking + penalty
+    }
 }
 
 /// A solved robust step.
+///
+/// Per channel ([`UncertaintyStructure::PerChannel`] on decoupled channels) every figure joins
+/// the channels' own steps: `du` interleaves them, `objective`, `worst_case` and `iterations`
+/// are sums, `exact` holds if it holds for every channel, `stalled` if every channel stalled,
+/// and `lambda` is the largest finite multiplier of the channels that did not stall.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobustStep {
-    /// Input change and solver figures; `objective` is `t^2 + du'Qd du` from the solver.
+    /// Input change and solver figures; `objective` is `t^2 + du'Qd du` from the solver (the
+    /// dual cost `J_dual` when the tridiagonal path answered).
     pub step: QpStep,
     /// The paper's multiplier `lambda = t / lambda_conic`; `None` when it is infinite (stall).
     pub lambda: Option<f64>,
     /// `true` when the optimum is `du = 0`: the worst case forbids any change.
     pub stalled: bool,
-    /// [`worst_case_cost`] evaluated at the returned `du`, independent of the solver.
+    /// The exact worst-case cost at the returned `du` over the problem's uncertainty set
+    /// ([`RobustProblem::worst_case_cost`], to rounding), independent of the solver.
     pub worst_case: f64,
 }
 
 /// Relative worst-case cost margin within which "no change" counts as optimal (stall).
 const STALL_RELATIVE_TOLERANCE: f64 = 1e-9;
 
-/// Solves the robust step; see the module documentation for the program.
+/// Solves the [`RobustProblem`]: the global optimum of (A.1) over its uncertainty set.
+///
+/// A problem with a single block (or a model that does not split) is solved as one program
+/// (see the module documentation); a per-channel problem on decoupled channels is split into one
+/// single-block problem per output channel (model, limits, base, error, weights and `W`
+/// restricted to the channel), each solved the same way, and the answers are joined.
+pub fn solve_robust(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
+    let Some(ab) = problem.channel_split() else {
+        return solve_block(problem);
+    };
+    let steps = split_channels(problem, &ab)?
+        .iter()
+        .map(|c| solve_block(&c.problem()))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(join_channels(steps))
+}
+
+/// Solves a problem with one uncertainty block; see the module documentation for the program.
 ///
 /// Decoupled first-order channels first try the tridiagonal path of [`super::channels`]; its
 /// answer is used when it respects every limit and its multiplier certifies it (the dual cost
 /// at `(du, lambda)` equals the exact worst case at `du`). Otherwise Clarabel solves the SOCP.
-pub fn solve_robust(
-    system: &LiftedSystem,
-    limits: &InputLimits,
-    base: &DVector<f64>,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
-) -> Result<RobustStep, SolverError> {
-    let unconstrained = super::channels::robust(system, error, weights, w);
-    let candidate = match fast_path(system, limits, base, error, weights, w, &unconstrained) {
+fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
+    let NoilcProblem {
+        system,
+        limits,
+        base,
+        ..
+    } = problem.nominal;
+    let unconstrained = super::channels::robust(problem);
+    let candidate = match fast_path(problem, &unconstrained) {
         Some(c) => c,
         None => {
             let guess = unconstrained.map(|(du, _)| du);
             let layout = StepLayout::new(system, limits);
             let (c, _) = with_limit_rows(limits, base, layout.samples, guess.as_ref(), |rows| {
-                let c = conic(&layout, system, limits, base, error, weights, w, rows)?;
+                let c = conic(problem, &layout, rows)?;
                 let du = c.du.clone();
                 Ok::<_, SolverError>((c, du))
             })?;
             c
         }
     };
-    let solved_cost = worst_case_cost(system, error, &candidate.du, weights, w);
+    let solved_cost = problem.worst_case_cost(&candidate.du);
     // du = 0 is always feasible (u_j respects the limits). The optimum is flat in some
-    // directions (DESIGN.md section 2), so an interior-point answer to a stalled problem holds
-    // small, cost-free changes; when no change is as good, return exactly no change.
+    // directions (the worst case depends on du only through e_hat and ||W du||), so an
+    // interior-point answer to a stalled problem holds small, cost-free changes; when no
+    // change is as good, return exactly no change.
     let zero = DVector::zeros(system.input_len());
-    let zero_cost = worst_case_cost(system, error, &zero, weights, w);
+    let zero_cost = problem.worst_case_cost(&zero);
     let stalled = zero_cost <= solved_cost * (1.0 + STALL_RELATIVE_TOLERANCE);
     let (du, worst_case, lambda) = if stalled {
         (zero, zero_cost, None)
@@ -130,80 +254,84 @@ pub fn solve_robust(
     })
 }
 
-/// The robust step under *structured* uncertainty `Delta = diag(Delta_1, ..., Delta_m)`, one
-/// block per output channel, each `||Delta_c|| <= 1` (beyond the paper; AOILC-N).
-///
-/// For decoupled first-order channels, with `W = diag(w_c) G` or `diag(w_c) I` and per-channel
-/// limits, the worst case `sum_c max_{||v_c|| <= ||W_c du_c||} q_c ||e_hat_c - v_c||^2` separates:
-/// each channel is its own robust step with its own multiplier. With the paper's single block,
-/// the largest channel error (Theta's, in degrees over 71 samples) dominates `||e_hat||` and the
-/// worst case then forbids the small moment corrections that are left late in a session; per
-/// channel they stay allowed. Other models fall back to [`solve_robust`].
-pub fn solve_robust_structured(
-    system: &LiftedSystem,
-    limits: &InputLimits,
-    base: &DVector<f64>,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
-) -> Result<RobustStep, SolverError> {
-    let Some(ab) = system.decoupled_channels() else {
-        return solve_robust(system, limits, base, error, weights, w);
-    };
-    let (l, n1) = (system.inputs(), system.samples());
-    let setup = |e: String| SolverError::Setup(e);
-    let slice = |v: &DVector<f64>, c: usize| {
-        DVector::from_iterator(n1, v.iter().skip(c).step_by(l).copied())
-    };
-    let mut du = DVector::zeros(l * n1);
-    let (mut objective, mut worst_case, mut iterations) = (0.0, 0.0, 0);
-    let (mut lambda, mut stalled, mut exact) = (None::<f64>, true, true);
-    for (c, &(a, b)) in ab.iter().enumerate() {
-        let one = |x: f64| nalgebra::DMatrix::from_element(1, 1, x);
-        let model = crate::model::StateSpace::new(one(a), one(b), one(1.0))
-            .map_err(|e| setup(e.to_string()))?;
-        let sys_c = LiftedSystem::new(model, n1, system.ts()).map_err(|e| setup(e.to_string()))?;
-        let lim_c =
-            InputLimits::new(vec![limits.channels()[c]]).map_err(|e| setup(e.to_string()))?;
-        let w_c = match w {
-            UncertaintyWeight::ScaleModel(f) => UncertaintyWeight::ScaleModel(vec![f[c]]),
-            UncertaintyWeight::ScaleIdentity(f) => UncertaintyWeight::ScaleIdentity(vec![f[c]]),
-        };
-        let wts_c = TrackingWeights {
-            q_e: vec![weights.q_e[c]],
-            q_delta: vec![weights.q_delta[c]],
-        };
-        let step = solve_robust(
-            &sys_c,
-            &lim_c,
-            &slice(base, c),
-            &slice(error, c),
-            &wts_c,
-            &w_c,
-        )?;
-        for k in 0..n1 {
-            du[k * l + c] = step.step.du[k];
-        }
-        objective += step.step.objective;
-        worst_case += step.worst_case;
-        iterations += step.step.iterations;
-        exact &= step.step.exact;
-        stalled &= step.stalled;
-        if let Some(lc) = step.lambda {
-            lambda = Some(lambda.map_or(lc, |x: f64| x.max(lc)));
+/// One output channel of a per-channel problem as a single-block problem of its own.
+struct ChannelProblem {
+    system: LiftedSystem,
+    limits: InputLimits,
+    base: DVector<f64>,
+    error: DVector<f64>,
+    weights: TrackingWeights,
+    weight: UncertaintyWeight,
+}
+
+impl ChannelProblem {
+    fn problem(&self) -> RobustProblem<'_> {
+        RobustProblem {
+            nominal: NoilcProblem {
+                system: &self.system,
+                limits: &self.limits,
+                base: &self.base,
+                error: &self.error,
+                weights: &self.weights,
+            },
+            weight: &self.weight,
+            structure: UncertaintyStructure::SingleBlock,
         }
     }
-    Ok(RobustStep {
+}
+
+/// Restricts `problem` to each of its decoupled channels `z(k+1) = a_c z(k) + b_c du(k)`.
+fn split_channels(
+    problem: &RobustProblem<'_>,
+    ab: &[(f64, f64)],
+) -> Result<Vec<ChannelProblem>, SolverError> {
+    let p = &problem.nominal;
+    let setup = |e: &dyn std::fmt::Display| SolverError::Setup(e.to_string());
+    let one = |x: f64| nalgebra::DMatrix::from_element(1, 1, x);
+    let (bases, errors) = (
+        deinterleave(p.base, ab.len()),
+        deinterleave(p.error, ab.len()),
+    );
+    ab.iter()
+        .zip(bases.into_iter().zip(errors))
+        .enumerate()
+        .map(|(c, (&(a, b), (base, error)))| {
+            let model = StateSpace::new(one(a), one(b), one(1.0)).map_err(|e| setup(&e))?;
+            Ok(ChannelProblem {
+                system: LiftedSystem::new(model, p.system.samples(), p.system.ts())
+                    .map_err(|e| setup(&e))?,
+                limits: InputLimits::new(vec![p.limits.channels()[c]]).map_err(|e| setup(&e))?,
+                base: DVector::from_vec(base),
+                error: DVector::from_vec(error),
+                weights: TrackingWeights {
+                    q_e: vec![p.weights.q_e[c]],
+                    q_delta: vec![p.weights.q_delta[c]],
+                },
+                weight: problem.weight.channel(c),
+            })
+        })
+        .collect()
+}
+
+/// Joins the channels' steps into the step of the whole problem (see [`RobustStep`]).
+fn join_channels(steps: Vec<RobustStep>) -> RobustStep {
+    let stalled = steps.iter().all(|s| s.stalled);
+    let lambda = steps.iter().filter_map(|s| s.lambda).reduce(f64::max);
+    let dus: Vec<Vec<f64>> = steps
+        .iter()
+        .map(|s| s.step.du.as_slice().to_vec())
+        .collect();
+    RobustStep {
         step: QpStep {
-            du,
-            objective,
-            exact,
-            iterations,
+            du: interleave(&dus),
+            objective: steps.iter().map(|s| s.step.objective).sum(),
+            exact: steps.iter().all(|s| s.step.exact),
+            iterations: steps.iter().map(|s| s.step.iterations).sum(),
         },
         lambda: if stalled { None } else { lambda },
         stalled,
-        worst_case,
-    })
+        worst_case: steps.iter().map(|s| s.worst_case).sum(),
+    }
 }
 
 /// A robust step before the stall decision.
@@ -218,22 +346,19 @@ struct Candidate {
 /// Relative agreement of dual and exact worst-case cost that certifies a fast-path answer.
 const CERTIFICATE_TOLERANCE: f64 = 1e-9;
 
+/// The tridiagonal path's answer, if it respects every limit and its multiplier certifies it.
 fn fast_path(
-    system: &LiftedSystem,
-    limits: &InputLimits,
-    base: &DVector<f64>,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
+    problem: &RobustProblem<'_>,
     unconstrained: &Option<(DVector<f64>, Option<f64>)>,
 ) -> Option<Candidate> {
     let (du, mu) = unconstrained.clone()?;
+    let NoilcProblem { limits, base, .. } = problem.nominal;
     limits.check_with(&(base + &du), 0.0).ok()?;
-    let exact = worst_case_cost(system, error, &du, weights, w);
+    let exact = problem.worst_case_cost(&du);
     let objective = match mu {
         None => exact, // du = 0: no change, the worst case is the nominal cost
         Some(mu) => {
-            let dual = dual_cost(system, error, &du, weights, w, mu);
+            let dual = dual_cost(problem, &du, mu);
             if (dual - exact).abs() > CERTIFICATE_TOLERANCE * exact.max(1e-300) {
                 return None;
             }
@@ -250,17 +375,11 @@ fn fast_path(
 }
 
 /// `J_dual(du, mu)` of eq. (10)-(12): `e_hat' (Qe^-1 - mu^-1 I)^-1 e_hat + mu ||W du||^2 +
-/// ||du||^2_Qd`, for `mu > max q_e`.
-fn dual_cost(
-    system: &LiftedSystem,
-    error: &DVector<f64>,
-    du: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
-    mu: f64,
-) -> f64 {
-    let (m, l) = (system.outputs(), system.inputs());
-    let e_hat = error - system.apply(du);
+/// ||du||^2_Qd`, for `mu > max q_e` (single block).
+fn dual_cost(problem: &RobustProblem<'_>, du: &DVector<f64>, mu: f64) -> f64 {
+    let (system, weights) = (problem.nominal.system, problem.nominal.weights);
+    let m = system.outputs();
+    let e_hat = problem.nominal.predicted_error(du);
     let tracking: f64 = e_hat
         .iter()
         .enumerate()
@@ -269,25 +388,18 @@ fn dual_cost(
             mu * q / (mu - q) * v * v
         })
         .sum();
-    let penalty: f64 = du
-        .iter()
-        .enumerate()
-        .map(|(i, v)| weights.q_delta[i % l] * v * v)
-        .sum();
-    tracking + mu * w.apply(system, du).norm_squared() + penalty
+    let penalty = weighted(du, &weights.q_delta);
+    tracking + mu * problem.weight.apply(system, du).norm_squared() + penalty
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Builds and solves the single-block SOCP of the module documentation with the limit rows
+/// `limit_rows`.
 fn conic(
+    problem: &RobustProblem<'_>,
     layout: &StepLayout,
-    system: &LiftedSystem,
-    limits: &InputLimits,
-    base: &DVector<f64>,
-    error: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
     limit_rows: &[LimitRow],
 ) -> Result<Candidate, SolverError> {
+    let p = &problem.nominal;
     let m = layout.m;
     let ex = layout.extras();
     let (t, lam, rho) = (ex, ex + 1, ex + 2 + m);
@@ -295,9 +407,9 @@ fn conic(
     let mut prog = ConicProgram::new(ex + 3 + m);
 
     prog.add_quadratic(t, t, 2.0);
-    layout.add_input_penalty(&mut prog, &weights.q_delta);
-    layout.add_dynamics(&mut prog, system);
-    layout.add_limits(&mut prog, limits, base, limit_rows);
+    layout.add_input_penalty(&mut prog, &p.weights.q_delta);
+    layout.add_dynamics(&mut prog, p.system);
+    layout.add_limits(&mut prog, p.limits, p.base, limit_rows);
 
     // t >= sum_c sigma_c + rho
     let mut budget: Vec<(usize, f64)> = (0..m).map(|c| (sigma(c), 1.0)).collect();
@@ -307,7 +419,7 @@ fn conic(
 
     // ||sqrt(q_c) e_hat_c||^2 <= sigma_c (t - lambda q_c), as the SOC
     // (sigma + tau, sigma - tau, 2 sqrt(q) e_hat) with tau = t - lambda q.
-    for (c, &q) in weights.q_e.iter().enumerate() {
+    for (c, &q) in p.weights.q_e.iter().enumerate() {
         let sq = 2.0 * q.sqrt();
         let mut rows = vec![
             Row::new(vec![(sigma(c), -1.0), (t, -1.0), (lam, q)], 0.0),
@@ -315,11 +427,11 @@ fn conic(
         ];
         for k in 0..layout.samples {
             let coeffs = layout
-                .output(system, k, c)
+                .output(p.system, k, c)
                 .into_iter()
                 .map(|(i, v)| (i, sq * v))
                 .collect();
-            rows.push(Row::new(coeffs, sq * error[k * m + c]));
+            rows.push(Row::new(coeffs, sq * p.error[k * m + c]));
         }
         prog.push_block(Cone::SecondOrder, rows);
     }
@@ -329,12 +441,12 @@ fn conic(
         Row::new(vec![(rho, -1.0), (lam, -1.0)], 0.0),
         Row::new(vec![(rho, -1.0), (lam, 1.0)], 0.0),
     ];
-    match w {
+    match problem.weight {
         UncertaintyWeight::ScaleModel(f) => {
             for k in 1..layout.samples {
                 for (c, &wc) in f.iter().enumerate() {
                     let coeffs = layout
-                        .output(system, k, c)
+                        .output(p.system, k, c)
                         .into_iter()
                         .map(|(i, v)| (i, -2.0 * wc * v))
                         .collect();
@@ -368,38 +480,17 @@ fn conic(
     })
 }
 
-/// The exact worst-case cost of (A.1) at a given `du`:
-/// `max_{||v|| <= ||W du||} ||e_hat - v||^2_Qe + ||du||^2_Qd`, `e_hat = e - G du`.
-///
-/// Evaluated without the conic solver: by the S-lemma the maximum is
-/// `min_{mu > max q} phi(mu)`, `phi(mu) = sum_c mu q_c E_c / (mu - q_c) + mu rho^2` with
-/// `E_c = ||e_hat_c||^2`, `rho = ||W du||`; `phi` is convex and its derivative
-/// `rho^2 - sum_c q_c^2 E_c / (mu - q_c)^2` increases, so bisection finds the minimiser.
-/// For `Qe = q I` this is `q (||e_hat|| + ||W du||)^2` (for q = 1: `(||e_hat|| + ||W du||)^2`).
-pub fn worst_case_cost(
-    system: &LiftedSystem,
-    error: &DVector<f64>,
-    du: &DVector<f64>,
-    weights: &TrackingWeights,
-    w: &UncertaintyWeight,
-) -> f64 {
-    let (m, l) = (system.outputs(), system.inputs());
-    let e_hat = error - system.apply(du);
-    let rho2 = w.apply(system, du).norm_squared();
-    let energy: Vec<f64> = (0..m)
-        .map(|c| e_hat.iter().skip(c).step_by(m).map(|v| v * v).sum())
-        .collect();
-    let penalty: f64 = du
-        .iter()
-        .enumerate()
-        .map(|(i, v)| weights.q_delta[i % l] * v * v)
-        .sum();
-    let nominal: f64 = (0..m).map(|c| weights.q_e[c] * energy[c]).sum();
+/// `max_{||v|| <= rho} sum_c q_c ||e_hat_c - v_c||^2` over one uncertainty block whose output
+/// channels have weights `q` and predicted-error energies `energy` (`E_c = ||e_hat_c||^2`), with
+/// `rho2 = rho^2` the squared norm of the block's part of `W du`: the S-lemma minimum
+/// `min_{mu > max q} phi(mu)` of [`RobustProblem::worst_case_cost`], found by bisection.
+fn block_worst_case(q: &[f64], energy: &[f64], rho2: f64) -> f64 {
+    let nominal: f64 = q.iter().zip(energy).map(|(q, e)| q * e).sum();
     if rho2 == 0.0 {
-        return nominal + penalty;
+        return nominal;
     }
-    let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
-    let channels = || weights.q_e.iter().zip(&energy).filter(|(_, &e)| e > 0.0);
+    let q_max = q.iter().copied().fold(f64::MIN, f64::max);
+    let channels = || q.iter().zip(energy).filter(|(_, &e)| e > 0.0);
     let phi = |mu: f64| -> f64 {
         mu * rho2
             + channels()
@@ -411,8 +502,10 @@ pub fn worst_case_cost(
             .map(|(&q, &e)| q * q * e / ((mu - q) * (mu - q)))
             .sum::<f64>()
     };
-    let spread: f64 = (0..m)
-        .map(|c| weights.q_e[c].powi(2) * energy[c])
+    let spread: f64 = q
+        .iter()
+        .zip(energy)
+        .map(|(q, e)| q.powi(2) * e)
         .sum::<f64>()
         .sqrt();
     let (mut lo, mut hi) = (q_max, q_max + spread / rho2.sqrt() + f64::EPSILON);
@@ -427,5 +520,6 @@ pub fn worst_case_cost(
             hi = mid;
         }
     }
-    phi(hi) + penalty
+    phi(hi)
 }
+
