@@ -126,11 +126,27 @@ impl StepStatus {
 pub struct Diagnostics {
     /// How the step ended.
     pub status: StepStatus,
-    /// The paper's multiplier lambda (robust laws); `None` where undefined or infinite.
+    /// The paper's multiplier lambda (robust laws; AOILC-N: the largest of the channels'
+    /// multipliers); `None` where undefined or infinite.
     pub lambda: Option<f64>,
     /// Optimal objective of the law's program (optimising laws).
     pub objective: Option<f64>,
-    /// Exact worst-case cost (A.1) at the returned input (robust laws).
+    /// Robust laws: the exact worst-case cost `max_Delta ||e_j - (G + Delta W) du*||^2_Qe +
+    /// ||du*||^2_Qd` at the solver's step `du*`, over the uncertainty set the step was solved
+    /// for ([`crate::solver::RobustProblem::worst_case_cost`]); `None` for the other laws.
+    ///
+    /// - ROILC, AOILC: the paper's single block `||Delta|| <= 1` (A.1), i.e.
+    ///   `max_{||v|| <= ||W du*||} ||e_hat - v||^2_Qe + ||du*||^2_Qd`, `e_hat = e_j - G du*`.
+    /// - AOILC-N (decoupled channels): the block-diagonal set `Delta = diag(Delta_c)`,
+    ///   `||Delta_c|| <= 1` per output channel, i.e. `sum_c q_c (||e_hat_c|| + ||(W du*)_c||)^2 +
+    ///   ||du*||^2_Qd`. This is the exact maximum over that set, not a bound (the blocks vary
+    ///   independently, so it is the sum of the channels' own exact worst cases); it is at most
+    ///   the single-block worst case at the same `du*`, whose set contains this one. On a model
+    ///   that is not decoupled AOILC-N solves, and reports, the single block.
+    ///
+    /// Evaluated at `du*`, not at the applied change: when AOILC-N scales a settled step
+    /// (`settled_gain` < 1) the input moves by `settled_gain * du*` and this value is not
+    /// re-evaluated there.
     pub worst_case_objective: Option<f64>,
     /// Uncertainty weight factors used (robust laws), per channel.
     pub uncertainty: Option<Vec<f64>>,

@@ -88,6 +88,8 @@ impl LearningLaw for RobustIlc {
                 status,
                 lambda: step.lambda,
                 objective: Some(step.step.objective),
+                // over the set solved for (single block, or per channel for AOILC-N), at the
+                // full step du*, not at u_j + gain du* (see Diagnostics::worst_case_objective)
                 worst_case_objective: Some(step.worst_case),
                 uncertainty: Some(w.factors().to_vec()),
                 iterations: step.step.iterations,
