@@ -152,3 +152,33 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
     Some((interleave(&evaluate(mu).1), Some(mu)))
 }
 
+#[cfg(test)]
+mod tests {
+    use super::solve_channel;
+
+    #[test]
+    fn channel_step_solves_its_normal_equations() {
+        let (a, b) = (0.9, -1.5);
+        let (beta, gamma_z, gamma_u) = (2.0, 0.3, 0.7);
+        let e = [0.0, 1.0, -2.0, 0.5, 3.0];
+        let step = solve_channel(a, b, &e, beta, gamma_z, gamma_u);
+        let n = e.len() - 1;
+        // ((beta + gamma_z) I + gamma_u / b^2 D'D) z = beta e(1..N) with z[i] = z(i + 1),
+        // (D z)(k) = z[k] - a z[k - 1] (z[-1] = 0) and du(k) = (D z)(k) / b
+        let d = |z: &[f64], k: usize| if k == 0 { z[0] } else { z[k] - a * z[k - 1] };
+        for i in 0..n {
+            let dtd = d(&step.z, i)
+                - if i + 1 < n {
+                    a * d(&step.z, i + 1)
+                } else {
+                    0.0
+                };
+            let lhs = (beta + gamma_z) * step.z[i] + gamma_u / (b * b) * dtd;
+            assert!((lhs - beta * e[i + 1]).abs() < 1e-12, "row {i}: {lhs}");
+        }
+        for k in 0..n {
+            assert!((step.du[k] - d(&step.z, k) / b).abs() < 1e-12);
+        }
+        assert_eq!(step.du[n], 0.0);
+    }
+}

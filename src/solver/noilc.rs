@@ -125,3 +125,14 @@ fn add_tracking_cost(
     constant
 }
 
+#[cfg(test)]
+mod tests {
+    use super::weighted;
+    use nalgebra::DVector;
+
+    #[test]
+    fn weights_repeat_per_channel() {
+        let v = DVector::from_vec(vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(weighted(&v, &[1.0, 10.0]), 1.0 + 40.0 + 9.0 + 160.0);
+    }
+}

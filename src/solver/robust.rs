@@ -523,3 +523,148 @@ fn block_worst_case(q: &[f64], energy: &[f64], rho2: f64) -> f64 {
     phi(hi)
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The paper's model and limits over 8 samples with a made-up error.
+    struct Fixture {
+        system: LiftedSystem,
+        limits: InputLimits,
+        base: DVector<f64>,
+        error: DVector<f64>,
+        weights: TrackingWeights,
+    }
+
+    impl Fixture {
+        fn paper() -> Self {
+            Self {
+                system: LiftedSystem::paper(8, 0.1).expect("paper model"),
+                limits: InputLimits::paper(),
+                base: DVector::from_fn(16, |i, _| if i % 2 == 0 { 0.0 } else { 0.75 }),
+                error: DVector::from_fn(16, |i, _| if i % 2 == 0 { 3.0 - i as f64 } else { 0.5 }),
+                weights: TrackingWeights {
+                    q_e: vec![1.0, 2.0],
+                    q_delta: vec![1e-3, 1e-2],
+                },
+            }
+        }
+
+        fn problem<'a>(
+            &'a self,
+            weight: &'a UncertaintyWeight,
+            structure: UncertaintyStructure,
+        ) -> RobustProblem<'a> {
+            RobustProblem {
+                nominal: NoilcProblem {
+                    system: &self.system,
+                    limits: &self.limits,
+                    base: &self.base,
+                    error: &self.error,
+                    weights: &self.weights,
+                },
+                weight,
+                structure,
+            }
+        }
+    }
+
+    #[test]
+    fn one_channel_block_is_the_closed_form() {
+        let (q, e, rho2) = (2.0_f64, 9.0_f64, 4.0_f64);
+        let exact = q * (e.sqrt() + rho2.sqrt()).powi(2);
+        let value = block_worst_case(&[q], &[e], rho2);
+        assert!((value - exact).abs() < 1e-12 * exact, "{value} vs {exact}");
+        assert_eq!(block_worst_case(&[1.0, 3.0], &[2.0, 5.0], 0.0), 17.0);
+    }
+
+    #[test]
+    fn per_channel_worst_case_is_the_sum_of_channel_closed_forms() {
+        let f = Fixture::paper();
+        let (system, error, weights) = (&f.system, &f.error, &f.weights);
+        let w = UncertaintyWeight::ScaleModel(vec![0.3, 0.5]);
+        let single = f.problem(&w, UncertaintyStructure::SingleBlock);
+        let per_channel = f.problem(&w, UncertaintyStructure::PerChannel);
+        let du = DVector::from_fn(16, |i, _| if i % 2 == 0 { 0.1 } else { -0.002 });
+        let (e_hat, w_du) = (error - system.apply(&du), w.apply(system, &du));
+        let norm = |v: &DVector<f64>, c: usize| {
+            v.iter()
+                .skip(c)
+                .step_by(2)
+                .map(|x| x * x)
+                .sum::<f64>()
+                .sqrt()
+        };
+        let exact: f64 = (0..2)
+            .map(|c| weights.q_e[c] * (norm(&e_hat, c) + norm(&w_du, c)).powi(2))
+            .sum::<f64>()
+            + weighted(&du, &weights.q_delta);
+        let value = per_channel.worst_case_cost(&du);
+        assert!((value - exact).abs() < 1e-10 * exact, "{value} vs {exact}");
+        // the block-diagonal set lies inside the single ball
+        assert!(value <= single.worst_case_cost(&du));
+    }
+
+    #[test]
+    fn channel_split_restricts_every_datum_to_its_channel() {
+        let f = Fixture::paper();
+        let w = UncertaintyWeight::ScaleIdentity(vec![0.3, 0.5]);
+        let problem = f.problem(&w, UncertaintyStructure::PerChannel);
+        let ab = problem.channel_split().expect("decoupled paper model");
+        let parts = split_channels(&problem, &ab).expect("valid channels");
+        assert_eq!(parts.len(), 2);
+        for (c, part) in parts.iter().enumerate() {
+            assert_eq!(part.system.decoupled_channels(), Some(vec![ab[c]]));
+            assert_eq!(part.limits.channels(), &f.limits.channels()[c..=c]);
+            assert_eq!(part.base.len(), 8);
+            assert!((0..8).all(|k| part.base[k] == f.base[2 * k + c]));
+            assert!((0..8).all(|k| part.error[k] == f.error[2 * k + c]));
+            assert_eq!(part.weights.q_e, vec![f.weights.q_e[c]]);
+            assert_eq!(part.weights.q_delta, vec![f.weights.q_delta[c]]);
+            assert_eq!(
+                part.weight,
+                UncertaintyWeight::ScaleIdentity(vec![w.factors()[c]])
+            );
+            assert_eq!(part.problem().channel_split(), None);
+        }
+        let single = f.problem(&w, UncertaintyStructure::SingleBlock);
+        assert_eq!(single.channel_split(), None);
+    }
+
+    #[test]
+    fn joined_steps_interleave_and_keep_the_largest_finite_lambda() {
+        let step = |du: Vec<f64>, lambda: Option<f64>, iterations: u32| RobustStep {
+            step: QpStep {
+                du: DVector::from_vec(du),
+                objective: 1.0,
+                exact: iterations == 0,
+                iterations,
+            },
+            lambda,
+            stalled: lambda.is_none(),
+            worst_case: 2.0,
+        };
+        let joined = join_channels(vec![
+            step(vec![1.0, 2.0], Some(3.0), 0),
+            step(vec![0.0, 0.0], None, 4),
+        ]);
+        assert_eq!(joined.step.du.as_slice(), &[1.0, 0.0, 2.0, 0.0]);
+        assert_eq!(joined.lambda, Some(3.0));
+        assert!(!joined.stalled && !joined.step.exact);
+        assert_eq!(
+            (
+                joined.step.objective,
+                joined.worst_case,
+                joined.step.iterations
+            ),
+            (2.0, 4.0, 4)
+        );
+        let both = join_channels(vec![
+            step(vec![1.0], Some(5.0), 0),
+            step(vec![1.0], Some(3.0), 0),
+        ]);
+        assert_eq!(both.lambda, Some(5.0));
+        let stalled = join_channels(vec![step(vec![0.0], None, 0), step(vec![0.0], None, 0)]);
+        assert!(stalled.stalled && stalled.lambda.is_none());
+    }
+}
