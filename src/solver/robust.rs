@@ -77,10 +77,9 @@ impl UncertaintyWeight {
 }
 
 /// How the uncertainty `Delta` of (A.2) is partitioned into blocks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum UncertaintyStructure {
     /// One full block, `||Delta|| <= 1`, as in the paper (A.1), (A.2) (ROILC and AOILC).
-    #[default]
     SingleBlock,
     /// `Delta = diag(Delta_1, ..., Delta_m)`, one block per output channel, each
     /// `||Delta_c|| <= 1`; block c maps channel c of `W du` into output channel c (AOILC-N,
