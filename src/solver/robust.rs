@@ -196,7 +196,7 @@ pub fn solve_robust(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverErr
     };
     let steps = split_channels(problem, &ab)?
         .iter()
-        .map(|c| solve_block(&c.problem()))
+        .map(|c| solve_block(&c.problem(UncertaintyStructure::SingleBlock)))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(join_channels(steps))
 }
@@ -253,8 +253,8 @@ fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
     })
 }
 
-/// One output channel of a per-channel problem as a single-block problem of its own.
-struct ChannelProblem {
+/// The data of a [`RobustProblem`], owned: one output channel of a per-channel problem.
+struct OwnedProblem {
     system: LiftedSystem,
     limits: InputLimits,
     base: DVector<f64>,
@@ -263,8 +263,8 @@ struct ChannelProblem {
     weight: UncertaintyWeight,
 }
 
-impl ChannelProblem {
-    fn problem(&self) -> RobustProblem<'_> {
+impl OwnedProblem {
+    fn problem(&self, structure: UncertaintyStructure) -> RobustProblem<'_> {
         RobustProblem {
             nominal: NoilcProblem {
                 system: &self.system,
@@ -274,7 +274,7 @@ impl ChannelProblem {
                 weights: &self.weights,
             },
             weight: &self.weight,
-            structure: UncertaintyStructure::SingleBlock,
+            structure,
         }
     }
 }
@@ -283,7 +283,7 @@ impl ChannelProblem {
 fn split_channels(
     problem: &RobustProblem<'_>,
     ab: &[(f64, f64)],
-) -> Result<Vec<ChannelProblem>, SolverError> {
+) -> Result<Vec<OwnedProblem>, SolverError> {
     let p = &problem.nominal;
     let setup = |e: &dyn std::fmt::Display| SolverError::Setup(e.to_string());
     let one = |x: f64| nalgebra::DMatrix::from_element(1, 1, x);
@@ -296,7 +296,7 @@ fn split_channels(
         .enumerate()
         .map(|(c, (&(a, b), (base, error)))| {
             let model = StateSpace::new(one(a), one(b), one(1.0)).map_err(|e| setup(&e))?;
-            Ok(ChannelProblem {
+            Ok(OwnedProblem {
                 system: LiftedSystem::new(model, p.system.samples(), p.system.ts())
                     .map_err(|e| setup(&e))?,
                 limits: InputLimits::new(vec![p.limits.channels()[c]]).map_err(|e| setup(&e))?,
@@ -527,44 +527,17 @@ mod tests {
     use super::*;
 
     /// The paper's model and limits over 8 samples with a made-up error.
-    struct Fixture {
-        system: LiftedSystem,
-        limits: InputLimits,
-        base: DVector<f64>,
-        error: DVector<f64>,
-        weights: TrackingWeights,
-    }
-
-    impl Fixture {
-        fn paper() -> Self {
-            Self {
-                system: LiftedSystem::paper(8, 0.1).expect("paper model"),
-                limits: InputLimits::paper(),
-                base: DVector::from_fn(16, |i, _| if i % 2 == 0 { 0.0 } else { 0.75 }),
-                error: DVector::from_fn(16, |i, _| if i % 2 == 0 { 3.0 - i as f64 } else { 0.5 }),
-                weights: TrackingWeights {
-                    q_e: vec![1.0, 2.0],
-                    q_delta: vec![1e-3, 1e-2],
-                },
-            }
-        }
-
-        fn problem<'a>(
-            &'a self,
-            weight: &'a UncertaintyWeight,
-            structure: UncertaintyStructure,
-        ) -> RobustProblem<'a> {
-            RobustProblem {
-                nominal: NoilcProblem {
-                    system: &self.system,
-                    limits: &self.limits,
-                    base: &self.base,
-                    error: &self.error,
-                    weights: &self.weights,
-                },
-                weight,
-                structure,
-            }
+    fn paper(weight: UncertaintyWeight) -> OwnedProblem {
+        OwnedProblem {
+            system: LiftedSystem::paper(8, 0.1).expect("paper model"),
+            limits: InputLimits::paper(),
+            base: DVector::from_fn(16, |i, _| if i % 2 == 0 { 0.0 } else { 0.75 }),
+            error: DVector::from_fn(16, |i, _| if i % 2 == 0 { 3.0 - i as f64 } else { 0.5 }),
+            weights: TrackingWeights {
+                q_e: vec![1.0, 2.0],
+                q_delta: vec![1e-3, 1e-2],
+            },
+            weight,
         }
     }
 
@@ -579,11 +552,10 @@ mod tests {
 
     #[test]
     fn per_channel_worst_case_is_the_sum_of_channel_closed_forms() {
-        let f = Fixture::paper();
-        let (system, error, weights) = (&f.system, &f.error, &f.weights);
-        let w = UncertaintyWeight::ScaleModel(vec![0.3, 0.5]);
-        let single = f.problem(&w, UncertaintyStructure::SingleBlock);
-        let per_channel = f.problem(&w, UncertaintyStructure::PerChannel);
+        let f = paper(UncertaintyWeight::ScaleModel(vec![0.3, 0.5]));
+        let (system, error, weights, w) = (&f.system, &f.error, &f.weights, &f.weight);
+        let single = f.problem(UncertaintyStructure::SingleBlock);
+        let per_channel = f.problem(UncertaintyStructure::PerChannel);
         let du = DVector::from_fn(16, |i, _| if i % 2 == 0 { 0.1 } else { -0.002 });
         let (e_hat, w_du) = (error - system.apply(&du), w.apply(system, &du));
         let norm = |v: &DVector<f64>, c: usize| {
@@ -606,9 +578,8 @@ mod tests {
 
     #[test]
     fn channel_split_restricts_every_datum_to_its_channel() {
-        let f = Fixture::paper();
-        let w = UncertaintyWeight::ScaleIdentity(vec![0.3, 0.5]);
-        let problem = f.problem(&w, UncertaintyStructure::PerChannel);
+        let f = paper(UncertaintyWeight::ScaleIdentity(vec![0.3, 0.5]));
+        let problem = f.problem(UncertaintyStructure::PerChannel);
         let ab = problem.channel_split().expect("decoupled paper model");
         let parts = split_channels(&problem, &ab).expect("valid channels");
         assert_eq!(parts.len(), 2);
@@ -622,11 +593,10 @@ mod tests {
             assert_eq!(part.weights.q_delta, vec![f.weights.q_delta[c]]);
             assert_eq!(
                 part.weight,
-                UncertaintyWeight::ScaleIdentity(vec![w.factors()[c]])
+                UncertaintyWeight::ScaleIdentity(vec![f.weight.factors()[c]])
             );
-            assert_eq!(part.problem().channel_split(), None);
         }
-        let single = f.problem(&w, UncertaintyStructure::SingleBlock);
+        let single = f.problem(UncertaintyStructure::SingleBlock);
         assert_eq!(single.channel_split(), None);
     }
 
