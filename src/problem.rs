@@ -428,7 +428,7 @@ pub struct DiagnosticsReply {
     pub law: LawName,
     /// `solved`, `almost_solved`, `stalled` (robust optimum is no change, lambda infinite),
     /// `direct` (ptype/hoilc update within limits) or `projected` (projected onto the limits).
-    pub status: String,
+    pub status: crate::law::StepStatus,
     /// The paper's lambda (robust laws); null where undefined or infinite (see `status`).
     pub lambda: Option<f64>,
     /// Optimal objective of the law's program; null for ptype/hoilc.
@@ -666,7 +666,7 @@ pub fn reply(kind: LawName, outcome: &StepOutcome) -> StepReply {
         y,
         diagnostics: DiagnosticsReply {
             law: kind,
-            status: d.status.as_str().to_string(),
+            status: d.status,
             lambda: d.lambda,
             objective: d.objective,
             worst_case_objective: d.worst_case_objective,

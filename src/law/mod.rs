@@ -95,8 +95,11 @@ impl StepContext<'_> {
     }
 }
 
-/// How a step ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How a step ended (stable snake_case names at interfaces).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
 pub enum StepStatus {
     /// The optimiser reached its tolerances.
     Solved,
