@@ -11,7 +11,7 @@ pub struct ChannelLimits {
     /// Highest allowed value, eq. (17).
     pub max: f64,
     /// Largest allowed `|u(k) - u(k-1)|` for `k >= 1`, eqs. (18)-(20): a per-sample difference,
-    /// not a per-second rate (DESIGN.md section 1).
+    /// not a per-second rate (`docs/conventions.md` section 1).
     pub rate: f64,
 }
 

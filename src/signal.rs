@@ -1,7 +1,7 @@
 //! Lifted (interleaved) vectors and their per-channel views.
 //!
 //! A lifted vector holds sample-major data, channels interleaved:
-//! `[ch0(0), ch1(0), ch0(1), ch1(1), ...]` (DESIGN.md section 1).
+//! `[ch0(0), ch1(0), ch0(1), ch1(1), ...]` (`docs/conventions.md` section 1).
 
 use nalgebra::DVector;
 

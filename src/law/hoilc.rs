@@ -11,7 +11,8 @@ use crate::solver::project_onto_limits;
 /// Unit in which each output channel's error enters the update: M in Nm (factor 1), Theta in
 /// **radians** (factor pi/180). With the paper's gains this gives the per-cycle contraction
 /// `1 - eta |K|` = `1 - 0.08 * 11.45 = 0.084` for M and `1 - 0.08 * 600 * pi/180 = 0.162` for
-/// Theta; with Theta in degrees `eta |K| = 48` and the update diverges (DESIGN.md section 1).
+/// Theta; with Theta in degrees `eta |K| = 48` and the update diverges (`docs/conventions.md`
+/// section 1).
 pub const LEARNING_ERROR_UNITS: [f64; 2] = [1.0, PI / 180.0];
 
 /// `du_{j+1}(k) = sum_p eta_p s_c e_{j-p}(k+1)` per channel, then projection onto the limits.

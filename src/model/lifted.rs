@@ -1,7 +1,8 @@
 //! The lifted system of eq. (14): one cycle's input sequence to its output sequence.
 //!
-//! Ordering (DESIGN.md section 1, `proto/README.md`): sample-major, channels interleaved,
-//! `u = [alpha(0), y(0), alpha(1), y(1), ...]`, `y = [M(0), Theta(0), M(1), Theta(1), ...]`.
+//! Ordering (`docs/conventions.md` section 1, `proto/README.md`): sample-major, channels
+//! interleaved, `u = [alpha(0), y(0), alpha(1), y(1), ...]`,
+//! `y = [M(0), Theta(0), M(1), Theta(1), ...]`.
 
 use nalgebra::{DMatrix, DVector};
 
