@@ -8,6 +8,7 @@
 mod api;
 mod auth;
 mod export;
+mod login;
 mod pages;
 
 use std::net::SocketAddr;
@@ -83,12 +84,12 @@ impl Dashboard {
     pub fn router(self) -> Router {
         Router::new()
             .route("/", get(pages::overview))
-            .route("/login", get(pages::login_page).post(auth::login))
+            .route("/login", get(pages::login_page).post(login::login))
             .route("/stations/{id}", get(pages::station_page))
             .route("/admin", get(pages::admin_page))
             .route("/assets/app.js", get(pages::app_js))
             .route("/assets/style.css", get(pages::style_css))
-            .route("/api/logout", post(auth::logout))
+            .route("/api/logout", post(login::logout))
             .route("/api/me", get(api::me))
             .route("/api/stations", get(api::stations))
             .route("/api/events", get(api::overview_events))

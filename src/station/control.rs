@@ -7,8 +7,9 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::config::within_device;
+use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
-use super::station::{stored_state, trajectory_msg, Overrides, Session, Station};
+use super::station::{stored_state, trajectory_msg, Session, Station};
 use crate::law::LawConfig;
 use crate::limits::InputLimits;
 use crate::plant::nominal_first_input;
@@ -101,20 +102,6 @@ fn refused(field: &str, message: impl Into<String>) -> ControlError {
         field: field.into(),
         message: message.into(),
     }
-}
-
-/// The therapist's overrides of a station as stored (JSON), on top of the configuration
-/// `base` they were made on; a changed configuration file drops them.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct StoredOverrides {
-    /// The station spec (JSON) the overrides apply to.
-    pub base: String,
-    /// Limits in force, if overridden.
-    pub limits: Option<LimitsSpec>,
-    /// Moment alarm threshold [Nm], if overridden.
-    pub moment_alarm: Option<f64>,
-    /// Law in force, if switched.
-    pub law: Option<LawName>,
 }
 
 /// The law config for `name`: the configured spec if it names that law, else the paper's.

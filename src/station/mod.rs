@@ -7,6 +7,8 @@ mod control;
 mod guard;
 mod id;
 mod learner;
+mod open;
+mod overrides;
 mod safety;
 mod snapshot;
 #[allow(clippy::module_inception)]
@@ -15,10 +17,11 @@ mod submit;
 mod validate;
 
 pub use config::{within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec};
-pub use control::{Control, ControlError, LimitsOverride, StoredOverrides};
+pub use control::{Control, ControlError, LimitsOverride};
 pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
 pub use learner::KEEP_HISTORY;
+pub use overrides::StoredOverrides;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
 pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES};

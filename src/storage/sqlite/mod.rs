@@ -6,6 +6,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use rusqlite::{params, Connection, OptionalExtension};
 
+mod accounts;
+
 use super::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
 use crate::protocol::{
     from_wire_name, wire_name, AlarmMsg, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -83,15 +85,15 @@ CREATE TABLE IF NOT EXISTS trajectories (
 /// A connection to the service database (shared by the stations through
 /// [`super::SharedStore`]).
 pub struct SqliteStore {
-    pub(super) conn: Connection,
+    conn: Connection,
 }
 
-pub(super) fn err(e: impl std::fmt::Display) -> StoreError {
+fn err(e: impl std::fmt::Display) -> StoreError {
     StoreError(e.to_string())
 }
 
 /// Appends an audit entry inside `tx`.
-pub(super) fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
+fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
     tx.execute(
         "INSERT INTO audit (at, user, station, action, old, new) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
         params![now(), a.user, a.station, a.action.as_str(), a.old, a.new],
@@ -180,7 +182,7 @@ fn apply_action(
     Ok(session)
 }
 
-pub(super) fn now() -> f64 {
+fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
@@ -203,7 +205,7 @@ impl SqliteStore {
         conn.pragma_update(None, "foreign_keys", "ON")
             .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
-        conn.execute_batch(super::accounts::SCHEMA).map_err(err)?;
+        conn.execute_batch(accounts::SCHEMA).map_err(err)?;
         Ok(Self { conn })
     }
 }

@@ -1,0 +1,113 @@
+//! Logging in and out: the login form (rate-limited per name and per client address) sets the
+//! session cookie; logout ends the login and clears it.
+
+use std::net::SocketAddr;
+use std::time::Instant;
+
+use axum::extract::{ConnectInfo, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Redirect, Response};
+use axum::Form;
+use serde::Deserialize;
+
+use super::auth::{blocking, cookie_token, csrf_ok, ApiError, Caller, COOKIE};
+use super::pages;
+use super::Dashboard;
+use crate::accounts::{self, AccountError, LOGIN_SECONDS};
+
+/// The login form.
+#[derive(Debug, Deserialize)]
+pub struct LoginForm {
+    name: String,
+    password: String,
+}
+
+/// `POST /login`: checks the password (rate-limited per name and per client address) and
+/// sets the session cookie.
+pub async fn login(
+    State(state): State<Dashboard>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+    Form(form): Form<LoginForm>,
+) -> Response {
+    let forwarded = headers
+        .get("x-forwarded-for")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.rsplit(',').next())
+        .map(|v| v.trim().to_string());
+    let ip = match forwarded {
+        Some(f) if state.trust_forwarded_for && peer.ip().is_loopback() => f,
+        _ => peer.ip().to_string(),
+    };
+    let name = form.name.trim().to_string();
+    let keys = |name: &str| [format!("user:{name}"), format!("ip:{ip}")];
+    let checked = {
+        let k = keys(&name);
+        match state.limiter.lock() {
+            Ok(mut l) => l.check(&[&k[0], &k[1]], Instant::now()),
+            Err(_) => Ok(()),
+        }
+    };
+    if let Err(wait) = checked {
+        let mut r =
+            pages::login_html(Some("Too many failed logins; wait and try again.")).into_response();
+        *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
+        if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
+            r.headers_mut().insert(header::RETRY_AFTER, v);
+        }
+        return r;
+    }
+    let mut store = state.store.clone();
+    let (n, p) = (name.clone(), form.password);
+    let result = blocking(move || match accounts::log_in(&mut store, &n, &p) {
+        Ok(ok) => Ok(Some(ok)),
+        Err(AccountError::BadCredentials) => Ok(None),
+        Err(e) => Err(ApiError::Storage(e.to_string())),
+    })
+    .await;
+    match result {
+        Ok(Some((token, _))) => {
+            let secure = if state.secure_cookie { "; Secure" } else { "" };
+            let cookie = format!(
+                "{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}{secure}",
+                LOGIN_SECONDS as u64
+            );
+            let mut r = Redirect::to("/").into_response();
+            if let Ok(v) = HeaderValue::from_str(&cookie) {
+                r.headers_mut().insert(header::SET_COOKIE, v);
+            }
+            r
+        }
+        Ok(None) => {
+            let k = keys(&name);
+            if let Ok(mut l) = state.limiter.lock() {
+                l.fail(&[&k[0], &k[1]], Instant::now());
+            }
+            let mut r = pages::login_html(Some("Wrong user name or password.")).into_response();
+            *r.status_mut() = StatusCode::UNAUTHORIZED;
+            r
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+/// `POST /api/logout` (CSRF header required): ends the login and clears the cookie.
+pub async fn logout(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    if !csrf_ok(&login, &headers) {
+        return Err(ApiError::Csrf);
+    }
+    if let Some(token) = cookie_token(&headers) {
+        let mut store = state.store.clone();
+        blocking(move || Ok(accounts::log_out(&mut store, &token)?)).await?;
+    }
+    let mut r = StatusCode::NO_CONTENT.into_response();
+    r.headers_mut().insert(
+        header::SET_COOKIE,
+        HeaderValue::from_static("rehab_session=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0"),
+    );
+    Ok(r)
+}

@@ -1,0 +1,155 @@
+//! How a station opens: resume its active session from the store (or start one with the
+//! documented first trajectory), restore the therapist overrides made on this configuration,
+//! and rebuild the learner from the learned cycles.
+
+use super::alarms::{alarm, ActiveAlarms};
+use super::control::{check_moment_alarm, law_for};
+use super::learner::{record, Learner};
+use super::overrides::{Overrides, StoredOverrides};
+use super::safety::SafetyEnvelope;
+use super::station::{stored_state, trajectory_msg, Session, Station, StationError};
+use super::StationConfig;
+use crate::limits::InputLimits;
+use crate::model::LiftedSystem;
+use crate::plant::nominal_first_input;
+use crate::protocol::{AlarmCode, AlarmPriority, LearningState};
+use crate::reference::{paper_reference, paper_theta};
+use crate::signal::interleave;
+use crate::storage::Store;
+
+impl Station {
+    /// Opens a station: resumes its active session from `store`, or starts one with the
+    /// documented first trajectory. Records the configuration if it changed; applies the
+    /// therapist overrides stored for this configuration (a changed configuration drops them,
+    /// with an alarm).
+    pub fn open(
+        mut config: StationConfig,
+        device: &InputLimits,
+        store: &mut dyn Store,
+    ) -> Result<Self, StationError> {
+        let id = config.spec.id.to_string();
+        let invalid = |m: String| StationError::Invalid(id.clone(), m);
+        let spec_json = serde_json::to_string(&config.spec).map_err(|e| invalid(e.to_string()))?;
+        if store.config(&id)?.as_deref() != Some(spec_json.as_str()) {
+            store.record_config(&id, &spec_json, "config-file")?;
+        }
+        let mut alarms = ActiveAlarms::default();
+        let mut moment_alarm = config.spec.moment_alarm;
+        let mut overrides = StoredOverrides {
+            base: spec_json.clone(),
+            ..StoredOverrides::default()
+        };
+        if let Some(text) = store.overrides(&id)? {
+            match apply_overrides(&text, &spec_json, &mut config, device) {
+                Ok((o, m)) => {
+                    overrides = o;
+                    moment_alarm = m;
+                }
+                Err(why) => alarms.raise(alarm(
+                    AlarmPriority::Medium,
+                    AlarmCode::OverridesDropped,
+                    format!("the therapist overrides no longer apply: {why}"),
+                    0,
+                )),
+            }
+        }
+        let (samples, ts) = (config.spec.samples, config.spec.ts);
+        let system = LiftedSystem::from_channels(&config.model, samples, ts)
+            .map_err(|e| invalid(e.to_string()))?;
+        let reference = paper_reference(samples, ts);
+        let envelope = SafetyEnvelope::new(
+            &config.limits,
+            samples,
+            config.spec.safety.start_transfer_samples,
+        );
+        let state = store
+            .state(&id)?
+            .map_or(LearningState::Learning, stored_state);
+        let (session, accepted, trajectory) = match store.active_session(&id)? {
+            Some(s) if envelope.check(&s.trajectory).is_ok() => (s.id, s.cycles, s.trajectory),
+            Some(s) => {
+                // the limits changed under the pending trajectory: never send it as stored;
+                // reissue its closest admissible version (forward clamp) and say so
+                let mut u = interleave(&[s.trajectory.alpha.clone(), s.trajectory.y.clone()]);
+                config.limits.clamp_forward(&mut u);
+                let t = trajectory_msg(&id, s.trajectory.cycle, ts, &u);
+                envelope
+                    .check(&t)
+                    .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
+                store.reissue(s.id, &t)?;
+                alarms.raise(alarm(
+                    AlarmPriority::Medium,
+                    AlarmCode::TrajectoryReissued,
+                    "the stored trajectory violated the current limits; it was clamped into them"
+                        .into(),
+                    t.cycle,
+                ));
+                (s.id, s.cycles, t)
+            }
+            None => {
+                let u0 = nominal_first_input(
+                    &paper_theta(samples, ts),
+                    config.model[1],
+                    config.op,
+                    &config.limits,
+                );
+                let first = trajectory_msg(&id, 1, ts, &u0);
+                envelope
+                    .check(&first)
+                    .map_err(|e| invalid(format!("first trajectory: {e}")))?;
+                let session = store.start_session(&id, &config.spec.patient, &first)?;
+                (session, Vec::new(), first)
+            }
+        };
+        for a in store.alarms(session)? {
+            // the latest of each code, as when they were raised
+            alarms.raise(a);
+        }
+        let history = accepted
+            .iter()
+            .filter(|c| c.learned)
+            .map(|c| record(&c.msg))
+            .collect();
+        let learner = Learner::new(system, reference, &config.law, history);
+        Ok(Self {
+            device: device.clone(),
+            config,
+            envelope,
+            session: Session::new(session, trajectory, accepted),
+            learner,
+            alarms,
+            overrides: Overrides {
+                stored: overrides,
+                moment_alarm,
+            },
+            state,
+            robot_online: false,
+        })
+    }
+}
+
+/// Applies stored overrides (JSON) to `config` if they were made on `spec_json`; returns them
+/// with the moment threshold, or why they are unusable now (made on another configuration, or
+/// outside the device's limits).
+fn apply_overrides(
+    text: &str,
+    spec_json: &str,
+    config: &mut StationConfig,
+    device: &InputLimits,
+) -> Result<(StoredOverrides, f64), String> {
+    let o: StoredOverrides = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    if o.base != spec_json {
+        return Err("the configuration file changed since they were made".into());
+    }
+    if let Some(l) = &o.limits {
+        let limits = l.to_limits().map_err(|e| e.to_string())?;
+        super::within_device(&limits, device).map_err(|e| e.to_string())?;
+        config.limits = limits;
+    }
+    if let Some(name) = o.law {
+        config.law = law_for(name, &config.spec.law).map_err(|e| e.to_string())?;
+    }
+    let m = check_moment_alarm(o.moment_alarm.unwrap_or(config.spec.moment_alarm))
+        .map_err(|e| e.to_string())?;
+    Ok((o, m))
+}
