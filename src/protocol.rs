@@ -263,29 +263,18 @@ pub fn from_wire_name<T: for<'de> Deserialize<'de>>(s: &str) -> Option<T> {
     serde_json::from_value(serde_json::Value::String(s.to_string())).ok()
 }
 
-impl std::fmt::Display for AlarmCode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&wire_name(self))
-    }
+/// `Display` as the stable snake_case name (the serde name), for messages and logs.
+macro_rules! display_wire_name {
+    ($($t:ty),*) => {$(
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&wire_name(self))
+            }
+        }
+    )*};
 }
 
-impl std::fmt::Display for FaultCode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&wire_name(self))
-    }
-}
-
-impl std::fmt::Display for CycleStatus {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&wire_name(self))
-    }
-}
-
-impl std::fmt::Display for LearningState {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&wire_name(self))
-    }
-}
+display_wire_name!(AlarmCode, FaultCode, CycleStatus, LearningState);
 
 /// An alarm raised by a station.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

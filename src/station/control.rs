@@ -9,13 +9,11 @@ use thiserror::Error;
 use super::config::within_device;
 use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
-use super::station::{stored_state, trajectory_msg, Session, Station};
+use super::station::{first_trajectory, stored_state, trajectory_msg, Session, Station};
 use crate::law::LawConfig;
 use crate::limits::InputLimits;
-use crate::plant::nominal_first_input;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
 use crate::protocol::LearningState;
-use crate::reference::paper_theta;
 use crate::solver::project_onto_limits;
 use crate::station::validate::M_RANGE;
 use crate::storage::{AuditAction, AuditEntry, Effect, Store, StoreError};
@@ -168,17 +166,8 @@ impl Station {
                 Ok(true)
             }
             Control::Reset => {
-                let ts = self.config.spec.ts;
-                let u0 = nominal_first_input(
-                    &paper_theta(self.config.spec.samples, ts),
-                    self.config.model[1],
-                    self.config.op,
-                    &self.config.limits,
-                );
-                let first = trajectory_msg(&id, 1, ts, &u0);
-                self.envelope
-                    .check(&first)
-                    .map_err(|e| refused("reset", format!("first trajectory: {e}")))?;
+                let first = first_trajectory(&self.config, &self.envelope)
+                    .map_err(|e| refused("reset", e))?;
                 let old = format!(
                     "session {} at cycle {}",
                     self.session.id, self.session.trajectory.cycle

@@ -7,13 +7,14 @@ use super::control::{check_moment_alarm, law_for};
 use super::learner::{record, Learner};
 use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
-use super::station::{stored_state, trajectory_msg, Session, Station, StationError};
+use super::station::{
+    first_trajectory, stored_state, trajectory_msg, Session, Station, StationError,
+};
 use super::StationConfig;
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
-use crate::plant::nominal_first_input;
 use crate::protocol::{AlarmCode, AlarmPriority, LearningState};
-use crate::reference::{paper_reference, paper_theta};
+use crate::reference::paper_reference;
 use crate::signal::interleave;
 use crate::storage::Store;
 
@@ -87,16 +88,7 @@ impl Station {
                 (s.id, s.cycles, t)
             }
             None => {
-                let u0 = nominal_first_input(
-                    &paper_theta(samples, ts),
-                    config.model[1],
-                    config.op,
-                    &config.limits,
-                );
-                let first = trajectory_msg(&id, 1, ts, &u0);
-                envelope
-                    .check(&first)
-                    .map_err(|e| invalid(format!("first trajectory: {e}")))?;
+                let first = first_trajectory(&config, &envelope).map_err(invalid)?;
                 let session = store.start_session(&id, &config.spec.patient, &first)?;
                 (session, Vec::new(), first)
             }

@@ -15,9 +15,11 @@ use super::{StationConfig, METRICS_HISTORY};
 use crate::law::LearningLaw;
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
+use crate::plant::nominal_first_input;
 use crate::protocol::{
     AlarmCode, AlarmPriority, CycleMetrics, LearningState, StatusMsg, TrajectoryMsg,
 };
+use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
 use crate::storage::{AcceptedCycle, StoreError};
 
@@ -226,6 +228,26 @@ impl Station {
     pub(super) fn system(&self) -> &LiftedSystem {
         &self.learner.system
     }
+}
+
+/// The documented first trajectory of a session (cycle 1: the nominal model's inverse of the
+/// reference, `plant::nominal_first_input`), checked by `envelope`.
+pub(super) fn first_trajectory(
+    config: &StationConfig,
+    envelope: &SafetyEnvelope,
+) -> Result<TrajectoryMsg, String> {
+    let (samples, ts) = (config.spec.samples, config.spec.ts);
+    let u0 = nominal_first_input(
+        &paper_theta(samples, ts),
+        config.model[1],
+        config.op,
+        &config.limits,
+    );
+    let first = trajectory_msg(config.spec.id.as_str(), 1, ts, &u0);
+    envelope
+        .check(&first)
+        .map_err(|e| format!("first trajectory: {e}"))?;
+    Ok(first)
 }
 
 /// A trajectory message from a lifted input.
