@@ -167,6 +167,9 @@ pub enum CycleStatus {
     LawDeadline,
     /// The law's proposal failed the safety envelope; the last safe trajectory is repeated.
     UnsafeTrajectory,
+    /// A reported value was not finite or implausible: recorded as evidence, not learned
+    /// from, and the station halted.
+    Implausible,
 }
 
 /// Alarm priority (IEC 60601-1-8 style); ordered from the most urgent.
@@ -195,6 +198,9 @@ pub enum AlarmCode {
     ThetaOutOfRange,
     /// A sample-to-sample jump no leg produces (halts).
     ImplausibleJump,
+    /// A reported value is not finite or outside its plausible range: a broken or overloaded
+    /// sensor, or a robot outside its hard limits (technical alarm; halts).
+    ImplausibleMeasurement,
     /// The robot's liveliness token vanished mid-session.
     RobotOffline,
     /// Stored therapist overrides no longer apply to the configuration.

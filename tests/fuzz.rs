@@ -18,7 +18,7 @@ use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{parse_problem, solve_json, MAX_PROBLEM_BYTES};
-use rehab_ilc::protocol::CycleMsg;
+use rehab_ilc::protocol::{CycleMsg, ErrorCode};
 use rehab_ilc::robot::run_cycle;
 use rehab_ilc::station::Station;
 use rehab_ilc::storage::Store;
@@ -317,10 +317,23 @@ fn decode_and_submit(bytes: &[u8]) -> Fate {
         Ok(t) => {
             assert!(t.alpha.iter().chain(&t.y).all(|v| v.is_finite()));
             assert_eq!(st.accepted().len(), 1, "the cycle is recorded");
+            let reported = msg
+                .alpha
+                .iter()
+                .chain(&msg.y)
+                .chain(&msg.m)
+                .chain(&msg.theta);
+            if reported.clone().any(|v| !v.is_finite()) {
+                assert!(t.halt, "a non-finite value must halt the station");
+            }
             Fate::Accepted
         }
         Err(refusal) => {
             assert!(!refusal.message.is_empty());
+            assert!(
+                !matches!(refusal.code, ErrorCode::NotFinite | ErrorCode::OutOfRange),
+                "a hazard must halt the station, not be refused: {refusal:?}"
+            );
             assert_eq!(
                 (st.trajectory(), st.accepted().len()),
                 before,

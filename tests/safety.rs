@@ -227,10 +227,19 @@ fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
 #[test]
 fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resumes() {
     type Corrupt = fn(&mut CycleMsg);
-    let cases: [(AlarmCode, Corrupt); 3] = [
+    // a worse reading never gets a milder answer: 45 Nm halts, and so do 250 Nm (beyond any
+    // plausible knee moment), a non-finite sample and a robot outside its hard limits
+    let cases: [(AlarmCode, Corrupt); 8] = [
         (AlarmCode::MomentAboveThreshold, |c| c.m[30] = 45.0),
         (AlarmCode::ThetaOutOfRange, |c| c.theta[40] = 4.0),
         (AlarmCode::ImplausibleJump, |c| c.m[50] += 16.0),
+        (AlarmCode::ImplausibleMeasurement, |c| c.m[30] = 250.0),
+        (AlarmCode::ImplausibleMeasurement, |c| c.m[3] = f64::NAN),
+        (AlarmCode::ImplausibleMeasurement, |c| {
+            c.theta[12] = f64::INFINITY
+        }),
+        (AlarmCode::ImplausibleMeasurement, |c| c.theta[20] = 60.0),
+        (AlarmCode::ImplausibleMeasurement, |c| c.alpha[5] = 9.0),
     ];
     for (code, corrupt) in cases {
         let dir = tempfile::tempdir().unwrap();
@@ -253,7 +262,23 @@ fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resum
             "{code}: not learned from"
         );
         let audit = store.audit_trail(Some("s")).unwrap();
-        assert_eq!(audit.last().unwrap().user, "system", "{code}");
+        let entry = audit.last().unwrap();
+        assert_eq!(
+            (
+                entry.user.as_str(),
+                entry.action.as_str().as_str(),
+                entry.old.as_str()
+            ),
+            ("system", "halt", "learning"),
+            "{code}"
+        );
+        assert!(
+            entry
+                .new
+                .starts_with(&format!("halted at cycle 1: {code}: ")),
+            "{code}: {}",
+            entry.new
+        );
         // the robot's next submission is refused; the retry of this one gets the same answer
         assert_eq!(st.submit(&c, &mut store).unwrap(), reply, "{code}");
         st.control(&Control::Resume, "tom", &mut store).unwrap();
@@ -265,6 +290,36 @@ fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resum
             "{code}: nothing learned"
         );
     }
+    // an implausible cycle is kept as evidence, not learned, and the halt survives a restart
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+    let first = st.trajectory();
+    let mut c = run(&mut patient(first.ts), &first);
+    c.m[30] = 250.0;
+    c.theta[7] = f64::NAN;
+    assert!(st.submit(&c, &mut store).unwrap().halt);
+    drop(st);
+    let (st, _store) = open(dir.path(), spec(FaultPolicy::Repeat));
+    assert_eq!(st.status().state, LearningState::Halted);
+    assert!(st.trajectory().halt);
+    assert_eq!(
+        st.status().alarms[0].code,
+        AlarmCode::ImplausibleMeasurement
+    );
+    let kept = &st.accepted()[0];
+    assert_eq!(kept.msg.m[30], 250.0);
+    assert!(
+        kept.msg.theta[7].is_nan(),
+        "the raw submission is the evidence"
+    );
+    assert!(!kept.learned);
+    assert!(kept.flag.as_deref().unwrap_or("").contains("implausible"));
+    assert!(
+        kept.metrics.max_abs_m == 250.0 && kept.metrics.rmse_theta.is_finite(),
+        "{:?}",
+        kept.metrics
+    );
+
     // a lower threshold set by a therapist applies to the very next cycle
     let dir = tempfile::tempdir().unwrap();
     let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));

@@ -89,16 +89,6 @@ async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
         code(get(&s, key, Some(serde_json::to_string(&short).unwrap())).await).0,
         ErrorCode::BadLength
     );
-    let nan = serde_json::to_string(&cycle_msg(&t1))
-        .unwrap()
-        .replacen("5.0", "null", 1);
-    assert_eq!(code(get(&s, key, Some(nan)).await).0, ErrorCode::NotFinite);
-    let mut wild = cycle_msg(&t1);
-    wild.m[10] = 900.0;
-    assert_eq!(
-        code(get(&s, key, Some(serde_json::to_string(&wild).unwrap())).await).0,
-        ErrorCode::OutOfRange
-    );
     let mut ahead = cycle_msg(&t1);
     ahead.cycle = 5;
     assert_eq!(
@@ -317,6 +307,68 @@ async fn a_start_on_a_taken_port_is_retried_on_a_fresh_one() {
     assert_ne!(port, taken);
     let s = session(port).await;
     assert_eq!(status(&s, "s1").await.cycle, 1, "the service answers there");
+    s.close().await.unwrap();
+    service.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_implausible_or_non_finite_measurement_over_zenoh_halts_the_station_with_an_alarm() {
+    let dir = tempfile::tempdir().unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["nan-1", "wild-2"])).await;
+    let s = session(port).await;
+    // a JSON null stands for a value that is not finite; 250 Nm is beyond any knee
+    let t1: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/nan-1/trajectory", None).await.unwrap()).unwrap();
+    let nan = serde_json::to_string(&cycle_msg(&t1))
+        .unwrap()
+        .replacen("5.0", "null", 1);
+    let mut wild = cycle_msg(&t1);
+    wild.m[10] = 250.0;
+    let wild = serde_json::to_string(&wild).unwrap();
+    for (station, payload) in [("nan-1", nan), ("wild-2", wild)] {
+        let reply: TrajectoryMsg = serde_json::from_str(
+            &get(&s, &format!("rehab/{station}/cycle"), Some(payload))
+                .await
+                .expect("a hazard is answered with the halt trajectory, not a refusal"),
+        )
+        .unwrap();
+        assert!(reply.halt, "{station}");
+        let st = status(&s, station).await;
+        assert_eq!(
+            st.state,
+            rehab_ilc::protocol::LearningState::Halted,
+            "{station}"
+        );
+        assert_eq!(st.alarms[0].code, AlarmCode::ImplausibleMeasurement);
+        assert_eq!(
+            st.alarms[0].priority,
+            rehab_ilc::protocol::AlarmPriority::High
+        );
+        let fetched: TrajectoryMsg = serde_json::from_str(
+            &get(&s, &format!("rehab/{station}/trajectory"), None)
+                .await
+                .unwrap(),
+        )
+        .unwrap();
+        assert!(fetched.halt, "{station}: the robot must not move on");
+    }
+    // both recorded as evidence, neither learned
+    let learned: Vec<(String, i64)> = {
+        let db = common::service_db(dir.path());
+        let mut q = db
+            .prepare(
+                "SELECT s.station, c.learned FROM cycles c JOIN sessions s ON s.id = c.session
+                 ORDER BY s.station",
+            )
+            .unwrap();
+        let rows = q
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        rows
+    };
+    assert_eq!(learned, vec![("nan-1".into(), 0), ("wild-2".into(), 0)]);
     s.close().await.unwrap();
     service.close().await;
 }

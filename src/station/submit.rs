@@ -10,7 +10,7 @@ use super::alarms::{alarm, measured_alarm};
 use super::config::FaultPolicy;
 use super::learner::record;
 use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
-use super::validate::{check_payload, deviation, Refusal};
+use super::validate::{check_lengths, deviation, implausible, Refusal};
 use crate::law::StepStatus;
 use crate::protocol::{
     wire_name, AlarmCode, AlarmMsg, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode,
@@ -25,6 +25,9 @@ enum Admission {
     New,
     /// The last accepted cycle again, with the same data: same answer, nothing learned twice.
     Retry,
+    /// The cycle expected next, reporting a value that is not finite or implausible (why): a
+    /// hazard, answered by halting the station, never by a refusal that leaves it running.
+    Implausible(String),
 }
 
 /// What the station decided for an admitted cycle, before it is committed.
@@ -57,17 +60,19 @@ impl Station {
         msg: &CycleMsg,
         store: &mut dyn Store,
     ) -> Result<TrajectoryMsg, Refusal> {
-        if let Admission::Retry = self.admit(msg)? {
-            return Ok(self.trajectory());
-        }
-        let decision = self.decide(msg);
+        let decision = match self.admit(msg)? {
+            Admission::Retry => return Ok(self.trajectory()),
+            Admission::New => self.decide(msg),
+            Admission::Implausible(why) => self.decide_implausible(msg, why),
+        };
         self.commit(&decision, store)?;
         self.apply(decision);
         Ok(self.trajectory())
     }
 
     /// Validate: the cycle number (retry, duplicate, out of order), the station's state and
-    /// the payload (lengths, finiteness, plausible ranges).
+    /// the lengths (protocol mistakes, refused); then whether every value is finite and
+    /// plausible (a hazard otherwise).
     fn admit(&self, msg: &CycleMsg) -> Result<Admission, Refusal> {
         let expected = self.session.trajectory.cycle;
         let refuse = |code, message| Refusal {
@@ -99,8 +104,11 @@ impl Station {
                 format!("cycle {} submitted, expected {expected}", msg.cycle),
             ));
         }
-        check_payload(msg, self.config.spec.samples, &self.device)?;
-        Ok(Admission::New)
+        check_lengths(msg, self.config.spec.samples, &self.device)?;
+        Ok(match implausible(msg, &self.device) {
+            Some(why) => Admission::Implausible(why),
+            None => Admission::New,
+        })
     }
 
     /// Decide: the input-deviation flag and the measured-data alarms, the law's step (if the
@@ -217,6 +225,47 @@ impl Station {
             },
             next,
             halt,
+        }
+    }
+
+    /// Decide for an implausible cycle: record it as evidence (not learned, flagged), raise the
+    /// high-priority technical alarm `implausible_measurement` and halt; the trajectory kept
+    /// for after a resume is the current one again. Its figures cover the finite samples only
+    /// (a non-finite sample counts as on the reference).
+    fn decide_implausible(&self, msg: &CycleMsg, why: String) -> Decision {
+        let expected = self.session.trajectory.cycle;
+        let next = TrajectoryMsg {
+            cycle: expected + 1,
+            ..self.session.trajectory.clone()
+        };
+        let mut finite = msg.clone();
+        let r = self.reference();
+        for (k, m) in finite.m.iter_mut().enumerate() {
+            if !m.is_finite() {
+                *m = r[2 * k];
+            }
+        }
+        for (k, theta) in finite.theta.iter_mut().enumerate() {
+            if !theta.is_finite() {
+                *theta = r[2 * k + 1];
+            }
+        }
+        let metrics = self.metrics(&finite, &next, CycleStatus::Implausible, None, 0.0, false);
+        Decision {
+            accepted: AcceptedCycle {
+                msg: msg.clone(),
+                learned: false,
+                flag: Some(format!("implausible measurement: {why}")),
+                metrics,
+                alarms: vec![alarm(
+                    AlarmPriority::High,
+                    AlarmCode::ImplausibleMeasurement,
+                    why.clone(),
+                    expected,
+                )],
+            },
+            next,
+            halt: Some(format!("{}: {why}", AlarmCode::ImplausibleMeasurement)),
         }
     }
 

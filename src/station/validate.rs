@@ -38,10 +38,15 @@ impl Refusal {
     }
 }
 
-/// Checks lengths, finiteness and ranges of a submission (not its number).
-pub fn check_payload(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Result<(), Refusal> {
+/// The four arrays of a submission with their plausible ranges: applied alpha and y within
+/// the device's hard limits widened by [`APPLIED_MARGIN`], M in [`M_RANGE`], Theta in
+/// [`THETA_RANGE`].
+fn fields<'a>(
+    msg: &'a CycleMsg,
+    device: &InputLimits,
+) -> [(&'static str, &'a [f64], (f64, f64)); 4] {
     let d = device.channels();
-    let fields: [(&str, &Vec<f64>, (f64, f64)); 4] = [
+    [
         (
             "alpha",
             &msg.alpha,
@@ -54,8 +59,12 @@ pub fn check_payload(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Re
         ),
         ("m", &msg.m, M_RANGE),
         ("theta", &msg.theta, THETA_RANGE),
-    ];
-    for (name, values, _) in &fields {
+    ]
+}
+
+/// A protocol mistake of the robot: an array without one value per sample (`bad_length`).
+pub fn check_lengths(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Result<(), Refusal> {
+    for (name, values, _) in fields(msg, device) {
         if values.len() != samples {
             return Err(Refusal::new(
                 ErrorCode::BadLength,
@@ -63,26 +72,28 @@ pub fn check_payload(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Re
             ));
         }
     }
+    Ok(())
+}
+
+/// A hazard, not a protocol mistake: the first value the robot reports as applied or measured
+/// that is not finite or lies outside its plausible range (a broken or overloaded sensor, a
+/// robot outside its hard limits). `None` when every value is plausible.
+pub fn implausible(msg: &CycleMsg, device: &InputLimits) -> Option<String> {
+    let fields = fields(msg, device);
     for (name, values, _) in &fields {
         if let Some(k) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Refusal::new(
-                ErrorCode::NotFinite,
-                format!("{name}[{k}] is not a finite number"),
-            ));
+            return Some(format!("{name}[{k}] is not a finite number"));
         }
     }
     for (name, values, (lo, hi)) in &fields {
         if let Some(k) = values.iter().position(|v| *v < *lo || *v > *hi) {
-            return Err(Refusal::new(
-                ErrorCode::OutOfRange,
-                format!(
-                    "{name}[{k}] = {} outside the plausible range [{lo}, {hi}]",
-                    values[k]
-                ),
+            return Some(format!(
+                "{name}[{k}] = {} outside the plausible range [{lo}, {hi}]",
+                values[k]
             ));
         }
     }
-    Ok(())
+    None
 }
 
 /// `Some(reason)` when the applied input deviates from the issued trajectory beyond
