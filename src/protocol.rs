@@ -83,7 +83,8 @@ pub enum ErrorCode {
     /// The submission could not be stored; nothing was accepted. Retry.
     Storage,
     /// An internal fault of the service (a station task stopped, a reply could not be
-    /// encoded); nothing was accepted. Retry.
+    /// encoded). The cycle may have been committed: resend the same cycle (a committed one
+    /// gets the same answer).
     Internal,
 }
 

@@ -48,23 +48,49 @@ const RULES: &[Rule] = &[
     Rule {
         layer: "station logic",
         scope: &["src/station/"],
-        modules: &["storage::sqlite"],
+        modules: &["storage::sqlite", "host", "service", "dashboard", "app"],
+        crates: &["zenoh", "axum", "rusqlite"],
+        names: &["SqliteStore"],
+    },
+    Rule {
+        layer: "station host",
+        scope: &["src/host/"],
+        modules: &["storage::sqlite", "service", "dashboard", "app"],
         crates: &["zenoh", "axum", "rusqlite"],
         names: &["SqliteStore"],
     },
     Rule {
         layer: "service",
         scope: &["src/service/"],
-        modules: &["dashboard"],
+        modules: &["dashboard", "app"],
         crates: &[],
         names: &[],
     },
     Rule {
         layer: "dashboard",
         scope: &["src/dashboard/"],
-        modules: &["service"],
+        modules: &["service", "app"],
         crates: &[],
         names: &[],
+    },
+    Rule {
+        // the concrete store is chosen in the composition root (`src/app/`) only
+        layer: "everything but storage and the composition root",
+        scope: &[
+            "src/service/",
+            "src/dashboard/",
+            "src/accounts/",
+            "src/cli/",
+            "src/main.rs",
+            "src/robot.rs",
+            "src/problem.rs",
+            "src/protocol.rs",
+            "src/study/",
+            "src/plant/",
+        ],
+        modules: &["storage::sqlite"],
+        crates: &["rusqlite"],
+        names: &["SqliteStore"],
     },
 ];
 
@@ -522,11 +548,21 @@ fn f(config: &Config) -> String {
         Vec::<String>::new()
     );
     assert_eq!(
+        check("src/service/mod.rs", "use crate::host::StationHost;\n"),
+        Vec::<String>::new()
+    );
+    // the composition root alone (with storage) picks the concrete store
+    assert_eq!(
         check(
-            "src/service/actor.rs",
-            "use crate::station::Station;\nuse crate::storage::SqliteStore;\n"
+            "src/app/mod.rs",
+            "use crate::storage::{SharedStore, SqliteStore};\n"
         ),
         Vec::<String>::new()
+    );
+    assert_eq!(
+        check("src/service/mod.rs", "use crate::storage::SqliteStore;\n").len(),
+        1,
+        "an adapter naming the concrete store"
     );
     // files outside every rule are not checked
     assert_eq!(

@@ -86,6 +86,7 @@ impl StationHandle {
                 match cmd {
                     Command::Submit(msg, reply) => {
                         let cycle = msg.cycle;
+                        let before = station.accepted().last().map(|c| c.msg.cycle);
                         let Some((st, sto, result)) =
                             off_runtime(station, store, move |st, sto| st.submit(&msg, sto)).await
                         else {
@@ -93,7 +94,8 @@ impl StationHandle {
                             break;
                         };
                         (station, store) = (st, sto);
-                        log_submission(&station, cycle, &result);
+                        let new = station.accepted().last().map(|c| c.msg.cycle) != before;
+                        log_submission(&station, cycle, new, &result);
                         let result = result.map_err(|r| ErrorMsg {
                             code: r.code,
                             message: r.message,
@@ -208,11 +210,13 @@ impl StationHandle {
     }
 }
 
-/// Logs a submission's outcome: refusals as warnings, the alarms a cycle raised as warnings
-/// (high priority as errors), accepted cycles at debug level.
+/// Logs a submission's outcome: refusals as warnings, the alarms a newly accepted cycle
+/// raised as warnings (high priority as errors), accepted cycles at debug level; a retry of
+/// the last accepted cycle logs nothing again.
 fn log_submission(
     station: &Station,
     cycle: u64,
+    new: bool,
     result: &Result<TrajectoryMsg, crate::station::Refusal>,
 ) {
     match result {
@@ -224,7 +228,11 @@ fn log_submission(
             "cycle refused"
         ),
         Ok(next) => {
-            let Some(last) = station.accepted().last().filter(|c| c.msg.cycle == cycle) else {
+            let Some(last) = station
+                .accepted()
+                .last()
+                .filter(|c| new && c.msg.cycle == cycle)
+            else {
                 return;
             };
             tracing::debug!(

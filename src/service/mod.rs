@@ -83,7 +83,9 @@ impl Service {
                 while rx.changed().await.is_ok() {
                     let status = rx.borrow_and_update().status.clone();
                     if let Ok(json) = serde_json::to_string(&status) {
-                        let _ = session.put(&key, json).await;
+                        if let Err(e) = session.put(&key, json).await {
+                            tracing::debug!(key = %key, error = %e, "status not published");
+                        }
                     }
                 }
             }));
@@ -190,14 +192,25 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
             }
         },
     };
-    let _ = match result {
-        Ok(payload) => query.reply(key, payload).await,
+    let sent = match result {
+        Ok(payload) => query.reply(key.clone(), payload).await,
         Err(e) => {
+            if matches!(
+                e.code,
+                ErrorCode::Malformed | ErrorCode::TooLarge | ErrorCode::UnknownStation
+            ) {
+                // refusals by the station are logged by its host; these never reach one
+                tracing::warn!(key = %key, code = %crate::protocol::wire_name(&e.code), message = %e.message, "query refused");
+            }
             query
                 .reply_err(serde_json::to_string(&e).unwrap_or_default())
                 .await
         }
     };
+    if let Err(e) = sent {
+        // the robot's retry rule covers a lost reply: a resent cycle gets the same answer
+        tracing::warn!(key = %key, error = %e, "reply not sent");
+    }
 }
 
 fn json<T: serde::Serialize>(v: &T) -> Result<String, ErrorMsg> {

@@ -57,6 +57,7 @@ pub(super) struct Session {
 }
 
 impl Session {
+    /// A session resumed with its accepted cycles (trimmed to the latest) and figures.
     pub(super) fn new(
         id: i64,
         trajectory: TrajectoryMsg,
@@ -108,11 +109,17 @@ pub struct Station {
     pub(super) device: InputLimits,
     /// The independent check of every outgoing trajectory.
     pub(super) envelope: SafetyEnvelope,
+    /// The active session.
     pub(super) session: Session,
+    /// Model, reference, learned history and the law.
     pub(super) learner: Learner,
+    /// Alarms in force.
     pub(super) alarms: ActiveAlarms,
+    /// The therapist's overrides in force.
     pub(super) overrides: Overrides,
+    /// Learning state.
     pub(super) state: LearningState,
+    /// Whether the robot's liveliness token is present.
     pub(super) robot_online: bool,
 }
 

@@ -1,4 +1,6 @@
-//! Durable storage of stations behind one small interface.
+//! Durable storage behind two small interfaces: [`Store`] (stations) and [`AccountStore`]
+//! (dashboard accounts); [`Database`] is both, and the backend is chosen by the composition
+//! root.
 //!
 //! Every accepted cycle, every issued trajectory and every configuration change is committed
 //! before the service replies.
