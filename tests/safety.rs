@@ -419,3 +419,42 @@ proptest! {
         prop_assert!(env.check(&bad).is_err(), "{which} at {k} passed");
     }
 }
+
+#[test]
+fn the_trajectory_an_override_superseded_survives_a_restart_so_running_it_is_no_deviation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+    let first = st.trajectory();
+    // the robot fetched `first` and runs it while a therapist tightens y under it
+    let y_max = first.y.iter().cloned().fold(f64::MIN, f64::max) - 0.01;
+    st.control(
+        &Control::Limits(rehab_ilc::station::LimitsOverride {
+            y: Some([0.655, y_max]),
+            ..Default::default()
+        }),
+        "tom",
+        &mut store,
+    )
+    .unwrap();
+    assert_ne!(
+        st.trajectory().y,
+        first.y,
+        "the pending trajectory was reissued"
+    );
+    let ran = run(&mut patient(first.ts), &first);
+    // the service restarts before the robot submits
+    drop((st, store));
+    let (mut st, mut store) = open(dir.path(), spec(FaultPolicy::Repeat));
+    st.submit(&ran, &mut store).unwrap();
+    let accepted = st.accepted().last().unwrap();
+    assert_eq!(
+        accepted.flag, None,
+        "running the superseded trajectory is no deviation"
+    );
+    assert!(accepted.learned);
+    assert!(!st
+        .status()
+        .alarms
+        .iter()
+        .any(|a| a.code == AlarmCode::InputDeviation));
+}

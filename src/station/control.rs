@@ -260,6 +260,9 @@ impl Station {
         let mut effects = vec![Effect::Overrides(&json_overrides)];
         if changed {
             effects.push(Effect::Reissue(self.session.id, &reissued));
+            // the robot may be running the one it replaces: keep it, a restart must not
+            // turn a correct submission into a deviation
+            effects.push(Effect::Supersede(self.session.id, &self.session.trajectory));
         }
         store.record_action(
             &AuditEntry::new(

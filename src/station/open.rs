@@ -66,8 +66,10 @@ impl Station {
         let state = store
             .state(&id)?
             .map_or(LearningState::Learning, stored_state);
-        let (session, accepted, trajectory) = match store.active_session(&id)? {
-            Some(s) if envelope.check(&s.trajectory).is_ok() => (s.id, s.cycles, s.trajectory),
+        let (session, accepted, trajectory, superseded) = match store.active_session(&id)? {
+            Some(s) if envelope.check(&s.trajectory).is_ok() => {
+                (s.id, s.cycles, s.trajectory, s.superseded)
+            }
             Some(s) => {
                 // the limits changed under the pending trajectory: never send it as stored;
                 // reissue its closest admissible version (forward clamp) and say so
@@ -85,12 +87,12 @@ impl Station {
                         .into(),
                     t.cycle,
                 ));
-                (s.id, s.cycles, t)
+                (s.id, s.cycles, t, s.superseded)
             }
             None => {
                 let first = first_trajectory(&config, &envelope).map_err(invalid)?;
                 let session = store.start_session(&id, &config.spec.patient, &first)?;
-                (session, Vec::new(), first)
+                (session, Vec::new(), first, None)
             }
         };
         for a in store.alarms(session)? {
@@ -107,7 +109,10 @@ impl Station {
             device: device.clone(),
             config,
             envelope,
-            session: Session::new(session, trajectory, accepted),
+            session: Session {
+                superseded,
+                ..Session::new(session, trajectory, accepted)
+            },
             learner,
             alarms,
             overrides: Overrides {

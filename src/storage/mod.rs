@@ -46,6 +46,9 @@ pub struct StoredSession {
     pub cycles: Vec<AcceptedCycle>,
     /// The last issued trajectory.
     pub trajectory: TrajectoryMsg,
+    /// The trajectory issued for the same (pending) cycle before a limits override replaced
+    /// it, if any: the robot may be running it.
+    pub superseded: Option<TrajectoryMsg>,
 }
 
 /// One attributable action (who, when, on which station, old and new value), kept
@@ -119,6 +122,8 @@ pub enum Effect<'a> {
     Overrides(&'a str),
     /// The pending trajectory of a session is replaced.
     Reissue(i64, &'a TrajectoryMsg),
+    /// The trajectory a reissue replaced is kept for its cycle (the robot may be running it).
+    Supersede(i64, &'a TrajectoryMsg),
     /// A new session starts (ending the active one) with its first trajectory.
     NewSession {
         /// Patient pseudonym.

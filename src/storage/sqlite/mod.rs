@@ -73,6 +73,13 @@ CREATE TRIGGER IF NOT EXISTS audit_no_update BEFORE UPDATE ON audit
 BEGIN SELECT RAISE(ABORT, 'the audit trail is append-only'); END;
 CREATE TRIGGER IF NOT EXISTS audit_no_delete BEFORE DELETE ON audit
 BEGIN SELECT RAISE(ABORT, 'the audit trail is append-only'); END;
+CREATE TABLE IF NOT EXISTS superseded (
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    cycle INTEGER NOT NULL,
+    at REAL NOT NULL,
+    payload TEXT NOT NULL,
+    PRIMARY KEY (session, cycle)
+);
 CREATE TABLE IF NOT EXISTS trajectories (
     session INTEGER NOT NULL REFERENCES sessions(id),
     cycle INTEGER NOT NULL,
@@ -173,6 +180,19 @@ fn apply_action(
                 .map_err(err)?;
             }
             Effect::Reissue(id, t) => insert_trajectory(tx, id, t)?,
+            Effect::Supersede(id, t) => {
+                tx.execute(
+                    "INSERT OR REPLACE INTO superseded (session, cycle, at, payload)
+                     VALUES (?1, ?2, ?3, ?4)",
+                    params![
+                        id,
+                        t.cycle as i64,
+                        now(),
+                        serde_json::to_string(t).map_err(err)?
+                    ],
+                )
+                .map_err(err)?;
+            }
             Effect::NewSession { patient, first } => {
                 session = Some(insert_session(tx, &audit.station, patient, first)?);
             }
@@ -334,10 +354,24 @@ impl Store for SqliteStore {
                 |r| r.get(0),
             )
             .map_err(err)?;
+        let trajectory: TrajectoryMsg = serde_json::from_str(&payload).map_err(err)?;
+        let superseded: Option<String> = self
+            .conn
+            .query_row(
+                "SELECT payload FROM superseded WHERE session = ?1 AND cycle = ?2",
+                params![id, trajectory.cycle as i64],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(err)?;
         Ok(Some(StoredSession {
             id,
             cycles,
-            trajectory: serde_json::from_str(&payload).map_err(err)?,
+            trajectory,
+            superseded: superseded
+                .map(|p| serde_json::from_str(&p))
+                .transpose()
+                .map_err(err)?,
         }))
     }
 
