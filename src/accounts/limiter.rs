@@ -17,6 +17,22 @@ pub struct LoginLimiter {
 }
 
 impl LoginLimiter {
+    /// A limiter holding `failures` (key, Unix time [s]) as recorded in the store, so that a
+    /// restart does not reset the count: `now` is the Unix time that corresponds to
+    /// `instant`; failures outside the window are left out.
+    pub fn restored(failures: &[(String, f64)], now: f64, instant: Instant) -> Self {
+        let mut l = Self::default();
+        for (key, at) in failures {
+            let age = Duration::try_from_secs_f64((now - at).max(0.0)).unwrap_or(WINDOW);
+            if age < WINDOW {
+                if let Some(t) = instant.checked_sub(age) {
+                    l.fail(&[key], t);
+                }
+            }
+        }
+        l
+    }
+
     /// `Err(wait)` if any of `keys` is locked at `now`: how long until it may try again.
     pub fn check(&mut self, keys: &[&str], now: Instant) -> Result<(), Duration> {
         let mut wait = Duration::ZERO;
@@ -71,5 +87,24 @@ mod tests {
         assert!(l.check(&["bert", "10.0.0.1"], t0).is_err(), "same address");
         assert!(l.check(&["bert", "10.0.0.2"], t0).is_ok());
         assert!(l.check(&["anna"], t0 + WINDOW).is_ok());
+    }
+
+    #[test]
+    fn a_restored_limiter_keeps_the_recent_failures_and_drops_the_old() {
+        let now = 1_000_000.0;
+        let recent: Vec<(String, f64)> = (0..MAX_FAILURES)
+            .map(|i| ("anna".to_string(), now - 10.0 - i as f64))
+            .chain((0..MAX_FAILURES).map(|_| ("bert".to_string(), now - 400.0)))
+            .collect();
+        let t0 = Instant::now() + WINDOW;
+        let mut l = LoginLimiter::restored(&recent, now, t0);
+        assert!(
+            l.check(&["anna"], t0).is_err(),
+            "recent failures still count"
+        );
+        assert!(
+            l.check(&["bert"], t0).is_ok(),
+            "failures older than the window do not"
+        );
     }
 }

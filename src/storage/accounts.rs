@@ -83,4 +83,14 @@ pub trait AccountStore: Send {
     fn login(&mut self, token_hash: &str) -> Result<Option<LoginRecord>, StoreError>;
     /// Ends a login.
     fn delete_login(&mut self, token_hash: &str) -> Result<(), StoreError>;
+    /// Records a failed login for every key (an account name, a client address) at Unix time
+    /// `at` [s], forgetting failures older than `forget_before`.
+    fn put_login_failure(
+        &mut self,
+        keys: &[&str],
+        at: f64,
+        forget_before: f64,
+    ) -> Result<(), StoreError>;
+    /// Failed logins since Unix time `since` [s]: (key, time), oldest first.
+    fn login_failures(&mut self, since: f64) -> Result<Vec<(String, f64)>, StoreError>;
 }

@@ -278,4 +278,15 @@ impl AccountStore for SharedStore {
     fn delete_login(&mut self, token_hash: &str) -> Result<(), StoreError> {
         self.with(|s| s.delete_login(token_hash))
     }
+    fn put_login_failure(
+        &mut self,
+        keys: &[&str],
+        at: f64,
+        forget_before: f64,
+    ) -> Result<(), StoreError> {
+        self.with(|s| s.put_login_failure(keys, at, forget_before))
+    }
+    fn login_failures(&mut self, since: f64) -> Result<Vec<(String, f64)>, StoreError> {
+        self.with(|s| s.login_failures(since))
+    }
 }

@@ -13,6 +13,11 @@ CREATE TABLE IF NOT EXISTS users (
     password_hash TEXT NOT NULL,
     changed_at REAL NOT NULL
 );
+CREATE TABLE IF NOT EXISTS login_failures (
+    key TEXT NOT NULL,
+    at REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS login_failures_at ON login_failures (at);
 CREATE TABLE IF NOT EXISTS logins (
     token_hash TEXT PRIMARY KEY,
     user TEXT NOT NULL REFERENCES users(name) ON DELETE CASCADE,
@@ -124,5 +129,38 @@ impl AccountStore for SqliteStore {
             )
             .map(|_| ())
             .map_err(err)
+    }
+
+    fn put_login_failure(
+        &mut self,
+        keys: &[&str],
+        at: f64,
+        forget_before: f64,
+    ) -> Result<(), StoreError> {
+        let tx = self.conn.transaction().map_err(err)?;
+        tx.execute(
+            "DELETE FROM login_failures WHERE at < ?1",
+            params![forget_before],
+        )
+        .map_err(err)?;
+        for key in keys {
+            tx.execute(
+                "INSERT INTO login_failures (key, at) VALUES (?1, ?2)",
+                params![key, at],
+            )
+            .map_err(err)?;
+        }
+        tx.commit().map_err(err)
+    }
+
+    fn login_failures(&mut self, since: f64) -> Result<Vec<(String, f64)>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare("SELECT key, at FROM login_failures WHERE at >= ?1 ORDER BY at, rowid")
+            .map_err(err)?;
+        let rows = stmt
+            .query_map(params![since], |r| Ok((r.get(0)?, r.get(1)?)))
+            .map_err(err)?;
+        rows.collect::<Result<_, _>>().map_err(err)
     }
 }
