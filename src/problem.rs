@@ -11,6 +11,7 @@ use thiserror::Error;
 use crate::law::{AdaptiveWeight, CycleRecord, LawConfig, StepContext, StepOutcome, AOILC_N_NOISE};
 use crate::limits::{ChannelLimits, InputLimits, LimitError};
 use crate::model::{FirstOrderChannel, LiftedSystem};
+use crate::protocol::decode_strict;
 use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
 use crate::solver::{TrackingWeights, UncertaintyWeight};
@@ -470,7 +471,8 @@ pub const MAX_SAMPLES: usize = 10_000;
 /// history is about 0.2 MB). Larger input is refused before parsing.
 pub const MAX_PROBLEM_BYTES: usize = 16 << 20;
 
-/// Parses a problem, reporting the JSON path of any field that does not fit the format.
+/// Parses a problem strictly ([`decode_strict`]: one JSON value, no trailing data, no unknown
+/// fields), reporting the JSON path of any field that does not fit the format.
 pub fn parse_problem(json: &str) -> Result<StepProblem, ProblemError> {
     if json.len() > MAX_PROBLEM_BYTES {
         return Err(ProblemError::new(
@@ -481,16 +483,13 @@ pub fn parse_problem(json: &str) -> Result<StepProblem, ProblemError> {
             ),
         ));
     }
-    let de = &mut serde_json::Deserializer::from_str(json);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let field = if path == "." {
+    decode_strict(json.as_bytes()).map_err(|e| {
+        let field = if e.path.is_empty() {
             "problem".to_string()
         } else {
-            path
+            e.path
         };
-        let msg = e.into_inner().to_string();
-        ProblemError::new(field, msg)
+        ProblemError::new(field, e.message)
     })
 }
 

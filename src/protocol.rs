@@ -6,7 +6,9 @@
 //! time `k * ts`; cycles are numbered from 1.
 
 use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Deserializer, Serialize};
+use thiserror::Error;
 
 /// The trajectory the robot runs next (reply of `<prefix>/<station>/trajectory` and of a
 /// successful `<prefix>/<station>/cycle`).
@@ -56,6 +58,43 @@ pub struct CycleMsg {
 fn samples<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
     let v: Vec<Option<f64>> = Vec::deserialize(d)?;
     Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+}
+
+/// Why [`decode_strict`] refused a JSON document.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{}{message}", if path.is_empty() { String::new() } else { format!("{path}: ") })]
+pub struct DecodeError {
+    /// JSON path of the offending value (`alpha[3]`, `law.kind`); empty when the document as
+    /// a whole is at fault (not JSON, trailing data, an unknown field, which the message
+    /// names).
+    pub path: String,
+    /// What is wrong with it.
+    pub message: String,
+}
+
+/// Decodes exactly one JSON value of type `T` from `bytes`, the one decoder of every JSON
+/// interface (Zenoh cycle messages, dashboard request bodies, `step` problems): anything but
+/// whitespace after the value is refused ("trailing data"), so two concatenated documents
+/// never run as one; unknown fields are refused by the types (`deny_unknown_fields`). The
+/// error names the JSON path of the offending value where there is one.
+pub fn decode_strict<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        DecodeError {
+            path: if path == "." { String::new() } else { path },
+            message: e.into_inner().to_string(),
+        }
+    })?;
+    de.end().map_err(|e| DecodeError {
+        path: String::new(),
+        message: format!(
+            "trailing data after the JSON value at line {} column {}",
+            e.line(),
+            e.column()
+        ),
+    })?;
+    Ok(value)
 }
 
 /// Stable error codes of a refused request.

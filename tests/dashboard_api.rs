@@ -10,7 +10,9 @@ use std::process::{Command, Stdio};
 use common::service::{add_account, config, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{AlarmCode, CycleMsg, CycleStatus, ErrorCode, TrajectoryMsg};
+use rehab_ilc::protocol::{
+    AlarmCode, CycleMsg, CycleStatus, ErrorCode, LearningState, TrajectoryMsg,
+};
 use rehab_ilc::robot::run_robot;
 use reqwest::StatusCode;
 use serde_json::{json, Value};
@@ -755,4 +757,76 @@ async fn the_law_selector_lists_the_registry_and_an_unknown_law_is_refused() {
     );
     let all = get_json(&base, &tom, "/api/stations").await;
     assert_eq!(all[0]["law"], "aoilc-n");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_change_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let base = run.base.clone();
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+    let send = |body: &'static str| {
+        let (base, tom) = (base.clone(), &tom);
+        async move { control(&base, Some(tom), Some(&tom.csrf), "s1", body).await }
+    };
+    let (s, v) = send(r#"{"action": "halt"}"#).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let halted = run.service.station("s1").unwrap().view();
+    assert_eq!(halted.status.state, LearningState::Halted);
+    assert_eq!(audit_rows(dir.path()), 1);
+
+    // anything after the first value: refused, the first value does not run either
+    for body in [
+        r#"{"action": "resume"} trailing garbage !!!"#,
+        r#"{"action": "resume"}{"action": "pause"}"#,
+        r#"{"action": "resume"} {"action": "pause"}"#,
+        r#"{"action": "resume"}}"#,
+        r#"{"action": "reset"} 1"#,
+    ] {
+        let (s, v) = send(body).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{body}: {v}");
+        assert_eq!(v["error"], "malformed", "{body}: {v}");
+        let message = v["message"].as_str().unwrap_or_default();
+        assert!(message.contains("trailing data"), "{body}: {v}");
+    }
+    // whitespace after the value is not data
+    let (s, v) = send("{\"action\": \"pause\"}  \n").await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let paused = run.service.station("s1").unwrap().view();
+    assert_eq!(paused.status.state, LearningState::Paused);
+    assert_eq!(audit_rows(dir.path()), 2);
+
+    // a field the action does not have: refused, naming it (unit actions included)
+    for (body, field) in [
+        (r#"{"action": "resume", "force": true}"#, "force"),
+        (r#"{"force": true, "action": "resume"}"#, "force"),
+        (r#"{"action": "halt", "reason": "x"}"#, "reason"),
+        (
+            r#"{"action": "reset", "keep_history": true}"#,
+            "keep_history",
+        ),
+        (
+            r#"{"action": "law", "law": "noilc", "weights": 1}"#,
+            "weights",
+        ),
+        (
+            r#"{"action": "limits", "alpha": [-1, 1], "moment_alrm": 20}"#,
+            "moment_alrm",
+        ),
+    ] {
+        let (s, v) = send(body).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{body}: {v}");
+        assert_eq!(v["error"], "malformed", "{body}: {v}");
+        let message = v["message"].as_str().unwrap_or_default();
+        assert!(
+            message.contains(&format!("unknown field `{field}`")),
+            "{body}: {v}"
+        );
+    }
+
+    // nothing changed: state, trajectory, audit trail
+    assert_eq!(run.service.station("s1").unwrap().view(), paused);
+    assert_eq!(audit_rows(dir.path()), 2);
+    run.stop().await;
 }

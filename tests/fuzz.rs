@@ -18,7 +18,7 @@ use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{parse_problem, solve_json, MAX_PROBLEM_BYTES};
-use rehab_ilc::protocol::CycleMsg;
+use rehab_ilc::protocol::{decode_strict, CycleMsg};
 use rehab_ilc::robot::run_cycle;
 use rehab_ilc::station::Station;
 use rehab_ilc::storage::Store;
@@ -305,11 +305,11 @@ fn judge(tried: usize, accepted: usize, bounds: &Bounds) -> Result<(), String> {
     Ok(())
 }
 
-/// Decodes and submits to a fresh station. A refusal must change nothing; an acceptance
+/// Decodes (as the Zenoh adapter does) and submits to a fresh station. A refusal must change nothing; an acceptance
 /// gives a finite trajectory.
 fn decode_and_submit(bytes: &[u8]) -> Fate {
     let (mut st, mut store, _dir) = station();
-    let Ok(msg) = serde_json::from_slice::<CycleMsg>(bytes) else {
+    let Ok(msg) = decode_strict::<CycleMsg>(bytes) else {
         return Fate::Undecodable;
     };
     let before = (st.trajectory(), st.accepted().len());

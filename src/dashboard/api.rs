@@ -8,6 +8,7 @@ use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::Json;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use tokio_stream::wrappers::WatchStream;
@@ -17,6 +18,7 @@ use super::auth::{blocking, may_act, may_admin, ApiError, Caller};
 use super::Dashboard;
 use crate::accounts::{self, AccountError, Role};
 use crate::host::{StationHandle, View};
+use crate::protocol::decode_strict;
 use crate::station::{Control, ControlError};
 use crate::storage::{AccountStore, AuditEntry, Store};
 
@@ -27,16 +29,10 @@ pub(super) fn handle<'a>(state: &'a Dashboard, id: &str) -> Result<&'a StationHa
         .ok_or_else(|| ApiError::NotFound(format!("no station {id:?} is hosted here")))
 }
 
-pub(super) fn parse<T: for<'de> Deserialize<'de>>(body: &[u8]) -> Result<T, ApiError> {
-    let mut de = serde_json::Deserializer::from_slice(body);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        ApiError::Malformed(if path == "." {
-            e.inner().to_string()
-        } else {
-            format!("{path}: {}", e.inner())
-        })
-    })
+/// Decodes a JSON request body strictly ([`decode_strict`]: one value, no trailing data, no
+/// unknown fields); a refusal is `400 malformed` naming the offending path or field.
+pub(super) fn parse<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    decode_strict(body).map_err(|e| ApiError::Malformed(e.to_string()))
 }
 
 /// `GET /api/me`: who is logged in, the role, and the CSRF token for the page's requests.

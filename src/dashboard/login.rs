@@ -15,8 +15,9 @@ use super::pages;
 use super::Dashboard;
 use crate::accounts::{self, AccountError, LOGIN_SECONDS};
 
-/// The login form.
+/// The login form (any other field is refused, 422).
 #[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LoginForm {
     name: String,
     password: String,

@@ -16,7 +16,7 @@ use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::host::StationHost;
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, MAX_CYCLE_BYTES};
+use crate::protocol::{decode_strict, CycleMsg, ErrorCode, ErrorMsg, MAX_CYCLE_BYTES};
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -169,7 +169,7 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
                         .map(|p| p.to_bytes().into_owned())
                         .unwrap_or_default()
                 };
-                match serde_json::from_slice::<CycleMsg>(&bytes) {
+                match decode_strict::<CycleMsg>(&bytes) {
                     _ if size > MAX_CYCLE_BYTES => Err(ErrorMsg {
                         code: ErrorCode::TooLarge,
                         message: format!(

@@ -40,9 +40,16 @@ pub struct LimitsOverride {
     pub moment_alarm: Option<f64>,
 }
 
-/// A therapist's command.
+/// A therapist's command; a field its action does not have is refused.
+// decoded through `ControlWire`, so that the unit actions refuse other fields too (as the
+// schema's `additionalProperties: false` says)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(
+    tag = "action",
+    rename_all = "snake_case",
+    deny_unknown_fields,
+    from = "ControlWire"
+)]
 pub enum Control {
     /// Stop learning; the robot repeats the last trajectory.
     Pause,
@@ -60,6 +67,33 @@ pub enum Control {
     },
     /// Override the safety limits.
     Limits(LimitsOverride),
+}
+
+/// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
+/// an internally tagged enum even with `deny_unknown_fields`, so the unit actions are decoded
+/// as empty struct variants, which refuse them.
+#[derive(Deserialize)]
+#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+enum ControlWire {
+    Pause {},
+    Resume {},
+    Halt {},
+    Reset {},
+    Law { law: LawName },
+    Limits(LimitsOverride),
+}
+
+impl From<ControlWire> for Control {
+    fn from(w: ControlWire) -> Self {
+        match w {
+            ControlWire::Pause {} => Control::Pause,
+            ControlWire::Resume {} => Control::Resume,
+            ControlWire::Halt {} => Control::Halt,
+            ControlWire::Reset {} => Control::Reset,
+            ControlWire::Law { law } => Control::Law { law },
+            ControlWire::Limits(o) => Control::Limits(o),
+        }
+    }
 }
 
 impl Control {
