@@ -830,3 +830,88 @@ async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_
     assert_eq!(audit_rows(dir.path()), 2);
     run.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn moment_thresholds_and_rates_outside_their_ranges_are_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let base = run.base.clone();
+    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
+    let before = run.service.station("s1").unwrap().view();
+    for (body, field) in [
+        (
+            json!({"action": "limits", "moment_alarm": 1e-300}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": 4.99}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": 0.0}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": 1000.0}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "moment_alarm": 150.01}),
+            "moment_alarm",
+        ),
+        (
+            json!({"action": "limits", "alpha_rate": 0.0}),
+            "limits.alpha_rate",
+        ),
+        (
+            json!({"action": "limits", "alpha_rate": -0.1}),
+            "limits.alpha_rate",
+        ),
+        (json!({"action": "limits", "y_rate": 0.0}), "limits.y_rate"),
+        (
+            json!({"action": "limits", "y_rate": -0.001}),
+            "limits.y_rate",
+        ),
+        (json!({"action": "limits", "y": [0.7, 0.7]}), "limits.y"),
+    ] {
+        let (st, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", &body.to_string()).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert_eq!(
+            (v["error"].as_str(), v["field"].as_str()),
+            (Some("refused"), Some(field)),
+            "{body}: {v}"
+        );
+    }
+    // numbers JSON cannot hold as finite doubles are malformed, naming the field
+    for body in [
+        r#"{"action": "limits", "moment_alarm": 1e999}"#,
+        r#"{"action": "limits", "alpha_rate": NaN}"#,
+        r#"{"action": "limits", "alpha_rate": "0.1"}"#,
+    ] {
+        let (st, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", body).await;
+        assert_eq!(st, StatusCode::BAD_REQUEST, "{body}: {v}");
+        assert_eq!(v["error"], "malformed", "{body}: {v}");
+    }
+    assert_eq!(run.service.station("s1").unwrap().view(), before);
+    assert_eq!(audit_rows(dir.path()), 0);
+
+    // the ends of the range and a value within it are accepted
+    for m in [5.0, 150.0, 20.0] {
+        let body = json!({"action": "limits", "moment_alarm": m}).to_string();
+        let (st, v) = control(&base, Some(&tom), Some(&tom.csrf), "s1", &body).await;
+        assert_eq!(st, StatusCode::OK, "{body}: {v}");
+        assert_eq!(v["snapshot"]["moment_alarm"], json!(m));
+    }
+    assert_eq!(
+        run.service
+            .station("s1")
+            .unwrap()
+            .view()
+            .snapshot
+            .moment_alarm,
+        20.0
+    );
+    assert_eq!(audit_rows(dir.path()), 3);
+    run.stop().await;
+}

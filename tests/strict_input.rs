@@ -1,14 +1,17 @@
 //! Strict input on every JSON interface besides the dashboard's (whose bodies are tested in
 //! `dashboard_api.rs`): a Zenoh cycle message and a `step` problem are one JSON value with no
-//! trailing data and no unknown field, refused naming what is wrong.
+//! trailing data and no unknown field, refused naming what is wrong; the moment alarm of a
+//! station's configuration lies in its documented range.
 
 mod common;
 
 use common::service::{config, get, session, start, trajectory};
+use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::parse_problem;
 use rehab_ilc::protocol::{decode_strict, CycleMsg, ErrorCode};
 use rehab_ilc::robot::run_cycle;
+use rehab_ilc::station::{StationConfig, MOMENT_ALARM_RANGE};
 use serde_json::Value;
 
 const EXAMPLE: &str = include_str!("../proto/examples/step-aoilc.json");
@@ -115,4 +118,30 @@ fn a_step_problem_with_trailing_data_or_an_unknown_field_is_refused() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(said.contains("trailing data"), "{said}");
+}
+
+#[test]
+fn a_configured_moment_alarm_outside_its_range_is_refused() {
+    assert_eq!(MOMENT_ALARM_RANGE, (5.0, 150.0));
+    let device = InputLimits::paper();
+    for m in [
+        1e-300,
+        0.0,
+        -1.0,
+        4.99,
+        150.5,
+        1000.0,
+        f64::INFINITY,
+        f64::NAN,
+    ] {
+        let mut spec = common::station::spec("s1", "P-001");
+        spec.moment_alarm = m;
+        let e = StationConfig::new(spec, &device).unwrap_err().to_string();
+        assert!(e.contains("moment_alarm"), "{m}: {e}");
+    }
+    for m in [5.0, 20.0, 150.0] {
+        let mut spec = common::station::spec("s1", "P-001");
+        spec.moment_alarm = m;
+        StationConfig::new(spec, &device).unwrap();
+    }
 }

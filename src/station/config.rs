@@ -43,8 +43,8 @@ pub struct StationSpec {
     /// reference around it.
     #[serde(default = "default_theta_op")]
     pub theta_op: f64,
-    /// Alarm threshold on the measured |M| [Nm] (default 40), in (0, 150]; therapists may
-    /// change it from the dashboard.
+    /// Alarm threshold on the measured |M| [Nm] (default 40), in `[5, 150]`
+    /// ([`MOMENT_ALARM_RANGE`]); therapists may change it from the dashboard.
     #[serde(default = "default_moment_alarm")]
     pub moment_alarm: f64,
     /// Measured-data alarms, the law's deadline and what a fault does (`[station.safety]`).
@@ -129,6 +129,30 @@ impl SafetySpec {
 /// Default alarm threshold on |M| [Nm]: above every simulated knee's first cycle (varus
 /// 25.9 Nm), well below the plausibility bound of 150 Nm.
 pub const DEFAULT_MOMENT_ALARM: f64 = 40.0;
+
+/// Admissible alarm thresholds on |M| [Nm], `[5, 150]`, for the configuration file and the
+/// dashboard's overrides alike.
+///
+/// - 5 Nm at least: the threshold guards against excessive moments, it is no way to stop the
+///   station. Towards zero it sinks to the level of the measurement noise (0.05 Nm) and of
+///   the tracking error of a converged session (RMS about 0.07 Nm, `docs/reproduction.md`),
+///   so every cycle would halt the station: 1e-300 Nm halts the very next cycle, a halt in
+///   disguise (the `halt` action is there for that). 5 Nm is well above both yet below an
+///   untrained cycle of every simulated knee (the normal knee's first cycle reaches 8.5 Nm),
+///   so the tightest admissible alarm still means something.
+/// - 150 Nm at most: the plausible range of a measured moment (`validate::M_RANGE`); a
+///   larger threshold could never fire, as such a measurement is refused as implausible.
+pub const MOMENT_ALARM_RANGE: (f64, f64) = (5.0, super::validate::M_RANGE.1);
+
+/// `v` if it is a finite threshold within [`MOMENT_ALARM_RANGE`], else why not.
+pub(super) fn moment_alarm_in_range(v: f64) -> Result<f64, String> {
+    let (lo, hi) = MOMENT_ALARM_RANGE;
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} Nm is not in [{lo}, {hi}] Nm"))
+    }
+}
 
 fn default_moment_alarm() -> f64 {
     DEFAULT_MOMENT_ALARM
@@ -294,14 +318,8 @@ impl StationConfig {
                 format!("{} lies outside the device's y limits", spec.y_op),
             ));
         }
-        let m = spec.moment_alarm;
-        if !(m.is_finite() && m > 0.0 && m <= super::validate::M_RANGE.1) {
-            return Err(field(
-                &id,
-                "moment_alarm",
-                format!("{m} Nm is not in (0, {}]", super::validate::M_RANGE.1),
-            ));
-        }
+        moment_alarm_in_range(spec.moment_alarm)
+            .map_err(|message| field(&id, "moment_alarm", message))?;
         spec.safety
             .check()
             .map_err(|(f, message)| field(&id, &f, message))?;

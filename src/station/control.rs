@@ -6,7 +6,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::config::within_device;
+use super::config::{moment_alarm_in_range, within_device};
 use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
 use super::station::{first_trajectory, stored_state, trajectory_msg, Session, Station};
@@ -15,7 +15,6 @@ use crate::limits::InputLimits;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
 use crate::protocol::LearningState;
 use crate::solver::project_onto_limits;
-use crate::station::validate::M_RANGE;
 use crate::storage::{AuditAction, AuditEntry, Effect, Store, StoreError};
 
 /// A change of the safety limits; absent fields keep their current value. Units: alpha deg,
@@ -35,8 +34,10 @@ pub struct LimitsOverride {
     /// Largest `|y(k) - y(k-1)|` [m per sample].
     #[serde(default)]
     pub y_rate: Option<f64>,
-    /// Alarm threshold on |M| [Nm], in `(0, 150]`.
+    /// Alarm threshold on |M| [Nm], in `[5, 150]`: towards zero it would halt ordinary cycles
+    /// (halting is the `halt` action's job), above 150 it could never fire.
     #[serde(default)]
+    #[schemars(range(min = 5.0, max = 150.0))]
     pub moment_alarm: Option<f64>,
 }
 
@@ -146,16 +147,10 @@ pub(super) fn law_for(name: LawName, configured: &LawSpec) -> Result<LawConfig, 
     spec.to_config().map_err(|e| refused("law", e.to_string()))
 }
 
-/// Checks a moment alarm threshold.
+/// Checks a moment alarm threshold (a dashboard override or a stored one) against
+/// [`super::MOMENT_ALARM_RANGE`]; refused naming `moment_alarm`.
 pub(super) fn check_moment_alarm(v: f64) -> Result<f64, ControlError> {
-    if v.is_finite() && v > 0.0 && v <= M_RANGE.1 {
-        Ok(v)
-    } else {
-        Err(refused(
-            "moment_alarm",
-            format!("{v} Nm is not in (0, {}]", M_RANGE.1),
-        ))
-    }
+    moment_alarm_in_range(v).map_err(|message| refused("moment_alarm", message))
 }
 
 fn json<T: Serialize>(v: &T) -> String {

@@ -16,7 +16,10 @@ mod station;
 mod submit;
 mod validate;
 
-pub use config::{within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec};
+pub use config::{
+    within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec,
+    MOMENT_ALARM_RANGE,
+};
 pub use control::{Control, ControlError, LimitsOverride};
 pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
