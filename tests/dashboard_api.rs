@@ -8,7 +8,7 @@ use std::io::Write;
 use std::process::{Command, Stdio};
 
 use common::service::{add_account, config, robot, session, trajectory, Running};
-use rehab_ilc::accounts::{Role, MAX_FAILURES};
+use rehab_ilc::accounts::{Role, MAX_FAILURES, MAX_PASSWORD};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{
     AlarmCode, CycleMsg, CycleStatus, ErrorCode, LearningState, TrajectoryMsg,
@@ -759,6 +759,20 @@ async fn the_law_selector_lists_the_registry_and_an_unknown_law_is_refused() {
     assert_eq!(all[0]["law"], "aoilc-n");
 }
 
+/// POST `body` to `/api/users` as `admin`: status and JSON answer.
+async fn post_user(base: &str, admin: &Login, body: &str) -> (StatusCode, Value) {
+    let r = http()
+        .post(format!("{base}/api/users"))
+        .header("cookie", &admin.cookie)
+        .header("x-csrf-token", &admin.csrf)
+        .body(body.to_string())
+        .send()
+        .await
+        .unwrap();
+    let status = r.status();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
@@ -913,5 +927,89 @@ async fn moment_thresholds_and_rates_outside_their_ranges_are_refused_naming_the
         20.0
     );
     assert_eq!(audit_rows(dir.path()), 3);
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_long_passwords_and_unknown_fields_are_refused_at_user_creation_and_login() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "ada", Role::Admin, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let base = run.base.clone();
+    let ada = log_in(&base, "ada", PASSWORD).await.unwrap();
+    let longest = "p".repeat(MAX_PASSWORD);
+    let too_long = "p".repeat(MAX_PASSWORD + 1);
+    let huge = "p".repeat(60_000);
+
+    // creation: over-long refused naming the password, the longest accepted
+    for password in [&too_long, &huge] {
+        let body = json!({"name": "kim", "role": "viewer", "password": password}).to_string();
+        let (s, v) = post_user(&base, &ada, &body).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+        assert_eq!(v["field"], "password", "{v}");
+        let message = v["message"].as_str().unwrap_or_default();
+        assert!(message.contains(&format!("at most {MAX_PASSWORD}")), "{v}");
+    }
+    // unknown fields and trailing data: malformed, no account
+    let valid = json!({"name": "kim", "role": "viewer", "password": PASSWORD}).to_string();
+    for body in [
+        json!({"name": "kim", "role": "viewer", "password": PASSWORD, "admin": true}).to_string(),
+        format!("{valid} {valid}"),
+        format!("{valid}x"),
+    ] {
+        let (s, v) = post_user(&base, &ada, &body).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{body}: {v}");
+        assert_eq!(v["error"], "malformed", "{body}: {v}");
+    }
+    let list = get_json(&base, &ada, "/api/users").await;
+    assert_eq!(list, json!([{"name": "ada", "role": "admin"}]));
+    let body = json!({"name": "kim", "role": "viewer", "password": longest}).to_string();
+    assert_eq!(post_user(&base, &ada, &body).await.0, StatusCode::CREATED);
+    assert!(log_in(&base, "kim", &longest).await.is_ok());
+
+    // login: over-long refused (422) before anything is checked, and not counted as a failure
+    for _ in 0..MAX_FAILURES + 1 {
+        assert_eq!(
+            log_in(&base, "kim", &too_long).await.err(),
+            Some(StatusCode::UNPROCESSABLE_ENTITY)
+        );
+    }
+    assert_eq!(
+        log_in(&base, "nobody", &huge).await.err(),
+        Some(StatusCode::UNPROCESSABLE_ENTITY)
+    );
+    assert!(log_in(&base, "kim", &longest).await.is_ok());
+    // a login form with a field it does not have is refused, even with the right password
+    let r = http()
+        .post(format!("{base}/login"))
+        .form(&[
+            ("name", "kim"),
+            ("password", longest.as_str()),
+            ("role", "admin"),
+        ])
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_client_error(), "{}", r.status());
+    assert!(r.headers().get("set-cookie").is_none());
+
+    // the command line says so too
+    let cfg_file = dir.path().join("serve.toml");
+    std::fs::write(&cfg_file, format!("data_dir = {:?}\n", dir.path())).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args(["user", "add", "lou", "--role", "viewer", "--config"])
+        .arg(&cfg_file)
+        .stdin(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    writeln!(child.stdin.take().unwrap(), "{too_long}").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("at most {MAX_PASSWORD} characters")),
+        "{stderr}"
+    );
     run.stop().await;
 }

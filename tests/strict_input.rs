@@ -1,11 +1,12 @@
 //! Strict input on every JSON interface besides the dashboard's (whose bodies are tested in
 //! `dashboard_api.rs`): a Zenoh cycle message and a `step` problem are one JSON value with no
 //! trailing data and no unknown field, refused naming what is wrong; the moment alarm of a
-//! station's configuration lies in its documented range.
+//! station's configuration lies in its documented range; passwords have a maximum length.
 
 mod common;
 
 use common::service::{config, get, session, start, trajectory};
+use rehab_ilc::accounts::{self, AccountError, Role, MAX_PASSWORD};
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::parse_problem;
@@ -144,4 +145,32 @@ fn a_configured_moment_alarm_outside_its_range_is_refused() {
         spec.moment_alarm = m;
         StationConfig::new(spec, &device).unwrap();
     }
+}
+
+#[test]
+fn over_long_passwords_are_refused_without_hashing() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = common::station::store(&dir.path().join("accounts.sqlite"));
+    let longest = "é".repeat(MAX_PASSWORD); // characters, not bytes
+    let too_long = "p".repeat(MAX_PASSWORD + 1);
+    let e = accounts::add_user(&mut store, "kim", Role::Viewer, &too_long, "test").unwrap_err();
+    assert!(matches!(e, AccountError::LongPassword), "{e}");
+    assert!(
+        e.to_string().contains(&format!("at most {MAX_PASSWORD}")),
+        "{e}"
+    );
+    assert!(store_users(&mut store).is_empty());
+    accounts::add_user(&mut store, "kim", Role::Viewer, &longest, "test").unwrap();
+    // a megabyte password is refused before the account is looked up or anything hashed
+    let start = std::time::Instant::now();
+    for name in ["kim", "nobody"] {
+        let e = accounts::log_in(&mut store, name, &"p".repeat(1 << 20)).unwrap_err();
+        assert!(matches!(e, AccountError::LongPassword), "{e}");
+    }
+    assert!(start.elapsed() < std::time::Duration::from_secs(5));
+    assert!(accounts::log_in(&mut store, "kim", &longest).is_ok());
+}
+
+fn store_users(store: &mut dyn rehab_ilc::storage::AccountStore) -> Vec<String> {
+    store.users().unwrap().into_iter().map(|u| u.name).collect()
 }

@@ -19,6 +19,10 @@ use crate::storage::{AccountStore, AuditAction, AuditEntry, LoginRecord, StoreEr
 
 /// Shortest accepted password (characters).
 pub const MIN_PASSWORD: usize = 10;
+/// Longest accepted password (characters): far beyond any passphrase, and it bounds the work
+/// of a login attempt (Argon2 hashes every byte it is given; a megabyte password per request
+/// would be a denial of service). Longer ones are refused without being hashed.
+pub const MAX_PASSWORD: usize = 256;
 /// How long a login lasts [s] (one clinic shift).
 pub const LOGIN_SECONDS: f64 = 8.0 * 3600.0;
 
@@ -31,6 +35,9 @@ pub enum AccountError {
     /// The password is too short.
     #[error("a password has at least {MIN_PASSWORD} characters")]
     WeakPassword,
+    /// The password is longer than [`MAX_PASSWORD`] characters (it was not hashed).
+    #[error("a password has at most {MAX_PASSWORD} characters")]
+    LongPassword,
     /// Hashing failed.
     #[error("password hashing: {0}")]
     Hash(String),
@@ -94,8 +101,20 @@ fn check_name(name: &str) -> Result<(), AccountError> {
     }
 }
 
-/// Argon2id hash (PHC string, random salt) of a password.
+/// Refuses a password longer than [`MAX_PASSWORD`] characters (counted only up to one past
+/// the limit, so a huge one costs no more than a long one).
+fn check_not_too_long(password: &str) -> Result<(), AccountError> {
+    if password.chars().nth(MAX_PASSWORD).is_some() {
+        Err(AccountError::LongPassword)
+    } else {
+        Ok(())
+    }
+}
+
+/// Argon2id hash (PHC string, random salt) of a password of [`MIN_PASSWORD`] to
+/// [`MAX_PASSWORD`] characters.
 pub fn hash_password(password: &str) -> Result<String, AccountError> {
+    check_not_too_long(password)?;
     if password.chars().count() < MIN_PASSWORD {
         return Err(AccountError::WeakPassword);
     }
@@ -165,12 +184,15 @@ pub fn delete_user(
 }
 
 /// Checks a password and starts a login; returns the cookie token and the login. An unknown
-/// name costs the same hash computation as a wrong password.
+/// name costs the same hash computation as a wrong password; a password longer than
+/// [`MAX_PASSWORD`] is refused ([`AccountError::LongPassword`]) before the account is looked
+/// up or anything is hashed (no account can have one, and it says nothing about the name).
 pub fn log_in(
     store: &mut dyn AccountStore,
     name: &str,
     password: &str,
 ) -> Result<(String, Login), AccountError> {
+    check_not_too_long(password)?;
     let user = store.user(name)?;
     let hash = user.as_ref().map(|u| u.password_hash.as_str());
     let ok = match hash {

@@ -23,8 +23,8 @@ pub struct UserArgs {
 /// What to do.
 #[derive(Debug, Subcommand)]
 pub enum UserCommand {
-    /// Create or replace an account. The password is read from the terminal (asked twice) or,
-    /// when stdin is not a terminal, from its first line.
+    /// Create or replace an account. The password (10-256 characters) is read from the
+    /// terminal (asked twice) or, when stdin is not a terminal, from its first line.
     Add {
         /// Login name, 1-32 characters of [a-z0-9._-].
         name: String,

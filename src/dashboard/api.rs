@@ -203,7 +203,7 @@ fn account_error(e: AccountError) -> ApiError {
             field: "name".into(),
             message: e.to_string(),
         },
-        AccountError::WeakPassword => ApiError::Refused {
+        AccountError::WeakPassword | AccountError::LongPassword => ApiError::Refused {
             field: "password".into(),
             message: e.to_string(),
         },
@@ -212,7 +212,8 @@ fn account_error(e: AccountError) -> ApiError {
 }
 
 /// `POST /api/users` (admin, CSRF header): `{"name", "role", "password"}` creates or
-/// replaces an account.
+/// replaces an account; a password outside [`accounts::MIN_PASSWORD`] to
+/// [`accounts::MAX_PASSWORD`] characters is refused (422, field `password`).
 pub async fn add_user(
     State(state): State<Dashboard>,
     Caller(login): Caller,

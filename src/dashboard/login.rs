@@ -23,6 +23,16 @@ pub struct LoginForm {
     password: String,
 }
 
+/// How a login attempt ended.
+enum Attempt {
+    /// Logged in: the cookie token.
+    In(String),
+    /// Wrong name or password (counts against the rate limit).
+    Wrong,
+    /// Refused before checking (a password longer than any account's): why.
+    Refused(String),
+}
+
 /// `POST /login`: checks the password (rate-limited per name and per client address) and
 /// sets the session cookie.
 pub async fn login(
@@ -61,13 +71,14 @@ pub async fn login(
     let mut store = state.store.clone();
     let (n, p) = (name.clone(), form.password);
     let result = blocking(move || match accounts::log_in(&mut store, &n, &p) {
-        Ok(ok) => Ok(Some(ok)),
-        Err(AccountError::BadCredentials) => Ok(None),
+        Ok((token, _)) => Ok(Attempt::In(token)),
+        Err(AccountError::BadCredentials) => Ok(Attempt::Wrong),
+        Err(e @ AccountError::LongPassword) => Ok(Attempt::Refused(e.to_string())),
         Err(e) => Err(ApiError::Storage(e.to_string())),
     })
     .await;
     match result {
-        Ok(Some((token, _))) => {
+        Ok(Attempt::In(token)) => {
             let secure = if state.secure_cookie { "; Secure" } else { "" };
             let cookie = format!(
                 "{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}{secure}",
@@ -79,13 +90,19 @@ pub async fn login(
             }
             r
         }
-        Ok(None) => {
+        Ok(Attempt::Wrong) => {
             let k = keys(&name);
             if let Ok(mut l) = state.limiter.lock() {
                 l.fail(&[&k[0], &k[1]], Instant::now());
             }
             let mut r = pages::login_html(Some("Wrong user name or password.")).into_response();
             *r.status_mut() = StatusCode::UNAUTHORIZED;
+            r
+        }
+        Ok(Attempt::Refused(why)) => {
+            // refused before any account was looked up or anything hashed: no failed attempt
+            let mut r = pages::login_html(Some(&format!("Refused: {why}."))).into_response();
+            *r.status_mut() = StatusCode::UNPROCESSABLE_ENTITY;
             r
         }
         Err(e) => e.into_response(),
