@@ -6,7 +6,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::config::within_device;
+use super::config::{moment_alarm_in_range, within_device};
 use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
 use super::station::{first_trajectory, stored_state, trajectory_msg, Session, Station};
@@ -15,7 +15,6 @@ use crate::limits::InputLimits;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
 use crate::protocol::LearningState;
 use crate::solver::project_onto_limits;
-use crate::station::validate::M_RANGE;
 use crate::storage::{AuditAction, AuditEntry, Effect, Store, StoreError};
 
 /// A change of the safety limits; absent fields keep their current value. Units: alpha deg,
@@ -35,14 +34,23 @@ pub struct LimitsOverride {
     /// Largest `|y(k) - y(k-1)|` [m per sample].
     #[serde(default)]
     pub y_rate: Option<f64>,
-    /// Alarm threshold on |M| [Nm], in `(0, 150]`.
+    /// Alarm threshold on |M| [Nm], in `[5, 150]`: towards zero it would halt ordinary cycles
+    /// (halting is the `halt` action's job), above 150 it could never fire.
     #[serde(default)]
+    #[schemars(range(min = 5.0, max = 150.0))]
     pub moment_alarm: Option<f64>,
 }
 
-/// A therapist's command.
+/// A therapist's command; a field its action does not have is refused.
+// decoded through `ControlWire`, so that the unit actions refuse other fields too (as the
+// schema's `additionalProperties: false` says)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(
+    tag = "action",
+    rename_all = "snake_case",
+    deny_unknown_fields,
+    from = "ControlWire"
+)]
 pub enum Control {
     /// Stop learning; the robot repeats the last trajectory.
     Pause,
@@ -60,6 +68,33 @@ pub enum Control {
     },
     /// Override the safety limits.
     Limits(LimitsOverride),
+}
+
+/// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
+/// an internally tagged enum even with `deny_unknown_fields`, so the unit actions are decoded
+/// as empty struct variants, which refuse them.
+#[derive(Deserialize)]
+#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+enum ControlWire {
+    Pause {},
+    Resume {},
+    Halt {},
+    Reset {},
+    Law { law: LawName },
+    Limits(LimitsOverride),
+}
+
+impl From<ControlWire> for Control {
+    fn from(w: ControlWire) -> Self {
+        match w {
+            ControlWire::Pause {} => Control::Pause,
+            ControlWire::Resume {} => Control::Resume,
+            ControlWire::Halt {} => Control::Halt,
+            ControlWire::Reset {} => Control::Reset,
+            ControlWire::Law { law } => Control::Law { law },
+            ControlWire::Limits(o) => Control::Limits(o),
+        }
+    }
 }
 
 impl Control {
@@ -112,16 +147,10 @@ pub(super) fn law_for(name: LawName, configured: &LawSpec) -> Result<LawConfig, 
     spec.to_config().map_err(|e| refused("law", e.to_string()))
 }
 
-/// Checks a moment alarm threshold.
+/// Checks a moment alarm threshold (a dashboard override or a stored one) against
+/// [`super::MOMENT_ALARM_RANGE`]; refused naming `moment_alarm`.
 pub(super) fn check_moment_alarm(v: f64) -> Result<f64, ControlError> {
-    if v.is_finite() && v > 0.0 && v <= M_RANGE.1 {
-        Ok(v)
-    } else {
-        Err(refused(
-            "moment_alarm",
-            format!("{v} Nm is not in (0, {}]", M_RANGE.1),
-        ))
-    }
+    moment_alarm_in_range(v).map_err(|message| refused("moment_alarm", message))
 }
 
 fn json<T: Serialize>(v: &T) -> String {
