@@ -585,6 +585,15 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
         .unwrap();
     assert!(hash.starts_with("$argon2id$"), "{hash}");
     assert!(!hash.contains(PASSWORD));
+    // the count is stored: a restart of the service does not unlock the account
+    let cfg = run.config.clone();
+    run.stop().await;
+    let run = Running::restart(&cfg).await;
+    assert_eq!(
+        log_in(&run.base, "anna", PASSWORD).await.err(),
+        Some(StatusCode::TOO_MANY_REQUESTS),
+        "the lock survives a restart"
+    );
     run.stop().await;
 }
 

@@ -60,7 +60,8 @@ pub struct Login {
     pub csrf: String,
 }
 
-fn now() -> f64 {
+/// Unix time [s].
+pub fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())

@@ -13,7 +13,8 @@ use serde::Deserialize;
 use super::auth::{blocking, cookie_token, csrf_ok, ApiError, Caller, COOKIE};
 use super::pages;
 use super::Dashboard;
-use crate::accounts::{self, AccountError, LOGIN_SECONDS};
+use crate::accounts::{self, AccountError, LOGIN_SECONDS, WINDOW};
+use crate::storage::AccountStore;
 
 /// The login form (any other field is refused, 422).
 #[derive(Debug, Deserialize)]
@@ -60,6 +61,7 @@ pub async fn login(
         }
     };
     if let Err(wait) = checked {
+        tracing::warn!(user = %name, client = %ip, wait_s = wait.as_secs(), "login locked");
         let mut r =
             pages::login_html(Some("Too many failed logins; wait and try again.")).into_response();
         *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
@@ -94,6 +96,18 @@ pub async fn login(
             let k = keys(&name);
             if let Ok(mut l) = state.limiter.lock() {
                 l.fail(&[&k[0], &k[1]], Instant::now());
+            }
+            // stored before the reply, so that a restart does not reset the count
+            let mut store = state.store.clone();
+            let stored = blocking(move || {
+                let at = accounts::now();
+                let keys = [k[0].as_str(), k[1].as_str()];
+                Ok(store.put_login_failure(&keys, at, at - WINDOW.as_secs_f64())?)
+            })
+            .await;
+            tracing::warn!(user = %name, client = %ip, "login failed");
+            if let Err(e) = stored {
+                tracing::warn!(error = ?e, "failed login not stored");
             }
             let mut r = pages::login_html(Some("Wrong user name or password.")).into_response();
             *r.status_mut() = StatusCode::UNAUTHORIZED;

@@ -22,7 +22,7 @@ use tokio::net::TcpListener;
 
 use crate::accounts::LoginLimiter;
 use crate::host::StationHost;
-use crate::storage::SharedStore;
+use crate::storage::{AccountStore, SharedStore};
 
 /// Dashboard settings (`[dashboard]` in the service configuration).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,12 +65,22 @@ pub struct Dashboard {
 }
 
 impl Dashboard {
-    /// A dashboard over the hosted stations and their database.
+    /// A dashboard over the hosted stations and their database. The failed-login counts are
+    /// restored from the database (a restart does not reset them).
     pub fn new(stations: StationHost, settings: &DashboardSettings) -> Self {
+        let mut store = stations.store();
+        let now = crate::accounts::now();
+        let limiter = match store.login_failures(now - crate::accounts::WINDOW.as_secs_f64()) {
+            Ok(failures) => LoginLimiter::restored(&failures, now, std::time::Instant::now()),
+            Err(e) => {
+                tracing::warn!(error = %e, "failed logins not restored");
+                LoginLimiter::default()
+            }
+        };
         Self {
-            store: stations.store(),
+            store,
             stations,
-            limiter: Arc::new(Mutex::new(LoginLimiter::default())),
+            limiter: Arc::new(Mutex::new(limiter)),
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
         }
