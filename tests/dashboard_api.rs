@@ -5,7 +5,7 @@
 mod common;
 
 use std::io::Write;
-use std::process::{Command, Stdio};
+use std::process::{Command, Output, Stdio};
 
 use common::service::{add_account, config, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES, MAX_PASSWORD};
@@ -516,37 +516,36 @@ async fn pause_halt_resume_law_reset_and_export() {
     run.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
-    let dir = tempfile::tempdir().unwrap();
-    // the account is made by the command line, password on stdin
-    let cfg_file = dir.path().join("serve.toml");
-    std::fs::write(&cfg_file, format!("data_dir = {:?}\n", dir.path())).unwrap();
+/// `rehab-ilc user add NAME --role ROLE` on the database in `dir`, the password on stdin.
+fn cli_user_add(dir: &std::path::Path, name: &str, role: &str, password: &str) -> Output {
+    let cfg_file = dir.join("serve.toml");
+    std::fs::write(&cfg_file, format!("data_dir = {dir:?}\n")).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["user", "add", "anna", "--role", "therapist", "--config"])
+        .args(["user", "add", name, "--role", role, "--config"])
         .arg(&cfg_file)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    writeln!(child.stdin.take().unwrap(), "{PASSWORD}").unwrap();
-    let out = child.wait_with_output().unwrap();
+    writeln!(child.stdin.take().unwrap(), "{password}").unwrap();
+    child.wait_with_output().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
+    let dir = tempfile::tempdir().unwrap();
+    // the account is made by the command line, password on stdin
+    let out = cli_user_add(dir.path(), "anna", "therapist", PASSWORD);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
     // too short a password is refused
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["user", "add", "ben", "--role", "viewer", "--config"])
-        .arg(&cfg_file)
-        .stdin(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    writeln!(child.stdin.take().unwrap(), "short").unwrap();
-    assert!(!child.wait_with_output().unwrap().status.success());
+    assert!(!cli_user_add(dir.path(), "ben", "viewer", "short")
+        .status
+        .success());
 
     let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
     let base = run.base.clone();
@@ -1003,17 +1002,7 @@ async fn over_long_passwords_and_unknown_fields_are_refused_at_user_creation_and
     assert!(r.headers().get("set-cookie").is_none());
 
     // the command line says so too
-    let cfg_file = dir.path().join("serve.toml");
-    std::fs::write(&cfg_file, format!("data_dir = {:?}\n", dir.path())).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
-        .args(["user", "add", "lou", "--role", "viewer", "--config"])
-        .arg(&cfg_file)
-        .stdin(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    writeln!(child.stdin.take().unwrap(), "{too_long}").unwrap();
-    let out = child.wait_with_output().unwrap();
+    let out = cli_user_add(dir.path(), "lou", "viewer", &too_long);
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
