@@ -355,3 +355,74 @@ pub struct StatusMsg {
     /// Active alarms, highest priority first.
     pub alarms: Vec<AlarmMsg>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every stored and published name, as it was written when these were strings: the
+    /// database contents and the JSON on the wire must not change with the types.
+    #[test]
+    fn the_enums_keep_the_names_stored_and_sent_before_they_were_types() {
+        fn pin<T>(pairs: &[(T, &str)])
+        where
+            T: Serialize + for<'de> Deserialize<'de> + PartialEq + std::fmt::Debug,
+        {
+            for (v, name) in pairs {
+                assert_eq!(wire_name(v), *name);
+                assert_eq!(from_wire_name::<T>(name).as_ref(), Some(v));
+            }
+        }
+        pin(&[
+            (AlarmPriority::High, "high"),
+            (AlarmPriority::Medium, "medium"),
+            (AlarmPriority::Low, "low"),
+        ]);
+        pin(&[
+            (LearningState::Learning, "learning"),
+            (LearningState::Converged, "converged"),
+            (LearningState::Paused, "paused"),
+            (LearningState::Halted, "halted"),
+        ]);
+        pin(&[
+            (AlarmCode::InputDeviation, "input_deviation"),
+            (AlarmCode::MomentAboveThreshold, "moment_above_threshold"),
+            (AlarmCode::ThetaOutOfRange, "theta_out_of_range"),
+            (AlarmCode::ImplausibleJump, "implausible_jump"),
+            (AlarmCode::RobotOffline, "robot_offline"),
+            (AlarmCode::OverridesDropped, "overrides_dropped"),
+            (AlarmCode::TrajectoryReissued, "trajectory_reissued"),
+            (AlarmCode::LawFailed, "law_failed"),
+            (AlarmCode::LawPanicked, "law_panicked"),
+            (AlarmCode::LawDeadline, "law_deadline"),
+            (AlarmCode::UnsafeTrajectory, "unsafe_trajectory"),
+            (AlarmCode::NoSafeTrajectory, "no_safe_trajectory"),
+        ]);
+        pin(&[
+            (CycleStatus::Solved, "solved"),
+            (CycleStatus::AlmostSolved, "almost_solved"),
+            (CycleStatus::Stalled, "stalled"),
+            (CycleStatus::Direct, "direct"),
+            (CycleStatus::Projected, "projected"),
+            (CycleStatus::Repeated, "repeated"),
+            (CycleStatus::LawFailed, "law_failed"),
+            (CycleStatus::LawPanicked, "law_panicked"),
+            (CycleStatus::LawDeadline, "law_deadline"),
+            (CycleStatus::UnsafeTrajectory, "unsafe_trajectory"),
+        ]);
+        pin(&[
+            (ErrorCode::Storage, "storage"),
+            (ErrorCode::WrongCycle, "wrong_cycle"),
+        ]);
+        // a fault's alarm and cycle status carry its own name
+        for f in [
+            FaultCode::LawFailed,
+            FaultCode::LawPanicked,
+            FaultCode::LawDeadline,
+            FaultCode::UnsafeTrajectory,
+        ] {
+            assert_eq!(wire_name(&f.alarm()), wire_name(&f));
+            assert_eq!(wire_name(&f.status()), wire_name(&f));
+        }
+    }
+}

@@ -290,3 +290,34 @@ impl AccountStore for SharedStore {
         self.with(|s| s.login_failures(since))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The audit actions and roles keep the names stored before they were types.
+    #[test]
+    fn actions_and_roles_keep_their_stored_names() {
+        for (a, name) in [
+            (AuditAction::Pause, "pause"),
+            (AuditAction::Resume, "resume"),
+            (AuditAction::Halt, "halt"),
+            (AuditAction::Reset, "reset"),
+            (AuditAction::Law, "law"),
+            (AuditAction::Limits, "limits"),
+            (AuditAction::UserAdd, "user_add"),
+            (AuditAction::UserDelete, "user_delete"),
+        ] {
+            assert_eq!(a.as_str(), name);
+        }
+        for (r, name) in [
+            (Role::Viewer, "viewer"),
+            (Role::Therapist, "therapist"),
+            (Role::Admin, "admin"),
+        ] {
+            assert_eq!(r.as_str(), name);
+            assert_eq!(Role::parse(name), Some(r));
+            assert_eq!(crate::protocol::wire_name(&r), name, "serde agrees");
+        }
+    }
+}
