@@ -47,8 +47,8 @@ function plot(svg, spec) {
   svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
   const m = { l: 58, r: 12, t: 24, b: 40 };
   const xs = [], ys = [];
-  for (const s of spec.series) { s.x.forEach((v) => isFinite(v) && xs.push(v)); s.y.forEach((v) => isFinite(v) && ys.push(v)); }
-  for (const h of spec.hlines || []) if (isFinite(h.y)) ys.push(h.y);
+  for (const s of spec.series) { s.x.forEach((v) => Number.isFinite(v) && xs.push(v)); s.y.forEach((v) => Number.isFinite(v) && ys.push(v)); }
+  for (const h of spec.hlines || []) if (Number.isFinite(h.y)) ys.push(h.y);
   const add = (tag, attrs, text) => { const e = document.createElementNS(SVG, tag); for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v); if (text !== undefined) e.textContent = text; svg.appendChild(e); return e; };
   add("text", { x: m.l, y: 15, class: "title" }, spec.title);
   if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
@@ -75,7 +75,7 @@ function plot(svg, spec) {
     add("line", { x1: m.l, x2: W - m.r, y1: Y(h.y), y2: Y(h.y), stroke: h.color, "stroke-dasharray": h.dash || "6 4", "stroke-width": 1.5 });
   }
   for (const s of spec.series) {
-    const pts = s.x.map((x, i) => (isFinite(x) && isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
+    const pts = s.x.map((x, i) => (Number.isFinite(x) && Number.isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
     add("polyline", { points: pts.join(" "), fill: "none", stroke: s.color, "stroke-width": s.width || 1.5, "stroke-opacity": s.opacity === undefined ? 1 : s.opacity, "stroke-dasharray": s.dash || "none" });
   }
   // legend: labelled series and lines
