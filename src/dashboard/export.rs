@@ -10,7 +10,7 @@ use serde_json::json;
 use super::api::{audit_of, handle};
 use super::auth::{ApiError, Caller};
 use super::Dashboard;
-use crate::host::SessionExport;
+use crate::host::{ExportError, SessionExport};
 
 fn download(body: String, mime: &'static str, name: String) -> Response {
     (
@@ -27,10 +27,11 @@ fn download(body: String, mime: &'static str, name: String) -> Response {
 }
 
 async fn session(state: &Dashboard, id: &str) -> Result<SessionExport, ApiError> {
-    handle(state, id)?
-        .export()
-        .await
-        .ok_or_else(|| ApiError::Storage("station task stopped".into()))
+    handle(state, id)?.export().await.map_err(|e| match e {
+        ExportError::Store(e) => ApiError::Storage(e.to_string()),
+        ExportError::NoSession => ApiError::NotFound(e.to_string()),
+        ExportError::Stopped => ApiError::Internal(e.to_string()),
+    })
 }
 
 /// CSV text: one row per sample, the cycle's figures repeated on each of its rows.

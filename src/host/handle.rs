@@ -32,13 +32,27 @@ pub struct SessionExport {
     pub cycles: Vec<AcceptedCycle>,
 }
 
+/// Why a session could not be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// Reading the store failed.
+    #[error(transparent)]
+    Store(#[from] crate::storage::StoreError),
+    /// The station has no active session.
+    #[error("no active session")]
+    NoSession,
+    /// The station's task stopped.
+    #[error("station task stopped")]
+    Stopped,
+}
+
 type ControlReply = oneshot::Sender<Result<bool, ControlError>>;
 
 enum Command {
     Submit(CycleMsg, oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>),
     RobotOnline(bool),
     Control(Control, String, ControlReply),
-    Export(oneshot::Sender<SessionExport>),
+    Export(oneshot::Sender<Result<SessionExport, ExportError>>),
 }
 
 /// Handle of a running station task.
@@ -150,13 +164,15 @@ impl StationHandle {
                             break;
                         };
                         (station, store) = (st, sto);
-                        if let Ok(Some(s)) = session {
-                            let _ = reply.send(SessionExport {
+                        let _ = reply.send(match session {
+                            Ok(Some(s)) => Ok(SessionExport {
                                 session: s.id,
                                 patient: station.config().spec.patient.clone(),
                                 cycles: s.cycles,
-                            });
-                        }
+                            }),
+                            Ok(None) => Err(ExportError::NoSession),
+                            Err(e) => Err(ExportError::Store(e)),
+                        });
                     }
                 }
                 slot = Some((station, store));
@@ -193,10 +209,13 @@ impl StationHandle {
     }
 
     /// Every accepted cycle of the active session, in order.
-    pub async fn export(&self) -> Option<SessionExport> {
+    pub async fn export(&self) -> Result<SessionExport, ExportError> {
         let (tx, rx) = oneshot::channel();
-        self.tx.send(Command::Export(tx)).await.ok()?;
-        rx.await.ok()
+        self.tx
+            .send(Command::Export(tx))
+            .await
+            .map_err(|_| ExportError::Stopped)?;
+        rx.await.map_err(|_| ExportError::Stopped)?
     }
 
     /// The current view.
