@@ -121,6 +121,9 @@ pub enum ErrorCode {
     Halted,
     /// The submission could not be stored; nothing was accepted. Retry.
     Storage,
+    /// The station is bound to another robot controller; this one is not served until that
+    /// one is gone or a therapist releases the binding.
+    StationBusy,
     /// An internal fault of the service (a station task stopped, a reply could not be
     /// encoded). The cycle may have been committed: resend the same cycle (a committed one
     /// gets the same answer).
@@ -212,7 +215,8 @@ pub enum CycleStatus {
     Implausible,
 }
 
-/// Alarm priority (IEC 60601-1-8 style); ordered from the most urgent.
+/// Alarm priority (IEC 60601-1-8 style); ordered from the most urgent. Shown in the colours
+/// of IEC 60601-1-8: high red, medium yellow, low cyan.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema,
 )]
@@ -257,6 +261,9 @@ pub enum AlarmCode {
     UnsafeTrajectory,
     /// Not even the last safe trajectory may be sent (halts).
     NoSafeTrajectory,
+    /// A second robot controller announced itself for a station bound to another one; its
+    /// queries are refused with `station_busy`.
+    StationBusy,
 }
 
 /// Why a law gave no usable answer (a fault of the learning step).
@@ -320,11 +327,21 @@ macro_rules! display_wire_name {
     )*};
 }
 
-display_wire_name!(AlarmCode, FaultCode, CycleStatus, LearningState);
+display_wire_name!(
+    AlarmCode,
+    AlarmPriority,
+    FaultCode,
+    CycleStatus,
+    LearningState
+);
 
-/// An alarm raised by a station.
+/// An alarm raised by a station, with where it is in its life (IEC 60601-1-8 style; see
+/// `proto/README.md`, "Alarms"). A station shows an alarm while its condition is present,
+/// and a latched one after that until a person acknowledges it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AlarmMsg {
+    /// The alarm's number within the station (1, 2, ...; what an acknowledgement names).
+    pub id: u64,
     /// Priority.
     pub priority: AlarmPriority,
     /// What it is about.
@@ -333,6 +350,16 @@ pub struct AlarmMsg {
     pub message: String,
     /// Cycle it refers to.
     pub cycle: u64,
+    /// Unix time [s] it was raised.
+    pub raised_at: f64,
+    /// Whether its condition is still present (`false`: it ended; shown only while latched
+    /// and not acknowledged).
+    pub active: bool,
+    /// Whether it stays shown after its condition ended until acknowledged (every high
+    /// alarm, and the one-off events that would otherwise vanish unseen).
+    pub latched: bool,
+    /// Who acknowledged it, if anybody has.
+    pub acknowledged_by: Option<String>,
 }
 
 /// Station status (`<prefix>/<station>/status`, queried and published on every change).
@@ -352,8 +379,12 @@ pub struct StatusMsg {
     pub robot_online: bool,
     /// Figures of the last accepted cycle.
     pub last: Option<CycleMetrics>,
-    /// Active alarms, highest priority first.
+    /// The alarms shown (present, or latched and not acknowledged), highest priority first,
+    /// oldest first within a priority.
     pub alarms: Vec<AlarmMsg>,
+    /// The alarm signal to give (a robot's light tower, say): the highest priority among the
+    /// shown alarms nobody has acknowledged; `null` when there is none.
+    pub alarm_signal: Option<AlarmPriority>,
 }
 
 #[cfg(test)]
@@ -397,6 +428,7 @@ mod tests {
             (AlarmCode::LawDeadline, "law_deadline"),
             (AlarmCode::UnsafeTrajectory, "unsafe_trajectory"),
             (AlarmCode::NoSafeTrajectory, "no_safe_trajectory"),
+            (AlarmCode::StationBusy, "station_busy"),
         ]);
         pin(&[
             (CycleStatus::Solved, "solved"),
@@ -412,6 +444,7 @@ mod tests {
         ]);
         pin(&[
             (ErrorCode::Storage, "storage"),
+            (ErrorCode::StationBusy, "station_busy"),
             (ErrorCode::WrongCycle, "wrong_cycle"),
         ]);
         // a fault's alarm and cycle status carry its own name

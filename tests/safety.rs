@@ -19,7 +19,7 @@ use rehab_ilc::signal::interleave;
 use rehab_ilc::station::{
     Control, FaultPolicy, SafetyEnvelope, Station, StationConfig, StationSpec,
 };
-use rehab_ilc::storage::Store;
+use rehab_ilc::storage::{AlarmChange, Store};
 
 /// What a faulty law does instead of learning.
 #[derive(Debug, Clone, Copy)]
@@ -161,7 +161,10 @@ fn every_faulty_law_falls_back_to_the_last_safe_trajectory_and_the_station_recov
         );
         // recorded with the cycle and in the alarm table
         assert_eq!(stored_status(dir.path(), 1), code.to_string(), "{fault:?}");
-        assert!(store.alarms(1).unwrap().iter().any(|a| a.code == code));
+        assert!(store.alarm_log("s").unwrap().iter().any(|e| matches!(
+            &e.change,
+            AlarmChange::Raised { code: c, .. } if *c == code
+        )));
         // a fault that lost the law (panic, deadline) rebuilds the configured one; the
         // others keep the faulty law, so put the real one back as a therapist would
         if !matches!(fault, Fault::Slow | Fault::Panics) {

@@ -4,9 +4,11 @@
 mod common;
 
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{AlarmMsg, CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::station::Station;
-use rehab_ilc::storage::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
+use rehab_ilc::storage::{
+    AcceptedCycle, AlarmEvent, AuditEntry, Effect, Store, StoreError, StoredSession,
+};
 
 /// The real store with a switch that makes commits fail (a full disk, say).
 struct Flaky<S> {
@@ -37,8 +39,11 @@ impl<S: Store> Store for Flaky<S> {
     fn audit_trail(&mut self, s: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.inner.audit_trail(s)
     }
-    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
-        self.inner.alarms(session)
+    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
+        self.inner.record_alarms(events)
+    }
+    fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
+        self.inner.alarm_log(station)
     }
     fn active_session(&mut self, s: &str) -> Result<Option<StoredSession>, StoreError> {
         self.inner.active_session(s)
@@ -54,12 +59,13 @@ impl<S: Store> Store for Flaky<S> {
         session: i64,
         c: &AcceptedCycle,
         next: &TrajectoryMsg,
+        alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         if self.fail {
             return Err(StoreError("disk full".into()));
         }
-        self.inner.commit_cycle(session, c, next, action)
+        self.inner.commit_cycle(session, c, next, alarms, action)
     }
 }
 

@@ -120,7 +120,18 @@ impl StationHandle {
                     }
                     Command::RobotOnline(online) => {
                         tracing::info!(station = station.id(), online, "robot presence");
-                        station.set_robot_online(online);
+                        let Some((st, sto, stored)) =
+                            off_runtime(station, store, move |st, sto| {
+                                st.set_robot_online(online, sto)
+                            })
+                            .await
+                        else {
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        if let Err(e) = stored {
+                            tracing::error!(station = station.id(), error = %e, "robot presence alarm not stored");
+                        }
                         publish(&view_tx, &station);
                     }
                     Command::Control(command, user, reply) => {
@@ -262,7 +273,12 @@ fn log_submission(
                 halt = next.halt,
                 "cycle accepted"
             );
-            for a in &last.alarms {
+            let status = station.status();
+            for a in status
+                .alarms
+                .iter()
+                .filter(|a| a.active && a.cycle == cycle)
+            {
                 if a.priority == crate::protocol::AlarmPriority::High {
                     tracing::error!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
                 } else {

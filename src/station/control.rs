@@ -6,6 +6,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::alarms::{now, AckRefusal, Ending};
 use super::config::{moment_alarm_in_range, within_device};
 use super::overrides::{Overrides, StoredOverrides};
 use super::safety::SafetyEnvelope;
@@ -68,6 +69,13 @@ pub enum Control {
     },
     /// Override the safety limits.
     Limits(LimitsOverride),
+    /// Acknowledge a shown alarm: the therapist has seen it (attributable, audited). A
+    /// latched alarm whose condition has ended is no longer shown; one whose condition is
+    /// still present stays shown, acknowledged, until it ends.
+    Acknowledge {
+        /// The alarm's number (`id` in the status).
+        alarm: u64,
+    },
 }
 
 /// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
@@ -82,6 +90,7 @@ enum ControlWire {
     Reset {},
     Law { law: LawName },
     Limits(LimitsOverride),
+    Acknowledge { alarm: u64 },
 }
 
 impl From<ControlWire> for Control {
@@ -93,6 +102,7 @@ impl From<ControlWire> for Control {
             ControlWire::Reset {} => Control::Reset,
             ControlWire::Law { law } => Control::Law { law },
             ControlWire::Limits(o) => Control::Limits(o),
+            ControlWire::Acknowledge { alarm } => Control::Acknowledge { alarm },
         }
     }
 }
@@ -107,6 +117,7 @@ impl Control {
             Control::Reset => AuditAction::Reset,
             Control::Law { .. } => AuditAction::Law,
             Control::Limits(_) => AuditAction::Limits,
+            Control::Acknowledge { .. } => AuditAction::Acknowledge,
         }
     }
 }
@@ -201,22 +212,24 @@ impl Station {
                     "session {} at cycle {}",
                     self.session.id, self.session.trajectory.cycle
                 );
+                // the old session's cycle conditions end with it; latched alarms stay
+                // shown until acknowledged
+                let ended = self.alarms.end(Ending::NextCycle, &[], first.cycle, now());
+                let mut effects = vec![
+                    Effect::NewSession {
+                        patient: &self.config.spec.patient,
+                        first: &first,
+                    },
+                    Effect::State(LearningState::Learning),
+                ];
+                effects.extend(ended.iter().map(Effect::Alarm));
                 let session = store
-                    .record_action(
-                        &audit(old, "new session at cycle 1".into()),
-                        &[
-                            Effect::NewSession {
-                                patient: &self.config.spec.patient,
-                                first: &first,
-                            },
-                            Effect::State(LearningState::Learning),
-                        ],
-                    )?
+                    .record_action(&audit(old, "new session at cycle 1".into()), &effects)?
                     .ok_or_else(|| StoreError("no session id returned".into()))?;
                 self.session = Session::start(session, first);
                 self.learner.reset(&self.config.law);
                 self.state = LearningState::Learning;
-                self.alarms.clear_all();
+                self.alarms.apply(&ended);
                 Ok(true)
             }
             Control::Law { law } => {
@@ -237,6 +250,37 @@ impl Station {
                 Ok(true)
             }
             Control::Limits(o) => self.override_limits(o, user, store),
+            Control::Acknowledge { alarm } => {
+                let event = self
+                    .alarms
+                    .acknowledge(*alarm, user, now())
+                    .map_err(|r| match r {
+                        AckRefusal::NotShown(id) => {
+                            refused("alarm", format!("no alarm {id} is shown at this station"))
+                        }
+                        AckRefusal::Already(id, by) => {
+                            refused("alarm", format!("alarm {id} was acknowledged by {by}"))
+                        }
+                    })?;
+                let shown = self.alarms.shown();
+                let a = shown.iter().find(|a| a.id == *alarm);
+                let old = a.map_or_else(String::new, |a| {
+                    format!(
+                        "alarm {} ({} {}, cycle {}, {}): unacknowledged",
+                        a.id,
+                        a.priority,
+                        a.code,
+                        a.cycle,
+                        if a.active { "present" } else { "ended" }
+                    )
+                });
+                store.record_action(
+                    &audit(old, format!("acknowledged by {user}")),
+                    &[Effect::Alarm(&event)],
+                )?;
+                self.alarms.apply(std::slice::from_ref(&event));
+                Ok(true)
+            }
         }
     }
 

@@ -2,7 +2,7 @@
 //! documented first trajectory), restore the therapist overrides made on this configuration,
 //! and rebuild the learner from the learned cycles.
 
-use super::alarms::{alarm, ActiveAlarms};
+use super::alarms::{alarm, now, Alarms, NewAlarm};
 use super::control::{check_moment_alarm, law_for};
 use super::learner::{record, Learner};
 use super::overrides::{Overrides, StoredOverrides};
@@ -34,7 +34,7 @@ impl Station {
         if store.config(&id)?.as_deref() != Some(spec_json.as_str()) {
             store.record_config(&id, &spec_json, "config-file")?;
         }
-        let mut alarms = ActiveAlarms::default();
+        let mut raised: Vec<NewAlarm> = Vec::new();
         let mut moment_alarm = config.spec.moment_alarm;
         let mut overrides = StoredOverrides {
             base: spec_json.clone(),
@@ -46,7 +46,7 @@ impl Station {
                     overrides = o;
                     moment_alarm = m;
                 }
-                Err(why) => alarms.raise(alarm(
+                Err(why) => raised.push(alarm(
                     AlarmPriority::Medium,
                     AlarmCode::OverridesDropped,
                     format!("the therapist overrides no longer apply: {why}"),
@@ -80,7 +80,7 @@ impl Station {
                     .check(&t)
                     .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
                 store.reissue(s.id, &t)?;
-                alarms.raise(alarm(
+                raised.push(alarm(
                     AlarmPriority::Medium,
                     AlarmCode::TrajectoryReissued,
                     "the stored trajectory violated the current limits; it was clamped into them"
@@ -95,9 +95,13 @@ impl Station {
                 (session, Vec::new(), first, None)
             }
         };
-        for a in store.alarms(session)? {
-            // the latest of each code, as when they were raised
-            alarms.raise(a);
+        let mut alarms = Alarms::from_log(&id, &store.alarm_log(&id)?);
+        // a one-off event still shown unacknowledged is not raised again at every start
+        raised.retain(|a| !alarms.unacknowledged(a.code));
+        let events = alarms.raise(&raised, now());
+        if !events.is_empty() {
+            store.record_alarms(&events)?;
+            alarms.apply(&events);
         }
         let history = accepted
             .iter()

@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use nalgebra::DVector;
 use thiserror::Error;
 
-use super::alarms::{alarm, ActiveAlarms};
+use super::alarms::{alarm, now, Alarms, Ending};
 use super::learner::{trim, Learner};
 use super::overrides::Overrides;
 use super::safety::SafetyEnvelope;
@@ -21,7 +21,7 @@ use crate::protocol::{
 };
 use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
-use crate::storage::{AcceptedCycle, StoreError};
+use crate::storage::{AcceptedCycle, Store, StoreError};
 
 /// Why a station cannot be opened.
 #[derive(Debug, Error)]
@@ -113,8 +113,8 @@ pub struct Station {
     pub(super) session: Session,
     /// Model, reference, learned history and the law.
     pub(super) learner: Learner,
-    /// Alarms in force.
-    pub(super) alarms: ActiveAlarms,
+    /// The alarms shown, from the store's alarm log.
+    pub(super) alarms: Alarms,
     /// The therapist's overrides in force.
     pub(super) overrides: Overrides,
     /// Learning state.
@@ -182,26 +182,48 @@ impl Station {
             state: self.state,
             robot_online: self.robot_online,
             last: self.session.accepted.last().map(|c| c.metrics.clone()),
-            alarms: self.alarms.by_priority(),
+            alarms: self.alarms.shown(),
+            alarm_signal: self.alarms.signal(),
         }
     }
 
     /// Records the robot's presence (from its liveliness token).
-    /// Losing the robot mid-session (cycles accepted, not halted) raises `robot_offline`;
-    /// its return clears it and the session continues where it stopped.
-    pub fn set_robot_online(&mut self, online: bool) {
+    /// Losing the robot mid-session (cycles accepted, not halted) raises `robot_offline`
+    /// (stored first); its return ends that alarm's condition and the session continues where
+    /// it stopped. Presence and the alarm change take effect even if storing fails (an alarm
+    /// shown but not stored is safer than one hidden); the error is returned to be logged.
+    pub fn set_robot_online(
+        &mut self,
+        online: bool,
+        store: &mut dyn Store,
+    ) -> Result<(), StoreError> {
+        let cycle = self.session.trajectory.cycle;
+        let events = if online {
+            self.alarms.end(Ending::RobotBack, &[], cycle, now())
+        } else if !self.session.accepted.is_empty()
+            && self.state != LearningState::Halted
+            && !self.alarms.present(AlarmCode::RobotOffline)
+        {
+            self.alarms.raise(
+                &[alarm(
+                    AlarmPriority::Medium,
+                    AlarmCode::RobotOffline,
+                    format!("the robot's liveliness token vanished; cycle {cycle} is pending"),
+                    cycle,
+                )],
+                now(),
+            )
+        } else {
+            Vec::new()
+        };
+        let stored = if events.is_empty() {
+            Ok(())
+        } else {
+            store.record_alarms(&events)
+        };
         self.robot_online = online;
-        if online {
-            self.alarms.clear(AlarmCode::RobotOffline);
-        } else if !self.session.accepted.is_empty() && self.state != LearningState::Halted {
-            let cycle = self.session.trajectory.cycle;
-            self.alarms.raise(alarm(
-                AlarmPriority::Medium,
-                AlarmCode::RobotOffline,
-                format!("the robot's liveliness token vanished; cycle {cycle} is pending"),
-                cycle,
-            ));
-        }
+        self.alarms.apply(&events);
+        stored
     }
 
     /// Replaces the learning law: a custom law, or a deliberately faulty one to test the

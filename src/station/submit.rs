@@ -6,18 +6,18 @@
 
 use std::time::Duration;
 
-use super::alarms::{alarm, measured_alarm};
+use super::alarms::{alarm, measured_alarm, now, Ending, NewAlarm};
 use super::config::FaultPolicy;
 use super::learner::record;
 use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
 use super::validate::{check_lengths, deviation, implausible, Refusal};
 use crate::law::StepStatus;
 use crate::protocol::{
-    wire_name, AlarmCode, AlarmMsg, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode,
-    FaultCode, LearningState, TrajectoryMsg,
+    wire_name, AlarmCode, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode, FaultCode,
+    LearningState, TrajectoryMsg,
 };
 use crate::signal::interleave;
-use crate::storage::{AcceptedCycle, AuditAction, AuditEntry, Effect, Store};
+use crate::storage::{AcceptedCycle, AlarmEvent, AuditAction, AuditEntry, Effect, Store};
 
 /// Whether a valid submission is new or a retry of the last accepted one.
 enum Admission {
@@ -34,6 +34,8 @@ enum Admission {
 struct Decision {
     /// The cycle as it will be stored.
     accepted: AcceptedCycle,
+    /// The alarms it raises.
+    alarms: Vec<NewAlarm>,
     /// The trajectory for the next cycle (passed the safety envelope, or the station halts).
     next: TrajectoryMsg,
     /// Why the station halts with this cycle, if it does.
@@ -65,8 +67,9 @@ impl Station {
             Admission::New => self.decide(msg),
             Admission::Implausible(why) => self.decide_implausible(msg, why),
         };
-        self.commit(&decision, store)?;
-        self.apply(decision);
+        let events = self.alarm_events(&decision);
+        self.commit(&decision, &events, store)?;
+        self.apply(decision, &events);
         Ok(self.trajectory())
     }
 
@@ -221,8 +224,8 @@ impl Station {
                 learned: stepped,
                 flag,
                 metrics,
-                alarms,
             },
+            alarms,
             next,
             halt,
         }
@@ -257,22 +260,39 @@ impl Station {
                 learned: false,
                 flag: Some(format!("implausible measurement: {why}")),
                 metrics,
-                alarms: vec![alarm(
-                    AlarmPriority::High,
-                    AlarmCode::ImplausibleMeasurement,
-                    why.clone(),
-                    expected,
-                )],
             },
+            alarms: vec![alarm(
+                AlarmPriority::High,
+                AlarmCode::ImplausibleMeasurement,
+                why.clone(),
+                expected,
+            )],
             next,
             halt: Some(format!("{}: {why}", AlarmCode::ImplausibleMeasurement)),
         }
     }
 
-    /// Commit: the cycle, the next trajectory, its alarms and, if the station halts, the halt
-    /// (state change and audit entry by `system`) in one transaction. On failure the learned
-    /// record is taken back and the submission is refused with `storage`.
-    fn commit(&mut self, d: &Decision, store: &mut dyn Store) -> Result<(), Refusal> {
+    /// The alarm events of a decision: the cycle's conditions of the last cycle it does not
+    /// raise again end, its new alarms are raised.
+    fn alarm_events(&self, d: &Decision) -> Vec<AlarmEvent> {
+        let at = now();
+        let raised: Vec<AlarmCode> = d.alarms.iter().map(|a| a.code).collect();
+        let mut events = self
+            .alarms
+            .end(Ending::NextCycle, &raised, d.accepted.msg.cycle, at);
+        events.extend(self.alarms.raise(&d.alarms, at));
+        events
+    }
+
+    /// Commit: the cycle, the next trajectory, its alarm events and, if the station halts,
+    /// the halt (state change and audit entry by `system`) in one transaction. On failure the
+    /// learned record is taken back and the submission is refused with `storage`.
+    fn commit(
+        &mut self,
+        d: &Decision,
+        alarms: &[AlarmEvent],
+        store: &mut dyn Store,
+    ) -> Result<(), Refusal> {
         let audit = d.halt.as_ref().map(|reason| {
             AuditEntry::new(
                 "system",
@@ -285,7 +305,7 @@ impl Station {
         let effects = [Effect::State(LearningState::Halted)];
         let action = audit.as_ref().map(|a| (a, &effects[..]));
         store
-            .commit_cycle(self.session.id, &d.accepted, &d.next, action)
+            .commit_cycle(self.session.id, &d.accepted, &d.next, alarms, action)
             .map_err(|e| {
                 if d.accepted.learned {
                     self.learner.forget_last();
@@ -295,7 +315,7 @@ impl Station {
     }
 
     /// Apply: the committed decision becomes the station's state in memory.
-    fn apply(&mut self, d: Decision) {
+    fn apply(&mut self, d: Decision, alarms: &[AlarmEvent]) {
         if d.halt.is_some() {
             self.state = LearningState::Halted;
         } else if self.state != LearningState::Paused {
@@ -307,12 +327,9 @@ impl Station {
                 LearningState::Learning
             };
         }
-        let alarms: Vec<AlarmMsg> = d.accepted.alarms.clone();
         self.session.push(d.accepted, d.next);
         self.learner.trim();
-        for a in alarms {
-            self.alarms.raise(a);
-        }
+        self.alarms.apply(alarms);
     }
 
     /// The safety envelope's verdict on `t` sent to a robot resting at `pose`.

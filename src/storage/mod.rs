@@ -15,7 +15,9 @@ use std::sync::{Arc, Mutex};
 
 use thiserror::Error;
 
-use crate::protocol::{AlarmMsg, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg};
+use crate::protocol::{
+    AlarmCode, AlarmPriority, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
+};
 
 /// A storage failure; the operation that met it changed nothing.
 #[derive(Debug, Error)]
@@ -33,8 +35,50 @@ pub struct AcceptedCycle {
     pub flag: Option<String>,
     /// Figures of the cycle.
     pub metrics: CycleMetrics,
-    /// Alarms this cycle raised (stored with it).
-    pub alarms: Vec<AlarmMsg>,
+}
+
+/// One step in the life of a station's alarm (IEC 60601-1-8 style: raised, its condition
+/// ended, acknowledged by a person), kept append-only: the station's alarms are the fold of
+/// its log (`station::alarms`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AlarmEvent {
+    /// Station id.
+    pub station: String,
+    /// The alarm's number within the station (1, 2, ...).
+    pub alarm: u64,
+    /// Unix time [s] of the step.
+    pub at: f64,
+    /// What happened.
+    pub change: AlarmChange,
+}
+
+/// What happened to an alarm.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "change", rename_all = "snake_case")]
+pub enum AlarmChange {
+    /// The alarm condition was detected.
+    Raised {
+        /// Priority.
+        priority: AlarmPriority,
+        /// What it is about.
+        code: AlarmCode,
+        /// Detail.
+        message: String,
+        /// The cycle it refers to.
+        cycle: u64,
+        /// Whether its signal stays after the condition ends, until acknowledged.
+        latched: bool,
+    },
+    /// The alarm condition is no longer present (found at `cycle`).
+    Ended {
+        /// The station's pending cycle when the end was found.
+        cycle: u64,
+    },
+    /// A person acknowledged the alarm (an audited action).
+    Acknowledged {
+        /// Account name.
+        by: String,
+    },
 }
 
 /// The active session of a station as stored.
@@ -97,6 +141,8 @@ pub enum AuditAction {
     Reset,
     /// Learning law switched.
     Law,
+    /// An alarm acknowledged.
+    Acknowledge,
     /// Safety limits overridden.
     Limits,
     /// Account created or replaced.
@@ -124,6 +170,8 @@ pub enum Effect<'a> {
     Reissue(i64, &'a TrajectoryMsg),
     /// The trajectory a reissue replaced is kept for its cycle (the robot may be running it).
     Supersede(i64, &'a TrajectoryMsg),
+    /// An alarm event is appended (an acknowledgement, the ends a reset causes).
+    Alarm(&'a AlarmEvent),
     /// A new session starts (ending the active one) with its first trajectory.
     NewSession {
         /// Patient pseudonym.
@@ -150,8 +198,10 @@ pub trait Store: Send {
         audit: &AuditEntry,
         effects: &[Effect<'_>],
     ) -> Result<Option<i64>, StoreError>;
-    /// Every alarm raised in a session, oldest first.
-    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError>;
+    /// Appends alarm events (raised, ended) not tied to a cycle or an audited action.
+    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError>;
+    /// Every alarm event of a station, oldest first.
+    fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError>;
     /// The audit trail, oldest first; of one station, or all of it.
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError>;
     /// The active session, if any.
@@ -165,13 +215,15 @@ pub trait Store: Send {
     ) -> Result<i64, StoreError>;
     /// Replaces the pending trajectory of a session (after the limits changed under it).
     fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError>;
-    /// Atomically stores an accepted cycle, the trajectory issued after it and, if given, an
-    /// audited action taken with the cycle (its effects and entry, as [`Store::record_action`]).
+    /// Atomically stores an accepted cycle, the trajectory issued after it, the alarm events
+    /// it caused and, if given, an audited action taken with the cycle (its effects and
+    /// entry, as [`Store::record_action`]).
     fn commit_cycle(
         &mut self,
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError>;
 }
@@ -228,8 +280,11 @@ impl Store for SharedStore {
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.with(|s| s.audit_trail(station))
     }
-    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
-        self.with(|s| s.alarms(session))
+    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
+        self.with(|s| s.record_alarms(events))
+    }
+    fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
+        self.with(|s| s.alarm_log(station))
     }
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
         self.with(|s| s.active_session(station))
@@ -250,9 +305,10 @@ impl Store for SharedStore {
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
-        self.with(|s| s.commit_cycle(session, cycle, next, action))
+        self.with(|s| s.commit_cycle(session, cycle, next, alarms, action))
     }
 }
 
@@ -305,6 +361,7 @@ mod tests {
             (AuditAction::Reset, "reset"),
             (AuditAction::Law, "law"),
             (AuditAction::Limits, "limits"),
+            (AuditAction::Acknowledge, "acknowledge"),
             (AuditAction::UserAdd, "user_add"),
             (AuditAction::UserDelete, "user_delete"),
         ] {

@@ -8,9 +8,9 @@ use rusqlite::{params, Connection, OptionalExtension};
 
 mod accounts;
 
-use super::{AcceptedCycle, AuditEntry, Effect, Store, StoreError, StoredSession};
+use super::{AcceptedCycle, AlarmEvent, AuditEntry, Effect, Store, StoreError, StoredSession};
 use crate::protocol::{
-    from_wire_name, wire_name, AlarmMsg, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
+    from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
 };
 
 const SCHEMA: &str = "
@@ -45,15 +45,19 @@ CREATE TABLE IF NOT EXISTS cycles (
     metrics TEXT NOT NULL,
     PRIMARY KEY (session, cycle)
 );
-CREATE TABLE IF NOT EXISTS alarms (
+CREATE TABLE IF NOT EXISTS alarm_log (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
-    session INTEGER NOT NULL REFERENCES sessions(id),
-    cycle INTEGER NOT NULL,
+    station TEXT NOT NULL,
+    alarm INTEGER NOT NULL,
     at REAL NOT NULL,
-    priority TEXT NOT NULL,
-    code TEXT NOT NULL,
-    message TEXT NOT NULL
+    change TEXT NOT NULL,
+    payload TEXT NOT NULL
 );
+CREATE INDEX IF NOT EXISTS alarm_log_station ON alarm_log (station, id);
+CREATE TRIGGER IF NOT EXISTS alarm_log_no_update BEFORE UPDATE ON alarm_log
+BEGIN SELECT RAISE(ABORT, 'the alarm log is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS alarm_log_no_delete BEFORE DELETE ON alarm_log
+BEGIN SELECT RAISE(ABORT, 'the alarm log is append-only'); END;
 CREATE TABLE IF NOT EXISTS overrides (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     station TEXT NOT NULL,
@@ -123,6 +127,26 @@ fn insert_trajectory(tx: &Connection, session: i64, t: &TrajectoryMsg) -> Result
     .map_err(err)
 }
 
+fn insert_alarm(tx: &Connection, e: &AlarmEvent) -> Result<(), StoreError> {
+    let change = match e.change {
+        super::AlarmChange::Raised { .. } => "raised",
+        super::AlarmChange::Ended { .. } => "ended",
+        super::AlarmChange::Acknowledged { .. } => "acknowledged",
+    };
+    tx.execute(
+        "INSERT INTO alarm_log (station, alarm, at, change, payload) VALUES (?1, ?2, ?3, ?4, ?5)",
+        params![
+            e.station,
+            e.alarm as i64,
+            e.at,
+            change,
+            serde_json::to_string(&e.change).map_err(err)?
+        ],
+    )
+    .map(|_| ())
+    .map_err(err)
+}
+
 fn insert_session(
     tx: &Connection,
     station: &str,
@@ -180,6 +204,7 @@ fn apply_action(
                 .map_err(err)?;
             }
             Effect::Reissue(id, t) => insert_trajectory(tx, id, t)?,
+            Effect::Alarm(e) => insert_alarm(tx, e)?,
             Effect::Supersede(id, t) => {
                 tx.execute(
                     "INSERT OR REPLACE INTO superseded (session, cycle, at, payload)
@@ -343,7 +368,6 @@ impl Store for SqliteStore {
                 learned,
                 flag,
                 metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
-                alarms: Vec::new(),
             });
         }
         let payload: String = self
@@ -396,6 +420,7 @@ impl Store for SqliteStore {
         session: i64,
         cycle: &AcceptedCycle,
         next: &TrajectoryMsg,
+        alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
@@ -423,20 +448,8 @@ impl Store for SqliteStore {
             ],
         )
         .map_err(err)?;
-        for a in &cycle.alarms {
-            tx.execute(
-                "INSERT INTO alarms (session, cycle, at, priority, code, message)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-                params![
-                    session,
-                    a.cycle as i64,
-                    now(),
-                    wire_name(&a.priority),
-                    wire_name(&a.code),
-                    a.message
-                ],
-            )
-            .map_err(err)?;
+        for e in alarms {
+            insert_alarm(&tx, e)?;
         }
         if let Some((audit, effects)) = action {
             apply_action(&tx, audit, effects)?;
@@ -444,23 +457,38 @@ impl Store for SqliteStore {
         tx.commit().map_err(err)
     }
 
-    fn alarms(&mut self, session: i64) -> Result<Vec<AlarmMsg>, StoreError> {
+    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
+        let tx = self.conn.transaction().map_err(err)?;
+        for e in events {
+            insert_alarm(&tx, e)?;
+        }
+        tx.commit().map_err(err)
+    }
+
+    fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
         let mut stmt = self
             .conn
-            .prepare(
-                "SELECT priority, code, message, cycle FROM alarms WHERE session = ?1 ORDER BY id",
-            )
+            .prepare("SELECT alarm, at, payload FROM alarm_log WHERE station = ?1 ORDER BY id")
             .map_err(err)?;
         let rows = stmt
-            .query_map(params![session], |r| {
-                Ok(AlarmMsg {
-                    priority: named(0, r.get(0)?)?,
-                    code: named(1, r.get(1)?)?,
-                    message: r.get(2)?,
-                    cycle: r.get::<_, i64>(3)? as u64,
-                })
+            .query_map(params![station], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, f64>(1)?,
+                    r.get::<_, String>(2)?,
+                ))
             })
             .map_err(err)?;
-        rows.collect::<Result<_, _>>().map_err(err)
+        let mut log = Vec::new();
+        for row in rows {
+            let (alarm, at, payload) = row.map_err(err)?;
+            log.push(AlarmEvent {
+                station: station.to_string(),
+                alarm: alarm as u64,
+                at,
+                change: serde_json::from_str(&payload).map_err(err)?,
+            });
+        }
+        Ok(log)
     }
 }
