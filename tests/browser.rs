@@ -10,11 +10,12 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::service::{add_account, config, robot, session, trajectory, Running};
+use common::service::{add_account, config, get, robot, session, trajectory, Running};
 use fantoccini::{Client, ClientBuilder, Locator};
 use rehab_ilc::accounts::Role;
-use rehab_ilc::plant::KneeType;
-use rehab_ilc::robot::run_robot;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::ErrorCode;
+use rehab_ilc::robot::{run_cycle, run_robot};
 use serde_json::json;
 
 const PASSWORD: &str = "correct horse battery";
@@ -278,12 +279,71 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     .await;
     screenshot(&c, "4-halted").await;
 
+    // a reading above the moment threshold: halted by the system, a red alarm with an
+    // Acknowledge button; the therapist acknowledges it, attributably
+    robot_task.abort();
+    click(&c, "btn-resume").await;
+    wait_text(&c, "#state", "resumed", |t| t != "halted").await;
+    let mut reading = None;
+    for _ in 0..20 {
+        let t = trajectory(&z, "station-1").await;
+        let mut p = LegPressPatient::new(KneeType::Varus, t.ts, SimulationOptions::default());
+        let mut cycle = run_cycle(&mut p, &t);
+        cycle.m[30] = 45.0;
+        match get(
+            &z,
+            "rehab/station-1/cycle",
+            Some(serde_json::to_string(&cycle).unwrap()),
+        )
+        .await
+        {
+            Ok(r) => {
+                reading = Some(r);
+                break;
+            }
+            // the aborted robot's last cycle may still land first
+            Err(e) => assert_eq!(e.code, ErrorCode::WrongCycle, "{e:?}"),
+        }
+    }
+    assert!(reading.expect("accepted").contains("\"halt\":true"));
+    let alarm = wait_text(&c, "#alarms li.high.unacknowledged", "red alarm", |t| {
+        t.contains("moment_above_threshold") && t.contains("Acknowledge")
+    })
+    .await;
+    assert!(alarm.contains("condition present"), "{alarm}");
+    screenshot(&c, "5-alarm").await;
+    c.find(Locator::Css("#alarms li.high button.ack-button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "#alarms li.high", "acknowledged", |t| {
+        t.contains("acknowledged by tom")
+    })
+    .await;
+    let status = run.service.station("station-1").unwrap().view().status;
+    let shown = status
+        .alarms
+        .iter()
+        .find(|a| a.code == rehab_ilc::protocol::AlarmCode::MomentAboveThreshold)
+        .unwrap();
+    assert_eq!(shown.acknowledged_by.as_deref(), Some("tom"));
+    assert_eq!(status.alarm_signal, None);
+    wait_text(
+        &c,
+        "#audit tbody tr:first-child",
+        "acknowledgement audited",
+        |t| t.contains("tom") && t.contains("acknowledge"),
+    )
+    .await;
+    screenshot(&c, "6-acknowledged").await;
+
     // the other station was never touched
     let other = run.service.station("station-2").unwrap().view();
     assert_eq!(other.status.cycle, 1);
     assert_eq!(other.snapshot.limits.alpha, [-2.5, 2.5]);
 
-    robot_task.abort();
     z.close().await.unwrap();
     c.close().await.unwrap();
     drop(driver);

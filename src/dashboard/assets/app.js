@@ -93,10 +93,15 @@ function plot(svg, spec) {
 
 // ---- overview ---------------------------------------------------------------------------
 
+// A row takes the colour of its alarm signal (the highest unacknowledged priority: IEC
+// 60601-1-8 red, yellow, cyan); acknowledged alarms alone leave it grey.
 function alarmClass(status) {
-  if (status.alarms.some((a) => a.priority === "high")) return "alarm-high";
-  if (status.alarms.some((a) => a.priority === "medium")) return "alarm-medium";
-  return "";
+  if (status.alarm_signal) return "alarm-" + status.alarm_signal;
+  return status.alarms.length ? "alarm-acknowledged" : "";
+}
+
+function alarmText(a) {
+  return `${a.priority}: ${a.code}` + (a.acknowledged_by ? " (acknowledged)" : "") + (a.active ? "" : " (ended)");
 }
 
 function overviewRow(s) {
@@ -106,7 +111,7 @@ function overviewRow(s) {
   const last = s.last || {};
   const cells = [s.patient, s.robot_online ? "online" : "offline", String(s.cycle), s.law, s.state,
     fmt(last.max_abs_m, 2), fmt(last.rmse_m, 3), fmt(last.rmse_theta, 3),
-    s.alarms.map((a) => `${a.priority}: ${a.code}`).join("; ") || "none"];
+    s.alarms.map(alarmText).join("; ") || "none"];
   const names = ["patient", "robot", "cycle", "law", "state", "max-m", "rmse-m", "rmse-theta", "alarms"];
   cells.forEach((c, i) => tr.appendChild(el("td", { class: names[i] }, c)));
   return tr;
@@ -146,7 +151,15 @@ function renderStation(d) {
   document.getElementById("summary").textContent =
     `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` + (d.trajectory.halt ? " · next trajectory: HALT" : "");
   const alarms = document.getElementById("alarms"); alarms.replaceChildren();
-  s.alarms.forEach((a) => alarms.appendChild(el("li", { class: a.priority }, `${a.priority.toUpperCase()} ${a.code} (cycle ${a.cycle}): ${a.message}`)));
+  s.alarms.forEach((a) => {
+    const li = el("li", { id: "alarm-" + a.id, class: `${a.priority} ${a.acknowledged_by ? "acknowledged" : "unacknowledged"} ${a.active ? "present" : "ended"}` });
+    li.appendChild(el("span", { class: "priority " + a.priority }, a.priority.toUpperCase()));
+    li.appendChild(el("span", {}, ` ${a.code} (cycle ${a.cycle}, ${new Date(a.raised_at * 1000).toLocaleTimeString()}): ${a.message} · `));
+    li.appendChild(el("span", { class: "condition" }, a.active ? "condition present" : "condition ended"));
+    if (a.acknowledged_by) li.appendChild(el("span", { class: "ack" }, ` · acknowledged by ${a.acknowledged_by}`));
+    else if (me && me.role !== "viewer") li.appendChild(el("button", { type: "button", class: "ack-button", "data-alarm": String(a.id) }, "Acknowledge"));
+    alarms.appendChild(li);
+  });
   const recent = snap.recent, L = snap.limits;
   const tRef = snap.reference_theta.map((_, k) => k * ts);
   cyclePlot("plot-m", "Knee adduction moment M", "M [Nm]", recent, "m", ts, {
@@ -200,7 +213,7 @@ function renderStation(d) {
     document.getElementById("law").value = s.law;
   }
   const dev = document.getElementById("device-limits");
-  if (dev) dev.textContent = `Device: alpha [${D.alpha[0]}, ${D.alpha[1]}] deg, y [${D.y[0]}, ${D.y[1]}] m, rates ${D.alpha_rate} deg / ${D.y_rate} m per sample; moment alarm (0, 150] Nm.`;
+  if (dev) dev.textContent = `Device: alpha [${D.alpha[0]}, ${D.alpha[1]}] deg, y [${D.y[0]}, ${D.y[1]}] m, rates ${D.alpha_rate} deg / ${D.y_rate} m per sample; moment alarm [5, 150] Nm.`;
 }
 
 async function refreshAudit(id) {
@@ -229,6 +242,10 @@ async function stationPage() {
     if (a === "reset" && !confirm(`Reset learning of station ${id}? A new session starts at cycle 1.`)) return;
     send({ action: a });
   }));
+  document.getElementById("alarms").addEventListener("click", (e) => {
+    const id = e.target.dataset && e.target.dataset.alarm;
+    if (id) send({ action: "acknowledge", alarm: Number(id) });
+  });
   const lawForm = document.getElementById("law-form");
   if (lawForm) lawForm.addEventListener("submit", (e) => { e.preventDefault(); send({ action: "law", law: document.getElementById("law").value }); });
   const limForm = document.getElementById("limits-form");
