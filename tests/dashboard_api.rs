@@ -1011,3 +1011,87 @@ async fn over_long_passwords_and_unknown_fields_are_refused_at_user_creation_and
     );
     run.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_high_alarm_survives_restarts_until_a_therapist_acknowledges_it_over_http() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    add_account(dir.path(), "vic", Role::Viewer, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let cfg = run.config.clone();
+    let s = session(run.zenoh_port).await;
+    // a 45 Nm reading halts the station with a latched high alarm
+    let t = trajectory(&s, "s1").await;
+    let mut p = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
+    let mut c = rehab_ilc::robot::run_cycle(&mut p, &t);
+    c.m[30] = 45.0;
+    common::service::get(
+        &s,
+        "rehab/s1/cycle",
+        Some(serde_json::to_string(&c).unwrap()),
+    )
+    .await
+    .unwrap();
+    s.close().await.unwrap();
+    let alarm_of = |status: &Value| -> Option<Value> {
+        status["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|a| a["code"] == "moment_above_threshold")
+            .cloned()
+    };
+    let status = run.service.station("s1").unwrap().view().status;
+    let id = status.alarms[0].id;
+    // a restart of the service shows it again, signal on
+    run.stop().await;
+    let run = Running::restart(&cfg).await;
+    let tom = log_in(&run.base, "tom", PASSWORD).await.unwrap();
+    let vic = log_in(&run.base, "vic", PASSWORD).await.unwrap();
+    let st = get_json(&run.base, &tom, "/api/stations/s1").await;
+    let a = alarm_of(&st["status"]).expect("shown after the restart");
+    assert_eq!(
+        (a["id"].as_u64(), a["active"].as_bool()),
+        (Some(id), Some(true))
+    );
+    assert_eq!(st["status"]["alarm_signal"], "high");
+    // a viewer may not acknowledge; a wrong number is refused naming the field
+    let body = format!(r#"{{"action":"acknowledge","alarm":{id}}}"#);
+    let (code, _) = control(&run.base, Some(&vic), Some(&vic.csrf), "s1", &body).await;
+    assert_eq!(code, StatusCode::FORBIDDEN);
+    let (code, v) = control(
+        &run.base,
+        Some(&tom),
+        Some(&tom.csrf),
+        "s1",
+        r#"{"action":"acknowledge","alarm":99}"#,
+    )
+    .await;
+    assert_eq!(
+        (code, v["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("alarm")),
+        "{v}"
+    );
+    // the therapist acknowledges: silenced, attributed, still shown while halted (present)
+    let (code, v) = control(&run.base, Some(&tom), Some(&tom.csrf), "s1", &body).await;
+    assert_eq!(code, StatusCode::OK, "{v}");
+    let a = alarm_of(&v["status"]).expect("present: still shown");
+    assert_eq!(a["acknowledged_by"], "tom");
+    assert_eq!(v["status"]["alarm_signal"], Value::Null);
+    // and after another restart it is the same
+    run.stop().await;
+    let run = Running::restart(&cfg).await;
+    let tom = log_in(&run.base, "tom", PASSWORD).await.unwrap();
+    let st = get_json(&run.base, &tom, "/api/stations/s1").await;
+    assert_eq!(alarm_of(&st["status"]).unwrap()["acknowledged_by"], "tom");
+    let audit = get_json(&run.base, &tom, "/api/stations/s1/audit").await;
+    assert!(
+        audit
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["user"] == "tom" && e["action"] == "acknowledge"),
+        "{audit}"
+    );
+    run.stop().await;
+}
