@@ -7,53 +7,10 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
+use common::pki::{ca, deploy_config, leaf};
 use common::service::{config, start};
-use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, KeyPair};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
 use rehab_ilc::service::ZenohSettings;
-
-/// A certificate authority.
-struct Ca {
-    cert: rcgen::Certificate,
-    key: KeyPair,
-}
-
-fn ca(name: &str) -> Ca {
-    let key = KeyPair::generate().unwrap();
-    let mut p = CertificateParams::new(Vec::<String>::new()).unwrap();
-    p.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    p.distinguished_name.push(DnType::CommonName, name);
-    Ca {
-        cert: p.self_signed(&key).unwrap(),
-        key,
-    }
-}
-
-/// Writes `<name>.pem` and `<name>.key`: a leaf for `localhost` with common name `cn`.
-fn leaf(dir: &Path, name: &str, cn: &str, by: &Ca) {
-    let key = KeyPair::generate().unwrap();
-    let mut p = CertificateParams::new(vec!["localhost".to_string()]).unwrap();
-    p.distinguished_name.push(DnType::CommonName, cn);
-    let cert = p.signed_by(&key, &by.cert, &by.key).unwrap();
-    std::fs::write(dir.join(format!("{name}.pem")), cert.pem()).unwrap();
-    std::fs::write(dir.join(format!("{name}.key")), key.serialize_pem()).unwrap();
-}
-
-/// A deploy/ template with the test's paths and port.
-fn from_template(template: &str, tls: &Path, port: u16, robot: &str) -> String {
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("deploy")
-            .join(template),
-    )
-    .unwrap();
-    text.replace(
-        "/etc/rehab-ilc/tls/robot.",
-        &format!("{}/{robot}.", tls.display()),
-    )
-    .replace("/etc/rehab-ilc/tls/", &format!("{}/", tls.display()))
-    .replace("localhost:7447", &format!("localhost:{port}"))
-}
 
 async fn robot_session(
     dir: &Path,
@@ -64,7 +21,7 @@ async fn robot_session(
     let file = dir.join(format!("{robot}.json5"));
     std::fs::write(
         &file,
-        from_template("zenoh-robot-tls.json5", tls, port, robot),
+        deploy_config("zenoh-robot-tls.json5", tls, port, robot),
     )
     .unwrap();
     let settings = ZenohSettings {
@@ -115,7 +72,7 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
         let service_file = dir.path().join("service.json5");
         std::fs::write(
             &service_file,
-            from_template("zenoh-service-tls.json5", &tls, port, ""),
+            deploy_config("zenoh-service-tls.json5", &tls, port, ""),
         )
         .unwrap();
         let mut cfg = config(dir.path(), port, &["station-1", "station-2"]);

@@ -1,9 +1,10 @@
 //! Shared helpers of the integration tests: loopback ports ([`ports`]), stations and their
 //! store ([`station`]), the service in-process ([`service`]) and as a child process
-//! ([`serve`]), the paper's set-up and closed-loop runs (here). Each test binary uses a part
-//! of them.
+//! ([`serve`]), test certificates and the deploy/ TLS configurations ([`pki`]), the paper's
+//! set-up and closed-loop runs (here). Each test binary uses a part of them.
 #![allow(dead_code)]
 
+pub mod pki;
 pub mod ports;
 pub mod serve;
 pub mod service;
