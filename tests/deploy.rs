@@ -1,5 +1,6 @@
 //! The files in `deploy/` are valid: the example configuration parses and validates, the
-//! router configuration is accepted by zenoh.
+//! Zenoh configurations (router, service, robot) are accepted by zenoh and the router admits
+//! a robot for every example station.
 
 use rehab_ilc::app::ServeConfig;
 use rehab_ilc::station::StationConfig;
@@ -62,6 +63,42 @@ fn a_name_is_not_a_pseudonym() {
 }
 
 #[test]
-fn router_config_is_accepted_by_zenoh() {
-    zenoh::Config::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/zenohd.json5")).unwrap();
+fn zenoh_configs_are_accepted_by_zenoh() {
+    for file in [
+        "zenohd.json5",
+        "zenoh-service-router.json5",
+        "zenoh-service-tls.json5",
+        "zenoh-robot-tls.json5",
+    ] {
+        let path = format!("{}/deploy/{file}", env!("CARGO_MANIFEST_DIR"));
+        if let Err(e) = zenoh::Config::from_file(&path) {
+            panic!("{file}: {e}");
+        }
+    }
+}
+
+#[test]
+fn the_router_admits_a_robot_for_every_example_station() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc.toml"
+    ))
+    .unwrap();
+    let router =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/zenohd.json5"))
+            .unwrap();
+    let cfg = ServeConfig::from_toml(&text).unwrap();
+    assert!(!cfg.stations.is_empty());
+    for spec in &cfg.stations {
+        let id = &spec.id;
+        for needle in [
+            format!("cert_common_names: [\"robot-{id}\"]"),
+            format!("key_exprs: [\"rehab/{id}/**\"]"),
+        ] {
+            assert!(
+                router.contains(&needle),
+                "deploy/zenohd.json5 lacks {needle}"
+            );
+        }
+    }
 }
