@@ -6,6 +6,7 @@
 //! The router binary: `$ZENOHD`, else `zenohd` on `PATH`, else `$CARGO_HOME/bin/zenohd`
 //! (`~/.cargo/bin/zenohd`). Without one the test fails, saying how to install it
 //! (`cargo install zenohd --version 1.10.2 --locked`, the Zenoh version of Cargo.lock).
+//! `ZENOHD_LOG=1` prints the router's log at the end (it is printed anyway on failure).
 
 mod common;
 
@@ -17,7 +18,7 @@ use common::pki::{ca, deploy_config, leaf};
 use common::{ports, station};
 use rehab_ilc::app::{App, ServeConfig};
 use rehab_ilc::plant::KneeType;
-use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
+use rehab_ilc::protocol::{CycleMsg, StatusMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_robot, RobotOptions};
 use rehab_ilc::service::ZenohSettings;
 
@@ -123,6 +124,18 @@ impl Zenohd {
         }
     }
 
+    /// Whether the router's log shows `needle` within 5 s.
+    async fn logged(&self, needle: &str) -> bool {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if self.log_text().contains(needle) {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        false
+    }
+
     fn log_text(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()
     }
@@ -132,7 +145,7 @@ impl Drop for Zenohd {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
-        if std::thread::panicking() {
+        if std::thread::panicking() || std::env::var_os("ZENOHD_LOG").is_some() {
             eprintln!("zenohd log:\n{}", self.log_text());
         }
     }
@@ -196,6 +209,21 @@ async fn wait_online(service: &App, station: &str, want: bool) -> bool {
             return true;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+/// Waits up to 10 s for a status publication saying `station`'s robot is online.
+async fn status_shows_online(
+    station: &str,
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> bool {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, sub.recv_async()).await {
+        let status: StatusMsg = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+        if status.station == station && status.robot_online {
+            return true;
+        }
     }
     false
 }
@@ -308,6 +336,16 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         None
     );
 
+    // it may follow station 1's status, not station 2's
+    let own_status = robot
+        .declare_subscriber("rehab/station-1/status")
+        .await
+        .unwrap();
+    let other_status = robot
+        .declare_subscriber("rehab/station-2/status")
+        .await
+        .unwrap();
+
     // station 2's robot token declared with station 1's certificate never reaches the
     // service, while station 1's own token, declared after it on the same session, does
     let forged_token = robot
@@ -328,6 +366,10 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     assert!(
         !online(&service, "station-2"),
         "a station-1 certificate made station 2's robot online"
+    );
+    assert!(
+        status_shows_online("station-1", &own_status).await,
+        "station 1's status publication reaches its robot"
     );
     // the robot may see whether the service is up
     let service_tokens = robot
@@ -356,6 +398,10 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     let robot2 = robot_session(dir.path(), &tls, port, "robot-station-2")
         .await
         .expect("robot-station-2 connects");
+    let status2 = robot2
+        .declare_subscriber("rehab/station-2/status")
+        .await
+        .unwrap();
     let t2: TrajectoryMsg = serde_json::from_str(
         &ask(&robot2, "rehab/station-2/trajectory", None)
             .await
@@ -377,6 +423,15 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         wait_online(&service, "station-2", true).await,
         "station 2's robot is seen online with its own certificate"
     );
+    assert!(
+        status_shows_online("station-2", &status2).await,
+        "station 2's status publication reaches its robot"
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        other_status.try_recv().unwrap().is_none(),
+        "station 2's status reached the station-1 robot"
+    );
     token2.undeclare().await.unwrap();
     assert!(wait_online(&service, "station-2", false).await);
     // station 1's token goes with its robot
@@ -393,6 +448,12 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
             .is_err(),
         "a foreign CA's certificate connected"
     );
+    // (refused by the router's TLS: zenoh 1.10's words in its log)
+    assert!(
+        router
+            .logged("invalid peer certificate: UnknownIssuer")
+            .await
+    );
     let mut bare = robot_settings(dir.path(), &tls, port, "robot-station-1");
     bare.config_file = None;
     let mut c = bare.to_zenoh().unwrap();
@@ -402,6 +463,7 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     )
     .unwrap();
     assert!(zenoh::open(c).await.is_err(), "no client certificate");
+    assert!(router.logged("peer sent no certificates").await);
     let tcp = ZenohSettings {
         mode: "client".into(),
         listen: Vec::new(),
