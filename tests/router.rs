@@ -320,6 +320,9 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     // it cannot read station 2, nor both stations by a wildcard
     assert_eq!(ask(&robot, "rehab/station-2/trajectory", None).await, None);
     assert_eq!(ask(&robot, "rehab/*/trajectory", None).await, None);
+    // nor the router's admin space (`@/**` would also match the robot session's own admin
+    // space, which answers locally)
+    assert_eq!(ask(&robot, "@/*/router", None).await, None);
     // nor submit a cycle to station 2: no answer, station 2 unchanged
     let other = service.station("station-2").unwrap().view();
     let n = other.trajectory.alpha.len();
