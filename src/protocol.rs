@@ -375,8 +375,11 @@ pub struct StatusMsg {
     pub law: crate::law::LawName,
     /// Learning state.
     pub state: LearningState,
-    /// Whether the robot's liveliness token is present.
+    /// Whether the liveliness token of the robot the station serves is present.
     pub robot_online: bool,
+    /// The robot controller the station serves (its id, as in its liveliness token
+    /// `<prefix>/<station>/robot/<id>`); `null` while none has announced itself.
+    pub robot: Option<String>,
     /// Figures of the last accepted cycle.
     pub last: Option<CycleMetrics>,
     /// The alarms shown (present, or latched and not acknowledged), highest priority first,

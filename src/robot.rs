@@ -77,7 +77,11 @@ async fn request(
     key: &str,
     payload: Option<String>,
 ) -> Result<Answer, RobotError> {
-    let mut get = session.get(key).timeout(REQUEST_TIMEOUT);
+    // the robot names itself (its session id, as in its liveliness token) on every query
+    let mut get = session
+        .get(key)
+        .attachment(robot_id(session))
+        .timeout(REQUEST_TIMEOUT);
     if let Some(p) = payload {
         get = get.payload(p);
     }
@@ -137,6 +141,11 @@ pub async fn run_robot(opts: &RobotOptions) -> Result<RobotReport, RobotError> {
     result
 }
 
+/// The id a robot names itself by: its Zenoh session id.
+pub fn robot_id(session: &zenoh::Session) -> String {
+    session.zid().to_string()
+}
+
 /// Runs one cycle of `trajectory` on a simulated patient, the robot applying the trajectory
 /// exactly: the finished cycle as the robot submits it.
 pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> CycleMsg {
@@ -155,7 +164,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
     let base = format!("{}/{}", opts.prefix, opts.station);
     let _token = session
         .liveliness()
-        .declare_token(format!("{base}/robot"))
+        .declare_token(format!("{base}/robot/{}", robot_id(session)))
         .await
         .map_err(|e| RobotError::Zenoh(e.to_string()))?;
     let mut retries = 0;

@@ -184,12 +184,12 @@ fn the_robots_absence_is_stored_and_ends_when_it_is_back() {
     let db = dir.path().join("db.sqlite");
     let (mut st, mut store) = open(&db);
     let mut p = patient(st.trajectory().ts);
-    st.set_robot_online(true, &mut store).unwrap();
+    st.robot_presence("r1", true, &mut store).unwrap();
     st.submit(&run(&mut p, &st.trajectory()), &mut store)
         .unwrap();
-    st.set_robot_online(false, &mut store).unwrap();
+    st.robot_presence("r1", false, &mut store).unwrap();
     // a second notice of the same absence raises nothing new
-    st.set_robot_online(false, &mut store).unwrap();
+    st.robot_presence("r1", false, &mut store).unwrap();
     let a = shown(&st, AlarmCode::RobotOffline).expect("raised");
     assert_eq!(
         st.status()
@@ -202,7 +202,7 @@ fn the_robots_absence_is_stored_and_ends_when_it_is_back() {
     drop(st);
     let (mut st, mut store) = open(&db);
     assert_eq!(shown(&st, AlarmCode::RobotOffline), Some(a));
-    st.set_robot_online(true, &mut store).unwrap();
+    st.robot_presence("r1", true, &mut store).unwrap();
     assert_eq!(shown(&st, AlarmCode::RobotOffline), None);
     drop(st);
     let (st, _store) = open(&db);

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::service::{add_account, config, get, robot, session, trajectory, Running};
+use common::service::{add_account, config, get, robot, session, trajectory_as, Running};
 use fantoccini::{Client, ClientBuilder, Locator};
 use rehab_ilc::accounts::Role;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
@@ -243,7 +243,16 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     })
     .await;
     let z = session(port).await;
-    let t = trajectory(&z, "station-1").await;
+    // the trajectory the virtual robot (the one the station serves) gets over Zenoh
+    let bound = run
+        .service
+        .station("station-1")
+        .unwrap()
+        .view()
+        .status
+        .robot
+        .unwrap();
+    let t = trajectory_as(&z, "station-1", &bound).await;
     assert!(
         t.alpha.iter().all(|a| a.abs() <= 0.4 + 1e-9),
         "{:?}",
@@ -255,7 +264,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
         next_cycle(t) >= at + 2
     })
     .await;
-    let t = trajectory(&z, "station-1").await;
+    let t = trajectory_as(&z, "station-1", &bound).await;
     assert!(
         t.alpha.iter().all(|a| a.abs() <= 0.4 + 1e-9),
         "{:?}",
@@ -269,7 +278,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     click(&c, "btn-halt").await;
     wait_text(&c, "#state", "halted badge", |t| t == "halted").await;
     wait_text(&c, "#summary", "halt shown", |t| t.contains("HALT")).await;
-    let t = trajectory(&z, "station-1").await;
+    let t = trajectory_as(&z, "station-1", &bound).await;
     assert!(t.halt);
     let status = run.service.station("station-1").unwrap().view().status;
     assert_eq!(status.state, rehab_ilc::protocol::LearningState::Halted);
@@ -286,7 +295,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     wait_text(&c, "#state", "resumed", |t| t != "halted").await;
     let mut reading = None;
     for _ in 0..20 {
-        let t = trajectory(&z, "station-1").await;
+        let t = trajectory_as(&z, "station-1", &bound).await;
         let mut p = LegPressPatient::new(KneeType::Varus, t.ts, SimulationOptions::default());
         let mut cycle = run_cycle(&mut p, &t);
         cycle.m[30] = 45.0;
@@ -301,8 +310,15 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
                 reading = Some(r);
                 break;
             }
-            // the aborted robot's last cycle may still land first
-            Err(e) => assert_eq!(e.code, ErrorCode::WrongCycle, "{e:?}"),
+            // the aborted robot's last cycle may still land first, and its token takes a
+            // moment to vanish
+            Err(e) => {
+                assert!(
+                    matches!(e.code, ErrorCode::WrongCycle | ErrorCode::StationBusy),
+                    "{e:?}"
+                );
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
         }
     }
     assert!(reading.expect("accepted").contains("\"halt\":true"));

@@ -353,12 +353,12 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     // service, while station 1's own token, declared after it on the same session, does
     let forged_token = robot
         .liveliness()
-        .declare_token("rehab/station-2/robot")
+        .declare_token(format!("rehab/station-2/robot/{}", robot.zid()))
         .await
         .unwrap();
     let own_token = robot
         .liveliness()
-        .declare_token("rehab/station-1/robot")
+        .declare_token(format!("rehab/station-1/robot/{}", robot.zid()))
         .await
         .unwrap();
     assert!(
@@ -419,7 +419,7 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     assert_eq!(next.cycle, other.trajectory.cycle + 1);
     let token2 = robot2
         .liveliness()
-        .declare_token("rehab/station-2/robot")
+        .declare_token(format!("rehab/station-2/robot/{}", robot2.zid()))
         .await
         .unwrap();
     assert!(

@@ -153,7 +153,7 @@ async fn robot_presence_follows_its_liveliness_token() {
     let robot = session(port).await;
     let token = robot
         .liveliness()
-        .declare_token("rehab/s1/robot")
+        .declare_token(format!("rehab/s1/robot/{}", robot.zid()))
         .await
         .unwrap();
     let mut online = false;

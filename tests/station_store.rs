@@ -39,8 +39,11 @@ impl<S: Store> Store for Flaky<S> {
     fn audit_trail(&mut self, s: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.inner.audit_trail(s)
     }
-    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
-        self.inner.record_alarms(events)
+    fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
+        self.inner.record_system(station, effects)
+    }
+    fn robot_binding(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.inner.robot_binding(station)
     }
     fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
         self.inner.alarm_log(station)

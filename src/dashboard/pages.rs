@@ -120,7 +120,7 @@ pub async fn station_page(
         let options = law_options();
         format!(
             r#"<section id="controls"><h3>Controls</h3>
-<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="reset" id="btn-reset">Reset learning</button></div>
+<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
 <form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
 <form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>

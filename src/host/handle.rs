@@ -7,7 +7,7 @@ use std::sync::Arc;
 use tokio::sync::{mpsc, oneshot, watch};
 
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
-use crate::station::{Control, ControlError, Station, StationSnapshot};
+use crate::station::{admit_robot, Control, ControlError, Station, StationSnapshot};
 use crate::storage::{AcceptedCycle, Store};
 
 /// What readers see of a station without waiting for its queue.
@@ -49,8 +49,12 @@ pub enum ExportError {
 type ControlReply = oneshot::Sender<Result<bool, ControlError>>;
 
 enum Command {
-    Submit(CycleMsg, oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>),
-    RobotOnline(bool),
+    Submit(
+        CycleMsg,
+        Option<String>,
+        oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>,
+    ),
+    Robot(String, bool),
     Control(Control, String, ControlReply),
     Export(oneshot::Sender<Result<SessionExport, ExportError>>),
 }
@@ -98,11 +102,15 @@ impl StationHandle {
                     break;
                 };
                 match cmd {
-                    Command::Submit(msg, reply) => {
+                    Command::Submit(msg, robot, reply) => {
                         let cycle = msg.cycle;
                         let before = station.accepted().last().map(|c| c.msg.cycle);
                         let Some((st, sto, result)) =
-                            off_runtime(station, store, move |st, sto| st.submit(&msg, sto)).await
+                            off_runtime(station, store, move |st, sto| {
+                                st.admit_robot(robot.as_deref())
+                                    .and_then(|()| st.submit(&msg, sto))
+                            })
+                            .await
                         else {
                             let _ = reply.send(Err(internal("station task panicked")));
                             break;
@@ -118,11 +126,11 @@ impl StationHandle {
                         publish(&view_tx, &station);
                         let _ = reply.send(result);
                     }
-                    Command::RobotOnline(online) => {
-                        tracing::info!(station = station.id(), online, "robot presence");
+                    Command::Robot(robot, present) => {
+                        tracing::info!(station = station.id(), robot = %robot, present, "robot presence");
                         let Some((st, sto, stored)) =
                             off_runtime(station, store, move |st, sto| {
-                                st.set_robot_online(online, sto)
+                                st.robot_presence(&robot, present, sto)
                             })
                             .await
                         else {
@@ -192,19 +200,39 @@ impl StationHandle {
         Self { tx, view }
     }
 
-    /// Submits a finished cycle; resolves once it is committed (or refused).
-    pub async fn submit(&self, msg: CycleMsg) -> Result<TrajectoryMsg, ErrorMsg> {
+    /// Submits a finished cycle run by `robot` (as it names itself); resolves once it is
+    /// committed, or refused (`station_busy` if the station serves another robot).
+    pub async fn submit(
+        &self,
+        msg: CycleMsg,
+        robot: Option<String>,
+    ) -> Result<TrajectoryMsg, ErrorMsg> {
         let (tx, rx) = oneshot::channel();
         self.tx
-            .send(Command::Submit(msg, tx))
+            .send(Command::Submit(msg, robot, tx))
             .await
             .map_err(|_| internal("station task stopped"))?;
         rx.await.map_err(|_| internal("station task stopped"))?
     }
 
-    /// Records robot presence.
-    pub async fn robot_online(&self, online: bool) {
-        let _ = self.tx.send(Command::RobotOnline(online)).await;
+    /// Records that `robot`'s liveliness token appeared or vanished.
+    pub async fn robot_presence(&self, robot: &str, present: bool) {
+        let _ = self
+            .tx
+            .send(Command::Robot(robot.to_string(), present))
+            .await;
+    }
+
+    /// The trajectory to run next, for `robot` (as it names itself): `station_busy` if the
+    /// station serves another robot.
+    pub fn trajectory_for(&self, robot: Option<&str>) -> Result<TrajectoryMsg, ErrorMsg> {
+        let view = self.view.borrow();
+        admit_robot(view.status.robot.as_deref(), robot).map_err(|r| ErrorMsg {
+            code: r.code,
+            message: r.message,
+            expected_cycle: Some(view.trajectory.cycle),
+        })?;
+        Ok(view.trajectory.clone())
     }
 
     /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves

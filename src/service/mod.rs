@@ -3,7 +3,8 @@
 //!
 //! Key expressions (see `proto/README.md`): `<prefix>/<station>/trajectory` and
 //! `<prefix>/<station>/cycle` (queryables), `<prefix>/<station>/status` (queryable and
-//! published on every change), liveliness `<prefix>/<station>/robot` (robots) and
+//! published on every change), liveliness `<prefix>/<station>/robot/<robot>` (robots; a
+//! robot names itself by the same id in the attachment of its queries) and
 //! `<prefix>/service/<instance>` (this service).
 
 mod config;
@@ -93,7 +94,7 @@ impl Service {
 
         let robots = session
             .liveliness()
-            .declare_subscriber(format!("{prefix}/*/robot"))
+            .declare_subscriber(format!("{prefix}/*/robot/*"))
             .history(true)
             .await
             .map_err(zerr)?;
@@ -102,10 +103,13 @@ impl Service {
             let prefix = prefix.clone();
             tasks.push(tokio::spawn(async move {
                 while let Ok(sample) = robots.recv_async().await {
-                    if let Some(id) = station_of(sample.key_expr().as_str(), &prefix) {
-                        if let Some(h) = stations.station(id) {
-                            h.robot_online(sample.kind() == SampleKind::Put).await;
-                        }
+                    let key = sample.key_expr().as_str();
+                    let (Some(id), Some(robot)) = (station_of(key, &prefix), robot_of(key)) else {
+                        continue;
+                    };
+                    if let Some(h) = stations.station(id) {
+                        h.robot_presence(robot, sample.kind() == SampleKind::Put)
+                            .await;
                     }
                 }
             }));
@@ -147,6 +151,18 @@ fn station_of<'a>(key: &'a str, prefix: &str) -> Option<&'a str> {
         .next()
 }
 
+/// `<prefix>/<station>/robot/<robot>` -> `<robot>`.
+fn robot_of(key: &str) -> Option<&str> {
+    key.rsplit_once("/robot/").map(|(_, r)| r)
+}
+
+/// The robot a query names (its attachment, UTF-8), if any.
+fn robot_named(query: &Query) -> Option<String> {
+    query
+        .attachment()
+        .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok())
+}
+
 async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
     let key = query.key_expr().clone();
     let id = station_of(key.as_str(), prefix)
@@ -159,7 +175,9 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
             expected_cycle: None,
         }),
         Some(h) => match kind {
-            Kind::Trajectory => json(&h.view().trajectory),
+            Kind::Trajectory => h
+                .trajectory_for(robot_named(&query).as_deref())
+                .and_then(|t| json(&t)),
             Kind::Status => json(&h.view().status),
             Kind::Cycle => {
                 let size = query.payload().map_or(0, |p| p.len());
@@ -184,7 +202,7 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
                         message: format!("not a cycle message: {e}"),
                         expected_cycle: Some(h.view().trajectory.cycle),
                     }),
-                    Ok(msg) => match h.submit(msg).await {
+                    Ok(msg) => match h.submit(msg, robot_named(&query)).await {
                         Ok(t) => json(&t),
                         Err(e) => Err(e),
                     },

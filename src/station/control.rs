@@ -76,6 +76,10 @@ pub enum Control {
         /// The alarm's number (`id` in the status).
         alarm: u64,
     },
+    /// Release the robot the station serves: it serves the robot present longest other than
+    /// it from now on (a spare controller that should take over), or, if that robot is gone,
+    /// whichever announces itself next. Refused while the bound robot is the only one present.
+    Release,
 }
 
 /// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
@@ -91,6 +95,7 @@ enum ControlWire {
     Law { law: LawName },
     Limits(LimitsOverride),
     Acknowledge { alarm: u64 },
+    Release {},
 }
 
 impl From<ControlWire> for Control {
@@ -103,6 +108,7 @@ impl From<ControlWire> for Control {
             ControlWire::Law { law } => Control::Law { law },
             ControlWire::Limits(o) => Control::Limits(o),
             ControlWire::Acknowledge { alarm } => Control::Acknowledge { alarm },
+            ControlWire::Release {} => Control::Release,
         }
     }
 }
@@ -118,6 +124,7 @@ impl Control {
             Control::Law { .. } => AuditAction::Law,
             Control::Limits(_) => AuditAction::Limits,
             Control::Acknowledge { .. } => AuditAction::Acknowledge,
+            Control::Release => AuditAction::Release,
         }
     }
 }
@@ -279,6 +286,31 @@ impl Station {
                     &[Effect::Alarm(&event)],
                 )?;
                 self.alarms.apply(std::slice::from_ref(&event));
+                Ok(true)
+            }
+            Control::Release => {
+                let Some(old) = self.robots.bound.clone() else {
+                    return Ok(false);
+                };
+                let next = self.robots.released();
+                if next.bound.is_none() && self.robots.online() {
+                    return Err(refused(
+                        "release",
+                        format!(
+                            "robot {old} is the only one present; it is served until it is gone"
+                        ),
+                    ));
+                }
+                let events = self.robot_alarms(&next);
+                let mut effects: Vec<Effect<'_>> = events.iter().map(Effect::Alarm).collect();
+                effects.push(Effect::Binding(next.bound.as_deref()));
+                let new = next
+                    .bound
+                    .clone()
+                    .unwrap_or_else(|| "nobody (the next robot to announce itself)".into());
+                store.record_action(&audit(old, new), &effects)?;
+                self.robots = next;
+                self.alarms.apply(&events);
                 Ok(true)
             }
         }

@@ -9,6 +9,7 @@ mod id;
 mod learner;
 mod open;
 mod overrides;
+mod robots;
 mod safety;
 mod snapshot;
 #[allow(clippy::module_inception)]
@@ -25,6 +26,7 @@ pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
 pub use learner::KEEP_HISTORY;
 pub use overrides::StoredOverrides;
+pub use robots::admit_robot;
 pub use safety::SafetyEnvelope;
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
 pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES};

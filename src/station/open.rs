@@ -6,6 +6,7 @@ use super::alarms::{alarm, now, Alarms, NewAlarm};
 use super::control::{check_moment_alarm, law_for};
 use super::learner::{record, Learner};
 use super::overrides::{Overrides, StoredOverrides};
+use super::robots::RobotBinding;
 use super::safety::SafetyEnvelope;
 use super::station::{
     first_trajectory, stored_state, trajectory_msg, Session, Station, StationError,
@@ -100,7 +101,8 @@ impl Station {
         raised.retain(|a| !alarms.unacknowledged(a.code));
         let events = alarms.raise(&raised, now());
         if !events.is_empty() {
-            store.record_alarms(&events)?;
+            let effects: Vec<_> = events.iter().map(crate::storage::Effect::Alarm).collect();
+            store.record_system(&id, &effects)?;
             alarms.apply(&events);
         }
         let history = accepted
@@ -124,7 +126,7 @@ impl Station {
                 moment_alarm,
             },
             state,
-            robot_online: false,
+            robots: RobotBinding::restored(store.robot_binding(&id)?),
         })
     }
 }

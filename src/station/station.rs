@@ -10,7 +10,9 @@ use thiserror::Error;
 use super::alarms::{alarm, now, Alarms, Ending};
 use super::learner::{trim, Learner};
 use super::overrides::Overrides;
+use super::robots::{admit_robot, RobotBinding};
 use super::safety::SafetyEnvelope;
+use super::validate::Refusal;
 use super::{StationConfig, METRICS_HISTORY};
 use crate::law::LearningLaw;
 use crate::limits::InputLimits;
@@ -21,7 +23,7 @@ use crate::protocol::{
 };
 use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
-use crate::storage::{AcceptedCycle, Store, StoreError};
+use crate::storage::{AcceptedCycle, AlarmEvent, Effect, Store, StoreError};
 
 /// Why a station cannot be opened.
 #[derive(Debug, Error)]
@@ -119,8 +121,8 @@ pub struct Station {
     pub(super) overrides: Overrides,
     /// Learning state.
     pub(super) state: LearningState,
-    /// Whether the robot's liveliness token is present.
-    pub(super) robot_online: bool,
+    /// The robot served and the robots present.
+    pub(super) robots: RobotBinding,
 }
 
 /// The learning state as stored: `converged` is a reading of the learning, stored as
@@ -180,50 +182,96 @@ impl Station {
             cycle: self.session.trajectory.cycle,
             law: self.config.law.kind(),
             state: self.state,
-            robot_online: self.robot_online,
+            robot_online: self.robots.online(),
+            robot: self.robots.bound.clone(),
             last: self.session.accepted.last().map(|c| c.metrics.clone()),
             alarms: self.alarms.shown(),
             alarm_signal: self.alarms.signal(),
         }
     }
 
-    /// Records the robot's presence (from its liveliness token).
-    /// Losing the robot mid-session (cycles accepted, not halted) raises `robot_offline`
-    /// (stored first); its return ends that alarm's condition and the session continues where
-    /// it stopped. Presence and the alarm change take effect even if storing fails (an alarm
+    /// Whether this station serves a query of `robot` (the robot it is bound to, or anybody
+    /// while none is); `station_busy` if not.
+    pub fn admit_robot(&self, robot: Option<&str>) -> Result<(), Refusal> {
+        admit_robot(self.robots.bound.as_deref(), robot)
+    }
+
+    /// Records that `robot`'s liveliness token appeared (`present`) or vanished, and what
+    /// follows (see `robots.rs`): the first robot is bound; a second one raises the high
+    /// alarm `station_busy` (ended when only one is left); losing the bound robot mid-session
+    /// (cycles accepted, not halted) with no other to take over raises `robot_offline`, its
+    /// return ends it and the session continues where it stopped. The binding and the alarm
+    /// events are stored first; they take effect in memory even if storing fails (an alarm
     /// shown but not stored is safer than one hidden); the error is returned to be logged.
-    pub fn set_robot_online(
+    pub fn robot_presence(
         &mut self,
-        online: bool,
+        robot: &str,
+        present: bool,
         store: &mut dyn Store,
     ) -> Result<(), StoreError> {
-        let cycle = self.session.trajectory.cycle;
-        let events = if online {
-            self.alarms.end(Ending::RobotBack, &[], cycle, now())
-        } else if !self.session.accepted.is_empty()
+        let next = self.robots.after(robot, present);
+        let events = self.robot_alarms(&next);
+        let bound = next.bound.clone();
+        let mut effects: Vec<Effect<'_>> = events.iter().map(Effect::Alarm).collect();
+        if bound != self.robots.bound {
+            effects.push(Effect::Binding(bound.as_deref()));
+        }
+        let stored = if effects.is_empty() {
+            Ok(())
+        } else {
+            store.record_system(self.id(), &effects)
+        };
+        self.robots = next;
+        self.alarms.apply(&events);
+        stored
+    }
+
+    /// The alarm events of the robots' presence changing to `next`.
+    pub(super) fn robot_alarms(&self, next: &RobotBinding) -> Vec<AlarmEvent> {
+        let (cycle, at) = (self.session.trajectory.cycle, now());
+        let mut events = Vec::new();
+        if next.online() {
+            events.extend(self.alarms.end(Ending::RobotBack, &[], cycle, at));
+        } else if self.robots.online()
+            && !self.session.accepted.is_empty()
             && self.state != LearningState::Halted
             && !self.alarms.present(AlarmCode::RobotOffline)
         {
-            self.alarms.raise(
+            events.extend(self.alarms.raise(
                 &[alarm(
                     AlarmPriority::Medium,
                     AlarmCode::RobotOffline,
                     format!("the robot's liveliness token vanished; cycle {cycle} is pending"),
                     cycle,
                 )],
-                now(),
-            )
-        } else {
-            Vec::new()
-        };
-        let stored = if events.is_empty() {
-            Ok(())
-        } else {
-            store.record_alarms(&events)
-        };
-        self.robot_online = online;
-        self.alarms.apply(&events);
-        stored
+                at,
+            ));
+        }
+        if !next.contested() {
+            events.extend(self.alarms.end(Ending::SecondRobotGone, &[], cycle, at));
+        } else if !self.alarms.present(AlarmCode::StationBusy) {
+            let bound = next.bound.as_deref().unwrap_or("?");
+            let others: Vec<&str> = next
+                .present
+                .iter()
+                .map(String::as_str)
+                .filter(|r| *r != bound)
+                .collect();
+            events.extend(self.alarms.raise(
+                &[alarm(
+                    AlarmPriority::High,
+                    AlarmCode::StationBusy,
+                    format!(
+                        "another robot controller ({}) announced itself for this station, \
+                         which serves robot {bound}; it is refused",
+                        others.join(", ")
+                    ),
+                    cycle,
+                )],
+                at,
+            ));
+        }
+        events
     }
 
     /// Replaces the learning law: a custom law, or a deliberately faulty one to test the

@@ -143,6 +143,8 @@ pub enum AuditAction {
     Law,
     /// An alarm acknowledged.
     Acknowledge,
+    /// The station's robot released: it serves the next robot present.
+    Release,
     /// Safety limits overridden.
     Limits,
     /// Account created or replaced.
@@ -170,8 +172,10 @@ pub enum Effect<'a> {
     Reissue(i64, &'a TrajectoryMsg),
     /// The trajectory a reissue replaced is kept for its cycle (the robot may be running it).
     Supersede(i64, &'a TrajectoryMsg),
-    /// An alarm event is appended (an acknowledgement, the ends a reset causes).
+    /// An alarm event is appended (raised, ended, acknowledged).
     Alarm(&'a AlarmEvent),
+    /// The station serves this robot from now on (`None`: nobody is bound).
+    Binding(Option<&'a str>),
     /// A new session starts (ending the active one) with its first trajectory.
     NewSession {
         /// Patient pseudonym.
@@ -198,8 +202,11 @@ pub trait Store: Send {
         audit: &AuditEntry,
         effects: &[Effect<'_>],
     ) -> Result<Option<i64>, StoreError>;
-    /// Appends alarm events (raised, ended) not tied to a cycle or an audited action.
-    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError>;
+    /// Applies `effects` the station makes by itself, not tied to a cycle or a person's
+    /// action (alarm events, the robot binding), all or nothing; not audited.
+    fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError>;
+    /// The robot the station was last bound to, if any.
+    fn robot_binding(&mut self, station: &str) -> Result<Option<String>, StoreError>;
     /// Every alarm event of a station, oldest first.
     fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError>;
     /// The audit trail, oldest first; of one station, or all of it.
@@ -280,8 +287,11 @@ impl Store for SharedStore {
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.with(|s| s.audit_trail(station))
     }
-    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
-        self.with(|s| s.record_alarms(events))
+    fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
+        self.with(|s| s.record_system(station, effects))
+    }
+    fn robot_binding(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.with(|s| s.robot_binding(station))
     }
     fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
         self.with(|s| s.alarm_log(station))
@@ -362,6 +372,7 @@ mod tests {
             (AuditAction::Law, "law"),
             (AuditAction::Limits, "limits"),
             (AuditAction::Acknowledge, "acknowledge"),
+            (AuditAction::Release, "release"),
             (AuditAction::UserAdd, "user_add"),
             (AuditAction::UserDelete, "user_delete"),
         ] {

@@ -84,7 +84,8 @@ pub async fn get(
     panic!("no answer on {key}");
 }
 
-/// The trajectory a robot fetches now over Zenoh.
+/// The trajectory a robot fetches now over Zenoh (a query naming no robot: served while the
+/// station is bound to none).
 pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
     serde_json::from_str(
         &get(s, &format!("rehab/{station}/trajectory"), None)
@@ -92,6 +93,19 @@ pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
             .unwrap(),
     )
     .unwrap()
+}
+
+/// The trajectory the robot `robot` (as it names itself) fetches now over Zenoh.
+pub async fn trajectory_as(s: &zenoh::Session, station: &str, robot: &str) -> TrajectoryMsg {
+    let replies = s
+        .get(format!("rehab/{station}/trajectory"))
+        .attachment(robot.to_string())
+        .timeout(Duration::from_secs(5))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("an answer");
+    let sample = reply.result().expect("a trajectory");
+    serde_json::from_slice(&sample.payload().to_bytes()).unwrap()
 }
 
 /// Creates an account directly in the service database.

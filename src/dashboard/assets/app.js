@@ -147,7 +147,7 @@ function renderStation(d) {
   const state = document.getElementById("state");
   state.textContent = s.state; state.className = "badge " + s.state;
   const robot = document.getElementById("robot");
-  robot.textContent = "robot " + (s.robot_online ? "online" : "offline"); robot.className = "badge " + (s.robot_online ? "online" : "offline");
+  robot.textContent = "robot " + (s.robot_online ? "online" : "offline") + (s.robot ? ` (${s.robot})` : ""); robot.className = "badge " + (s.robot_online ? "online" : "offline");
   document.getElementById("summary").textContent =
     `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` + (d.trajectory.halt ? " · next trajectory: HALT" : "");
   const alarms = document.getElementById("alarms"); alarms.replaceChildren();

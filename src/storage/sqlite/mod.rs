@@ -58,6 +58,13 @@ CREATE TRIGGER IF NOT EXISTS alarm_log_no_update BEFORE UPDATE ON alarm_log
 BEGIN SELECT RAISE(ABORT, 'the alarm log is append-only'); END;
 CREATE TRIGGER IF NOT EXISTS alarm_log_no_delete BEFORE DELETE ON alarm_log
 BEGIN SELECT RAISE(ABORT, 'the alarm log is append-only'); END;
+CREATE TABLE IF NOT EXISTS robot_bindings (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    station TEXT NOT NULL,
+    at REAL NOT NULL,
+    by TEXT NOT NULL,
+    robot TEXT
+);
 CREATE TABLE IF NOT EXISTS overrides (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     station TEXT NOT NULL,
@@ -179,11 +186,12 @@ fn named<T: for<'de> serde::Deserialize<'de>>(column: usize, text: String) -> ru
     })
 }
 
-/// Applies `effects` and appends `audit` inside `tx`; the id of a session started by
+/// Applies `effects` on `station`, made by `by`, inside `tx`; the id of a session started by
 /// [`Effect::NewSession`].
-fn apply_action(
+fn apply_effects(
     tx: &Connection,
-    audit: &AuditEntry,
+    station: &str,
+    by: &str,
     effects: &[Effect<'_>],
 ) -> Result<Option<i64>, StoreError> {
     let mut session = None;
@@ -192,19 +200,26 @@ fn apply_action(
             Effect::State(state) => {
                 tx.execute(
                     "INSERT INTO state_changes (station, at, by, state) VALUES (?1, ?2, ?3, ?4)",
-                    params![audit.station, now(), audit.user, wire_name(&state)],
+                    params![station, now(), by, wire_name(&state)],
                 )
                 .map_err(err)?;
             }
             Effect::Overrides(json) => {
                 tx.execute(
                     "INSERT INTO overrides (station, at, overrides) VALUES (?1, ?2, ?3)",
-                    params![audit.station, now(), json],
+                    params![station, now(), json],
                 )
                 .map_err(err)?;
             }
             Effect::Reissue(id, t) => insert_trajectory(tx, id, t)?,
             Effect::Alarm(e) => insert_alarm(tx, e)?,
+            Effect::Binding(robot) => {
+                tx.execute(
+                    "INSERT INTO robot_bindings (station, at, by, robot) VALUES (?1, ?2, ?3, ?4)",
+                    params![station, now(), by, robot],
+                )
+                .map_err(err)?;
+            }
             Effect::Supersede(id, t) => {
                 tx.execute(
                     "INSERT OR REPLACE INTO superseded (session, cycle, at, payload)
@@ -219,10 +234,21 @@ fn apply_action(
                 .map_err(err)?;
             }
             Effect::NewSession { patient, first } => {
-                session = Some(insert_session(tx, &audit.station, patient, first)?);
+                session = Some(insert_session(tx, station, patient, first)?);
             }
         }
     }
+    Ok(session)
+}
+
+/// Applies `effects` and appends `audit` inside `tx`; the id of a session started by
+/// [`Effect::NewSession`].
+fn apply_action(
+    tx: &Connection,
+    audit: &AuditEntry,
+    effects: &[Effect<'_>],
+) -> Result<Option<i64>, StoreError> {
+    let session = apply_effects(tx, &audit.station, &audit.user, effects)?;
     insert_audit(tx, audit)?;
     Ok(session)
 }
@@ -457,12 +483,22 @@ impl Store for SqliteStore {
         tx.commit().map_err(err)
     }
 
-    fn record_alarms(&mut self, events: &[AlarmEvent]) -> Result<(), StoreError> {
+    fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
-        for e in events {
-            insert_alarm(&tx, e)?;
-        }
+        apply_effects(&tx, station, "system", effects)?;
         tx.commit().map_err(err)
+    }
+
+    fn robot_binding(&mut self, station: &str) -> Result<Option<String>, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT robot FROM robot_bindings WHERE station = ?1 ORDER BY id DESC LIMIT 1",
+                params![station],
+                |r| r.get::<_, Option<String>>(0),
+            )
+            .optional()
+            .map(Option::flatten)
+            .map_err(err)
     }
 
     fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError> {
