@@ -15,6 +15,7 @@ mod common;
 use std::sync::Mutex;
 
 use proptest::prelude::*;
+use proptest::strategy::ValueTree;
 use proptest::test_runner::TestRunner;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{parse_problem, solve_json, MAX_PROBLEM_BYTES};
@@ -509,4 +510,187 @@ fn huge_inputs_are_refused_before_they_are_used() {
     let big = format!("{{\"pad\": \"{}\"}}", "x".repeat(MAX_PROBLEM_BYTES));
     let e = parse_problem(&big).unwrap_err();
     assert!(e.message.contains("exceed"), "{e}");
+}
+
+/// Counts of one long campaign: inputs, fates by name, panics.
+#[derive(Default)]
+struct Tally {
+    inputs: usize,
+    fates: std::collections::BTreeMap<String, usize>,
+    panics: usize,
+}
+
+impl Tally {
+    fn count(&mut self, fate: Result<String, ()>) {
+        self.inputs += 1;
+        match fate {
+            Ok(name) => *self.fates.entry(name).or_default() += 1,
+            Err(()) => self.panics += 1,
+        }
+    }
+}
+
+/// Runs `cases` inputs of `strategy` through `judge` (its fate's name), catching panics.
+fn long_campaign<S: Strategy>(
+    cases: usize,
+    strategy: S,
+    judge: impl Fn(S::Value) -> String,
+) -> Tally
+where
+    S::Value: std::panic::UnwindSafe,
+{
+    let mut runner = TestRunner::new(ProptestConfig::with_cases(cases as u32));
+    let mut tally = Tally::default();
+    for _ in 0..cases {
+        let v = strategy.new_tree(&mut runner).unwrap().current();
+        let run = std::panic::AssertUnwindSafe(|| judge(v));
+        tally.count(std::panic::catch_unwind(run).map_err(|_| ()));
+    }
+    tally
+}
+
+/// The fate of bytes offered as a cycle: the decoder's refusal, the station's admission
+/// checks (lengths: a refusal; a non-finite or implausible value: a hazard that halts), or
+/// accepted for learning.
+fn cycle_fate(bytes: &[u8]) -> String {
+    let device = rehab_ilc::limits::InputLimits::paper();
+    match decode_strict::<CycleMsg>(bytes) {
+        Err(_) => "refused: malformed".into(),
+        Ok(msg) => match rehab_ilc::station::check_lengths(&msg, 71, &device) {
+            Err(r) => format!("refused: {}", rehab_ilc::protocol::wire_name(&r.code)),
+            Ok(()) => match rehab_ilc::station::implausible(&msg, &device) {
+                Some(_) => "hazard: implausible_measurement (halts)".into(),
+                None => "accepted".into(),
+            },
+        },
+    }
+}
+
+/// The fate of text offered to `rehab-ilc step`: the decoder's refusal, the problem's
+/// validation (by field), or a prepared step (not solved: the solver is the engine tests').
+fn step_fate(text: &str) -> String {
+    match parse_problem(text) {
+        Err(_) => "refused: malformed".into(),
+        Ok(p) => match p.prepare() {
+            Err(e) => {
+                // by field, element indices folded: `history[].alpha[]`
+                let mut field = String::new();
+                let mut in_index = false;
+                for ch in e.field.chars() {
+                    match ch {
+                        '[' => {
+                            in_index = true;
+                            field.push_str("[]");
+                        }
+                        ']' => in_index = false,
+                        c if !in_index => field.push(c),
+                        _ => {}
+                    }
+                }
+                format!("refused: {field}")
+            }
+            Ok(_) => "accepted".into(),
+        },
+    }
+}
+
+/// The fate of a body offered to the dashboard's control endpoint (its decoder).
+fn control_fate(bytes: &[u8]) -> String {
+    match decode_strict::<rehab_ilc::station::Control>(bytes) {
+        Err(_) => "refused: malformed".into(),
+        Ok(c) => format!("accepted: {}", c.action().as_str()),
+    }
+}
+
+const CONTROL_SITES: &[&str] = &[
+    "/action",
+    "/alpha/*",
+    "/alpha",
+    "/y/*",
+    "/alpha_rate",
+    "/y_rate",
+    "/moment_alarm",
+    "/law",
+    "/alarm",
+];
+
+/// On demand (`cargo test --release --test fuzz -- --ignored --nocapture`; `FUZZ_INPUTS`
+/// inputs in all, default 10^6, a third per decoder, each a mix of one-field-wrong documents,
+/// mutated bytes and arbitrary bytes): prints inputs, fates by code and wall time per
+/// decoder; fails on any panic or on a decoder that accepts or refuses everything.
+#[test]
+#[ignore = "long: about a million inputs"]
+fn a_million_inputs_across_the_cycle_step_and_control_decoders() {
+    let total: usize = std::env::var("FUZZ_INPUTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let per = total.div_ceil(3);
+    let cycle = valid_cycle();
+    let controls = [
+        json!({"action": "pause"}),
+        json!({"action": "limits", "alpha": [-2.0, 2.0], "y": [0.66, 0.8], "alpha_rate": 0.2,
+               "y_rate": 0.01, "moment_alarm": 30.0}),
+        json!({"action": "law", "law": "noilc"}),
+        json!({"action": "acknowledge", "alarm": 3}),
+        json!({"action": "release"}),
+    ];
+    let step_doc: Value = serde_json::from_str(EXAMPLE).unwrap();
+    let start = std::time::Instant::now();
+    let report = |name: &str, t: &Tally, since: std::time::Instant| {
+        println!(
+            "fuzz-long {name}: {} inputs in {:.1} s, {} panics",
+            t.inputs,
+            since.elapsed().as_secs_f64(),
+            t.panics
+        );
+        for (fate, n) in &t.fates {
+            println!("  {n:>8}  {fate}");
+        }
+    };
+    let mixed_bytes = |valid: Value, sites: &'static [&'static str]| {
+        let text = valid.to_string();
+        prop_oneof![
+            2 => structured(valid, sites).prop_map(|(_, t)| t.into_bytes()),
+            1 => mutated(text.clone()),
+            1 => arbitrary_or_framed(text),
+        ]
+    };
+    let t0 = std::time::Instant::now();
+    let cycles = long_campaign(per, mixed_bytes(cycle, CYCLE_SITES), |b| cycle_fate(&b));
+    report("cycle decoder", &cycles, t0);
+    let t0 = std::time::Instant::now();
+    let steps = long_campaign(per, mixed_bytes(step_doc, STEP_SITES), |b| {
+        step_fate(&String::from_utf8_lossy(&b))
+    });
+    report("step decoder", &steps, t0);
+    let t0 = std::time::Instant::now();
+    let control_docs = proptest::sample::select(controls.to_vec());
+    let bodies = control_docs.prop_flat_map(|doc| mixed_bytes(doc, CONTROL_SITES));
+    let control = long_campaign(per, bodies, |b| control_fate(&b));
+    report("control decoder", &control, t0);
+    println!(
+        "fuzz-long total: {} inputs in {:.1} s",
+        cycles.inputs + steps.inputs + control.inputs,
+        start.elapsed().as_secs_f64()
+    );
+    for (name, t) in [("cycle", &cycles), ("step", &steps), ("control", &control)] {
+        assert_eq!(t.panics, 0, "{name}: panics");
+        let accepted: usize = t
+            .fates
+            .iter()
+            .filter(|(f, _)| f.starts_with("accepted"))
+            .map(|(_, n)| n)
+            .sum();
+        if let Err(e) = judge(
+            t.inputs,
+            accepted,
+            &Bounds {
+                accepted: 0.05,
+                refused: 0.2,
+            },
+        ) {
+            panic!("{name}: {e}");
+        }
+    }
 }
