@@ -15,6 +15,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::pki::{ca, deploy_config, leaf};
+use common::service::ask;
 use common::{ports, station};
 use rehab_ilc::app::{App, ServeConfig};
 use rehab_ilc::plant::KneeType;
@@ -176,25 +177,6 @@ async fn robot_session(
     robot: &str,
 ) -> zenoh::Result<zenoh::Session> {
     zenoh::open(robot_settings(dir, tls, port, robot).to_zenoh().unwrap()).await
-}
-
-/// `Some(payload)` of the first reply, `None` when nothing answers within 2 s (3 tries).
-async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Option<String> {
-    for _ in 0..3 {
-        let mut g = s.get(key).timeout(Duration::from_secs(2));
-        if let Some(p) = payload.clone() {
-            g = g.payload(p);
-        }
-        let replies = g.await.ok()?;
-        if let Ok(reply) = replies.recv_async().await {
-            return Some(match reply.result() {
-                Ok(sample) => String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap(),
-                Err(e) => String::from_utf8(e.payload().to_bytes().into_owned()).unwrap(),
-            });
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    None
 }
 
 fn online(service: &App, station: &str) -> bool {

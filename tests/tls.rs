@@ -8,7 +8,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use common::pki::{ca, deploy_config, leaf};
-use common::service::{config, start};
+use common::service::{ask, config, start};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
 use rehab_ilc::service::ZenohSettings;
 
@@ -32,25 +32,6 @@ async fn robot_session(
         ..ZenohSettings::default()
     };
     zenoh::open(settings.to_zenoh().unwrap()).await
-}
-
-/// `Some(payload)` of the first reply, `None` when nothing answers within 2 s.
-async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Option<String> {
-    for _ in 0..3 {
-        let mut g = s.get(key).timeout(Duration::from_secs(2));
-        if let Some(p) = payload.clone() {
-            g = g.payload(p);
-        }
-        let replies = g.await.ok()?;
-        if let Ok(reply) = replies.recv_async().await {
-            return Some(match reply.result() {
-                Ok(sample) => String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap(),
-                Err(e) => String::from_utf8(e.payload().to_bytes().into_owned()).unwrap(),
-            });
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-    None
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -84,6 +84,25 @@ pub async fn get(
     panic!("no answer on {key}");
 }
 
+/// `Some(payload)` of the first reply, `None` when nothing answers within 2 s (3 tries).
+pub async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Option<String> {
+    for _ in 0..3 {
+        let mut g = s.get(key).timeout(Duration::from_secs(2));
+        if let Some(p) = payload.clone() {
+            g = g.payload(p);
+        }
+        let replies = g.await.ok()?;
+        if let Ok(reply) = replies.recv_async().await {
+            return Some(match reply.result() {
+                Ok(sample) => String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap(),
+                Err(e) => String::from_utf8(e.payload().to_bytes().into_owned()).unwrap(),
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    None
+}
+
 /// The trajectory a robot fetches now over Zenoh (a query naming no robot: served while the
 /// station is bound to none).
 pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
