@@ -41,3 +41,15 @@ pub fn channel_max_abs(v: &DVector<f64>, channels: usize, channel: usize) -> f64
         .step_by(channels)
         .fold(0.0, |m, x| m.max(x.abs()))
 }
+
+/// The last-sample rule (`docs/conventions.md` section 3): `u(N) = u(N-1)` per channel of a
+/// lifted input. The last sample reaches no output (relative degree one), so it holds the pose
+/// before it: no step at the end of a cycle.
+pub fn hold_last_sample(u: &mut DVector<f64>, channels: usize) {
+    let n = u.len();
+    if n >= 2 * channels {
+        for c in 0..channels {
+            u[n - channels + c] = u[n - 2 * channels + c];
+        }
+    }
+}

@@ -7,7 +7,6 @@ use rehab_ilc::limits::{ChannelLimits, InputLimits};
 use rehab_ilc::model::LiftedSystem;
 use rehab_ilc::solver::{solve_norm_optimal, NoilcProblem, QpStep, TrackingWeights};
 
-/// Rows `a'du <= b` of (9d), (9e) on `base + du`, in raw units.
 /// The solver's NOILC step, which must exist for these problems.
 fn solve(
     system: &LiftedSystem,
@@ -26,6 +25,8 @@ fn solve(
     .unwrap()
 }
 
+/// Rows `a'du <= b` of (9d), (9e) on `base + du`, in raw units, and the last-sample rule
+/// `(base + du)(N) = (base + du)(N-1)` as a pair of opposite rows.
 fn constraints(limits: &InputLimits, base: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
     let n = base.len();
     let l = limits.len();
@@ -39,6 +40,12 @@ fn constraints(limits: &InputLimits, base: &DVector<f64>) -> (DMatrix<f64>, DVec
             rows.push((vec![(i, 1.0), (i - l, -1.0)], ch.rate - d));
             rows.push((vec![(i, -1.0), (i - l, 1.0)], ch.rate + d));
         }
+    }
+    for c in 0..l {
+        let (last, before) = (n - l + c, n - 2 * l + c);
+        let hold = base[before] - base[last];
+        rows.push((vec![(last, 1.0), (before, -1.0)], hold));
+        rows.push((vec![(last, -1.0), (before, 1.0)], -hold));
     }
     let mut a = DMatrix::zeros(rows.len(), n);
     let mut b = DVector::zeros(rows.len());

@@ -6,7 +6,7 @@ use std::time::Instant;
 use nalgebra::DVector;
 
 use super::{Diagnostics, LawError, LawName, LearningLaw, StepContext, StepOutcome, StepStatus};
-use crate::solver::project_onto_limits;
+use crate::solver::project_onto_step_inputs;
 
 /// Unit in which each output channel's error enters the update: M in Nm (factor 1), Theta in
 /// **radians** (factor pi/180). With the paper's gains this gives the per-cycle contraction
@@ -17,15 +17,16 @@ pub const LEARNING_ERROR_UNITS: [f64; 2] = [1.0, PI / 180.0];
 
 /// `du_{j+1}(k) = sum_p eta_p s_c e_{j-p}(k+1)` per channel, then projection onto the limits.
 ///
-/// - relative-degree shift: input sample k learns from error sample k + 1 (the first block row
-///   of G is zero, so u(k) first acts on y(k+1)); the last sample repeats the change of the
-///   one before it, `du(N) = du(N-1)`, which keeps the rate bound meaningful at the end;
+/// - relative-degree shift: input sample k learns from error sample k + 1 (u(k) first acts on
+///   y(k + 1); u(0) also acts on y(0) through the initial state, but y(1) sees it with the same
+///   gain); the last sample follows the last-sample rule `u(N) = u(N-1)`
+///   (`docs/conventions.md` section 3);
 /// - sign: `s_c = sign((C B)_cc) * unit_c` makes each channel's update reduce its error
 ///   (`K < 0` for both of the paper's channels) with the unit convention of
 ///   [`LEARNING_ERROR_UNITS`];
 /// - with fewer finished cycles than gains only the available cycles are used;
-/// - the result `u_j + du` is projected onto (9d) and (9e) by
-///   [`project_onto_limits`] (closest admissible input, range-scaled Euclidean distance).
+/// - the result `u_j + du` is projected onto (9d), (9e) and the last-sample rule by
+///   [`project_onto_step_inputs`] (closest admissible input, range-scaled Euclidean distance).
 #[derive(Debug, Clone)]
 pub struct HigherOrderIlc {
     kind: LawName,
@@ -66,11 +67,9 @@ impl LearningLaw for HigherOrderIlc {
                 }
             }
         }
-        for c in 0..l {
-            du[(n1 - 1) * l + c] = du[(n1 - 2) * l + c];
-        }
-        let target = &ctx.last()?.input + du;
-        let input = project_onto_limits(sys, ctx.limits, &target)?;
+        let mut target = &ctx.last()?.input + du;
+        crate::signal::hold_last_sample(&mut target, l);
+        let input = project_onto_step_inputs(sys, ctx.limits, &target)?;
         let status = if input == target {
             StepStatus::Direct
         } else {

@@ -1,7 +1,10 @@
 //! The learning laws behind one interface: finished cycles in, next input trajectory out.
 //!
 //! Every law returns an input that satisfies the input bounds (9d) and per-sample rate bounds
-//! (9e) of the limits it is given; laws without an optimiser project onto them.
+//! (9e) of the limits it is given; laws without an optimiser project onto them. Every law's
+//! input holds its last sample, `u_{j+1}(N) = u_{j+1}(N-1)` (the last-sample rule,
+//! `docs/conventions.md` section 3): the optimisers have it as a constraint of their programs,
+//! and [`finish_input`] makes it exact after the final feasibility repair.
 
 mod adaptive;
 mod hoilc;
@@ -188,6 +191,16 @@ pub enum LawError {
     /// The optimiser failed.
     #[error(transparent)]
     Solver(#[from] SolverError),
+}
+
+/// The last step of every law: [`InputLimits::clamp_forward`] (removes solver tolerance residue
+/// from an admissible input) and then the last-sample rule `u(N) = u(N-1)`
+/// ([`crate::signal::hold_last_sample`]), which keeps the input admissible (a zero step from an
+/// admissible u(N-1)) and changes no output (u(N) reaches none).
+pub fn finish_input(limits: &InputLimits, mut input: DVector<f64>) -> DVector<f64> {
+    limits.clamp_forward(&mut input);
+    crate::signal::hold_last_sample(&mut input, limits.len());
+    input
 }
 
 /// The common interface of every law.

@@ -43,8 +43,7 @@ impl LearningLaw for NormOptimalIlc {
             error: &e,
             weights: &self.weights,
         })?;
-        let mut input = &last.input + step.du * self.learning_factor;
-        ctx.limits.clamp_forward(&mut input);
+        let input = super::finish_input(ctx.limits, &last.input + step.du * self.learning_factor);
         Ok(StepOutcome {
             input,
             diagnostics: Diagnostics {

@@ -88,8 +88,10 @@ impl LearningLaw for RobustIlc {
             _ => 1.0,
         };
         // 0 <= gain <= 1 keeps u_j + gain du feasible (convex combination of feasible inputs)
-        let mut input = &last.input + &step.step.du * gain.clamp(0.0, 1.0);
-        ctx.limits.clamp_forward(&mut input);
+        let input = super::finish_input(
+            ctx.limits,
+            &last.input + &step.step.du * gain.clamp(0.0, 1.0),
+        );
         let status = if step.stalled {
             StepStatus::Stalled
         } else if step.step.exact {

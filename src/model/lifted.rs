@@ -3,27 +3,70 @@
 //! Ordering (`docs/conventions.md` section 1, `proto/README.md`): sample-major, channels
 //! interleaved, `u = [alpha(0), y(0), alpha(1), y(1), ...]`,
 //! `y = [M(0), Theta(0), M(1), Theta(1), ...]`.
+//!
+//! Initial state (`docs/conventions.md` section 3): before every cycle the robot holds the
+//! plate at the cycle's first input u(0), so the lags start **at rest at u(0)**,
+//! `x(0) = (I - A)^-1 B u(0)`, not at zero. A change of u(0) therefore acts on the outputs from
+//! sample 0 on, and the lifted map from input to output is `y = G u` with
+//!
+//! ```text
+//! block (k, 0) = C A^(k-1) (I - A)^-1 B   for k >= 1,   block (0, 0) = C (I - A)^-1 B,
+//! block (k, i) = C A^(k-1-i) B            for k > i >= 1, zero otherwise,
+//! ```
+//!
+//! i.e. eq. (14) with its first column replaced by the initial state's free response plus
+//! u(0)'s forced response. [`InitialState::Zero`] keeps eq. (14) as printed (`x(0) = 0`).
 
 use nalgebra::{DMatrix, DVector};
 
 use super::{FirstOrderChannel, ModelError, StateSpace};
 
+/// How a cycle's state starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InitialState {
+    /// At rest at the first input: `x(0) = (I - A)^-1 B u(0)` (the robot holds u(0) before the
+    /// cycle; every plant of the project and the real leg press start so). The default.
+    #[default]
+    AtRest,
+    /// `x(0) = 0`: eq. (14) as printed, whose first block row is zero. Kept to compare with the
+    /// paper; it mispredicts a change of u(0) at samples 0 and 1.
+    Zero,
+}
+
 /// A discrete LTI model lifted over one cycle of `samples = N + 1` samples.
 ///
-/// `G` (eq. 14) has block `(k, i) = C A^(k-1-i) B` for `k > i` and zero otherwise, so its first
-/// block row is zero (relative degree one). The dense matrix is available through
-/// [`LiftedSystem::dense`]; solvers should use the recursion in [`LiftedSystem::model`]
-/// (`x(k+1) = A x(k) + B u(k)`, `x(0) = 0`), which keeps the cost linear in N.
+/// `G` has block `(k, i) = C A^(k-1-i) B` for `k > i >= 1` and zero for `k <= i`; its first
+/// block column depends on the [`InitialState`]: at rest (the default)
+/// `(k, 0) = C A^(k-1) (I - A)^-1 B` for `k >= 1` and `(0, 0) = C (I - A)^-1 B` (u(0) acts from
+/// sample 0, through the initial state); with a zero state eq. (14), `(k, 0) = C A^(k-1) B`,
+/// `(0, 0) = 0`. The dense matrix is available through [`LiftedSystem::dense`]; solvers should
+/// use the recursion (`x(k+1) = A x(k) + B u(k)`, `x(0) = X0 B u(0)` with
+/// [`LiftedSystem::initial_input_map`] `X0`), which keeps the cost linear in N.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LiftedSystem {
     model: StateSpace,
     samples: usize,
     ts: f64,
+    initial: InitialState,
+    /// `X0` with `x(1) = X0 B u(0)`: `(I - A)^-1` at rest, `I` for a zero state.
+    x1_of_u0: DMatrix<f64>,
 }
 
 impl LiftedSystem {
-    /// Lifts a state-space model over `samples` samples taken every `ts` seconds.
+    /// Lifts a state-space model over `samples` samples taken every `ts` seconds, starting
+    /// each cycle at rest at u(0) ([`InitialState::AtRest`]); fails when `I - A` is singular
+    /// (a model without a steady state has no rest).
     pub fn new(model: StateSpace, samples: usize, ts: f64) -> Result<Self, ModelError> {
+        Self::with_initial_state(model, samples, ts, InitialState::AtRest)
+    }
+
+    /// Lifts a state-space model with the given [`InitialState`].
+    pub fn with_initial_state(
+        model: StateSpace,
+        samples: usize,
+        ts: f64,
+        initial: InitialState,
+    ) -> Result<Self, ModelError> {
         if samples < 2 {
             return Err(ModelError::InvalidParameter {
                 field: "samples",
@@ -36,7 +79,29 @@ impl LiftedSystem {
                 reason: format!("must be a positive finite number, got {ts}"),
             });
         }
-        Ok(Self { model, samples, ts })
+        let n = model.states();
+        let x1_of_u0 = match initial {
+            InitialState::Zero => DMatrix::identity(n, n),
+            InitialState::AtRest => (DMatrix::identity(n, n) - &model.a)
+                .try_inverse()
+                .filter(|m| m.iter().all(|v| v.is_finite()))
+                .ok_or_else(|| ModelError::InvalidParameter {
+                    field: "initial_state",
+                    reason: "I - A is singular: the model has no rest to start a cycle at".into(),
+                })?,
+        };
+        Ok(Self {
+            model,
+            samples,
+            ts,
+            initial,
+            x1_of_u0,
+        })
+    }
+
+    /// The same model and samples with another initial state.
+    pub fn starting(&self, initial: InitialState) -> Result<Self, ModelError> {
+        Self::with_initial_state(self.model.clone(), self.samples, self.ts, initial)
     }
 
     /// Lifts decoupled first-order channels (the paper's model, eq. 14 with first-order blocks).
@@ -64,6 +129,20 @@ impl LiftedSystem {
     pub fn model(&self) -> &StateSpace {
         &self.model
     }
+    /// How a cycle's state starts.
+    pub fn initial_state(&self) -> InitialState {
+        self.initial
+    }
+    /// `X0` (n x n) with `x(1) = X0 B u(0)`: `(I - A)^-1` at rest (then also `x(0) = x(1)`,
+    /// the state held before the cycle), `I` for a zero initial state (`x(0) = 0`).
+    pub fn initial_input_map(&self) -> &DMatrix<f64> {
+        &self.x1_of_u0
+    }
+    /// Whether u(0) already acts on the outputs of sample 0 (at rest: `y(0) = C x(0)` with
+    /// `x(0) = (I - A)^-1 B u(0)`).
+    pub fn acts_at_sample_zero(&self) -> bool {
+        self.initial == InitialState::AtRest
+    }
     /// Samples per cycle, N + 1.
     pub fn samples(&self) -> usize {
         self.samples
@@ -89,7 +168,8 @@ impl LiftedSystem {
         self.outputs() * self.samples
     }
 
-    /// Dense `G` of eq. (14), size `m(N+1) x l(N+1)`, interleaved ordering.
+    /// Dense `G`, size `m(N+1) x l(N+1)`, interleaved ordering: eq. (14) with the first block
+    /// column of the [`InitialState`] (see [`LiftedSystem`]).
     pub fn dense(&self) -> DMatrix<f64> {
         let (m, l, n1) = (self.outputs(), self.inputs(), self.samples);
         let mut g = DMatrix::zeros(m * n1, l * n1);
@@ -97,16 +177,28 @@ impl LiftedSystem {
         let mut ab = self.model.b.clone();
         for lag in 1..n1 {
             let markov = &self.model.c * &ab;
-            for i in 0..n1 - lag {
+            for i in 1..n1 - lag {
                 let k = i + lag;
                 g.view_mut((k * m, i * l), (m, l)).copy_from(&markov);
             }
             ab = &self.model.a * ab;
         }
+        // first column: x(1) = X0 B u(0), x(k) = A^(k-1) x(1); at rest also y(0) = C x(1)
+        let mut x = &self.x1_of_u0 * &self.model.b;
+        if self.acts_at_sample_zero() {
+            g.view_mut((0, 0), (m, l)).copy_from(&(&self.model.c * &x));
+        }
+        for k in 1..n1 {
+            g.view_mut((k * m, 0), (m, l))
+                .copy_from(&(&self.model.c * &x));
+            x = &self.model.a * x;
+        }
         g
     }
 
-    /// `G du` by running the recursion (O(N n^2)), identical to `dense() * du`.
+    /// `G du` by running the recursion (O(N n^2)), identical to `dense() * du`:
+    /// `x(1) = X0 B du(0)`, `x(k+1) = A x(k) + B du(k)`, `y(k) = C x(k)`, and at rest
+    /// `y(0) = C x(1)` (the state held before the cycle).
     pub fn apply(&self, du: &DVector<f64>) -> DVector<f64> {
         let (m, l, n1) = (self.outputs(), self.inputs(), self.samples);
         assert_eq!(du.len(), l * n1, "lifted input has the wrong length");
@@ -114,14 +206,23 @@ impl LiftedSystem {
         let mut out = DVector::zeros(m * n1);
         for k in 1..n1 {
             let u_prev = du.rows((k - 1) * l, l);
-            x = &self.model.a * &x + &self.model.b * u_prev;
+            x = if k == 1 {
+                &self.x1_of_u0 * (&self.model.b * u_prev)
+            } else {
+                &self.model.a * &x + &self.model.b * u_prev
+            };
             out.rows_mut(k * m, m).copy_from(&(&self.model.c * &x));
+            if k == 1 && self.acts_at_sample_zero() {
+                out.rows_mut(0, m).copy_from(&(&self.model.c * &x));
+            }
         }
         out
     }
 
     /// `(a_c, b_c)` per channel when the model is decoupled first-order channels
-    /// (A and B diagonal, C = I, every `b_c != 0`): channel c is `z(k+1) = a_c z(k) + b_c u(k)`.
+    /// (A and B diagonal, C = I, every `b_c != 0`): channel c is `z(k+1) = a_c z(k) + b_c u(k)`,
+    /// starting from `z(1) = b_c / (1 - a_c) u(0) = z(0)` at rest or `z(1) = b_c u(0)`, `z(0) = 0`
+    /// from a zero state ([`LiftedSystem::initial_state`]).
     /// The structure-exploiting solver path needs exactly this form.
     pub fn decoupled_channels(&self) -> Option<Vec<(f64, f64)>> {
         let (a, b, c) = (&self.model.a, &self.model.b, &self.model.c);

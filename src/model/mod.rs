@@ -5,5 +5,5 @@
 mod lifted;
 mod state_space;
 
-pub use lifted::LiftedSystem;
+pub use lifted::{InitialState, LiftedSystem};
 pub use state_space::{FirstOrderChannel, ModelError, StateSpace};

@@ -70,7 +70,8 @@ fn check_positive(field: &'static str, v: f64) -> Result<(), ModelError> {
     }
 }
 
-/// A discrete MIMO model `x(k+1) = A x(k) + B u(k)`, `y(k) = C x(k)`, `x(0) = 0`.
+/// A discrete MIMO model `x(k+1) = A x(k) + B u(k)`, `y(k) = C x(k)`; how a cycle's state
+/// starts is the lifted system's [`super::InitialState`] (at rest at u(0) by default).
 ///
 /// The lifted matrix of eq. (14) is built from it; the solver uses the recursion itself.
 #[derive(Debug, Clone, PartialEq)]

@@ -97,7 +97,8 @@ impl LinearPlant {
 
 /// The documented first input u_0: alpha = 0 deg, and y from the nominal flexion model's static
 /// inverse of the reference, `y(k) = y_op + (r_Theta(k) - theta_op) / K_Theta`, then clamped
-/// into the limits ([`InputLimits::clamp_forward`]).
+/// into the limits ([`InputLimits::clamp_forward`]); its last sample holds the one before,
+/// `u(N) = u(N-1)`, as every law's input does (`docs/conventions.md` section 3).
 pub fn nominal_first_input(
     theta_reference: &[f64],
     flexion: FirstOrderChannel,
@@ -111,5 +112,6 @@ pub fn nominal_first_input(
         .collect();
     let mut u = interleave(&[alpha, y]);
     limits.clamp_forward(&mut u);
+    crate::signal::hold_last_sample(&mut u, limits.len());
     u
 }

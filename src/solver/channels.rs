@@ -1,11 +1,19 @@
 //! Structure-exploiting path for the common case: decoupled first-order channels and no active
 //! limit. Then each channel's step is a tridiagonal linear system in its predicted output.
 //!
-//! For channel c with `z(k+1) = a z(k) + b du(k)`, `z(0) = 0`, write the step in the output
-//! change `z(1..N)`: `du(k) = (z(k+1) - a z(k)) / b` for `k < N`, `du(N) = 0` (it reaches no
-//! output). The objective `beta ||e - z||^2 + gamma_z ||z||^2 + gamma_u ||du||^2` then has the
-//! normal equations `((beta + gamma_z) I + gamma_u / b^2 D'D) z = beta e`, D the bidiagonal
-//! difference `(D z)(k) = z(k+1) - a z(k)`: tridiagonal, solved in O(N).
+//! For channel c with `z(k+1) = a z(k) + b du(k)`, write the step in the output change
+//! `z(1..N)` (the unknowns):
+//!
+//! - predicted outputs `zhat(k) = z(k)` for `k >= 1`, and `zhat(0) = z(1)` when the cycle starts
+//!   at rest at u(0) (`z(0) = z(1) = K du(0)`, `docs/conventions.md` section 3) or `zhat(0) = 0`
+//!   from a zero state;
+//! - input changes `du(k) = (z(k+1) - a z(k)) / b` for `1 <= k < N`, `du(0) = d0 z(1) / b` with
+//!   `d0 = 1 - a` at rest and `1` from a zero state, and by the last-sample rule
+//!   `du(N) = du(N-1) + h` with `h = u_j(N-1) - u_j(N)`, so that `u_{j+1}(N) = u_{j+1}(N-1)`.
+//!
+//! The objective `beta ||e - zhat||^2 + gamma_z ||zhat||^2 + gamma_u ||du||^2` is a sum of
+//! squares of forms in at most two neighbouring unknowns, so its normal equations are
+//! tridiagonal, solved in O(N) (Thomas algorithm).
 //!
 //! - NOILC: `beta = q_e`, `gamma_z = 0`, `gamma_u = q_delta`.
 //! - Robust step at fixed `mu` (the paper's lambda): `J_dual` of eq. (10)-(12) with
@@ -23,60 +31,140 @@ use nalgebra::DVector;
 use super::{NoilcProblem, RobustProblem, UncertaintyWeight};
 use crate::signal::{deinterleave, interleave};
 
+/// One decoupled channel of a step: its recursion, initial state and last-sample offset.
+#[derive(Debug, Clone, Copy)]
+struct Channel {
+    a: f64,
+    b: f64,
+    /// The cycle starts at rest at u(0).
+    at_rest: bool,
+    /// `h = u_j(N-1) - u_j(N)`: the last-sample rule `du(N) = du(N-1) + h`.
+    hold: f64,
+}
+
 /// Solution of one channel's tridiagonal system.
 struct ChannelStep {
-    /// z(1..N)
-    z: Vec<f64>,
-    /// du(0..N)
+    /// Predicted output changes zhat(0..N).
+    zhat: Vec<f64>,
+    /// du(0..N).
     du: Vec<f64>,
 }
 
-/// Solves `((beta + gamma_z) I + gamma_u/b^2 D'D) z = beta e(1..N)` by the Thomas algorithm.
-fn solve_channel(a: f64, b: f64, e: &[f64], beta: f64, gamma_z: f64, gamma_u: f64) -> ChannelStep {
-    let n = e.len() - 1; // unknowns z(1..N)
-    let g = gamma_u / (b * b);
-    let diag = |i: usize| beta + gamma_z + g * if i + 1 < n { 1.0 + a * a } else { 1.0 };
-    let off = -g * a;
-    // forward sweep
+/// A form `sum coeff z[index]` over at most two neighbouring unknowns, minus a constant.
+type Term = (Vec<(usize, f64)>, f64);
+
+impl Channel {
+    /// `zhat(k)` as a form in the unknowns `z[i] = z(i + 1)`.
+    fn output(&self, k: usize) -> Term {
+        match k {
+            0 if self.at_rest => (vec![(0, 1.0)], 0.0),
+            0 => (Vec::new(), 0.0),
+            k => (vec![(k - 1, 1.0)], 0.0),
+        }
+    }
+
+    /// `b du(k)` as a form plus constant, `k = 0..=n` with `n = N`.
+    fn scaled_input(&self, k: usize, n: usize) -> Term {
+        if k == n {
+            let (f, c) = self.scaled_input(n - 1, n);
+            return (f, c + self.b * self.hold);
+        }
+        if k == 0 {
+            let d0 = if self.at_rest { 1.0 - self.a } else { 1.0 };
+            return (vec![(0, d0)], 0.0);
+        }
+        (vec![(k, 1.0), (k - 1, -self.a)], 0.0)
+    }
+
+    /// Minimises `beta ||e - zhat||^2 + gamma_z ||zhat||^2 + gamma_u ||du||^2` over z(1..N).
+    fn solve(&self, e: &[f64], beta: f64, gamma_z: f64, gamma_u: f64) -> ChannelStep {
+        let n = e.len() - 1; // unknowns z(1..N)
+        let mut diag = vec![0.0; n];
+        let mut off = vec![0.0; n.saturating_sub(1)]; // (i, i + 1)
+        let mut rhs = vec![0.0; n];
+        // w (f . z + c - t)^2 adds w f f' to the matrix and w (t - c) f to the right-hand side
+        let mut add = |w: f64, (f, c): &Term, t: f64| {
+            for &(i, fi) in f {
+                rhs[i] += w * (t - c) * fi;
+                for &(j, fj) in f {
+                    if i == j {
+                        diag[i] += w * fi * fj;
+                    } else if j == i + 1 {
+                        off[i] += w * fi * fj;
+                    }
+                }
+            }
+        };
+        for (k, &ek) in e.iter().enumerate() {
+            let out = self.output(k);
+            add(beta, &out, ek);
+            add(gamma_z, &out, 0.0);
+            add(gamma_u / (self.b * self.b), &self.scaled_input(k, n), 0.0);
+        }
+        let z = thomas(&diag, &off, &rhs);
+        let eval = |(f, c): Term| c + f.iter().map(|&(i, v)| v * z[i]).sum::<f64>();
+        ChannelStep {
+            zhat: (0..=n).map(|k| eval(self.output(k))).collect(),
+            du: (0..=n)
+                .map(|k| eval(self.scaled_input(k, n)) / self.b)
+                .collect(),
+        }
+    }
+}
+
+/// Solves the symmetric tridiagonal system `T z = rhs` (`diag` on, `off` beside the diagonal).
+fn thomas(diag: &[f64], off: &[f64], rhs: &[f64]) -> Vec<f64> {
+    let n = diag.len();
     let mut c_prime = vec![0.0; n];
     let mut d_prime = vec![0.0; n];
     for i in 0..n {
-        let rhs = beta * e[i + 1];
-        if i == 0 {
-            c_prime[0] = off / diag(0);
-            d_prime[0] = rhs / diag(0);
-        } else {
-            let m = diag(i) - off * c_prime[i - 1];
-            c_prime[i] = off / m;
-            d_prime[i] = (rhs - off * d_prime[i - 1]) / m;
-        }
+        let lower = if i > 0 { off[i - 1] } else { 0.0 };
+        let upper = if i + 1 < n { off[i] } else { 0.0 };
+        let m = diag[i] - if i > 0 { lower * c_prime[i - 1] } else { 0.0 };
+        c_prime[i] = upper / m;
+        d_prime[i] = (rhs[i] - if i > 0 { lower * d_prime[i - 1] } else { 0.0 }) / m;
     }
     let mut z = vec![0.0; n];
     for i in (0..n).rev() {
-        z[i] = if i + 1 < n {
-            d_prime[i] - c_prime[i] * z[i + 1]
-        } else {
-            d_prime[i]
-        };
+        z[i] = d_prime[i]
+            - if i + 1 < n {
+                c_prime[i] * z[i + 1]
+            } else {
+                0.0
+            };
     }
-    let mut du = vec![0.0; n + 1];
-    for k in 0..n {
-        let prev = if k == 0 { 0.0 } else { z[k - 1] };
-        du[k] = (z[k] - a * prev) / b;
-    }
-    ChannelStep { z, du }
+    z
+}
+
+/// The channels of a step problem, or `None` when the model is not decoupled first-order.
+fn channels(problem: &NoilcProblem<'_>) -> Option<Vec<Channel>> {
+    let ab = problem.system.decoupled_channels()?;
+    let (l, n) = (ab.len(), problem.system.samples() - 1);
+    let at_rest = problem.system.acts_at_sample_zero();
+    let base = problem.base;
+    Some(
+        ab.into_iter()
+            .enumerate()
+            .map(|(c, (a, b))| Channel {
+                a,
+                b,
+                at_rest,
+                hold: base[(n - 1) * l + c] - base[n * l + c],
+            })
+            .collect(),
+    )
 }
 
 /// Unconstrained NOILC minimiser, or `None` when the model is not decoupled first-order.
 pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<DVector<f64>> {
-    let ab = problem.system.decoupled_channels()?;
+    let chans = channels(problem)?;
     let weights = problem.weights;
-    let errors = deinterleave(problem.error, ab.len());
-    let du: Vec<Vec<f64>> = ab
+    let errors = deinterleave(problem.error, chans.len());
+    let du: Vec<Vec<f64>> = chans
         .iter()
         .zip(&errors)
         .enumerate()
-        .map(|(c, (&(a, b), e))| solve_channel(a, b, e, weights.q_e[c], 0.0, weights.q_delta[c]).du)
+        .map(|(c, (ch, e))| ch.solve(e, weights.q_e[c], 0.0, weights.q_delta[c]).du)
         .collect();
     Some(interleave(&du))
 }
@@ -91,15 +179,15 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
         ..
     } = problem.nominal;
     let w = problem.weight;
-    let ab = system.decoupled_channels()?;
-    let m = ab.len();
+    let chans = channels(&problem.nominal)?;
+    let m = chans.len();
     let errors = deinterleave(error, m);
     let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
     // phi'(mu) by the envelope theorem, with the channel solutions at mu
     let evaluate = |mu: f64| -> (f64, Vec<Vec<f64>>) {
         let mut slope = 0.0;
         let mut dus = Vec::with_capacity(m);
-        for (c, &(a, b)) in ab.iter().enumerate() {
+        for (c, ch) in chans.iter().enumerate() {
             let q = weights.q_e[c];
             let beta = mu * q / (mu - q);
             let d_beta = -q * q / ((mu - q) * (mu - q));
@@ -113,15 +201,14 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
                 }
             };
             let e = &errors[c];
-            let step = solve_channel(a, b, e, beta, gz, gu);
-            let residual: f64 = e[0] * e[0]
-                + step
-                    .z
-                    .iter()
-                    .zip(&e[1..])
-                    .map(|(z, e)| (e - z) * (e - z))
-                    .sum::<f64>();
-            let zz: f64 = step.z.iter().map(|z| z * z).sum();
+            let step = ch.solve(e, beta, gz, gu);
+            let residual: f64 = step
+                .zhat
+                .iter()
+                .zip(e)
+                .map(|(z, e)| (e - z) * (e - z))
+                .sum();
+            let zz: f64 = step.zhat.iter().map(|z| z * z).sum();
             let uu: f64 = step.du.iter().map(|u| u * u).sum();
             slope += d_beta * residual + dgz * zz + dgu * uu;
             dus.push(step.du);
@@ -154,31 +241,64 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
 
 #[cfg(test)]
 mod tests {
-    use super::solve_channel;
+    use super::Channel;
+    use nalgebra::{DMatrix, DVector};
+
+    /// The dense least-squares problem of a channel: `zhat = Z z + z0`, `b du = U z + u0`.
+    fn dense(ch: &Channel, n: usize) -> (DMatrix<f64>, DVector<f64>, DMatrix<f64>) {
+        let (mut zm, mut um, mut u0) = (
+            DMatrix::zeros(n + 1, n),
+            DMatrix::zeros(n + 1, n),
+            DVector::zeros(n + 1),
+        );
+        for k in 0..=n {
+            for (i, v) in ch.output(k).0 {
+                zm[(k, i)] += v;
+            }
+            let (f, c) = ch.scaled_input(k, n);
+            for (i, v) in f {
+                um[(k, i)] += v;
+            }
+            u0[k] = c;
+        }
+        (zm, u0, um)
+    }
 
     #[test]
-    fn channel_step_solves_its_normal_equations() {
-        let (a, b) = (0.9, -1.5);
-        let (beta, gamma_z, gamma_u) = (2.0, 0.3, 0.7);
-        let e = [0.0, 1.0, -2.0, 0.5, 3.0];
-        let step = solve_channel(a, b, &e, beta, gamma_z, gamma_u);
+    fn channel_step_is_the_dense_least_squares_optimum() {
+        let e = [0.7, 1.0, -2.0, 0.5, 3.0];
         let n = e.len() - 1;
-        // ((beta + gamma_z) I + gamma_u / b^2 D'D) z = beta e(1..N) with z[i] = z(i + 1),
-        // (D z)(k) = z[k] - a z[k - 1] (z[-1] = 0) and du(k) = (D z)(k) / b
-        let d = |z: &[f64], k: usize| if k == 0 { z[0] } else { z[k] - a * z[k - 1] };
-        for i in 0..n {
-            let dtd = d(&step.z, i)
-                - if i + 1 < n {
-                    a * d(&step.z, i + 1)
-                } else {
-                    0.0
-                };
-            let lhs = (beta + gamma_z) * step.z[i] + gamma_u / (b * b) * dtd;
-            assert!((lhs - beta * e[i + 1]).abs() < 1e-12, "row {i}: {lhs}");
+        for (at_rest, hold) in [(true, 0.0), (true, 0.3), (false, -0.2), (false, 0.0)] {
+            let ch = Channel {
+                a: 0.9,
+                b: -1.5,
+                at_rest,
+                hold,
+            };
+            let (beta, gamma_z, gamma_u) = (2.0, 0.3, 0.7);
+            let step = ch.solve(&e, beta, gamma_z, gamma_u);
+            let (zm, u0, um) = dense(&ch, n);
+            let g = gamma_u / (ch.b * ch.b);
+            // normal equations of beta |e - Z z|^2 + gamma_z |Z z|^2 + g |U z + u0|^2
+            let h = zm.transpose() * &zm * (beta + gamma_z) + um.transpose() * &um * g;
+            let rhs =
+                zm.transpose() * DVector::from_row_slice(&e) * beta - um.transpose() * &u0 * g;
+            let z = h.lu().solve(&rhs).expect("regular");
+            let zhat = &zm * &z;
+            let du = (&um * &z + &u0) / ch.b;
+            for k in 0..=n {
+                assert!((step.zhat[k] - zhat[k]).abs() < 1e-10, "{at_rest} zhat {k}");
+                assert!((step.du[k] - du[k]).abs() < 1e-10, "{at_rest} du {k}");
+            }
+            // the last-sample rule and the initial state
+            assert!((step.du[n] - step.du[n - 1] - hold).abs() < 1e-12);
+            if at_rest {
+                assert_eq!(step.zhat[0], step.zhat[1]);
+                assert!((step.zhat[1] - ch.b / (1.0 - ch.a) * step.du[0]).abs() < 1e-12);
+            } else {
+                assert_eq!(step.zhat[0], 0.0);
+                assert!((step.zhat[1] - ch.b * step.du[0]).abs() < 1e-12);
+            }
         }
-        for k in 0..n {
-            assert!((step.du[k] - d(&step.z, k) / b).abs() < 1e-12);
-        }
-        assert_eq!(step.du[n], 0.0);
     }
 }

@@ -19,8 +19,10 @@ enum Parameters {
     Recursion,
     /// Decoupled first-order channels `z(k+1) = a z(k) + b du(k)`: the predicted output
     /// changes `z_c(1..N)` are the variables and `du_c(k) = (z_c(k+1) - a z_c(k)) / b` for
-    /// `k < N`; the last input change `du_c(N)` (which reaches no output) is its own variable,
-    /// scaled by the channel's range. No equality rows, no state variables.
+    /// `1 <= k < N`; `du_c(0) = d0 z_c(1) / b` with `d0 = 1 - a` at rest (`z(1) = z(0) = K
+    /// du(0)`) and `d0 = 1` from a zero state (`z(0) = 0`). The last input change `du_c(N)`
+    /// (which reaches no output) is its own variable, scaled by the channel's range. No state
+    /// variables; the only equality rows are the last-sample rule's.
     Outputs(Vec<(f64, f64)>),
 }
 
@@ -37,6 +39,8 @@ pub struct StepLayout {
     pub samples: usize,
     /// Range of each input channel, used to scale input variables.
     pub scale: Vec<f64>,
+    /// u(0) acts on the output of sample 0 (the cycle starts at rest at u(0)).
+    at_rest: bool,
     params: Parameters,
 }
 
@@ -55,6 +59,7 @@ impl StepLayout {
             n,
             samples: system.samples(),
             scale,
+            at_rest: system.acts_at_sample_zero(),
             params,
         }
     }
@@ -67,6 +72,7 @@ impl StepLayout {
             n: 0,
             samples,
             scale: limits.channels().iter().map(|c| c.max - c.min).collect(),
+            at_rest: false,
             params: Parameters::Recursion,
         }
     }
@@ -93,19 +99,24 @@ impl StepLayout {
                     return vec![(self.idx(k, c), self.scale[c])];
                 }
                 let (a, b) = ab[c];
-                let mut f = vec![(self.idx(k, c), 1.0 / b)];
-                if k > 0 {
-                    f.push((self.idx(k - 1, c), -a / b));
+                if k == 0 {
+                    let d0 = if self.at_rest { 1.0 - a } else { 1.0 };
+                    return vec![(self.idx(0, c), d0 / b)];
                 }
-                f
+                vec![(self.idx(k, c), 1.0 / b), (self.idx(k - 1, c), -a / b)]
             }
         }
     }
 
-    /// Predicted output change `(G du)_c(k)`; empty for k = 0.
+    /// Predicted output change `(G du)_c(k)`. Sample 0: at rest the state held before the
+    /// cycle, `y(0) = C x(1)` (the same form as sample 1); empty from a zero state.
     pub fn output(&self, system: &LiftedSystem, k: usize, c: usize) -> Form {
         if k == 0 {
-            return Vec::new();
+            return if self.at_rest {
+                self.output(system, 1, c)
+            } else {
+                Vec::new()
+            };
         }
         match &self.params {
             Parameters::Outputs(_) => vec![(self.idx(k - 1, c), 1.0)],
@@ -129,13 +140,15 @@ impl StepLayout {
         })
     }
 
-    /// Adds the model recursion `x(k) = A x(k-1) + B D v(k-1)`, k = 1..N, as equality rows
-    /// (nothing for the output parameterisation, which needs none).
+    /// Adds the model recursion `x(1) = X0 B D v(0)` ([`LiftedSystem::initial_input_map`]:
+    /// at rest `X0 = (I - A)^-1`) and `x(k) = A x(k-1) + B D v(k-1)`, k = 2..N, as equality
+    /// rows (nothing for the output parameterisation, which needs none).
     pub fn add_dynamics(&self, prog: &mut ConicProgram, system: &LiftedSystem) {
         if self.n == 0 {
             return;
         }
-        let (a, b) = (&system.model().a, &system.model().b);
+        let a = &system.model().a;
+        let x1 = system.initial_input_map() * &system.model().b;
         let mut rows = Vec::with_capacity(self.n * (self.samples - 1));
         for k in 1..self.samples {
             for i in 0..self.n {
@@ -147,6 +160,7 @@ impl StepLayout {
                         }
                     }
                 }
+                let b = if k == 1 { &x1 } else { &system.model().b };
                 for c in 0..self.l {
                     if b[(i, c)] != 0.0 {
                         coeffs.push((self.idx(k - 1, c), -b[(i, c)] * self.scale[c]));
@@ -155,6 +169,22 @@ impl StepLayout {
                 rows.push(Row::new(coeffs, 0.0));
             }
         }
+        prog.push_block(Cone::Equality, rows);
+    }
+
+    /// Adds the last-sample rule (`docs/conventions.md` section 3) as equality rows: the next
+    /// input holds its last sample, `u_{j+1}(N) = u_{j+1}(N-1)`, i.e.
+    /// `du(N) - du(N-1) = u_j(N-1) - u_j(N)` per channel. u(N) reaches no output (relative
+    /// degree one), so without the rule nothing but its penalty and the rate bound decides it.
+    pub fn add_last_sample_hold(&self, prog: &mut ConicProgram, base: &DVector<f64>) {
+        let n = self.samples - 1;
+        let rows = (0..self.l)
+            .map(|c| {
+                let mut f = self.du(n, c);
+                f.extend(self.du(n - 1, c).into_iter().map(|(j, v)| (j, -v)));
+                Row::new(f, base[(n - 1) * self.l + c] - base[n * self.l + c])
+            })
+            .collect();
         prog.push_block(Cone::Equality, rows);
     }
 

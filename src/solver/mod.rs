@@ -11,7 +11,7 @@ mod projection;
 mod robust;
 
 pub use noilc::{solve_norm_optimal, NoilcProblem, TrackingWeights};
-pub use projection::project_onto_limits;
+pub use projection::{project_onto_limits, project_onto_step_inputs};
 pub use robust::{
     solve_robust, RobustProblem, RobustStep, UncertaintyStructure, UncertaintyWeight,
 };

@@ -19,8 +19,9 @@ pub struct TrackingWeights {
 }
 
 /// One norm-optimal step (Ketelhut et al. 2019): the data of
-/// `min_du ||e - G du||^2_Qe + ||du||^2_Qd` subject to (9d) and (9e) on `base + du`,
-/// with the weights of eq. (15).
+/// `min_du ||e - G du||^2_Qe + ||du||^2_Qd` subject to (9d) and (9e) on `base + du` and the
+/// last-sample rule `(base + du)(N) = (base + du)(N-1)` (`docs/conventions.md` section 3),
+/// with the weights of eq. (15). `G` starts at rest at u(0) (see [`LiftedSystem`]).
 ///
 /// Also the nominal part of a [`super::RobustProblem`], which replaces `G` by `G + Delta W`.
 #[derive(Debug, Clone, Copy)]
@@ -80,6 +81,7 @@ pub fn solve_norm_optimal(problem: &NoilcProblem<'_>) -> Result<QpStep, SolverEr
         layout.add_input_penalty(&mut prog, &weights.q_delta);
         layout.add_dynamics(&mut prog, system);
         layout.add_limits(&mut prog, limits, base, rows);
+        layout.add_last_sample_hold(&mut prog, base);
         let mut sol = prog.solve()?;
         sol.objective += constant;
         let du = layout.input_change(&sol.x);

@@ -17,7 +17,30 @@ pub fn project_onto_limits(
     limits: &InputLimits,
     target: &DVector<f64>,
 ) -> Result<DVector<f64>, SolverError> {
-    if limits.check(target).is_ok() {
+    project(system, limits, target, false)
+}
+
+/// [`project_onto_limits`] onto the inputs that also hold their last sample,
+/// `u(N) = u(N-1)` (the last-sample rule of every law's next input, `docs/conventions.md`
+/// section 3). The set stays convex and non-empty (hold any admissible input's last sample).
+pub fn project_onto_step_inputs(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    target: &DVector<f64>,
+) -> Result<DVector<f64>, SolverError> {
+    project(system, limits, target, true)
+}
+
+fn project(
+    system: &LiftedSystem,
+    limits: &InputLimits,
+    target: &DVector<f64>,
+    hold_last: bool,
+) -> Result<DVector<f64>, SolverError> {
+    let n1 = system.samples();
+    let l = limits.len();
+    let holds = !hold_last || (0..l).all(|c| target[(n1 - 1) * l + c] == target[(n1 - 2) * l + c]);
+    if holds && limits.check(target).is_ok() {
         return Ok(target.clone());
     }
     let layout = StepLayout::inputs_only(limits, system.samples());
@@ -30,11 +53,18 @@ pub fn project_onto_limits(
             prog.add_quadratic(i, i, 2.0);
         }
         layout.add_limits(&mut prog, limits, target, rows);
+        if hold_last {
+            layout.add_last_sample_hold(&mut prog, target);
+        }
         let sol = prog.solve()?;
         let du = layout.input_change(&sol.x);
         Ok::<_, SolverError>((sol, du))
     })?;
     let mut u = target + du;
     limits.clamp_forward(&mut u);
+    if hold_last {
+        // exact after the clamp, which only removes solver residue (u(N-1) is admissible)
+        crate::signal::hold_last_sample(&mut u, l);
+    }
     Ok(u)
 }

@@ -10,7 +10,7 @@
 //! minimize    t^2 + du' Qd du
 //! subject to  ||sqrt(q_c) e_hat_c||^2 <= sigma_c (t - lambda q_c)   for each output channel c
 //!             ||W du||^2 <= rho lambda,   t >= sum_c sigma_c + rho
-//!             (9d), (9e) on u_j + du
+//!             (9d), (9e) on u_j + du,  u_{j+1}(N) = u_{j+1}(N-1) (last-sample rule)
 //! ```
 //!
 //! whose optimum is the global optimum of (A.1); `t` is the square root of the worst-case
@@ -28,7 +28,7 @@ use super::program::{Cone, ConicProgram, Row};
 use super::{NoilcProblem, QpStep, SolverError, TrackingWeights};
 use crate::limits::InputLimits;
 use crate::model::{LiftedSystem, StateSpace};
-use crate::signal::{deinterleave, interleave};
+use crate::signal::{deinterleave, hold_last_sample, interleave};
 
 /// The additive uncertainty weight W of (A.2), `W in R^{m(N+1) x l(N+1)}`.
 #[derive(Debug, Clone, PartialEq)]
@@ -99,8 +99,8 @@ pub enum UncertaintyStructure {
 }
 
 /// One robust step: the data of the min-max problem (A.1),
-/// `min_du max_Delta ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd` subject to (9d), (9e) on
-/// `base + du`, `Delta` ranging over the blocks of `structure`, each of norm at most 1.
+/// `min_du max_Delta ||e - (G + Delta W) du||^2_Qe + ||du||^2_Qd` subject to (9d), (9e) and the
+/// last-sample rule (`docs/conventions.md` section 3) on `base + du`, `Delta` ranging over the blocks of `structure`, each of norm at most 1.
 #[derive(Debug, Clone, Copy)]
 pub struct RobustProblem<'a> {
     /// `G`, the limits, `u_j`, `e` and `Qe`, `Qd`: the norm-optimal problem made robust.
@@ -228,11 +228,14 @@ fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
         }
     };
     let solved_cost = problem.worst_case_cost(&candidate.du);
-    // du = 0 is always feasible (u_j respects the limits). The optimum is flat in some
-    // directions (the worst case depends on du only through e_hat and ||W du||), so an
-    // interior-point answer to a stalled problem holds small, cost-free changes; when no
-    // change is as good, return exactly no change.
-    let zero = DVector::zeros(system.input_len());
+    // "No change" is always feasible (u_j respects the limits): du = 0 but for the last
+    // sample, which the last-sample rule holds at u_j(N-1) (zero as well once u_j holds it).
+    // The optimum is flat in some directions (the worst case depends on du only through e_hat
+    // and ||W du||), so an interior-point answer to a stalled problem holds small, cost-free
+    // changes; when no change is as good, return exactly no change.
+    let mut held = base.clone();
+    hold_last_sample(&mut held, system.inputs());
+    let zero = held - base;
     let zero_cost = problem.worst_case_cost(&zero);
     let stalled = zero_cost <= solved_cost * (1.0 + STALL_RELATIVE_TOLERANCE);
     let (du, worst_case, lambda) = if stalled {
@@ -297,8 +300,13 @@ fn split_channels(
         .map(|(c, (&(a, b), (base, error)))| {
             let model = StateSpace::new(one(a), one(b), one(1.0)).map_err(|e| setup(&e))?;
             Ok(OwnedProblem {
-                system: LiftedSystem::new(model, p.system.samples(), p.system.ts())
-                    .map_err(|e| setup(&e))?,
+                system: LiftedSystem::with_initial_state(
+                    model,
+                    p.system.samples(),
+                    p.system.ts(),
+                    p.system.initial_state(),
+                )
+                .map_err(|e| setup(&e))?,
                 limits: InputLimits::new(vec![p.limits.channels()[c]]).map_err(|e| setup(&e))?,
                 base: DVector::from_vec(base),
                 error: DVector::from_vec(error),
@@ -409,6 +417,7 @@ fn conic(
     layout.add_input_penalty(&mut prog, &p.weights.q_delta);
     layout.add_dynamics(&mut prog, p.system);
     layout.add_limits(&mut prog, p.limits, p.base, limit_rows);
+    layout.add_last_sample_hold(&mut prog, p.base);
 
     // t >= sum_c sigma_c + rho
     let mut budget: Vec<(usize, f64)> = (0..m).map(|c| (sigma(c), 1.0)).collect();
@@ -442,7 +451,7 @@ fn conic(
     ];
     match problem.weight {
         UncertaintyWeight::ScaleModel(f) => {
-            for k in 1..layout.samples {
+            for k in 0..layout.samples {
                 for (c, &wc) in f.iter().enumerate() {
                     let coeffs = layout
                         .output(p.system, k, c)
