@@ -118,9 +118,11 @@ fn the_first_learned_cycle_does_not_overshoot_at_its_first_samples() {
 }
 
 #[test]
-fn aoilc_meets_the_moment_criterion_after_one_iteration_on_the_normal_knee() {
-    // measured: cycle 2 (one learning step) for seeds 0-4 and without noise; cycle 4 before
-    // the initial state was modelled (paper: after 2 iterations, cycle 3)
+fn aoilc_meets_the_moment_criterion_after_two_iterations_on_the_normal_knee() {
+    // measured: cycle 3 for seeds 0-4 and without noise, as the paper reports (after 2
+    // iterations). Before the initial state was modelled, AOILC needed 4 cycles on the
+    // paper-calibrated knee of the time, and 2 after it (`docs/reproduction.md`); the OpenSim
+    // knee's moment gain is 0.72x the model's.
     for opts in [SimulationOptions::exact()]
         .into_iter()
         .chain((0..5).map(|seed| SimulationOptions {
@@ -131,7 +133,7 @@ fn aoilc_meets_the_moment_criterion_after_one_iteration_on_the_normal_knee() {
         let run = simulate(&LawConfig::paper(LawName::Aoilc), KneeType::Normal, 6, opts).unwrap();
         assert_eq!(
             StudyResult::cycles_to_moment(&run),
-            Some(2),
+            Some(3),
             "seed {}",
             opts.seed
         );

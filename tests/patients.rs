@@ -17,13 +17,28 @@ fn known_postures_give_the_hand_computed_angle_and_moment() {
     assert!((theta + 90.0).abs() < 1e-9, "{theta}");
     // the reference's start: y = 0.8 m is 70 deg flexion
     assert!((p.theta(0.8).unwrap() + 70.0).abs() < 1e-9);
-    // at 90 deg flexion only e0 remains: M = 1000 N * 3.05 mm
-    assert!((p.moment(-90.0, 0.0) - 3.05).abs() < 1e-9);
-    // one degree of tilt moves the force line by (0.508 + 0.148) m * sin(1 deg) at the knee
+    // at 90 deg flexion only e0 remains: M = 1000 N * e0
+    assert!((p.moment(-90.0, 0.0) - 1000.0 * p.e0).abs() < 1e-12);
+    // one degree of tilt moves the force line by the lever (0.4727 m) * sin(1 deg) at the knee
     let slope = p.moment(-90.0, 1.0) - p.moment(-90.0, 0.0);
-    assert!((slope + 1000.0 * 0.656 * 1f64.to_radians().sin()).abs() < 1e-9);
+    assert!((slope + 1000.0 * 0.472_69 * 1f64.to_radians().sin()).abs() < 1e-4);
+    // the moment is proportional to the force
+    assert!((p.moment_with(-45.0, 1.0, 2500.0, 0.0) - 2.5 * p.moment(-45.0, 1.0)).abs() < 1e-9);
     // a leg cannot reach beyond full extension
     assert!(p.theta(p.d0 - 0.9).is_none());
+}
+
+#[test]
+fn the_normal_knee_matches_the_opensim_figures() {
+    // OpenSim gait14dof22musc, 1000 N toward the hip at mid-foot: baseline frontal moment and
+    // dTheta/d(distance) at 20, 30, 50, 70 deg flexion; dM/dalpha -8.25 Nm/deg throughout
+    let p = LegParameters::of(KneeType::Normal);
+    for (flexion, baseline) in [(20.0, -3.7), (30.0, -3.4), (50.0, -2.7), (70.0, -1.5)] {
+        let m = p.moment(-flexion, 0.0);
+        assert!((m - baseline).abs() < 0.1, "{flexion} deg: {m} Nm");
+        let gain = p.moment_gain(-flexion, 1000.0);
+        assert!((gain + 8.25).abs() < 1e-9, "{flexion} deg: {gain} Nm/deg");
+    }
 }
 
 #[test]
@@ -37,14 +52,11 @@ fn varus_and_valgus_moments_have_opposite_signs() {
 }
 
 #[test]
-fn identified_gains_at_the_normal_operating_point_match_the_paper() {
+fn identified_gains_at_the_normal_operating_point_match_opensim_not_the_model() {
     let f = identify_patient(KneeType::Normal, -30.0, SimulationOptions::exact());
-    // claimed: moment gain within 0.1 %, flexion gain within 5 % of the paper's models
-    assert!(
-        (f.moment.gain / -11.45 - 1.0).abs() < 1e-3,
-        "{:?}",
-        f.moment
-    );
+    // the moment gain is OpenSim's -8.25 Nm/deg (0.72 x the paper's model: W_M > 0), the
+    // flexion gain within 5 % of the paper's -600 deg/m
+    assert!((f.moment.gain / -8.25 - 1.0).abs() < 1e-3, "{:?}", f.moment);
     assert!(
         (f.flexion.gain / -600.0 - 1.0).abs() < 0.05,
         "{:?}",
@@ -60,7 +72,7 @@ fn identified_gains_at_the_normal_operating_point_match_the_paper() {
 }
 
 #[test]
-fn first_cycles_match_the_paper_and_stay_compensable() {
+fn first_cycles_stay_compensable() {
     let peak = |knee| {
         let run = simulate(
             &LawConfig::paper(LawName::Aoilc),
@@ -72,18 +84,19 @@ fn first_cycles_match_the_paper_and_stay_compensable() {
         (run[0].figures.max_abs_m, run[0].figures.max_abs_theta_error)
     };
     let (normal, theta_error) = peak(KneeType::Normal);
+    // the OpenSim baseline at 1000 N (3.7 Nm at 20 deg), not the paper's 8.4 Nm
     assert!(
-        (8.0..9.0).contains(&normal),
-        "normal first-cycle peak {normal} (paper 8.4 Nm)"
+        (3.5..4.2).contains(&normal),
+        "normal first-cycle peak {normal}"
     );
     assert!(
         (11.0..14.0).contains(&theta_error),
         "knee-angle error {theta_error} (paper 12.3 deg)"
     );
-    // 2.5 deg of tilt compensates 2.5 * 11.45 = 28.6 Nm
+    // 2.5 deg of tilt compensates 2.5 x 8.25 Nm = 20.6 Nm at 1000 N (more with laxity)
     for knee in [KneeType::Varus, KneeType::Valgus] {
         let (m, _) = peak(knee);
-        assert!(m > normal + 2.0 && m < 28.0, "{knee:?}: {m}");
+        assert!(m > normal + 2.0 && m < 20.6, "{knee:?}: {m}");
     }
 }
 

@@ -333,12 +333,11 @@ fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resum
     )
     .unwrap();
     let first = st.trajectory();
-    let reply = st
-        .submit(&run(&mut patient(first.ts), &first), &mut store)
-        .unwrap();
+    let mut valgus = LegPressPatient::new(KneeType::Valgus, first.ts, SimulationOptions::default());
+    let reply = st.submit(&run(&mut valgus, &first), &mut store).unwrap();
     assert!(
         reply.halt,
-        "normal knee's first cycle reaches 8.5 Nm > 5 Nm"
+        "valgus knee's first cycle reaches 19.5 Nm > 5 Nm"
     );
 }
 

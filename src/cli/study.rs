@@ -8,10 +8,10 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use rehab_ilc::law::{LawConfig, LawName};
 use rehab_ilc::model::FirstOrderChannel;
-use rehab_ilc::plant::{KneeType, SimulationOptions, OPERATING_THETA};
+use rehab_ilc::plant::{KneeType, Population, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
-    fit_first_order, identify_patient, reproduce, simulate, uncertainty_bound, ChannelFit,
+    fit_first_order, identify_patient, reproduce, simulate_patient, uncertainty_bound, ChannelFit,
     ReproduceOptions, StudyResult,
 };
 
@@ -28,18 +28,48 @@ fn fail(e: impl std::fmt::Display) -> ExitCode {
 /// Arguments of `rehab-ilc simulate`.
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
-    /// varus, normal or valgus.
+    /// A named knee: varus, normal or valgus (1000 N, the OpenSim-calibrated leg).
+    #[arg(long, conflicts_with = "member")]
+    pub patient: Option<String>,
+    /// Instead of a named knee: the population member drawn from this seed, with its own force,
+    /// alignment, laxity, fatigue, force drift, voluntary variation and foot repositioning.
     #[arg(long)]
-    pub patient: String,
+    pub member: Option<u64>,
+    /// Population member only: set its force so that its alpha -> M gain at 30 deg flexion is
+    /// this factor times the model's (-11.45 Nm/deg).
+    #[arg(long, requires = "member")]
+    pub gain_factor: Option<f64>,
     /// The learning law.
     #[arg(long, value_parser = super::law_parser())]
     pub law: LawName,
     /// Cycles to run.
     #[arg(long, default_value_t = 10)]
     pub cycles: usize,
-    /// Seed of noise and trial-to-trial variation.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed of the session's random draws (noise, variation, force, repositioning); default 0
+    /// for a named knee, the member's own session seed for a member.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Mean plate force [N] (default: the patient's; 1000 N for a named knee).
+    #[arg(long)]
+    pub force: Option<f64>,
+    /// Measurement noise on M [Nm] (default 0.05).
+    #[arg(long)]
+    pub noise_m: Option<f64>,
+    /// Measurement noise on Theta [deg] (default 0.1).
+    #[arg(long)]
+    pub noise_theta: Option<f64>,
+    /// Fatigue: fraction of the force lost per cycle.
+    #[arg(long)]
+    pub fatigue: Option<f64>,
+    /// Session drift of the force: standard deviation of the log-force change per cycle.
+    #[arg(long)]
+    pub force_walk: Option<f64>,
+    /// Voluntary force variation within a cycle (relative standard deviation).
+    #[arg(long)]
+    pub voluntary: Option<f64>,
+    /// Foot repositioning: probability per cycle (a 3 mm step of the frontal offset).
+    #[arg(long)]
+    pub repositioning: Option<f64>,
     /// One JSON object per line.
     #[arg(long)]
     pub json: bool,
@@ -50,16 +80,58 @@ pub struct SimulateArgs {
 
 /// Runs the learning loop and prints one line per cycle.
 pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
-    let knee = match knee(&args.patient) {
-        Ok(k) => k,
-        Err(e) => return fail(e),
+    let member = match (&args.patient, args.member) {
+        (Some(p), None) => match knee(p) {
+            Ok(k) => Population::named(k, 0),
+            Err(e) => return fail(e),
+        },
+        (None, Some(seed)) => match args.gain_factor {
+            None => Population::default().member(seed),
+            Some(f) => match Population::default().member_with_gain(
+                seed,
+                f,
+                FirstOrderChannel::PAPER_MOMENT.gain,
+            ) {
+                Some(m) => m,
+                None => return fail(format!("--gain-factor {f}: no force reaches it")),
+            },
+        },
+        _ => return fail("give --patient varus|normal|valgus or --member SEED"),
     };
     let law = LawConfig::paper(args.law);
-    let opts = SimulationOptions {
-        seed: args.seed,
-        ..SimulationOptions::default()
-    };
-    let run = match simulate(&law, knee, args.cycles, opts) {
+    let mut opts = member.session;
+    if let Some(seed) = args.seed {
+        opts.seed = seed;
+    }
+    if let Some(v) = args.force {
+        if !(v.is_finite() && v > 0.0) {
+            return fail(format!(
+                "--force must be a positive number of newtons, got {v}"
+            ));
+        }
+        opts.force = Some(v);
+    }
+    let [noise_m, noise_theta] = &mut opts.noise;
+    for (value, field, name) in [
+        (args.noise_m, noise_m, "--noise-m"),
+        (args.noise_theta, noise_theta, "--noise-theta"),
+        (args.fatigue, &mut opts.fatigue, "--fatigue"),
+        (args.force_walk, &mut opts.force_walk, "--force-walk"),
+        (args.voluntary, &mut opts.voluntary, "--voluntary"),
+        (
+            args.repositioning,
+            &mut opts.repositioning.probability,
+            "--repositioning",
+        ),
+    ] {
+        if let Some(v) = value {
+            if !(v.is_finite() && v >= 0.0) {
+                return fail(format!("{name} must be a non-negative number, got {v}"));
+            }
+            *field = v;
+        }
+    }
+    let run = match simulate_patient(&law, &member.params, args.cycles, opts) {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
@@ -97,16 +169,17 @@ pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
         }
         for c in &run {
             let (u, y) = (deinterleave(&c.input, 2), deinterleave(&c.output, 2));
-            let mut s = String::from("t_s,alpha_deg,y_m,m_nm,theta_deg\n");
+            let mut s = String::from("t_s,alpha_deg,y_m,m_nm,theta_deg,force_n\n");
             for k in 0..u[0].len() {
                 let _ = writeln!(
                     s,
-                    "{:.3},{},{},{},{}",
+                    "{:.3},{},{},{},{},{}",
                     k as f64 * 0.1,
                     u[0][k],
                     u[1][k],
                     y[0][k],
-                    y[1][k]
+                    y[1][k],
+                    c.force.get(k).copied().unwrap_or(f64::NAN)
                 );
             }
             let path = dir.join(format!("cycle_{:03}.csv", c.cycle));

@@ -1,7 +1,7 @@
 //! Step-response identification of first-order models (the paper's Sect. 2.3) and the constant
 //! uncertainty weight that bounds several patients.
 
-use crate::plant::{KneeType, LegPressPatient, SimulationOptions};
+use crate::plant::{KneeType, LegParameters, LegPressPatient, SimulationOptions};
 
 /// A fitted `K / (tau s + 1)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,7 +83,16 @@ pub const STEP_SIZES: [f64; 2] = [1.0, 0.005];
 /// `theta_op` [deg]: hold alpha = 0 and the plate at the operating point, then step alpha by
 /// +1 deg (y held), and separately y by +5 mm (alpha held); fit each response.
 pub fn identify_patient(knee: KneeType, theta_op: f64, options: SimulationOptions) -> PatientFit {
-    let mut patient = LegPressPatient::new(knee, STEP_TS, options);
+    identify_leg(&LegParameters::of(knee), theta_op, options)
+}
+
+/// [`identify_patient`] on a patient with the given parameters (e.g. a population member).
+pub fn identify_leg(
+    params: &LegParameters,
+    theta_op: f64,
+    options: SimulationOptions,
+) -> PatientFit {
+    let mut patient = LegPressPatient::with_parameters(params.clone(), STEP_TS, options);
     let y_op = patient.params.y_for_theta(theta_op);
     let n = (STEP_DURATION / STEP_TS) as usize + 1;
     let mut run = |channel: usize| -> Vec<f64> {

@@ -6,7 +6,9 @@ mod reproduce;
 
 mod simulate;
 
-pub use identify::{fit_first_order, identify_patient, uncertainty_bound, ChannelFit, PatientFit};
+pub use identify::{
+    fit_first_order, identify_leg, identify_patient, uncertainty_bound, ChannelFit, PatientFit,
+};
 
 pub use reproduce::{reproduce, study_laws, ReproduceOptions, StudyResult, PATIENTS};
-pub use simulate::{first_input, simulate, SimCycle};
+pub use simulate::{first_input, simulate, simulate_patient, SimCycle};

@@ -9,7 +9,8 @@ use crate::limits::InputLimits;
 use crate::metrics::{rms_change, tracking, TrackingFigures};
 use crate::model::{FirstOrderChannel, LiftedSystem};
 use crate::plant::{
-    nominal_first_input, KneeType, LegPressPatient, OperatingPoint, SimulationOptions,
+    nominal_first_input, KneeType, LegParameters, LegPressPatient, OperatingPoint,
+    SimulationOptions,
 };
 use crate::reference::{paper_reference, paper_theta};
 use crate::signal::deinterleave;
@@ -33,6 +34,8 @@ pub struct SimCycle {
     pub status: crate::law::StepStatus,
     /// Time of the step after this cycle [s].
     pub solve_seconds: f64,
+    /// Plate force of the cycle, per sample [N].
+    pub force: Vec<f64>,
 }
 
 /// The documented first input: alpha = 0, y the nominal model's inverse of the reference around
@@ -46,11 +49,23 @@ pub fn first_input(samples: usize, ts: f64, limits: &InputLimits) -> DVector<f64
     )
 }
 
-/// Runs `cycles` cycles of `law` on a patient with the paper's model, limits and reference
+/// Runs `cycles` cycles of `law` on a named knee with the paper's model, limits and reference
 /// (N + 1 = 71, Ts = 0.1 s).
 pub fn simulate(
     law: &LawConfig,
     knee: KneeType,
+    cycles: usize,
+    options: SimulationOptions,
+) -> Result<Vec<SimCycle>, LawError> {
+    simulate_patient(law, &LegParameters::of(knee), cycles, options)
+}
+
+/// Runs `cycles` cycles of `law` on a patient with the given parameters (e.g. a
+/// [`crate::plant::Population`] member with its session options), with the paper's model,
+/// limits and reference (N + 1 = 71, Ts = 0.1 s).
+pub fn simulate_patient(
+    law: &LawConfig,
+    params: &LegParameters,
     cycles: usize,
     options: SimulationOptions,
 ) -> Result<Vec<SimCycle>, LawError> {
@@ -59,7 +74,7 @@ pub fn simulate(
         LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
     let limits = InputLimits::paper();
     let reference = paper_reference(samples, ts);
-    let mut patient = LegPressPatient::new(knee, ts, options);
+    let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
     let mut law_impl = law.build();
     let mut input = first_input(samples, ts, &limits);
     let mut history: Vec<CycleRecord> = Vec::new();
@@ -88,6 +103,7 @@ pub fn simulate(
             lambda: step.diagnostics.lambda,
             status: step.diagnostics.status,
             solve_seconds: seconds,
+            force: patient.force().to_vec(),
             input: input.clone(),
             output,
         });
