@@ -28,6 +28,8 @@ enum Command {
     Identify(cli::study::IdentifyArgs),
     /// The paper's study: all laws on all patients, table, criteria and SVG plots.
     Reproduce(cli::study::ReproduceArgs),
+    /// Every law on seeded population members with 0.5x-3x the model's moment gain.
+    Cohort(cli::study::CohortArgs),
     /// Manage dashboard accounts (add, list, delete).
     User(cli::user::UserArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
@@ -45,5 +47,6 @@ fn main() -> ExitCode {
         Command::Simulate(args) => cli::study::run_simulate(&args),
         Command::Identify(args) => cli::study::run_identify(&args),
         Command::Reproduce(args) => cli::study::run_reproduce(&args),
+        Command::Cohort(args) => cli::study::run_cohort(&args),
     }
 }

@@ -232,3 +232,52 @@ fn the_named_knees_are_members() {
         assert_eq!(m.seed, None);
     }
 }
+
+#[test]
+fn the_cohort_runs_every_law_on_seeded_members_with_their_gain_factors() {
+    use rehab_ilc::study::{cohort, cohort_csv, gain_factor, CohortOptions};
+    let opts = CohortOptions {
+        patients: 2,
+        seed: 5,
+        cycles: 3,
+        ..CohortOptions::default()
+    };
+    let runs = cohort(&opts).unwrap();
+    assert_eq!(runs.len(), 2 * LawName::ALL.len());
+    assert_eq!(runs, cohort(&opts).unwrap(), "seeded");
+    for r in &runs {
+        assert!((0.5..=3.0).contains(&r.gain_factor));
+        assert_eq!(r.gain_factor, gain_factor(r.member, &opts.gain));
+        assert!(r.worst_ratio >= 1.0 && r.first_max_abs_m > 0.0);
+    }
+    assert_ne!(runs[0].gain_factor, runs[LawName::ALL.len()].gain_factor);
+    assert_eq!(cohort_csv(&runs).lines().count(), 1 + runs.len());
+    // and on the command line
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args([
+            "cohort",
+            "--patients",
+            "2",
+            "--seed",
+            "5",
+            "--cycles",
+            "3",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("aoilc-n") && text.contains("above_1.1x_cycle1"),
+        "{text}"
+    );
+    let csv = std::fs::read_to_string(dir.path().join("cohort.csv")).unwrap();
+    assert_eq!(csv, cohort_csv(&runs));
+}

@@ -11,8 +11,8 @@ use rehab_ilc::model::FirstOrderChannel;
 use rehab_ilc::plant::{KneeType, Population, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
-    fit_first_order, identify_patient, reproduce, simulate_patient, uncertainty_bound, ChannelFit,
-    ReproduceOptions, StudyResult,
+    cohort, cohort_csv, cohort_summary, fit_first_order, identify_patient, reproduce,
+    simulate_patient, uncertainty_bound, ChannelFit, CohortOptions, ReproduceOptions, StudyResult,
 };
 
 fn knee(s: &str) -> Result<KneeType, String> {
@@ -342,4 +342,47 @@ pub fn run_reproduce(args: &ReproduceArgs) -> ExitCode {
         }
         Err(e) => fail(e),
     }
+}
+
+/// Arguments of `rehab-ilc cohort`.
+#[derive(Debug, Args)]
+pub struct CohortArgs {
+    /// Population members (seeds `seed .. seed + patients`).
+    #[arg(long, default_value_t = 100)]
+    pub patients: usize,
+    /// First member seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Cycles per run.
+    #[arg(long, default_value_t = 15)]
+    pub cycles: usize,
+    /// Write `cohort.csv` (one row per member and law) into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs every law on the cohort and prints the per-law summary.
+pub fn run_cohort(args: &CohortArgs) -> ExitCode {
+    let opts = CohortOptions {
+        patients: args.patients,
+        seed: args.seed,
+        cycles: args.cycles,
+        ..CohortOptions::default()
+    };
+    let runs = match cohort(&opts) {
+        Ok(r) => r,
+        Err(e) => return fail(e),
+    };
+    print!("{}", cohort_summary(&runs));
+    if let Some(dir) = &args.out {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            return fail(format!("{}: {e}", dir.display()));
+        }
+        let path = dir.join("cohort.csv");
+        if let Err(e) = std::fs::write(&path, cohort_csv(&runs)) {
+            return fail(format!("{}: {e}", path.display()));
+        }
+        println!("wrote {}", path.display());
+    }
+    ExitCode::SUCCESS
 }

@@ -1,11 +1,13 @@
 //! The paper's simulation study on simulated leg-press patients: step-response
 //! identification, closed-loop runs, and the reproduction of Sect. 3.2.
 
+mod cohort;
 mod identify;
 mod reproduce;
 
 mod simulate;
 
+pub use cohort::{cohort, cohort_csv, cohort_summary, gain_factor, CohortOptions, CohortRun};
 pub use identify::{
     fit_first_order, identify_leg, identify_patient, uncertainty_bound, ChannelFit, PatientFit,
 };
