@@ -1,12 +1,16 @@
 //! The paper's simulation study on simulated leg-press patients: step-response
 //! identification, closed-loop runs, and the reproduction of Sect. 3.2.
 
+mod cohort;
 mod identify;
 mod reproduce;
 
 mod simulate;
 
-pub use identify::{fit_first_order, identify_patient, uncertainty_bound, ChannelFit, PatientFit};
+pub use cohort::{cohort, cohort_csv, cohort_summary, gain_factor, CohortOptions, CohortRun};
+pub use identify::{
+    fit_first_order, identify_leg, identify_patient, uncertainty_bound, ChannelFit, PatientFit,
+};
 
 pub use reproduce::{reproduce, study_laws, ReproduceOptions, StudyResult, PATIENTS};
-pub use simulate::{first_input, simulate, SimCycle};
+pub use simulate::{first_input, simulate, simulate_patient, SimCycle};
