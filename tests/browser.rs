@@ -234,8 +234,9 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
         t == "[-0.4, 0.4]"
     })
     .await;
+    // the trail reads "field: old -> new"
     wait_text(&c, "#audit tbody tr:first-child", "audited", |t| {
-        t.contains("tom") && t.contains("limits") && t.contains("[-0.4,0.4]")
+        t.contains("tom") && t.contains("limits.alpha: [-2.5, 2.5] -> [-0.4, 0.4]")
     })
     .await;
     wait_text(&c, "#plot-alpha", "limit lines", |t| {
@@ -273,6 +274,33 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     let alarms = text(&c, "#alarms").await;
     assert!(!alarms.contains("law_failed"), "{alarms}");
     screenshot(&c, "3-alpha-tightened").await;
+
+    // the halt button is in view at 1400x900 without scrolling, and stays in view scrolled down
+    c.set_window_size(1400, 900).await.unwrap();
+    let halt_in_view = || async {
+        let v = c
+            .execute(
+                "const r = document.getElementById('btn-halt').getBoundingClientRect(); \
+                 return [r.top, r.bottom, window.innerHeight, window.scrollY];",
+                vec![],
+            )
+            .await
+            .unwrap();
+        let v: Vec<f64> = serde_json::from_value(v).unwrap();
+        (v[0] >= 0.0 && v[1] <= v[2], v)
+    };
+    let (ok, at) = halt_in_view().await;
+    assert!(ok, "halt button out of view at 1400x900: {at:?}");
+    c.execute("window.scrollTo(0, document.body.scrollHeight);", vec![])
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (ok, at) = halt_in_view().await;
+    assert!(at[3] > 300.0, "the page scrolled: {at:?}");
+    assert!(ok, "halt button out of view after scrolling: {at:?}");
+    screenshot(&c, "3b-halt-in-view-scrolled").await;
+    c.execute("window.scrollTo(0, 0);", vec![]).await.unwrap();
+    c.set_window_size(1400, 1800).await.unwrap();
 
     // halt: one click, the page says halted, the robot's next trajectory says halt
     click(&c, "btn-halt").await;
@@ -359,6 +387,76 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     let other = run.service.station("station-2").unwrap().view();
     assert_eq!(other.status.cycle, 1);
     assert_eq!(other.snapshot.limits.alpha, [-2.5, 2.5]);
+
+    // a 0.3 Nm moment is drawn to scale, not flattened by the 40 Nm threshold (drawn at the
+    // edge instead)
+    let t2 = trajectory_as(&z, "station-2", "none").await;
+    let mut p = LegPressPatient::new(KneeType::Normal, t2.ts, SimulationOptions::default());
+    let mut small = run_cycle(&mut p, &t2);
+    let n = small.m.len();
+    for (k, m) in small.m.iter_mut().enumerate() {
+        *m = 0.3 * (2.0 * std::f64::consts::PI * k as f64 / (n - 1) as f64).sin();
+    }
+    get(
+        &z,
+        "rehab/station-2/cycle",
+        Some(serde_json::to_string(&small).unwrap()),
+    )
+    .await
+    .unwrap();
+    c.goto(&format!("{base}/stations/station-2")).await.unwrap();
+    wait_text(&c, "#summary", "station 2 page", |t| next_cycle(t) == 2).await;
+    let spread: f64 = serde_json::from_value(
+        c.execute(
+            "const svg = document.getElementById('plot-m'); \
+             const lines = svg.querySelectorAll('polyline'); \
+             const ys = lines[lines.length - 1].getAttribute('points').trim().split(' ') \
+               .map((p) => Number(p.split(',')[1])); \
+             const frame = svg.querySelector('rect[stroke=\"#888\"]'); \
+             return (Math.max(...ys) - Math.min(...ys)) / Number(frame.getAttribute('height'));",
+            vec![],
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap();
+    assert!(
+        spread > 0.5,
+        "a 0.3 Nm cycle spans {spread:.2} of the plot's height"
+    );
+    let m_plot = text(&c, "#plot-m").await;
+    assert!(m_plot.contains("above the scale"), "{m_plot}");
+    screenshot(&c, "7-small-moment-to-scale").await;
+
+    // halt from the overview: one click on the station's row
+    c.goto(&base).await.unwrap();
+    wait_text(&c, "#row-station-2 .state", "overview again", |t| {
+        t == "learning"
+    })
+    .await;
+    c.find(Locator::Css("#row-station-2 button.halt-button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(
+        &c,
+        "#row-station-2 .state",
+        "halted from the overview",
+        |t| t == "halted",
+    )
+    .await;
+    assert_eq!(
+        run.service
+            .station("station-2")
+            .unwrap()
+            .view()
+            .status
+            .state,
+        rehab_ilc::protocol::LearningState::Halted
+    );
+    screenshot(&c, "8-overview-halted").await;
 
     z.close().await.unwrap();
     c.close().await.unwrap();

@@ -97,8 +97,8 @@ pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Res
         r#"data-page="overview""#,
         Some((&login.user, login.role)),
         r#"<h2>Stations</h2>
-<table id="stations" class="grid"><thead><tr><th>Station</th><th>Patient</th><th>Robot</th><th>Cycle</th><th>Law</th><th>State</th><th>max |M| [Nm]</th><th>RMSE M [Nm]</th><th>RMSE Θ [deg]</th><th>Alarms</th></tr></thead><tbody></tbody></table>
-<p class="hint">Updates live; a red row has a high-priority alarm.</p>"#,
+<table id="stations" class="grid"><thead><tr><th>Station</th><th>Patient</th><th>Robot</th><th>Cycle</th><th>Law</th><th>State</th><th>max |M| [Nm]</th><th>RMSE M [Nm]</th><th>RMSE Θ [deg]</th><th>Alarms</th><th></th></tr></thead><tbody></tbody></table>
+<p class="hint">Updates live; a row takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station's state is shown in red. Halt stops that station's robot at once.</p>"#,
     )
     .into_response()
 }
@@ -120,7 +120,7 @@ pub async fn station_page(
         let options = law_options();
         format!(
             r#"<section id="controls"><h3>Controls</h3>
-<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
+<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
 <form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
 <form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
@@ -133,18 +133,25 @@ pub async fn station_page(
     } else {
         r#"<section id="controls"><p class="hint">Viewer: controls are for therapists.</p></section>"#.into()
     };
+    // the halt button stays in view: at the top of the page and while scrolling
+    let halt = if login.role.can_act() {
+        r#"<div id="halt-bar" class="halt-bar"><button data-action="halt" id="btn-halt" class="danger">Halt</button><span class="hint">stops the robot at once; Resume is in Controls</span></div>"#
+    } else {
+        ""
+    };
     page(
         &format!("Station {id}"),
         &format!(r#"data-page="station" data-station="{id}""#),
         Some((&login.user, login.role)),
         &format!(
             r#"<h2>Station {id} <span id="state" class="badge"></span> <span id="robot" class="badge"></span></h2>
+{halt}
 <p id="summary"></p><ul id="alarms" class="alarms"></ul>
 <div class="plots"><svg id="plot-m" class="plot"></svg><svg id="plot-theta" class="plot"></svg><svg id="plot-alpha" class="plot"></svg><svg id="plot-y" class="plot"></svg><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div>
 <section><h3>Limits in force</h3><table id="limits" class="grid"></table></section>
 <section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section>
 {controls}
-<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Action</th><th>Old</th><th>New</th></tr></thead><tbody></tbody></table>
+<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Action</th><th>Change (field: old -> new)</th></tr></thead><tbody></tbody></table>
 <p><a href="/api/stations/{id}/audit.csv" id="audit-csv">Audit trail (CSV)</a> · <a href="/api/stations/{id}/export.csv" id="export-csv">Session cycles (CSV)</a> · <a href="/api/stations/{id}/export.json" id="export-json">Session cycles (JSON)</a></p></section>"#
         ),
     )
@@ -182,7 +189,7 @@ pub async fn admin_page(State(state): State<Dashboard>, headers: HeaderMap) -> R
 <label>Role <select id="new-role"><option>viewer</option><option>therapist</option><option>admin</option></select></label>
 <label>Password <input id="new-password" type="password" required></label><button type="submit">Save</button></form>
 <p id="user-message" role="status"></p>
-<h3>Audit trail (all)</h3><table id="all-audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Station</th><th>Action</th><th>Old</th><th>New</th></tr></thead><tbody></tbody></table>"#,
+<h3>Audit trail (all)</h3><table id="all-audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Station</th><th>Action</th><th>Change (field: old -> new)</th></tr></thead><tbody></tbody></table>"#,
     )
     .into_response()
 }

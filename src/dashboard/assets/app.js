@@ -48,7 +48,8 @@ function plot(svg, spec) {
   const m = { l: 58, r: 12, t: 24, b: 40 };
   const xs = [], ys = [];
   for (const s of spec.series) { s.x.forEach((v) => Number.isFinite(v) && xs.push(v)); s.y.forEach((v) => Number.isFinite(v) && ys.push(v)); }
-  for (const h of spec.hlines || []) if (Number.isFinite(h.y)) ys.push(h.y);
+  // a line marked `edge` (an alarm threshold) never stretches the scale: the data decide it
+  for (const h of spec.hlines || []) if (Number.isFinite(h.y) && !h.edge) ys.push(h.y);
   const add = (tag, attrs, text) => { const e = document.createElementNS(SVG, tag); for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v); if (text !== undefined) e.textContent = text; svg.appendChild(e); return e; };
   add("text", { x: m.l, y: 15, class: "title" }, spec.title);
   if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
@@ -72,7 +73,10 @@ function plot(svg, spec) {
   add("text", { x: 12, y: (H - m.b + m.t) / 2, transform: `rotate(-90 12 ${(H - m.b + m.t) / 2})`, "text-anchor": "middle" }, spec.ylabel);
   for (const h of spec.hlines || []) {
     if (!isFinite(h.y)) continue;
-    add("line", { x1: m.l, x2: W - m.r, y1: Y(h.y), y2: Y(h.y), stroke: h.color, "stroke-dasharray": h.dash || "6 4", "stroke-width": 1.5 });
+    const off = h.y > y1 ? "above" : h.y < y0 ? "below" : null;
+    const at = off === "above" ? y1 : off === "below" ? y0 : h.y;
+    add("line", { x1: m.l, x2: W - m.r, y1: Y(at), y2: Y(at), stroke: h.color, "stroke-dasharray": off ? "2 3" : (h.dash || "6 4"), "stroke-width": off ? 3 : 1.5, class: off ? "off-scale" : "" });
+    if (off && h.label) h.label = `${h.label} (${off} the scale)`;
   }
   for (const s of spec.series) {
     const pts = s.x.map((x, i) => (Number.isFinite(x) && Number.isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
@@ -80,12 +84,13 @@ function plot(svg, spec) {
   }
   // legend: labelled series and lines
   const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
+  const lw = Math.max(152, 30 + 6.2 * Math.max(0, ...items.map((it) => it.label.length)));
   if (items.length) {
     // a backdrop so the legend stays readable over the curves
-    add("rect", { x: W - m.r - 156, y: m.t + 2, width: 152, height: items.length * 14 + 4, fill: "#fff", "fill-opacity": 0.85, stroke: "#d5d9e0" });
+    add("rect", { x: W - m.r - lw - 4, y: m.t + 2, width: lw, height: items.length * 14 + 4, fill: "#fff", "fill-opacity": 0.85, stroke: "#d5d9e0" });
   }
   items.forEach((it, i) => {
-    const lx = W - m.r - 150, ly = m.t + 12 + i * 14;
+    const lx = W - m.r - lw + 2, ly = m.t + 12 + i * 14;
     add("line", { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: it.color, "stroke-width": 2, "stroke-dasharray": it.dash || "none" });
     add("text", { x: lx + 22, y: ly }, it.label);
   });
@@ -113,7 +118,13 @@ function overviewRow(s) {
     fmt(last.max_abs_m, 2), fmt(last.rmse_m, 3), fmt(last.rmse_theta, 3),
     s.alarms.map(alarmText).join("; ") || "none"];
   const names = ["patient", "robot", "cycle", "law", "state", "max-m", "rmse-m", "rmse-theta", "alarms"];
-  cells.forEach((c, i) => tr.appendChild(el("td", { class: names[i] }, c)));
+  cells.forEach((c, i) => tr.appendChild(el("td", { class: names[i] + (names[i] === "state" ? " state-" + s.state : "") }, c)));
+  if (me && me.role !== "viewer") {
+    const td = el("td", { class: "actions" });
+    const b = el("button", { type: "button", class: "danger halt-button", "data-station": s.station }, s.state === "halted" ? "Halted" : "Halt");
+    if (s.state === "halted") b.disabled = true;
+    td.appendChild(b); tr.appendChild(td);
+  }
   return tr;
 }
 
@@ -124,6 +135,12 @@ async function overviewPage() {
     if (old) old.replaceWith(row); else body.appendChild(row);
   };
   (await api("GET", "/api/stations")).forEach(put);
+  document.querySelector("#stations").addEventListener("click", async (e) => {
+    const id = e.target.dataset && e.target.dataset.station;
+    if (!id) return;
+    try { await api("POST", `/api/stations/${encodeURIComponent(id)}/control`, { action: "halt" }); }
+    catch (err) { alert(`halt ${id} refused: ${err.message}`); }
+  });
   const es = new EventSource("/api/events");
   es.addEventListener("status", (e) => put(JSON.parse(e.data)));
 }
@@ -163,7 +180,7 @@ function renderStation(d) {
   const recent = snap.recent, L = snap.limits;
   const tRef = snap.reference_theta.map((_, k) => k * ts);
   cyclePlot("plot-m", "Knee adduction moment M", "M [Nm]", recent, "m", ts, {
-    hlines: [{ y: snap.moment_alarm, color: "#a4161a", label: `alarm ±${snap.moment_alarm} Nm` }, { y: -snap.moment_alarm, color: "#a4161a" }],
+    hlines: [{ y: snap.moment_alarm, color: "#a4161a", edge: true, label: `alarm ±${snap.moment_alarm} Nm` }, { y: -snap.moment_alarm, color: "#a4161a", edge: true }],
     series: [{ x: tRef, y: snap.reference_m, color: COLORS.ref, dash: "4 3", label: "reference" }],
   });
   cyclePlot("plot-theta", "Knee flexion Θ", "Θ [deg]", recent, "theta", ts, {
@@ -216,12 +233,34 @@ function renderStation(d) {
   if (dev) dev.textContent = `Device: alpha [${D.alpha[0]}, ${D.alpha[1]}] deg, y [${D.y[0]}, ${D.y[1]}] m, rates ${D.alpha_rate} deg / ${D.y_rate} m per sample; moment alarm [5, 150] Nm.`;
 }
 
+// An audit entry's old and new values as "field: old -> new" (JSON objects compared leaf by
+// leaf; plain text as it is).
+function flatten(v, prefix, out) {
+  if (v && typeof v === "object" && !Array.isArray(v)) {
+    for (const [k, x] of Object.entries(v)) flatten(x, prefix ? `${prefix}.${k}` : k, out);
+  } else out[prefix] = v;
+  return out;
+}
+function show(v) {
+  if (Array.isArray(v)) return "[" + v.map(show).join(", ") + "]";
+  return v === null || v === undefined ? "–" : String(v);
+}
+function auditChange(oldText, newText) {
+  let o, n;
+  try { o = JSON.parse(oldText); n = JSON.parse(newText); } catch (e) { return `${oldText} -> ${newText}`; }
+  if (!o || !n || typeof o !== "object" || typeof n !== "object" || Array.isArray(o) || Array.isArray(n)) return `${show(o)} -> ${show(n)}`;
+  const fo = flatten(o, "", {}), fn = flatten(n, "", {});
+  const keys = [...new Set(Object.keys(fo).concat(Object.keys(fn)))];
+  const changed = keys.filter((k) => JSON.stringify(fo[k]) !== JSON.stringify(fn[k]));
+  return changed.length ? changed.map((k) => `${k}: ${show(fo[k])} -> ${show(fn[k])}`).join("; ") : "no change";
+}
+
 async function refreshAudit(id) {
   const rows = await api("GET", `/api/stations/${encodeURIComponent(id)}/audit`);
   const body = document.querySelector("#audit tbody"); body.replaceChildren();
   rows.slice().reverse().forEach((a) => {
     const tr = el("tr");
-    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, a.old, a.new].forEach((c) => tr.appendChild(el("td", {}, c)));
+    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, auditChange(a.old, a.new)].forEach((c) => tr.appendChild(el("td", {}, c)));
     body.appendChild(tr);
   });
 }
@@ -237,7 +276,7 @@ async function stationPage() {
       await refreshAudit(id);
     } catch (e) { say(`${command.action} refused: ${e.message}`, false); }
   };
-  document.querySelectorAll("#controls button[data-action]").forEach((b) => b.addEventListener("click", () => {
+  document.querySelectorAll("#controls button[data-action], #halt-bar button[data-action]").forEach((b) => b.addEventListener("click", () => {
     const a = b.dataset.action;
     if (a === "reset" && !confirm(`Reset learning of station ${id}? A new session starts at cycle 1.`)) return;
     send({ action: a });
@@ -277,7 +316,7 @@ async function adminPage() {
     const audit = document.querySelector("#all-audit tbody"); audit.replaceChildren();
     (await api("GET", "/api/audit")).slice().reverse().forEach((a) => {
       const tr = el("tr");
-      [new Date(a.at * 1000).toLocaleString(), a.user, a.station, a.action, a.old, a.new].forEach((c) => tr.appendChild(el("td", {}, c)));
+      [new Date(a.at * 1000).toLocaleString(), a.user, a.station, a.action, auditChange(a.old, a.new)].forEach((c) => tr.appendChild(el("td", {}, c)));
       audit.appendChild(tr);
     });
   };
