@@ -120,7 +120,7 @@ fn an_acknowledged_alarm_whose_condition_is_present_stays_shown_until_it_ends() 
     assert!(acked.active);
     assert_eq!(acked.acknowledged_by.as_deref(), Some("alice"));
     assert_eq!(st.status().alarm_signal, None, "signal silenced");
-    // acknowledging twice, or an alarm that is not shown, is refused and stores nothing
+    // acknowledging twice, or an alarm that is not shown, is refused, changes no alarm, and is in the trail as refused
     let trail = store.audit_trail(Some("s")).unwrap().len();
     let log = store.alarm_log("s").unwrap().len();
     for id in [a.id, a.id + 100] {
@@ -129,7 +129,11 @@ fn an_acknowledged_alarm_whose_condition_is_present_stays_shown_until_it_ends() 
             other => panic!("{id}: {other:?}"),
         }
     }
-    assert_eq!(store.audit_trail(Some("s")).unwrap().len(), trail);
+    let after = store.audit_trail(Some("s")).unwrap();
+    assert_eq!(after.len(), trail + 2);
+    assert!(after[trail..]
+        .iter()
+        .all(|e| e.user == "bob" && e.action.as_str() == "refused" && e.new.contains("alarm")));
     assert_eq!(store.alarm_log("s").unwrap().len(), log);
     // the condition ends with the next good cycle: acknowledged and ended, it is gone
     st.control(&Control::Resume, "tom", &mut store).unwrap();

@@ -221,6 +221,23 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     })
     .await;
     assert!(text(&c, "#lim-alpha .value").await.contains("[-2.5, 2.5]"));
+    // the form shows what is in force again, and the trail says who tried what and why not
+    wait_text(
+        &c,
+        "#audit tbody tr:first-child",
+        "refusal in the trail",
+        |t| {
+            t.contains("tom") && t.contains("refused") && t.contains("tried") && t.contains("alpha")
+        },
+    )
+    .await;
+    let field: String = serde_json::from_value(
+        c.execute("return document.getElementById('alpha-max').value;", vec![])
+            .await
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(field, "2.5", "the form shows the limit in force");
 
     // tighten alpha's bounds: shown on the page, audited, respected over Zenoh
     set_field(&c, "alpha-min", "-0.4").await;

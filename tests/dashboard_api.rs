@@ -94,12 +94,27 @@ async fn get_json(base: &str, login: &Login, path: &str) -> Value {
     r.json().await.unwrap()
 }
 
+/// Audit entries of stations that changed something (not the `refused` attempts).
 fn audit_rows(dir: &std::path::Path) -> i64 {
     common::service_db(dir)
-        .query_row("SELECT COUNT(*) FROM audit WHERE station != ''", [], |r| {
-            r.get(0)
-        })
+        .query_row(
+            "SELECT COUNT(*) FROM audit WHERE station != '' AND action != 'refused'",
+            [],
+            |r| r.get(0),
+        )
         .unwrap()
+}
+
+/// Audit entries of refused commands: (user, what was tried, why refused).
+fn refused_rows(dir: &std::path::Path) -> Vec<(String, String, String)> {
+    let db = common::service_db(dir);
+    let mut stmt = db
+        .prepare("SELECT user, old, new FROM audit WHERE action = 'refused' ORDER BY id")
+        .unwrap();
+    let rows = stmt
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        .unwrap();
+    rows.map(|r| r.unwrap()).collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -292,6 +307,20 @@ async fn an_override_is_checked_against_the_hard_limits_audited_and_reaches_the_
     }
     assert_eq!(trajectory(&s, "s1").await, pending);
     assert_eq!(audit_rows(dir.path()), 0);
+    // each refused override is in the trail: who tried what, and why it was refused
+    let refused = refused_rows(dir.path());
+    assert!(!refused.is_empty());
+    for (user, tried, why) in &refused {
+        assert_eq!(user, "tom");
+        assert!(tried.contains("\"action\":\"limits\""), "{tried}");
+        assert!(why.starts_with("limits: "), "{why}");
+    }
+    assert!(
+        refused
+            .iter()
+            .any(|(_, t, w)| t.contains("500") && w.contains("moment_alarm")),
+        "{refused:?}"
+    );
 
     // a valid override: half the current reach
     let bound = (reach / 2.0 * 100.0).round() / 100.0;

@@ -178,8 +178,30 @@ fn json<T: Serialize>(v: &T) -> String {
 impl Station {
     /// Applies a therapist's command on behalf of `user`: validated, stored with its audit
     /// entry, then applied. A command that changes nothing (pausing a paused station) is
-    /// accepted and not audited. Returns whether anything changed.
+    /// accepted and not audited. A refused command changes nothing and is recorded in the
+    /// audit trail as `refused` (who tried what, and why; if even that cannot be stored, the
+    /// refusal is still the answer). Returns whether anything changed.
     pub fn control(
+        &mut self,
+        command: &Control,
+        user: &str,
+        store: &mut dyn Store,
+    ) -> Result<bool, ControlError> {
+        let result = self.apply_control(command, user, store);
+        if let Err(ControlError::Refused { field, message }) = &result {
+            let tried = AuditEntry::new(
+                user,
+                self.id(),
+                AuditAction::Refused,
+                json(command),
+                format!("{}: {field}: {message}", command.action().as_str()),
+            );
+            let _ = store.record_action(&tried, &[]);
+        }
+        result
+    }
+
+    fn apply_control(
         &mut self,
         command: &Control,
         user: &str,

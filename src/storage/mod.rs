@@ -145,6 +145,9 @@ pub enum AuditAction {
     Acknowledge,
     /// The station's robot released: it serves the next robot present.
     Release,
+    /// A command refused by the station (who tried what, and why it was refused); it
+    /// changed nothing.
+    Refused,
     /// Safety limits overridden.
     Limits,
     /// Account created or replaced.
@@ -373,6 +376,7 @@ mod tests {
             (AuditAction::Limits, "limits"),
             (AuditAction::Acknowledge, "acknowledge"),
             (AuditAction::Release, "release"),
+            (AuditAction::Refused, "refused"),
             (AuditAction::UserAdd, "user_add"),
             (AuditAction::UserDelete, "user_delete"),
         ] {

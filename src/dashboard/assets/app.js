@@ -245,7 +245,8 @@ function show(v) {
   if (Array.isArray(v)) return "[" + v.map(show).join(", ") + "]";
   return v === null || v === undefined ? "–" : String(v);
 }
-function auditChange(oldText, newText) {
+function auditChange(oldText, newText, action) {
+  if (action === "refused") return `tried ${oldText} — ${newText}`;
   let o, n;
   try { o = JSON.parse(oldText); n = JSON.parse(newText); } catch (e) { return `${oldText} -> ${newText}`; }
   if (!o || !n || typeof o !== "object" || typeof n !== "object" || Array.isArray(o) || Array.isArray(n)) return `${show(o)} -> ${show(n)}`;
@@ -260,7 +261,7 @@ async function refreshAudit(id) {
   const body = document.querySelector("#audit tbody"); body.replaceChildren();
   rows.slice().reverse().forEach((a) => {
     const tr = el("tr");
-    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, auditChange(a.old, a.new)].forEach((c) => tr.appendChild(el("td", {}, c)));
+    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, auditChange(a.old, a.new, a.action)].forEach((c) => tr.appendChild(el("td", {}, c)));
     body.appendChild(tr);
   });
 }
@@ -274,7 +275,13 @@ async function stationPage() {
       const r = await api("POST", `/api/stations/${encodeURIComponent(id)}/control`, command);
       say(r.changed ? `${command.action}: done` : `${command.action}: nothing to change`, true);
       await refreshAudit(id);
-    } catch (e) { say(`${command.action} refused: ${e.message}`, false); }
+    } catch (e) {
+      say(`${command.action} refused: ${e.message} (the form shows what is in force)`, false);
+      // show what is in force again, and the refused attempt in the trail
+      const form = document.getElementById("limits-form");
+      if (form) delete form.dataset.filled;
+      try { renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)); await refreshAudit(id); } catch (_) { /* the message says enough */ }
+    }
   };
   document.querySelectorAll("#controls button[data-action], #halt-bar button[data-action]").forEach((b) => b.addEventListener("click", () => {
     const a = b.dataset.action;
@@ -316,7 +323,7 @@ async function adminPage() {
     const audit = document.querySelector("#all-audit tbody"); audit.replaceChildren();
     (await api("GET", "/api/audit")).slice().reverse().forEach((a) => {
       const tr = el("tr");
-      [new Date(a.at * 1000).toLocaleString(), a.user, a.station, a.action, auditChange(a.old, a.new)].forEach((c) => tr.appendChild(el("td", {}, c)));
+      [new Date(a.at * 1000).toLocaleString(), a.user, a.station, a.action, auditChange(a.old, a.new, a.action)].forEach((c) => tr.appendChild(el("td", {}, c)));
       audit.appendChild(tr);
     });
   };
