@@ -602,6 +602,12 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
         .unwrap();
     assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
     assert!(r.headers().contains_key("retry-after"));
+    // the page says how long to wait
+    let page = r.text().await.unwrap();
+    assert!(
+        page.contains("try again in ") && (page.contains(" min.") || page.contains(" s.")),
+        "{page}"
+    );
     // the hash is Argon2id, never the password
     let conn = common::service_db(dir.path());
     let hash: String = conn

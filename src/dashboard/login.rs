@@ -62,8 +62,7 @@ pub async fn login(
     };
     if let Err(wait) = checked {
         tracing::warn!(user = %name, client = %ip, wait_s = wait.as_secs(), "login locked");
-        let mut r =
-            pages::login_html(Some("Too many failed logins; wait and try again.")).into_response();
+        let mut r = pages::login_html(Some(&locked_message(wait))).into_response();
         *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
         if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
             r.headers_mut().insert(header::RETRY_AFTER, v);
@@ -142,4 +141,15 @@ pub async fn logout(
         HeaderValue::from_static("rehab_session=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0"),
     );
     Ok(r)
+}
+
+/// What a locked login is told: how long to wait, in whole minutes (or seconds under one).
+fn locked_message(wait: std::time::Duration) -> String {
+    let s = wait.as_secs().max(1);
+    let how_long = if s < 60 {
+        format!("{s} s")
+    } else {
+        format!("{} min", s.div_ceil(60))
+    };
+    format!("Too many failed logins; try again in {how_long}.")
 }
