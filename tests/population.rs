@@ -243,14 +243,22 @@ fn the_cohort_runs_every_law_on_seeded_members_with_their_gain_factors() {
         ..CohortOptions::default()
     };
     let runs = cohort(&opts).unwrap();
-    assert_eq!(runs.len(), 2 * LawName::ALL.len());
+    // every law, plain and supervised
+    assert_eq!(runs.len(), 2 * 2 * LawName::ALL.len());
+    assert_eq!(
+        runs.iter().filter(|r| r.supervised).count(),
+        2 * LawName::ALL.len()
+    );
     assert_eq!(runs, cohort(&opts).unwrap(), "seeded");
     for r in &runs {
         assert!((0.5..=3.0).contains(&r.gain_factor));
         assert_eq!(r.gain_factor, gain_factor(r.member, &opts.gain));
         assert!(r.worst_ratio >= 1.0 && r.first_max_abs_m > 0.0);
     }
-    assert_ne!(runs[0].gain_factor, runs[LawName::ALL.len()].gain_factor);
+    assert_ne!(
+        runs[0].gain_factor,
+        runs[2 * LawName::ALL.len()].gain_factor
+    );
     assert_eq!(cohort_csv(&runs).lines().count(), 1 + runs.len());
     // and on the command line
     let dir = tempfile::tempdir().unwrap();
@@ -275,7 +283,9 @@ fn the_cohort_runs_every_law_on_seeded_members_with_their_gain_factors() {
     );
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(
-        text.contains("aoilc-n") && text.contains("above_1.1x_cycle1"),
+        text.contains("aoilc-n")
+            && text.contains("above_1.1x_cycle1")
+            && text.contains("supervised"),
         "{text}"
     );
     let csv = std::fs::read_to_string(dir.path().join("cohort.csv")).unwrap();

@@ -6,13 +6,14 @@ use std::process::ExitCode;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use rehab_ilc::law::{LawConfig, LawName};
+use rehab_ilc::law::{LawConfig, LawName, SupervisorSettings};
 use rehab_ilc::model::FirstOrderChannel;
 use rehab_ilc::plant::{KneeType, Population, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
     cohort, cohort_csv, cohort_summary, fit_first_order, identify_patient, reproduce,
-    simulate_patient, uncertainty_bound, ChannelFit, CohortOptions, ReproduceOptions, StudyResult,
+    simulate_patient, simulate_patient_with, uncertainty_bound, ChannelFit, CohortOptions,
+    ReproduceOptions, StudyResult,
 };
 
 fn knee(s: &str) -> Result<KneeType, String> {
@@ -70,6 +71,9 @@ pub struct SimulateArgs {
     /// Foot repositioning: probability per cycle (a 3 mm step of the frontal offset).
     #[arg(long)]
     pub repositioning: Option<f64>,
+    /// Wrap the law in the learning supervisor (`law::LearningSupervisor`, default settings).
+    #[arg(long)]
+    pub supervised: bool,
     /// One JSON object per line.
     #[arg(long)]
     pub json: bool,
@@ -131,7 +135,13 @@ pub fn run_simulate(args: &SimulateArgs) -> ExitCode {
             *field = v;
         }
     }
-    let run = match simulate_patient(&law, &member.params, args.cycles, opts) {
+    let run = if args.supervised {
+        let mut sup = law.build_supervised(SupervisorSettings::default());
+        simulate_patient_with(&mut sup, &member.params, args.cycles, opts)
+    } else {
+        simulate_patient(&law, &member.params, args.cycles, opts)
+    };
+    let run = match run {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
@@ -356,17 +366,22 @@ pub struct CohortArgs {
     /// Cycles per run.
     #[arg(long, default_value_t = 15)]
     pub cycles: usize,
-    /// Write `cohort.csv` (one row per member and law) into this directory.
+    /// Switch the members' session disturbances off (force drift, fatigue, voluntary
+    /// variation, foot repositioning): measurement noise and trial-to-trial variation only.
+    #[arg(long)]
+    pub no_disturbances: bool,
+    /// Write `cohort.csv` (one row per member, law and variant) into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
-/// Runs every law on the cohort and prints the per-law summary.
+/// Runs every law, plain and supervised, on the cohort and prints the per-law summary.
 pub fn run_cohort(args: &CohortArgs) -> ExitCode {
     let opts = CohortOptions {
         patients: args.patients,
         seed: args.seed,
         cycles: args.cycles,
+        disturbances: !args.no_disturbances,
         ..CohortOptions::default()
     };
     let runs = match cohort(&opts) {

@@ -11,12 +11,14 @@ mod hoilc;
 mod name;
 mod noilc;
 mod robust;
+mod supervisor;
 
 pub use adaptive::{identify_scale_model, AdaptiveWeight};
 pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
 pub use name::{LawName, UnknownLaw};
 pub use noilc::NormOptimalIlc;
 pub use robust::{RobustIlc, UncertaintySource};
+pub use supervisor::{ChangeCause, LearningSupervisor, SupervisorReport, SupervisorSettings};
 
 use nalgebra::DVector;
 use thiserror::Error;
@@ -308,6 +310,12 @@ impl LawConfig {
             Self::Aoilc { .. } => LawName::Aoilc,
             Self::AoilcN { .. } => LawName::AoilcN,
         }
+    }
+
+    /// Instantiates the law wrapped in a [`LearningSupervisor`] (opt-in: [`LawConfig::build`]
+    /// gives the plain law).
+    pub fn build_supervised(&self, settings: SupervisorSettings) -> LearningSupervisor {
+        LearningSupervisor::new(self.build(), settings)
     }
 
     /// Instantiates the law.

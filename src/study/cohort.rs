@@ -1,5 +1,13 @@
 //! A cohort study: every law on members of the population, each with a seeded alpha -> M gain
-//! factor relative to the model, and the figures a learning supervisor is judged by.
+//! factor relative to the model, plain and wrapped in the [`LearningSupervisor`], and the
+//! figures the supervisor is judged by (issue #12 item 4).
+//!
+//! "Driven by learning": a member's moment may rise 2.5-3x from force drift and foot
+//! repositioning alone, under every law and with learning frozen. Such disturbances also change
+//! the plant's gain (the moment scales with the force), so their share cannot be subtracted
+//! from a run. The supervisor's goal is therefore judged on the same members with their
+//! session disturbances off ([`CohortOptions::disturbances`] `false`: measurement noise and
+//! trial-to-trial variation only), where any rise above cycle 1 is the law's doing.
 
 use std::fmt::Write as _;
 use std::ops::RangeInclusive;
@@ -8,10 +16,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::reproduce::study_laws;
-use super::simulate::simulate_patient;
-use crate::law::{LawError, LawName};
+use super::simulate::{simulate_patient_with, SimCycle};
+use crate::law::{LawError, LawName, LearningSupervisor, SupervisorSettings};
+use crate::limits::InputLimits;
 use crate::model::FirstOrderChannel;
-use crate::plant::Population;
+use crate::plant::{Population, SimulationOptions};
 
 /// What `cohort` runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,16 +34,25 @@ pub struct CohortOptions {
     /// Range of the alpha -> M gain factor relative to the model's -11.45 Nm/deg, drawn
     /// log-uniformly per member from its seed.
     pub gain: RangeInclusive<f64>,
+    /// With each member's session disturbances (force drift, fatigue, voluntary variation,
+    /// foot repositioning); `false`: measurement noise and trial-to-trial variation only
+    /// ([`SimulationOptions::default`] with the session's seed).
+    pub disturbances: bool,
+    /// The supervisor of the supervised runs.
+    pub supervisor: SupervisorSettings,
 }
 
 impl Default for CohortOptions {
-    /// 100 members from seed 0, 15 cycles, gain factors 0.5x-3x.
+    /// 100 members from seed 0, 15 cycles, gain factors 0.5x-3x, with disturbances, the
+    /// default supervisor.
     fn default() -> Self {
         Self {
             patients: 100,
             seed: 0,
             cycles: 15,
             gain: 0.5..=3.0,
+            disturbances: true,
+            supervisor: SupervisorSettings::default(),
         }
     }
 }
@@ -48,6 +66,8 @@ pub struct CohortRun {
     pub gain_factor: f64,
     /// The law.
     pub law: LawName,
+    /// Wrapped in the [`LearningSupervisor`].
+    pub supervised: bool,
     /// Max abs M of cycle 1 [Nm].
     pub first_max_abs_m: f64,
     /// Largest max abs M over the cycles, relative to cycle 1's.
@@ -56,6 +76,33 @@ pub struct CohortRun {
     pub cycles_to_moment: Option<usize>,
     /// Max abs M of the last cycle [Nm].
     pub last_max_abs_m: f64,
+    /// The tilt sat at a limit (max |alpha| within 1e-6 deg of it) in three consecutive
+    /// cycles with alternating signs (sign of alpha at its largest |alpha|).
+    pub limit_oscillation: bool,
+}
+
+/// Whether alpha sits at a tilt limit with alternating sign in three consecutive cycles.
+fn limit_oscillation(run: &[SimCycle], limits: &InputLimits) -> bool {
+    let Some(alpha) = limits.channels().first() else {
+        return false;
+    };
+    let side: Vec<Option<f64>> = run
+        .iter()
+        .map(|c| {
+            let (mut peak, mut at) = (0.0_f64, 0.0_f64);
+            for &a in c.input.iter().step_by(2) {
+                if a.abs() > peak.abs() {
+                    (peak, at) = (a, a);
+                }
+            }
+            let at_limit = at >= alpha.max - 1e-6 || at <= alpha.min + 1e-6;
+            (at_limit && peak != 0.0).then(|| peak.signum())
+        })
+        .collect();
+    side.windows(3).any(|w| match (w[0], w[1], w[2]) {
+        (Some(a), Some(b), Some(c)) => a != b && b != c,
+        _ => false,
+    })
 }
 
 /// The gain factor of member `seed`: log-uniform in `range`, from the seed alone.
@@ -69,42 +116,67 @@ pub fn gain_factor(seed: u64, range: &RangeInclusive<f64>) -> f64 {
     }
 }
 
-/// Runs every law of the study on every member (with its session's disturbances); a member
-/// whose gain cannot be reached is skipped.
+/// Runs every law of the study on every member, plain and supervised; a member whose gain
+/// cannot be reached is skipped.
 pub fn cohort(opts: &CohortOptions) -> Result<Vec<CohortRun>, LawError> {
     let population = Population::default();
     let model = FirstOrderChannel::PAPER_MOMENT.gain;
+    let limits = InputLimits::paper();
+    let cycles = opts.cycles.max(1);
     let mut out = Vec::new();
     for member in opts.seed..opts.seed + opts.patients as u64 {
         let factor = gain_factor(member, &opts.gain);
         let Some(m) = population.member_with_gain(member, factor, model) else {
             continue;
         };
+        let session = if opts.disturbances {
+            m.session
+        } else {
+            SimulationOptions {
+                seed: m.session.seed,
+                ..SimulationOptions::default()
+            }
+        };
         for (name, law) in study_laws() {
-            let run = simulate_patient(&law, &m.params, opts.cycles.max(1), m.session)?;
-            let peaks: Vec<f64> = run.iter().map(|c| c.figures.max_abs_m).collect();
-            let first = peaks[0];
-            out.push(CohortRun {
-                member,
-                gain_factor: factor,
-                law: name,
-                first_max_abs_m: first,
-                worst_ratio: peaks.iter().fold(0.0_f64, |a, &p| a.max(p)) / first.max(1e-9),
-                cycles_to_moment: run
-                    .iter()
-                    .find(|c| c.figures.max_abs_m < 1.0)
-                    .map(|c| c.cycle),
-                last_max_abs_m: peaks[peaks.len() - 1],
-            });
+            for supervised in [false, true] {
+                let run = if supervised {
+                    let mut sup = LearningSupervisor::new(law.build(), opts.supervisor.clone());
+                    simulate_patient_with(&mut sup, &m.params, cycles, session)?
+                } else {
+                    simulate_patient_with(law.build().as_mut(), &m.params, cycles, session)?
+                };
+                let peaks: Vec<f64> = run.iter().map(|c| c.figures.max_abs_m).collect();
+                let first = peaks[0];
+                out.push(CohortRun {
+                    member,
+                    gain_factor: factor,
+                    law: name,
+                    supervised,
+                    first_max_abs_m: first,
+                    worst_ratio: peaks.iter().fold(0.0_f64, |a, &p| a.max(p)) / first.max(1e-9),
+                    cycles_to_moment: run
+                        .iter()
+                        .find(|c| c.figures.max_abs_m < 1.0)
+                        .map(|c| c.cycle),
+                    last_max_abs_m: peaks[peaks.len() - 1],
+                    limit_oscillation: limit_oscillation(&run, &limits),
+                });
+            }
         }
     }
     Ok(out)
 }
 
+/// The median of a list of cycle numbers (`None` when empty; the lower middle of an even list).
+fn median(mut v: Vec<usize>) -> Option<usize> {
+    v.sort_unstable();
+    v.get(v.len().saturating_sub(1) / 2).copied()
+}
+
 /// One row per run as CSV.
 pub fn cohort_csv(runs: &[CohortRun]) -> String {
     let mut s = String::from(
-        "member,gain_factor,law,first_max_abs_m,worst_ratio,cycles_to_moment_criterion,last_max_abs_m\n",
+        "member,gain_factor,law,supervised,first_max_abs_m,worst_ratio,cycles_to_moment_criterion,last_max_abs_m,limit_oscillation\n",
     );
     for r in runs {
         let crit = r
@@ -112,39 +184,59 @@ pub fn cohort_csv(runs: &[CohortRun]) -> String {
             .map_or("never".to_string(), |c| c.to_string());
         let _ = writeln!(
             s,
-            "{},{:.3},{},{:.3},{:.3},{crit},{:.3}",
-            r.member, r.gain_factor, r.law, r.first_max_abs_m, r.worst_ratio, r.last_max_abs_m
+            "{},{:.3},{},{},{:.3},{:.3},{crit},{:.3},{}",
+            r.member,
+            r.gain_factor,
+            r.law,
+            r.supervised,
+            r.first_max_abs_m,
+            r.worst_ratio,
+            r.last_max_abs_m,
+            r.limit_oscillation
         );
     }
     s
 }
 
-/// Per law: members, members meeting the moment criterion, members whose max abs M rose above
-/// 1.1x cycle 1's at some cycle, the largest such ratio, and members whose last cycle is above
-/// cycle 1's.
+/// Per law, plain and supervised: members, members meeting the moment criterion (max abs
+/// M < 1 Nm), the median cycle of meeting it among those, members whose max abs M rose above
+/// 1.1x cycle 1's at some cycle, the largest ratio to cycle 1, members with a limit
+/// oscillation, and members whose last cycle is above cycle 1's.
 pub fn cohort_summary(runs: &[CohortRun]) -> String {
     let mut s = String::from(
-        "law        members  met_criterion  above_1.1x_cycle1  worst_ratio  last_above_first\n",
+        "law        variant     members  met_criterion  median_cycles  above_1.1x_cycle1  worst_ratio  limit_oscillation  last_above_first\n",
     );
     for name in LawName::ALL {
-        let rs: Vec<&CohortRun> = runs.iter().filter(|r| r.law == name).collect();
-        let met = rs.iter().filter(|r| r.cycles_to_moment.is_some()).count();
-        let above = rs.iter().filter(|r| r.worst_ratio > 1.1).count();
-        let worst = rs.iter().fold(0.0_f64, |a, r| a.max(r.worst_ratio));
-        let last = rs
-            .iter()
-            .filter(|r| r.last_max_abs_m > r.first_max_abs_m)
-            .count();
-        let _ = writeln!(
-            s,
-            "{:<10} {:>7} {:>14} {:>18} {:>12.2} {:>17}",
-            name.as_str(),
-            rs.len(),
-            met,
-            above,
-            worst,
-            last
-        );
+        for supervised in [false, true] {
+            let rs: Vec<&CohortRun> = runs
+                .iter()
+                .filter(|r| r.law == name && r.supervised == supervised)
+                .collect();
+            if rs.is_empty() {
+                continue;
+            }
+            let met: Vec<usize> = rs.iter().filter_map(|r| r.cycles_to_moment).collect();
+            let above = rs.iter().filter(|r| r.worst_ratio > 1.1).count();
+            let worst = rs.iter().fold(0.0_f64, |a, r| a.max(r.worst_ratio));
+            let oscillating = rs.iter().filter(|r| r.limit_oscillation).count();
+            let last = rs
+                .iter()
+                .filter(|r| r.last_max_abs_m > r.first_max_abs_m)
+                .count();
+            let _ = writeln!(
+                s,
+                "{:<10} {:<10} {:>8} {:>14} {:>14} {:>18} {:>12.2} {:>18} {:>17}",
+                name.as_str(),
+                if supervised { "supervised" } else { "plain" },
+                rs.len(),
+                met.len(),
+                median(met).map_or("-".to_string(), |m| m.to_string()),
+                above,
+                worst,
+                oscillating,
+                last
+            );
+        }
     }
     s
 }

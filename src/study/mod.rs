@@ -13,4 +13,4 @@ pub use identify::{
 };
 
 pub use reproduce::{reproduce, study_laws, ReproduceOptions, StudyResult, PATIENTS};
-pub use simulate::{first_input, simulate, simulate_patient, SimCycle};
+pub use simulate::{first_input, simulate, simulate_patient, simulate_patient_with, SimCycle};

@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use nalgebra::DVector;
 
-use crate::law::{CycleRecord, LawConfig, LawError, StepContext};
+use crate::law::{CycleRecord, LawConfig, LawError, LearningLaw, StepContext};
 use crate::limits::InputLimits;
 use crate::metrics::{rms_change, tracking, TrackingFigures};
 use crate::model::{FirstOrderChannel, LiftedSystem};
@@ -69,13 +69,22 @@ pub fn simulate_patient(
     cycles: usize,
     options: SimulationOptions,
 ) -> Result<Vec<SimCycle>, LawError> {
+    simulate_patient_with(law.build().as_mut(), params, cycles, options)
+}
+
+/// [`simulate_patient`] with an instantiated law (e.g. a [`crate::law::LearningSupervisor`]).
+pub fn simulate_patient_with(
+    law_impl: &mut dyn LearningLaw,
+    params: &LegParameters,
+    cycles: usize,
+    options: SimulationOptions,
+) -> Result<Vec<SimCycle>, LawError> {
     let (samples, ts) = (71, 0.1);
     let system =
         LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
     let limits = InputLimits::paper();
     let reference = paper_reference(samples, ts);
     let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
-    let mut law_impl = law.build();
     let mut input = first_input(samples, ts, &limits);
     let mut history: Vec<CycleRecord> = Vec::new();
     let mut out = Vec::with_capacity(cycles);

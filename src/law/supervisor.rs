@@ -1,0 +1,317 @@
+//! The learning supervisor (issue #12 item 4): a wrapper around any law that watches the
+//! cycle-to-cycle error and input, shortens the law's steps by a re-identified per-channel gain
+//! factor, backs off when the moment error grows after a learning step, and tells a
+//! disturbance from model mismatch. Opt-in: [`super::LawConfig::build`] does not add it.
+//!
+//! Like every law it is a deterministic function of (model, limits, reference, history): its
+//! state (gain factors, step scale, best cycle) is re-derived from the history at every step
+//! ([`LearningSupervisor::assess`]), so a replayed session supervises identically.
+//!
+//! Notation per cycle pair `(j-1, j)`: `du = u_j - u_{j-1}`, `p = G du` (the model's predicted
+//! output change), `dy = y_j - y_{j-1}`, subscript `c` an output channel's samples, `n = N + 1`
+//! samples, `sigma_c` the measurement noise of channel c.
+//!
+//! 1. **Significance.** The input change is significant on channel c when
+//!    `||p_c|| > k sigma_c sqrt(n)` (`k` = [`SupervisorSettings::significance`]); an error change
+//!    after an insignificant input change is a disturbance, never mismatch.
+//! 2. **Gain factor.** After a significant change, `g_raw = <dy_c, p_c> / ||p_c||^2` (least
+//!    squares of `dy_c = g p_c + d`), clamped to [`SupervisorSettings::gain_range`], and
+//!    smoothed conservatively: `g <- max(g_raw, (g + g_raw) / 2)` (the first estimate replaces
+//!    the prior [`SupervisorSettings::prior_gain`]).
+//! 3. **Step length.** The law proposes `u_law`, i.e. `du_law = u_law - u_j` and the model's
+//!    output change `q = G du_law`. Under the identified gain the error after a step of length
+//!    `s` along it is `e_{j,c} - s g_c q_c`, smallest in the 2-norm at
+//!    `s*_c = <e_{j,c}, q_c> / (g_c ||q_c||^2)` (an exact inversion `q = e` gives `1 / g_c`; a
+//!    law already stepping short, like NOILC, gives `s* >= 1`). The next input is
+//!    `u_{j+1} = u_j + s_c du_law` on input channel c with `s_c = b clamp(m s*_c, 0, 1)`, the
+//!    margin `m` and the back-off factor `b` (input channel c paired with output channel c).
+//!    Until every channel's gain is identified, and for a model with other than as many
+//!    outputs as inputs, every input takes the smallest `s_c`: the law's direction is kept, so
+//!    a full step on one channel cannot move the other's output through a coupling the model
+//!    lacks (the leg's moment depends on the flexion) while that channel steps short. With `0 <= s_c <= 1` this is a per-channel convex combination of the admissible
+//!    `u_j` and `u_law`, so (9d), (9e) and the last-sample rule still hold
+//!    ([`super::finish_input`] makes them exact).
+//! 4. **Back-off.** With `e_j = r - y_j` and `E_j = max_k |e_{M,j}(k)|` (channel 0), the part of
+//!    the error the step explains is `e_attr = e_{M,j-1} - g_raw p_M`. When the change was
+//!    significant, `E_j > (1 + gamma) E_{j-1}` and `max |e_attr| > (1 + gamma) E_{j-1}`, learning
+//!    made it worse: `b <- max(b_min, beta b)`, an alarm is raised and, when this is the last
+//!    pair, the next input is the best input seen so far (smallest `E`), projected onto the
+//!    limits. After a forward step (not a return to an earlier input) with
+//!    `E_j < (1 - gamma) E_{j-1}`, `b <- min(1, rho b)`.
+//! 5. **Cause of the last change** ([`ChangeCause`]): with the model's prediction error of the
+//!    change `r_c = dy_c - p_c`: `Quiet` (insignificant input and output change), `Disturbance`
+//!    (the output changed with an insignificant input change, or `r_c` is mostly orthogonal to
+//!    `p_c`: `<r_c, p_c>^2 < 0.5 ||r_c||^2 ||p_c||^2`), `Mismatch` (`r_c` mostly along `p_c`),
+//!    `Consistent` (`||r_c||` within the noise: the model predicted the change).
+
+use std::time::Instant;
+
+use nalgebra::DVector;
+
+use super::{finish_input, LawError, LawName, LearningLaw, StepContext, StepOutcome};
+use crate::solver::project_onto_step_inputs;
+
+/// The supervisor's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SupervisorSettings {
+    /// Measurement noise standard deviation per output channel `[M in Nm, Theta in deg]`.
+    pub noise: Vec<f64>,
+    /// `k` of the significance test `||(G du)_c|| > k sigma_c sqrt(n)`.
+    pub significance: f64,
+    /// Gain factor assumed per output channel until one is identified (a bound on the
+    /// population's: 3x on M, 1x on Theta).
+    pub prior_gain: Vec<f64>,
+    /// Clamp of identified gain factors.
+    pub gain_range: (f64, f64),
+    /// Margin `m`: the step scale is `b clamp(m s*_c, 0, 1)`.
+    pub margin: f64,
+    /// `gamma`: relative growth of max |e_M| that counts as growth (and shrinkage as shrinkage).
+    pub growth: f64,
+    /// `beta`: factor on the back-off scale `b` at each back-off.
+    pub backoff: f64,
+    /// `rho`: factor on `b` after a forward step that shrank the error (at most 1).
+    pub recovery: f64,
+    /// `b_min`: smallest back-off scale.
+    pub min_scale: f64,
+}
+
+impl Default for SupervisorSettings {
+    /// Noise of the simulated patients (0.05 Nm, 0.1 deg), `k = 3`, prior 3x on M and 1x on
+    /// Theta, gains clamped to 0.2-10, `m = 1`, `gamma = 5 %`, `beta = 0.5`, `rho = 1.5`,
+    /// `b_min = 0.05`.
+    fn default() -> Self {
+        Self {
+            noise: super::AOILC_N_NOISE.to_vec(),
+            significance: 3.0,
+            prior_gain: vec![3.0, 1.0],
+            gain_range: (0.2, 10.0),
+            margin: 1.0,
+            growth: 0.05,
+            backoff: 0.5,
+            recovery: 1.5,
+            min_scale: 0.05,
+        }
+    }
+}
+
+/// What the last cycle's change is attributed to (output channel 0, M).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChangeCause {
+    /// Only one cycle: nothing to compare.
+    FirstCycle,
+    /// Neither the input nor the output changed beyond the noise.
+    Quiet,
+    /// The model predicted the output change to within the noise.
+    Consistent,
+    /// The output changed in a way the input change does not explain (unchanged input, or a
+    /// change mostly orthogonal to `G du`): a disturbance, no reason to re-identify or back off.
+    Disturbance,
+    /// The output change is mostly along `G du` but of another size: model mismatch.
+    Mismatch,
+}
+
+/// The supervisor's assessment of a history and what it did to the law's proposal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SupervisorReport {
+    /// Gain factor per output channel (identified, or the prior).
+    pub gain: Vec<f64>,
+    /// Whether each channel's gain factor has been identified.
+    pub identified: Vec<bool>,
+    /// Back-off scale `b`.
+    pub backoff_scale: f64,
+    /// Step length `s_c` applied per input channel (after [`LearningLaw::next_input`]; empty
+    /// from [`LearningSupervisor::assess`] alone).
+    pub step_scale: Vec<f64>,
+    /// Back-offs in the history so far.
+    pub backoffs: usize,
+    /// The last cycle's error growth was caused by the step: the next input returns to the
+    /// best input seen and an alarm is raised.
+    pub alarm: bool,
+    /// Cause of the last cycle's change.
+    pub cause: ChangeCause,
+    /// 0-based index of the cycle with the smallest max |e_M|.
+    pub best_cycle: usize,
+}
+
+/// Wraps a law; implements [`LearningLaw`] itself (its `kind` is the wrapped law's).
+pub struct LearningSupervisor {
+    inner: Box<dyn LearningLaw>,
+    settings: SupervisorSettings,
+    last: Option<SupervisorReport>,
+}
+
+impl std::fmt::Debug for LearningSupervisor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearningSupervisor")
+            .field("law", &self.inner.kind())
+            .field("settings", &self.settings)
+            .finish_non_exhaustive()
+    }
+}
+
+fn channel(v: &DVector<f64>, channels: usize, c: usize) -> impl Iterator<Item = f64> + '_ {
+    v.iter().skip(c).step_by(channels).copied()
+}
+
+fn dot_c(a: &DVector<f64>, b: &DVector<f64>, channels: usize, c: usize) -> f64 {
+    channel(a, channels, c)
+        .zip(channel(b, channels, c))
+        .map(|(x, y)| x * y)
+        .sum()
+}
+
+fn max_abs_c(v: &DVector<f64>, channels: usize, c: usize) -> f64 {
+    channel(v, channels, c).fold(0.0, |a, x| a.max(x.abs()))
+}
+
+impl LearningSupervisor {
+    /// Supervises `inner` with `settings`.
+    pub fn new(inner: Box<dyn LearningLaw>, settings: SupervisorSettings) -> Self {
+        Self {
+            inner,
+            settings,
+            last: None,
+        }
+    }
+
+    /// The report of the last step (`None` before the first).
+    pub fn last_report(&self) -> Option<&SupervisorReport> {
+        self.last.as_ref()
+    }
+
+    fn noise(&self, c: usize) -> f64 {
+        self.settings.noise.get(c).copied().unwrap_or(0.0)
+    }
+
+    /// Re-derives the supervisor's state from the history (steps 1, 2, 4 and 5 of the module
+    /// documentation); `ctx` must be valid ([`StepContext::validate`]).
+    pub fn assess(&self, ctx: &StepContext<'_>) -> SupervisorReport {
+        let s = &self.settings;
+        let m = ctx.system.outputs();
+        let n = ctx.system.samples() as f64;
+        let h = ctx.history;
+        let mut gain: Vec<f64> = (0..m)
+            .map(|c| s.prior_gain.get(c).copied().unwrap_or(1.0))
+            .collect();
+        let mut identified = vec![false; m];
+        let mut b = 1.0_f64;
+        let mut backoffs = 0;
+        let mut alarm = false;
+        let mut cause = ChangeCause::FirstCycle;
+        let peak = |j: usize| max_abs_c(&(ctx.reference - &h[j].output), m, 0);
+        let mut best = 0;
+        for j in 1..h.len() {
+            if peak(j) < peak(best) {
+                best = j;
+            }
+            let du = &h[j].input - &h[j - 1].input;
+            let p = ctx.system.apply(&du);
+            let dy = &h[j].output - &h[j - 1].output;
+            let threshold = |c: usize| s.significance * self.noise(c) * n.sqrt();
+            let mut g0 = None;
+            for c in 0..m {
+                let pp = dot_c(&p, &p, m, c);
+                if pp.sqrt() > threshold(c) && pp > 0.0 {
+                    let raw = (dot_c(&dy, &p, m, c) / pp).clamp(s.gain_range.0, s.gain_range.1);
+                    gain[c] = if identified[c] {
+                        raw.max(0.5 * (gain[c] + raw))
+                    } else {
+                        raw
+                    };
+                    identified[c] = true;
+                    if c == 0 {
+                        g0 = Some(raw);
+                    }
+                }
+            }
+            // Cause of the change on channel 0.
+            let r = &dy - &p;
+            let (rr, pp) = (dot_c(&r, &r, m, 0), dot_c(&p, &p, m, 0));
+            cause = if g0.is_none() {
+                if dot_c(&dy, &dy, m, 0).sqrt() > threshold(0) * std::f64::consts::SQRT_2 {
+                    ChangeCause::Disturbance
+                } else {
+                    ChangeCause::Quiet
+                }
+            } else if rr.sqrt() <= threshold(0) * std::f64::consts::SQRT_2 {
+                ChangeCause::Consistent
+            } else if dot_c(&r, &p, m, 0).powi(2) >= 0.5 * rr * pp {
+                ChangeCause::Mismatch
+            } else {
+                ChangeCause::Disturbance
+            };
+            // Back-off and recovery, judged on max |e_M|.
+            alarm = false;
+            let (before, now) = (peak(j - 1), peak(j));
+            if let Some(g) = g0 {
+                let e_prev = ctx.reference - &h[j - 1].output;
+                let attributed = max_abs_c(&(&e_prev - &p * g), m, 0);
+                let returned = h[..j].iter().any(|c| c.input == h[j].input);
+                if now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before {
+                    b = (b * s.backoff).max(s.min_scale);
+                    backoffs += 1;
+                    alarm = true;
+                } else if now < (1.0 - s.growth) * before && !returned {
+                    b = (b * s.recovery).min(1.0);
+                }
+            }
+        }
+        SupervisorReport {
+            gain,
+            identified,
+            backoff_scale: b,
+            step_scale: Vec::new(),
+            backoffs,
+            alarm,
+            cause,
+            best_cycle: best,
+        }
+    }
+}
+
+impl LearningLaw for LearningSupervisor {
+    fn kind(&self) -> LawName {
+        self.inner.kind()
+    }
+
+    fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
+        ctx.validate()?;
+        let start = Instant::now();
+        let mut report = self.assess(ctx);
+        let mut outcome = self.inner.next_input(ctx)?;
+        let last = &ctx.last()?.input;
+        let (l, m) = (ctx.system.inputs(), ctx.system.outputs());
+        let du = &outcome.input - last;
+        let q = ctx.system.apply(&du);
+        let e = ctx.error(0).ok_or(LawError::EmptyHistory)?;
+        let s = &self.settings;
+        let length = |c: usize| {
+            let qq = dot_c(&q, &q, m, c);
+            let best = if qq > 0.0 {
+                dot_c(&e, &q, m, c) / (report.gain[c] * qq)
+            } else {
+                1.0
+            };
+            report.backoff_scale * (s.margin * best).clamp(0.0, 1.0)
+        };
+        report.step_scale = if l == m && report.identified.iter().all(|&i| i) {
+            (0..l).map(length).collect()
+        } else {
+            vec![(0..m).map(length).fold(1.0, f64::min); l]
+        };
+        outcome.input = if report.alarm {
+            let best = &ctx.history[report.best_cycle].input;
+            project_onto_step_inputs(ctx.system, ctx.limits, best)?
+        } else {
+            let mut u = outcome.input.clone();
+            for (i, v) in u.iter_mut().enumerate() {
+                *v = last[i] + report.step_scale[i % l] * du[i];
+            }
+            u
+        };
+        outcome.input = finish_input(ctx.limits, outcome.input);
+        outcome.diagnostics.solve_seconds = start.elapsed().as_secs_f64();
+        self.last = Some(report);
+        Ok(outcome)
+    }
+}
