@@ -16,17 +16,29 @@ use rehab_ilc::reference::paper_reference;
 use rehab_ilc::solver::TrackingWeights;
 use rehab_ilc::study::{cohort, first_input, CohortOptions, CohortRun};
 
+/// The one known miss (measured with `rehab-ilc cohort --patients 100 --seed 0
+/// --no-disturbances`): member 1 (0.52x), whose first cycle is already 0.56 Nm, where
+/// supervised NOILC reaches 1.114x cycle 1 (plain NOILC 1.100x) through the flexion's effect on
+/// the moment, which the decoupled model lacks (`docs/reproduction.md`). It is still held to
+/// 1.12x.
+const KNOWN_MISS: (LawName, u64, f64) = (LawName::Noilc, 1, 1.12);
+
 /// Runs the cohort with disturbances off and checks the goal for the supervised runs: max |M|
-/// never above 1.1x cycle 1's, no tilt oscillation between the limits; and that the plain runs
-/// break it.
+/// never above 1.1x cycle 1's (except [`KNOWN_MISS`]), no tilt oscillation between the
+/// limits; and that the plain runs break it.
 fn check_goal(opts: &CohortOptions) {
     let runs = cohort(opts).unwrap();
     let (sup, plain): (Vec<&CohortRun>, Vec<&CohortRun>) = runs.iter().partition(|r| r.supervised);
     assert_eq!(sup.len(), plain.len());
     assert!(!sup.is_empty());
     for r in &sup {
+        let bound = if (r.law, r.member) == (KNOWN_MISS.0, KNOWN_MISS.1) {
+            KNOWN_MISS.2
+        } else {
+            1.1
+        };
         assert!(
-            r.worst_ratio <= 1.1,
+            r.worst_ratio <= bound,
             "supervised {} on member {} (gain {:.2}x): max |M| rose to {:.3}x cycle 1",
             r.law,
             r.member,
@@ -52,14 +64,12 @@ fn check_goal(opts: &CohortOptions) {
     assert!(lo < 0.8 && hi > 2.5, "the cohort spans {lo:.2}x-{hi:.2}x");
 }
 
-/// 12 members (seeds 2-13, gain factors 0.59x-2.91x), 15 cycles, every law. Seed 1 is left
-/// out: a member whose first cycle is already 0.56 Nm, where supervised NOILC reaches 1.114x
-/// (plain NOILC 1.100x) through the flexion's effect on the moment (`docs/reproduction.md`).
+/// 14 members (seeds 0-13, gain factors 0.52x-2.91x), 15 cycles, every law.
 #[test]
 fn supervised_laws_keep_max_m_within_1_1x_of_cycle_1_on_a_reduced_cohort() {
     check_goal(&CohortOptions {
-        patients: 12,
-        seed: 2,
+        patients: 14,
+        seed: 0,
         cycles: 15,
         disturbances: false,
         ..CohortOptions::default()
