@@ -12,9 +12,10 @@ use rehab_ilc::law::{
 };
 use rehab_ilc::limits::InputLimits;
 use rehab_ilc::model::LiftedSystem;
+use rehab_ilc::plant::Population;
 use rehab_ilc::reference::paper_reference;
 use rehab_ilc::solver::TrackingWeights;
-use rehab_ilc::study::{cohort, first_input, CohortOptions, CohortRun};
+use rehab_ilc::study::{cohort, first_input, simulate_patient_with, CohortOptions, CohortRun};
 
 /// The one known miss (measured with `rehab-ilc cohort --patients 100 --seed 0
 /// --no-disturbances`): member 1 (0.52x), whose first cycle is already 0.56 Nm, where
@@ -221,4 +222,28 @@ fn the_first_supervised_step_is_shortened_by_the_prior_gain() {
     let expected = last + (&plain.input - last) * s;
     assert!((&out.input - expected).amax() < 1e-9);
     assert!(f.limits.check(&out.input).is_ok());
+}
+
+/// Every supervised input, on members at the ends of the gain range with their disturbances,
+/// satisfies the limits and the last-sample rule `u(N) = u(N-1)`.
+#[test]
+fn every_supervised_input_respects_the_limits_and_the_last_sample_rule() {
+    let limits = InputLimits::paper();
+    let model = rehab_ilc::model::FirstOrderChannel::PAPER_MOMENT.gain;
+    for (seed, factor) in [(0, 0.5), (3, 3.0), (8, 2.0)] {
+        let m = Population::default()
+            .member_with_gain(seed, factor, model)
+            .unwrap();
+        for name in LawName::ALL {
+            let mut sup = LawConfig::paper(name).build_supervised(SupervisorSettings::default());
+            let run = simulate_patient_with(&mut sup, &m.params, 12, m.session).unwrap();
+            // cycle 1's input is the documented first input; the rest are the supervisor's
+            for c in run.iter().skip(1) {
+                limits.check(&c.input).unwrap();
+                let n = c.input.len();
+                assert_eq!(c.input[n - 2], c.input[n - 4], "{name}: alpha(N)");
+                assert_eq!(c.input[n - 1], c.input[n - 3], "{name}: y(N)");
+            }
+        }
+    }
 }

@@ -184,8 +184,9 @@ impl LearningSupervisor {
     }
 
     /// Re-derives the supervisor's state from the history (steps 1, 2, 4 and 5 of the module
-    /// documentation); `ctx` must be valid ([`StepContext::validate`]).
-    pub fn assess(&self, ctx: &StepContext<'_>) -> SupervisorReport {
+    /// documentation), after [`StepContext::validate`].
+    pub fn assess(&self, ctx: &StepContext<'_>) -> Result<SupervisorReport, LawError> {
+        ctx.validate()?;
         let s = &self.settings;
         let m = ctx.system.outputs();
         let n = ctx.system.samples() as f64;
@@ -256,7 +257,7 @@ impl LearningSupervisor {
                 }
             }
         }
-        SupervisorReport {
+        Ok(SupervisorReport {
             gain,
             identified,
             backoff_scale: b,
@@ -265,7 +266,7 @@ impl LearningSupervisor {
             alarm,
             cause,
             best_cycle: best,
-        }
+        })
     }
 }
 
@@ -275,9 +276,8 @@ impl LearningLaw for LearningSupervisor {
     }
 
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
-        ctx.validate()?;
         let start = Instant::now();
-        let mut report = self.assess(ctx);
+        let mut report = self.assess(ctx)?;
         let mut outcome = self.inner.next_input(ctx)?;
         let last = &ctx.last()?.input;
         let (l, m) = (ctx.system.inputs(), ctx.system.outputs());
