@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::pki::{ca, deploy_config, leaf};
+use common::pki::{clinic, deploy_config};
 use common::service::ask;
 use common::{ports, station};
 use rehab_ilc::app::{App, ServeConfig};
@@ -242,16 +242,15 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .try_init();
     let dir = tempfile::tempdir().unwrap();
-    let tls = dir.path().join("tls");
-    std::fs::create_dir_all(&tls).unwrap();
-    let clinic = ca("rehab-ilc test clinic CA");
-    let stranger = ca("some other CA");
-    std::fs::write(tls.join("ca.pem"), clinic.cert.pem()).unwrap();
-    leaf(&tls, "router", "zenohd", &clinic);
-    leaf(&tls, "service", "rehab-service", &clinic);
-    leaf(&tls, "robot-station-1", "robot-station-1", &clinic);
-    leaf(&tls, "robot-station-2", "robot-station-2", &clinic);
-    leaf(&tls, "rogue", "robot-station-1", &stranger);
+    let tls = clinic(
+        dir.path(),
+        &[
+            ("router", "zenohd"),
+            ("service", "rehab-service"),
+            ("robot-station-1", "robot-station-1"),
+            ("robot-station-2", "robot-station-2"),
+        ],
+    );
 
     let router = Zenohd::start(dir.path(), &tls).await;
     let port = router.port;

@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
-use common::pki::{ca, deploy_config, leaf};
+use common::pki::{clinic, deploy_config};
 use common::service::{ask, config, start};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
 use rehab_ilc::service::ZenohSettings;
@@ -40,14 +40,13 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .try_init();
     let dir = tempfile::tempdir().unwrap();
-    let tls = dir.path().join("tls");
-    std::fs::create_dir_all(&tls).unwrap();
-    let clinic = ca("rehab-ilc test clinic CA");
-    let stranger = ca("some other CA");
-    std::fs::write(tls.join("ca.pem"), clinic.cert.pem()).unwrap();
-    leaf(&tls, "service", "rehab-service", &clinic);
-    leaf(&tls, "robot-station-1", "robot-station-1", &clinic);
-    leaf(&tls, "rogue", "robot-station-1", &stranger);
+    let tls = clinic(
+        dir.path(),
+        &[
+            ("service", "rehab-service"),
+            ("robot-station-1", "robot-station-1"),
+        ],
+    );
 
     let (service, port) = start(|port| {
         let service_file = dir.path().join("service.json5");

@@ -34,6 +34,21 @@ pub fn leaf(dir: &Path, name: &str, cn: &str, by: &Ca) {
     std::fs::write(dir.join(format!("{name}.key")), key.serialize_pem()).unwrap();
 }
 
+/// A clinic's certificates in `<dir>/tls`: `ca.pem` of the clinic CA, a leaf signed by it
+/// for each `(file name, common name)` of `leaves`, and `rogue`, a leaf with common name
+/// `robot-station-1` signed by another CA. Returns the folder.
+pub fn clinic(dir: &Path, leaves: &[(&str, &str)]) -> std::path::PathBuf {
+    let tls = dir.join("tls");
+    std::fs::create_dir_all(&tls).unwrap();
+    let clinic = ca("rehab-ilc test clinic CA");
+    std::fs::write(tls.join("ca.pem"), clinic.cert.pem()).unwrap();
+    for (name, cn) in leaves {
+        leaf(&tls, name, cn, &clinic);
+    }
+    leaf(&tls, "rogue", "robot-station-1", &ca("some other CA"));
+    tls
+}
+
 /// The deploy/ file `template` with the test's paths and port: certificates and keys from
 /// `tls` (the robot's `robot.pem`/`robot.key` become `<robot>.pem`/`<robot>.key`), and every
 /// example endpoint address on port 7447 becomes `localhost:<port>`.
