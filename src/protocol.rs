@@ -264,6 +264,10 @@ pub enum AlarmCode {
     /// A second robot controller announced itself for a station bound to another one; its
     /// queries are refused with `station_busy`.
     StationBusy,
+    /// The learning supervisor found the moment error growing after a step (the model is
+    /// wrong for this patient) and backed off: the next trajectory returns to the best input
+    /// seen, with shorter steps.
+    LearningBackedOff,
 }
 
 /// Why a law gave no usable answer (a fault of the learning step).
@@ -432,6 +436,7 @@ mod tests {
             (AlarmCode::UnsafeTrajectory, "unsafe_trajectory"),
             (AlarmCode::NoSafeTrajectory, "no_safe_trajectory"),
             (AlarmCode::StationBusy, "station_busy"),
+            (AlarmCode::LearningBackedOff, "learning_backed_off"),
         ]);
         pin(&[
             (CycleStatus::Solved, "solved"),

@@ -448,7 +448,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     // halt from the overview: one click on the station's row
     c.goto(&base).await.unwrap();
     wait_text(&c, "#row-station-2 .state", "overview again", |t| {
-        t == "learning"
+        t == "learning" || t == "converged"
     })
     .await;
     c.find(Locator::Css("#row-station-2 button.halt-button"))

@@ -247,3 +247,82 @@ fn every_supervised_input_respects_the_limits_and_the_last_sample_rule() {
         }
     }
 }
+
+mod common;
+
+/// Runs a station for 15 cycles on `member` (disturbances off), its law supervised as
+/// configured or, with `plain`, replaced by the same law unsupervised; the cycles' max |M| and
+/// how many cycles showed a `learning_backed_off` alarm (a halt by the moment alarm ends the
+/// run).
+fn station_run(member: &rehab_ilc::plant::Member, plain: bool) -> (Vec<f64>, usize) {
+    use rehab_ilc::plant::{LegPressPatient, SimulationOptions};
+    use rehab_ilc::protocol::AlarmCode;
+    let quiet = SimulationOptions {
+        seed: member.session.seed,
+        ..SimulationOptions::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = common::station::open(
+        common::station::spec("s", "P-001"),
+        &dir.path().join("db.sqlite"),
+    );
+    if plain {
+        let law = st.config().law.build();
+        st.replace_law(law);
+    }
+    let ts = st.trajectory().ts;
+    let mut p = LegPressPatient::with_parameters(member.params.clone(), ts, quiet);
+    let (mut peaks, mut backed_off) = (Vec::new(), 0);
+    for _ in 0..15 {
+        let c = rehab_ilc::robot::run_cycle(&mut p, &st.trajectory());
+        peaks.push(c.m.iter().fold(0.0_f64, |a, m| a.max(m.abs())));
+        let next = st.submit(&c, &mut store).unwrap();
+        if st
+            .status()
+            .alarms
+            .iter()
+            .any(|a| a.code == AlarmCode::LearningBackedOff && a.active)
+        {
+            backed_off += 1;
+        }
+        if next.halt {
+            break; // the station's moment alarm stopped it
+        }
+    }
+    (peaks, backed_off)
+}
+
+/// The station runs its configured law (AOILC) supervised: on patients pushing 2.5x-3x harder
+/// than the model assumes (disturbances off) max |M| never rises above 1.1x cycle 1's, where
+/// the same law unsupervised drives it far up.
+#[test]
+fn the_station_supervises_its_law_on_patients_the_model_underestimates() {
+    let model = rehab_ilc::model::FirstOrderChannel::PAPER_MOMENT.gain;
+    for (seed, factor) in [(4, 3.0), (2, 2.5), (3, 2.2)] {
+        let member = Population::default()
+            .member_with_gain(seed, factor, model)
+            .expect("a member at this gain");
+        let worst = |p: &[f64]| p.iter().fold(0.0_f64, |a, &m| a.max(m)) / p[0];
+        let (sup, alarms) = station_run(&member, false);
+        let (plain, _) = station_run(&member, true);
+        println!(
+            "station, member {seed} at {factor}x: supervised {:.2}x ({alarms} back-off alarms) \
+             {sup:.2?}; plain {:.2}x",
+            worst(&sup),
+            worst(&plain)
+        );
+        assert!(
+            worst(&sup) <= 1.1,
+            "supervised rose to {:.2}x: {sup:.2?}",
+            worst(&sup)
+        );
+        assert!(
+            worst(&plain) > 1.1,
+            "the plain law already meets the goal: {plain:.2?}"
+        );
+        assert!(
+            sup.last().unwrap() < &(0.5 * sup[0]),
+            "and it still learns: {sup:.2?}"
+        );
+    }
+}

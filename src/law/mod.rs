@@ -211,6 +211,11 @@ pub trait LearningLaw: Send {
     fn kind(&self) -> LawName;
     /// Computes `u_{j+1}` from the finished cycles.
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError>;
+    /// The learning supervisor's report on the last step, for a supervised law
+    /// ([`LearningSupervisor`]); `None` for a law on its own.
+    fn supervision(&self) -> Option<&SupervisorReport> {
+        None
+    }
 }
 
 /// AOILC-N's default measurement noise standard deviation `[M in Nm, Theta in deg]`: that of

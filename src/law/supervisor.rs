@@ -275,6 +275,10 @@ impl LearningLaw for LearningSupervisor {
         self.inner.kind()
     }
 
+    fn supervision(&self) -> Option<&SupervisorReport> {
+        self.last.as_ref()
+    }
+
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
         let start = Instant::now();
         let mut report = self.assess(ctx)?;

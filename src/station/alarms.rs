@@ -70,7 +70,8 @@ pub(super) fn ending(code: AlarmCode) -> Ending {
         | AlarmCode::LawPanicked
         | AlarmCode::LawDeadline
         | AlarmCode::UnsafeTrajectory
-        | AlarmCode::NoSafeTrajectory => Ending::NextCycle,
+        | AlarmCode::NoSafeTrajectory
+        | AlarmCode::LearningBackedOff => Ending::NextCycle,
     }
 }
 

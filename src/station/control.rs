@@ -273,7 +273,8 @@ impl Station {
                     ..self.overrides.stored.clone()
                 };
                 store.record_action(&audit(old, new), &[Effect::Overrides(&json(&overrides))])?;
-                self.learner.replace_law(config.build());
+                self.learner
+                    .replace_law(super::learner::supervised(&config));
                 self.config.law = config;
                 self.overrides.stored = overrides;
                 Ok(true)

@@ -6,7 +6,10 @@ use std::time::Duration;
 use nalgebra::DVector;
 
 use super::guard::{LawFault, LawInput, LawRunner};
-use crate::law::{CycleRecord, LawConfig, LearningLaw, StepOutcome};
+use crate::law::{
+    CycleRecord, LawConfig, LearningLaw, LearningSupervisor, StepOutcome, SupervisorReport,
+    SupervisorSettings,
+};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 use crate::protocol::CycleMsg;
@@ -21,6 +24,16 @@ pub(super) fn trim<T>(v: &mut Vec<T>, keep: usize) {
     if v.len() > 2 * keep {
         v.drain(..v.len() - keep);
     }
+}
+
+/// The law of `config` under the learning supervisor (`law::LearningSupervisor`: it
+/// re-identifies the gain, shortens steps and backs off when the moment error grows), as
+/// every station runs its configured law.
+pub(super) fn supervised(config: &LawConfig) -> Box<dyn LearningLaw> {
+    Box::new(LearningSupervisor::new(
+        config.build(),
+        SupervisorSettings::default(),
+    ))
 }
 
 /// A submitted cycle as the laws see it (lifted, interleaved per sample).
@@ -57,7 +70,7 @@ impl Learner {
         Self {
             system,
             reference,
-            law: Some(config.build()),
+            law: Some(supervised(config)),
             runner: LawRunner::default(),
             history,
         }
@@ -66,12 +79,17 @@ impl Learner {
     /// Forgets the history and starts the law of `config` afresh (a new session).
     pub(super) fn reset(&mut self, config: &LawConfig) {
         self.history.clear();
-        self.law = Some(config.build());
+        self.law = Some(supervised(config));
     }
 
-    /// Replaces the law.
+    /// Replaces the law (as it is: a custom law runs unsupervised).
     pub(super) fn replace_law(&mut self, law: Box<dyn LearningLaw>) {
         self.law = Some(law);
+    }
+
+    /// The supervisor's report on the last step, if the law is supervised.
+    pub(super) fn supervision(&self) -> Option<&SupervisorReport> {
+        self.law.as_ref().and_then(|l| l.supervision())
     }
 
     /// Learns from `record` tentatively: runs the law of `config` on the history with it
@@ -86,7 +104,7 @@ impl Learner {
         deadline: Duration,
     ) -> Result<(StepOutcome, f64), LawFault> {
         self.history.push(record);
-        let law = self.law.take().unwrap_or_else(|| config.build());
+        let law = self.law.take().unwrap_or_else(|| supervised(config));
         let input = LawInput {
             system: self.system.clone(),
             limits: limits.clone(),
@@ -94,7 +112,7 @@ impl Learner {
             history: self.history.clone(),
         };
         let (law, result, seconds) = self.runner.run(law, input, deadline);
-        self.law = Some(law.unwrap_or_else(|| config.build()));
+        self.law = Some(law.unwrap_or_else(|| supervised(config)));
         if result.is_err() {
             self.history.pop();
         }

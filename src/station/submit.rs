@@ -166,6 +166,20 @@ impl Station {
                     lambda = out.diagnostics.lambda;
                     seconds = took;
                     stepped = true;
+                    if let Some(r) = self.learner.supervision().filter(|r| r.alarm) {
+                        alarms.push(alarm(
+                            AlarmPriority::Medium,
+                            AlarmCode::LearningBackedOff,
+                            format!(
+                                "the moment error grew after the last step (gain {:.2}x the \
+                                 model's): the next trajectory returns to cycle {}'s input with \
+                                 shorter steps",
+                                r.gain.first().copied().unwrap_or(1.0),
+                                r.best_cycle + 1
+                            ),
+                            expected,
+                        ));
+                    }
                 }
                 Err(f) => {
                     status = f.code.status();
