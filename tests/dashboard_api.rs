@@ -94,6 +94,14 @@ async fn get_json(base: &str, login: &Login, path: &str) -> Value {
     r.json().await.unwrap()
 }
 
+/// A service with station `s1` and its dashboard, and `name` (an account of `role`) logged in.
+async fn logged_in(dir: &std::path::Path, name: &str, role: Role) -> (Running, Login) {
+    add_account(dir, name, role, PASSWORD);
+    let run = Running::start(|port| config(dir, port, &["s1"])).await;
+    let login = log_in(&run.base, name, PASSWORD).await.unwrap();
+    (run, login)
+}
+
 /// Audit entries of stations that changed something (not the `refused` attempts).
 fn audit_rows(dir: &std::path::Path) -> i64 {
     common::service_db(dir)
@@ -634,10 +642,8 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
     let dir = tempfile::tempdir().unwrap();
-    add_account(dir.path(), "ada", Role::Admin, PASSWORD);
-    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let (run, ada) = logged_in(dir.path(), "ada", Role::Admin).await;
     let base = run.base.clone();
-    let ada = log_in(&base, "ada", PASSWORD).await.unwrap();
     let users = |body: Value| {
         let (base, ada) = (base.clone(), &ada);
         async move {
@@ -729,10 +735,8 @@ async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_law_selector_lists_the_registry_and_an_unknown_law_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let (run, tom) = logged_in(dir.path(), "tom", Role::Therapist).await;
     let base = run.base.clone();
-    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
 
     // the selector offers every law of the registry, by name and label
     let page = http()
@@ -819,10 +823,8 @@ async fn post_user(base: &str, admin: &Login, body: &str) -> (StatusCode, Value)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let (run, tom) = logged_in(dir.path(), "tom", Role::Therapist).await;
     let base = run.base.clone();
-    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
     let send = |body: &'static str| {
         let (base, tom) = (base.clone(), &tom);
         async move { control(&base, Some(tom), Some(&tom.csrf), "s1", body).await }
@@ -891,10 +893,8 @@ async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn moment_thresholds_and_rates_outside_their_ranges_are_refused_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
-    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
-    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let (run, tom) = logged_in(dir.path(), "tom", Role::Therapist).await;
     let base = run.base.clone();
-    let tom = log_in(&base, "tom", PASSWORD).await.unwrap();
     let before = run.service.station("s1").unwrap().view();
     for (body, field) in [
         (
@@ -976,10 +976,8 @@ async fn moment_thresholds_and_rates_outside_their_ranges_are_refused_naming_the
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn over_long_passwords_and_unknown_fields_are_refused_at_user_creation_and_login() {
     let dir = tempfile::tempdir().unwrap();
-    add_account(dir.path(), "ada", Role::Admin, PASSWORD);
-    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let (run, ada) = logged_in(dir.path(), "ada", Role::Admin).await;
     let base = run.base.clone();
-    let ada = log_in(&base, "ada", PASSWORD).await.unwrap();
     let longest = "p".repeat(MAX_PASSWORD);
     let too_long = "p".repeat(MAX_PASSWORD + 1);
     let huge = "p".repeat(60_000);
