@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::pki::{clinic, deploy_config};
+use common::pki::{assert_plain_tcp_refused, clinic, deploy_config};
 use common::service::ask;
 use common::{ports, station};
 use rehab_ilc::app::{App, ServeConfig};
@@ -448,18 +448,7 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     .unwrap();
     assert!(zenoh::open(c).await.is_err(), "no client certificate");
     assert!(router.logged("peer sent no certificates").await);
-    let tcp = ZenohSettings {
-        mode: "client".into(),
-        listen: Vec::new(),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..ZenohSettings::default()
-    };
-    let opened = tokio::time::timeout(
-        Duration::from_secs(10),
-        zenoh::open(tcp.to_zenoh().unwrap()),
-    )
-    .await;
-    assert!(!matches!(opened, Ok(Ok(_))), "plain tcp connected");
+    assert_plain_tcp_refused(port).await;
 
     service.close().await;
     drop(router);

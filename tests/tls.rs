@@ -5,9 +5,8 @@
 mod common;
 
 use std::path::Path;
-use std::time::Duration;
 
-use common::pki::{clinic, deploy_config};
+use common::pki::{assert_plain_tcp_refused, clinic, deploy_config};
 use common::service::{ask, config, start};
 use rehab_ilc::protocol::{CycleMsg, TrajectoryMsg};
 use rehab_ilc::service::ZenohSettings;
@@ -120,17 +119,6 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
     .unwrap();
     assert!(zenoh::open(c).await.is_err(), "no client certificate");
     // and plain TCP to a TLS listener gets nowhere either
-    let tcp = ZenohSettings {
-        mode: "client".into(),
-        listen: Vec::new(),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..ZenohSettings::default()
-    };
-    let opened = tokio::time::timeout(
-        Duration::from_secs(10),
-        zenoh::open(tcp.to_zenoh().unwrap()),
-    )
-    .await;
-    assert!(!matches!(opened, Ok(Ok(_))), "plain tcp connected");
+    assert_plain_tcp_refused(port).await;
     service.close().await;
 }

@@ -69,3 +69,20 @@ pub fn deploy_config(template: &str, tls: &Path, port: u16, robot: &str) -> Stri
     .replace("0.0.0.0:7447", &here)
     .replace("localhost:7447", &here)
 }
+
+/// Asserts that a plain-TCP Zenoh client cannot open a session to the TLS listener on `port`
+/// (within 10 s).
+pub async fn assert_plain_tcp_refused(port: u16) {
+    let tcp = rehab_ilc::service::ZenohSettings {
+        mode: "client".into(),
+        listen: Vec::new(),
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..rehab_ilc::service::ZenohSettings::default()
+    };
+    let opened = tokio::time::timeout(
+        std::time::Duration::from_secs(10),
+        zenoh::open(tcp.to_zenoh().unwrap()),
+    )
+    .await;
+    assert!(!matches!(opened, Ok(Ok(_))), "plain tcp connected");
+}
