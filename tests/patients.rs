@@ -229,6 +229,230 @@ fn reproduce_writes_the_table_and_readable_svg() {
             assert!(texts.iter().any(|t| t.contains(l)), "{name} lacks {l:?}");
         }
     }
+    let fig4 = std::fs::read_to_string(dir.path().join("fig4.svg")).unwrap();
+    let fig5 = std::fs::read_to_string(dir.path().join("fig5.svg")).unwrap();
+    let laws: Vec<String> = LawName::ALL
+        .iter()
+        .map(|l| l.as_str().to_string())
+        .collect();
+    let cycles: Vec<String> = ["cycle 1", "cycle 3", "reference"].map(String::from).into();
+    for (name, text, legend) in [("fig4", &fig4, &cycles), ("fig5", &fig5, &laws)] {
+        let svg = figures::Svg::parse(text);
+        svg.assert_legends_cover_no_line(name, legend);
+        svg.assert_legend_samples_differ_without_colour(name, legend);
+    }
+    figures::Svg::parse(&fig5).assert_fig5_axes(&["varus knee", "normal knee", "valgus knee"]);
+}
+
+/// Checks of the study's SVG figures (issue #12 item 6): legends off the data, lines told apart
+/// without colour, Fig. 5's integer cycle ticks and logarithmic RMSE axis.
+mod figures {
+    /// A text's anchor point `(x, y)` (upper left for left-anchored text), anchor and content.
+    pub struct Label {
+        x: f64,
+        y: f64,
+        anchor: String,
+        text: String,
+    }
+
+    /// What a plotters SVG draws: its texts, its stroked segments and its marker shapes.
+    pub struct Svg {
+        labels: Vec<Label>,
+        segments: Vec<((f64, f64), (f64, f64))>,
+        polylines: Vec<Vec<(f64, f64)>>,
+        circles: Vec<(f64, f64)>,
+        polygons: Vec<(f64, f64)>,
+        lines: Vec<(f64, f64)>,
+    }
+
+    fn num(n: &roxmltree::Node, a: &str) -> f64 {
+        n.attribute(a)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    }
+
+    fn points(n: &roxmltree::Node) -> Vec<(f64, f64)> {
+        let list = n.attribute("points").unwrap_or("");
+        list.split_whitespace()
+            .filter_map(|p| p.split_once(','))
+            .map(|(x, y)| (x.parse().unwrap(), y.parse().unwrap()))
+            .collect()
+    }
+
+    impl Svg {
+        pub fn parse(text: &str) -> Self {
+            let doc = roxmltree::Document::parse(text).unwrap();
+            let mut svg = Svg {
+                labels: Vec::new(),
+                segments: Vec::new(),
+                polylines: Vec::new(),
+                circles: Vec::new(),
+                polygons: Vec::new(),
+                lines: Vec::new(),
+            };
+            for n in doc.descendants().filter(|n| n.is_element()) {
+                match n.tag_name().name() {
+                    "text" => svg.labels.push(Label {
+                        x: num(&n, "x"),
+                        y: num(&n, "y"),
+                        anchor: n.attribute("text-anchor").unwrap_or("").into(),
+                        text: n.text().unwrap_or("").trim().into(),
+                    }),
+                    "polyline" => {
+                        let p = points(&n);
+                        svg.segments.extend(p.windows(2).map(|w| (w[0], w[1])));
+                        svg.polylines.push(p);
+                    }
+                    "line" => {
+                        let (a, b) = (
+                            (num(&n, "x1"), num(&n, "y1")),
+                            (num(&n, "x2"), num(&n, "y2")),
+                        );
+                        svg.segments.push((a, b));
+                        svg.lines.push(a);
+                    }
+                    "circle" => svg.circles.push((num(&n, "cx"), num(&n, "cy"))),
+                    "polygon" => svg.polygons.extend(points(&n).first().copied()),
+                    _ => {}
+                }
+            }
+            svg
+        }
+
+        fn legend_labels<'a>(&'a self, legend: &'a [String]) -> impl Iterator<Item = &'a Label> {
+            self.labels.iter().filter(|l| legend.contains(&l.text))
+        }
+
+        /// No drawn segment passes through a legend label's text box (13 px sans-serif,
+        /// left-anchored at its upper left corner; 8 px per character is generous).
+        pub fn assert_legends_cover_no_line(&self, name: &str, legend: &[String]) {
+            let mut seen = 0;
+            for l in self.legend_labels(legend) {
+                seen += 1;
+                let (x0, x1) = (l.x - 1.0, l.x + 8.0 * l.text.len() as f64);
+                let (y0, y1) = (l.y - 1.0, l.y + 15.0);
+                for &((ax, ay), (bx, by)) in &self.segments {
+                    let steps = ((bx - ax).hypot(by - ay).ceil() as usize).max(1);
+                    for s in 0..=steps {
+                        let t = s as f64 / steps as f64;
+                        let (x, y) = (ax + t * (bx - ax), ay + t * (by - ay));
+                        assert!(
+                            !(x0..=x1).contains(&x) || !(y0..=y1).contains(&y),
+                            "{name}: the legend {:?} at ({}, {}) lies on a line through ({x}, {y})",
+                            l.text,
+                            l.x,
+                            l.y
+                        );
+                    }
+                }
+            }
+            assert!(
+                seen >= legend.len(),
+                "{name}: {seen} legend labels of {legend:?}"
+            );
+        }
+
+        /// The sample drawn left of each legend label (the 45 px before it, its line height)
+        /// differs from every other sample of the same panel in dashes or marker, colour aside.
+        pub fn assert_legend_samples_differ_without_colour(&self, name: &str, legend: &[String]) {
+            let near = |p: &(f64, f64), l: &Label| {
+                p.0 > l.x - 45.0 && p.0 < l.x && p.1 > l.y - 3.0 && p.1 < l.y + 17.0
+            };
+            let sample = |l: &Label| {
+                let strokes = self
+                    .polylines
+                    .iter()
+                    .filter(|p| p.iter().all(|q| near(q, l)))
+                    .count();
+                let circles = self.circles.iter().filter(|p| near(p, l)).count();
+                let polygons = self.polygons.iter().filter(|p| near(p, l)).count();
+                let lines = self.lines.iter().filter(|p| near(p, l)).count();
+                (strokes, circles, polygons, lines)
+            };
+            // a panel's legend: labels in one column (same x)
+            let mut columns: Vec<Vec<&Label>> = Vec::new();
+            for l in self.legend_labels(legend) {
+                match columns
+                    .iter_mut()
+                    .find(|c| (c[0].x - l.x).abs() < 0.5 && (c[0].y - l.y).abs() < 200.0)
+                {
+                    Some(c) => c.push(l),
+                    None => columns.push(vec![l]),
+                }
+            }
+            for column in columns {
+                let looks: Vec<_> = column.iter().map(|l| (l.text.clone(), sample(l))).collect();
+                for (i, a) in looks.iter().enumerate() {
+                    assert!(a.1 .0 > 0, "{name}: no sample line left of {:?}", a.0);
+                    for b in &looks[i + 1..] {
+                        assert_ne!(
+                            a.1, b.1,
+                            "{name}: {:?} and {:?} look alike without colour",
+                            a.0, b.0
+                        );
+                    }
+                }
+            }
+        }
+
+        /// Fig. 5: each panel's cycle ticks are distinct whole numbers, and its RMSE ticks sit
+        /// at heights affine in log10 of their value (a logarithmic axis), not in the value.
+        pub fn assert_fig5_axes(&self, captions: &[&str]) {
+            let tops: Vec<f64> = captions
+                .iter()
+                .map(|c| {
+                    self.labels
+                        .iter()
+                        .find(|l| l.text == *c)
+                        .expect("caption")
+                        .y
+                })
+                .collect();
+            for (i, top) in tops.iter().enumerate() {
+                let bottom = tops.get(i + 1).copied().unwrap_or(f64::INFINITY);
+                let ticks = |anchor: &str| -> Vec<(f64, f64, &str)> {
+                    self.labels
+                        .iter()
+                        .filter(|l| l.anchor == anchor && l.y > *top && l.y < bottom)
+                        .filter_map(|l| {
+                            l.text.parse::<f64>().ok().map(|v| {
+                                (v, if anchor == "end" { l.y } else { l.x }, l.text.as_str())
+                            })
+                        })
+                        .collect()
+                };
+                let x = ticks("middle");
+                assert!(x.len() >= 2, "{}: x ticks {x:?}", captions[i]);
+                for (j, t) in x.iter().enumerate() {
+                    assert!(!t.2.contains('.'), "{}: cycle tick {:?}", captions[i], t.2);
+                    assert!(
+                        x[j + 1..].iter().all(|u| u.0 != t.0),
+                        "{}: repeated tick {}",
+                        captions[i],
+                        t.2
+                    );
+                }
+                let y = ticks("end");
+                assert!(y.len() >= 3, "{}: RMSE ticks {y:?}", captions[i]);
+                let (a, b) = (y[0], y[y.len() - 1]);
+                let log_fit = |t: &(f64, f64, &str)| {
+                    let f = (t.0.log10() - a.0.log10()) / (b.0.log10() - a.0.log10());
+                    (a.1 + f * (b.1 - a.1) - t.1).abs()
+                };
+                let lin_fit = |t: &(f64, f64, &str)| {
+                    let f = (t.0 - a.0) / (b.0 - a.0);
+                    (a.1 + f * (b.1 - a.1) - t.1).abs()
+                };
+                let log_err = y.iter().map(log_fit).fold(0.0, f64::max);
+                let lin_err = y.iter().map(lin_fit).fold(0.0, f64::max);
+                assert!(
+                    log_err < 2.0 && lin_err > 5.0,
+                    "{}: RMSE ticks {y:?} off a log axis by {log_err} px (linear: {lin_err} px)",
+                    captions[i]
+                );
+            }
+        }
+    }
 }
 
 #[test]

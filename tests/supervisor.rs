@@ -326,3 +326,94 @@ fn the_station_supervises_its_law_on_patients_the_model_underestimates() {
         );
     }
 }
+
+/// A patient whose moment answers the tilt with the opposite sign (the plate mounted mirrored,
+/// or the other leg on the plate than the model's): every model-based step then raises the
+/// moment. The supervised station backs off after the first (shortened) step, raises
+/// `learning_backed_off` (medium priority, no halt: all 15 cycles run) and learns no more on
+/// the moment (alpha stays at cycle 1's) while the knee angle still learns; the same law
+/// unsupervised keeps stepping the wrong way up to the edge of the moment alarm.
+#[test]
+fn a_reversed_moment_makes_the_station_back_off_and_raise_an_alarm() {
+    use rehab_ilc::plant::Member;
+    let model = rehab_ilc::model::FirstOrderChannel::PAPER_MOMENT.gain;
+    let mut member: Member = Population::default()
+        .member_with_gain(5, 1.0, model)
+        .expect("a member at the model's gain");
+    member.params.lever = -member.params.lever;
+    let (sup, alarms) = station_run(&member, false);
+    let (plain, _) = station_run(&member, true);
+    let worst = |p: &[f64]| p.iter().fold(0.0_f64, |a, &m| a.max(m)) / p[0];
+    println!(
+        "reversed moment: supervised {:.2}x ({alarms} cycles with the alarm) {sup:.2?}; \
+         plain {:.2}x {plain:.2?}",
+        worst(&sup),
+        worst(&plain)
+    );
+    assert!(alarms > 0, "no back-off alarm: {sup:.2?}");
+    assert_eq!(sup.len(), 15, "the station halted: {sup:.2?}");
+    assert!(worst(&sup) < 1.5, "supervised rose to {:.2}x", worst(&sup));
+    // after the one wrong step the moment only follows the knee angle's learning (the moment
+    // depends on the flexion), never back up to that step's peak
+    assert!(
+        sup[2..].iter().all(|&m| m < sup[1]),
+        "the moment rose again after the back-off: {sup:.2?}"
+    );
+    assert!(
+        worst(&plain) > 2.0,
+        "the plain law is not hurt: {plain:.2?}"
+    );
+}
+
+/// Max |M| of cycles 10, 11 and 12 of `law` (supervised, as a station runs it) on the normal
+/// knee whose foot is put down 5 mm farther out before cycle 10 (+5 Nm at its 1000 N): the
+/// disturbed cycle, the first and the second learned after it.
+fn after_foot_repositioning(name: LawName) -> [f64; 3] {
+    use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+    let f = Fixture::new();
+    let opts = SimulationOptions {
+        seed: 3,
+        ..SimulationOptions::default()
+    };
+    let mut patient = LegPressPatient::new(KneeType::Normal, 0.1, opts);
+    let mut law = LawConfig::paper(name).build_supervised(SupervisorSettings::default());
+    let mut history: Vec<CycleRecord> = Vec::new();
+    let mut input = first_input(N1, 0.1, &f.limits);
+    let mut peaks = Vec::new();
+    for cycle in 1..=12 {
+        if cycle == 10 {
+            patient.params.e0 += 5.0 / patient.params.force;
+        }
+        let output = patient.run(&input);
+        peaks.push(rehab_ilc::signal::channel_max_abs(&output, 2, 0));
+        history.push(CycleRecord {
+            input: input.clone(),
+            output,
+        });
+        input = law.next_input(&f.ctx(&history)).unwrap().input;
+    }
+    println!("{name}: max |M| of cycles 1-12 {peaks:.2?}");
+    [peaks[9], peaks[10], peaks[11]]
+}
+
+/// A foot repositioning is a step in the moment, not model uncertainty: every supervised law
+/// that learns in full steps answers it within one cycle (the issue's hazard: AOILC and AOILC-N
+/// read it as uncertainty, stalled and repeated the error for another cycle).
+#[test]
+fn a_foot_repositioning_is_learned_away_within_one_cycle() {
+    for name in LawName::ALL {
+        let [disturbed, next, second] = after_foot_repositioning(name);
+        if name == LawName::Noilc {
+            // NOILC's damped steps (eta 0.7) take several cycles; it still shrinks the error
+            assert!(
+                next < disturbed && second < next,
+                "{name}: {disturbed} {next} {second}"
+            );
+            continue;
+        }
+        assert!(
+            next < 0.5 * disturbed,
+            "{name}: max |M| {disturbed:.2} Nm in the disturbed cycle, {next:.2} Nm after one step"
+        );
+    }
+}

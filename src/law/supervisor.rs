@@ -1,7 +1,8 @@
 //! The learning supervisor (issue #12 item 4): a wrapper around any law that watches the
 //! cycle-to-cycle error and input, shortens the law's steps by a re-identified per-channel gain
 //! factor, backs off when the moment error grows after a learning step, and tells a
-//! disturbance from model mismatch. Opt-in: [`super::LawConfig::build`] does not add it.
+//! disturbance from model mismatch. [`super::LawConfig::build`] does not add it
+//! ([`super::LawConfig::build_supervised`] does); every station runs its law under it.
 //!
 //! Like every law it is a deterministic function of (model, limits, reference, history): its
 //! state (gain factors, step scale, best cycle) is re-derived from the history at every step
@@ -17,7 +18,10 @@
 //! 2. **Gain factor.** After a significant change, `g_raw = <dy_c, p_c> / ||p_c||^2` (least
 //!    squares of `dy_c = g p_c + d`), clamped to [`SupervisorSettings::gain_range`], and
 //!    smoothed conservatively: `g <- max(g_raw, (g + g_raw) / 2)` (the first estimate replaces
-//!    the prior [`SupervisorSettings::prior_gain`]).
+//!    the prior [`SupervisorSettings::prior_gain`]). A `g_raw <= 0` (the plant answers against
+//!    the model's direction: a plate mounted mirrored, the other leg) is kept unclamped and
+//!    stops every step on that channel (`s_c = 0`). A change whose cause (step 5) is a
+//!    disturbance identifies nothing on M.
 //! 3. **Step length.** The law proposes `u_law`, i.e. `du_law = u_law - u_j` and the model's
 //!    output change `q = G du_law`. Under the identified gain the error after a step of length
 //!    `s` along it is `e_{j,c} - s g_c q_c`, smallest in the 2-norm at
@@ -32,17 +36,21 @@
 //!    `u_j` and `u_law`, so (9d), (9e) and the last-sample rule still hold
 //!    ([`super::finish_input`] makes them exact).
 //! 4. **Back-off.** With `e_j = r - y_j` and `E_j = max_k |e_{M,j}(k)|` (channel 0), the part of
-//!    the error the step explains is `e_attr = e_{M,j-1} - g_raw p_M`. When the change was
+//!    the error the step explains is `e_attr = e_{M,j-1} - g_raw p_M` (`g_raw` unclamped). When the change was
 //!    significant, `E_j > (1 + gamma) E_{j-1}` and `max |e_attr| > (1 + gamma) E_{j-1}`, learning
 //!    made it worse: `b <- max(b_min, beta b)`, an alarm is raised and, when this is the last
-//!    pair, the next input is the best input seen so far (smallest `E`), projected onto the
-//!    limits. After a forward step (not a return to an earlier input) with
+//!    pair, the next input's moment channel (alpha) is the best input seen so far (smallest
+//!    `E`; every channel of it for a model with other than as many outputs as inputs), the
+//!    other channels take their step of 3., projected onto the limits. After a forward step (not a return to an earlier input) with
 //!    `E_j < (1 - gamma) E_{j-1}`, `b <- min(1, rho b)`.
 //! 5. **Cause of the last change** ([`ChangeCause`]): with the model's prediction error of the
 //!    change `r_c = dy_c - p_c`: `Quiet` (insignificant input and output change), `Disturbance`
 //!    (the output changed with an insignificant input change, or `r_c` is mostly orthogonal to
 //!    `p_c`: `<r_c, p_c>^2 < 0.5 ||r_c||^2 ||p_c||^2`), `Mismatch` (`r_c` mostly along `p_c`),
 //!    `Consistent` (`||r_c||` within the noise: the model predicted the change).
+//! 6. **After a disturbance** the wrapped law sees the history from the last cycle on: the
+//!    cycles before show a plant state that no longer holds, and AOILC would otherwise read
+//!    the step in the moment as model uncertainty and stall (repeat the error for a cycle).
 
 use std::time::Instant;
 
@@ -209,22 +217,14 @@ impl LearningSupervisor {
             let p = ctx.system.apply(&du);
             let dy = &h[j].output - &h[j - 1].output;
             let threshold = |c: usize| s.significance * self.noise(c) * n.sqrt();
-            let mut g0 = None;
-            for c in 0..m {
-                let pp = dot_c(&p, &p, m, c);
-                if pp.sqrt() > threshold(c) && pp > 0.0 {
-                    let raw = (dot_c(&dy, &p, m, c) / pp).clamp(s.gain_range.0, s.gain_range.1);
-                    gain[c] = if identified[c] {
-                        raw.max(0.5 * (gain[c] + raw))
-                    } else {
-                        raw
-                    };
-                    identified[c] = true;
-                    if c == 0 {
-                        g0 = Some(raw);
-                    }
-                }
-            }
+            // Least-squares gain factor of each channel the change excited (unclamped).
+            let raw: Vec<Option<f64>> = (0..m)
+                .map(|c| {
+                    let pp = dot_c(&p, &p, m, c);
+                    (pp.sqrt() > threshold(c) && pp > 0.0).then(|| dot_c(&dy, &p, m, c) / pp)
+                })
+                .collect();
+            let g0 = raw[0];
             // Cause of the change on channel 0.
             let r = &dy - &p;
             let (rr, pp) = (dot_c(&r, &r, m, 0), dot_c(&p, &p, m, 0));
@@ -241,6 +241,26 @@ impl LearningSupervisor {
             } else {
                 ChangeCause::Disturbance
             };
+            // A disturbance says nothing about the gain: identify only from the other changes.
+            for (c, raw) in raw.iter().enumerate() {
+                let Some(raw) = *raw else { continue };
+                if c == 0 && cause == ChangeCause::Disturbance {
+                    continue;
+                }
+                gain[c] = if raw <= 0.0 {
+                    // the plant answers against (or not at all along) the model's direction:
+                    // no step along it is safe
+                    raw
+                } else {
+                    let raw = raw.clamp(s.gain_range.0, s.gain_range.1);
+                    if identified[c] && gain[c] > 0.0 {
+                        raw.max(0.5 * (gain[c] + raw))
+                    } else {
+                        raw
+                    }
+                };
+                identified[c] = true;
+            }
             // Back-off and recovery, judged on max |e_M|.
             alarm = false;
             let (before, now) = (peak(j - 1), peak(j));
@@ -282,7 +302,18 @@ impl LearningLaw for LearningSupervisor {
     fn next_input(&mut self, ctx: &StepContext<'_>) -> Result<StepOutcome, LawError> {
         let start = Instant::now();
         let mut report = self.assess(ctx)?;
-        let mut outcome = self.inner.next_input(ctx)?;
+        // After a disturbance the earlier cycles show a plant state that no longer holds
+        // (the foot was put down elsewhere): the law learns from the last cycle alone, so an
+        // identifying law (AOILC) does not read the step as model uncertainty and stall.
+        let inner_ctx = if report.cause == ChangeCause::Disturbance {
+            StepContext {
+                history: &ctx.history[ctx.history.len() - 1..],
+                ..*ctx
+            }
+        } else {
+            *ctx
+        };
+        let mut outcome = self.inner.next_input(&inner_ctx)?;
         let last = &ctx.last()?.input;
         let (l, m) = (ctx.system.inputs(), ctx.system.outputs());
         let du = &outcome.input - last;
@@ -291,7 +322,9 @@ impl LearningLaw for LearningSupervisor {
         let s = &self.settings;
         let length = |c: usize| {
             let qq = dot_c(&q, &q, m, c);
-            let best = if qq > 0.0 {
+            let best = if report.gain[c] <= 0.0 {
+                0.0
+            } else if qq > 0.0 {
                 dot_c(&e, &q, m, c) / (report.gain[c] * qq)
             } else {
                 1.0
@@ -303,14 +336,22 @@ impl LearningLaw for LearningSupervisor {
         } else {
             vec![(0..m).map(length).fold(1.0, f64::min); l]
         };
+        let mut u = outcome.input.clone();
+        for (i, v) in u.iter_mut().enumerate() {
+            *v = last[i] + report.step_scale[i % l] * du[i];
+        }
         outcome.input = if report.alarm {
+            // The moment grew: its input channel returns to the best input seen; the other
+            // channels keep their supervised step where inputs pair with outputs (the best
+            // cycle by M may have had the worst knee angle), else every channel returns.
             let best = &ctx.history[report.best_cycle].input;
-            project_onto_step_inputs(ctx.system, ctx.limits, best)?
+            let back = if l == m {
+                DVector::from_fn(u.len(), |i, _| if i % l == 0 { best[i] } else { u[i] })
+            } else {
+                best.clone()
+            };
+            project_onto_step_inputs(ctx.system, ctx.limits, &back)?
         } else {
-            let mut u = outcome.input.clone();
-            for (i, v) in u.iter_mut().enumerate() {
-                *v = last[i] + report.step_scale[i % l] * du[i];
-            }
             u
         };
         outcome.input = finish_input(ctx.limits, outcome.input);

@@ -167,14 +167,19 @@ impl Station {
                     seconds = took;
                     stepped = true;
                     if let Some(r) = self.learner.supervision().filter(|r| r.alarm) {
+                        let gain = r.gain.first().copied().unwrap_or(1.0);
+                        let then = if gain <= 0.0 {
+                            "the moment answers the tilt against the model: learning on the \
+                             moment stops (check the plate's mounting and the leg side)"
+                        } else {
+                            "learning goes on with shorter steps"
+                        };
                         alarms.push(alarm(
                             AlarmPriority::Medium,
                             AlarmCode::LearningBackedOff,
                             format!(
-                                "the moment error grew after the last step (gain {:.2}x the \
-                                 model's): the next trajectory returns to cycle {}'s input with \
-                                 shorter steps",
-                                r.gain.first().copied().unwrap_or(1.0),
+                                "the moment error grew after the last step (gain {gain:.2}x the \
+                                 model's): the next trajectory returns to cycle {}'s tilt; {then}",
                                 r.best_cycle + 1
                             ),
                             expected,
