@@ -282,8 +282,8 @@ where
     let style = line.color.stroke_width(line.width);
     match line.dash {
         Dash::Solid => area.draw(&PathElement::new(points, style))?,
-        Dash::Dashed => area.draw(&DashedPathElement::new(points.into_iter(), 8, 4, style))?,
-        Dash::Dotted => area.draw(&DashedPathElement::new(points.into_iter(), 2, 4, style))?,
+        Dash::Dashed => area.draw(&DashedPathElement::new(points, 8, 4, style))?,
+        Dash::Dotted => area.draw(&DashedPathElement::new(points, 2, 4, style))?,
     }
     Ok(())
 }
