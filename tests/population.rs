@@ -242,18 +242,38 @@ fn the_cohort_runs_every_law_on_seeded_members_with_their_gain_factors() {
         cycles: 3,
         ..CohortOptions::default()
     };
-    let runs = cohort(&opts).unwrap();
+    let runs = cohort(&opts, |_, _| {}).unwrap();
     // every law, plain and supervised
     assert_eq!(runs.len(), 2 * 2 * LawName::ALL.len());
     assert_eq!(
         runs.iter().filter(|r| r.supervised).count(),
         2 * LawName::ALL.len()
     );
-    assert_eq!(runs, cohort(&opts).unwrap(), "seeded");
+    assert_eq!(runs, cohort(&opts, |_, _| {}).unwrap(), "seeded");
+    let mut calls = Vec::new();
+    cohort(&opts, |done, total| calls.push((done, total))).unwrap();
+    assert_eq!(
+        calls.last(),
+        Some(&(runs.len(), runs.len())),
+        "progress to the end"
+    );
+    assert!(
+        calls.windows(2).all(|w| w[0].0 < w[1].0),
+        "progress only forward"
+    );
     for r in &runs {
         assert!((0.5..=3.0).contains(&r.gain_factor));
         assert_eq!(r.gain_factor, gain_factor(r.member, &opts.gain));
         assert!(r.worst_ratio >= 1.0 && r.first_max_abs_m > 0.0);
+        assert_eq!(r.limit_violations, 0, "{r:?}");
+        assert_eq!(r.diverged, r.last_max_abs_m > r.first_max_abs_m);
+        assert!(
+            r.steady_rmse_m > 0.0 && r.steady_rmse_m < r.first_max_abs_m,
+            "{r:?}"
+        );
+        if !r.supervised {
+            assert_eq!(r.interventions, 0);
+        }
     }
     assert_ne!(
         runs[0].gain_factor,
@@ -290,4 +310,59 @@ fn the_cohort_runs_every_law_on_seeded_members_with_their_gain_factors() {
     );
     let csv = std::fs::read_to_string(dir.path().join("cohort.csv")).unwrap();
     assert_eq!(csv, cohort_csv(&runs));
+    for column in [
+        "within_2",
+        "steady_rmse_m",
+        "diverged",
+        "interventions",
+        "limit_violations",
+    ] {
+        assert!(text.contains(column), "summary lacks {column}: {text}");
+    }
+    let svg = std::fs::read_to_string(dir.path().join("cohort.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let texts: Vec<&str> = doc.descendants().filter_map(|n| n.text()).collect();
+    for label in
+        LawName::ALL
+            .map(|l| l.label())
+            .iter()
+            .chain(&["plain", "supervised", "members met [%]"])
+    {
+        assert!(
+            texts.iter().any(|t| t.contains(label)),
+            "cohort.svg lacks {label:?}"
+        );
+    }
+}
+
+/// A member the supervisor must intervene on (3x the model's gain, a law stepping nearly to
+/// the model's inverse) counts its back-offs; the plain run of the same law counts none.
+#[test]
+fn the_cohort_counts_the_supervisor_interventions() {
+    use rehab_ilc::law::SupervisorSettings;
+    use rehab_ilc::study::{cohort, CohortOptions};
+    // a supervisor without the prior's shortening: its first step on a 3x member overshoots
+    let eager = SupervisorSettings {
+        prior_gain: vec![1.0, 1.0],
+        ..SupervisorSettings::default()
+    };
+    let opts = CohortOptions {
+        patients: 1,
+        seed: 4,
+        cycles: 6,
+        gain: 3.0..=3.0,
+        disturbances: false,
+        supervisor: eager,
+    };
+    let runs = cohort(&opts, |_, _| {}).unwrap();
+    let sup = runs
+        .iter()
+        .find(|r| r.law == LawName::Aoilc && r.supervised)
+        .unwrap();
+    let plain = runs
+        .iter()
+        .find(|r| r.law == LawName::Aoilc && !r.supervised)
+        .unwrap();
+    assert!(sup.interventions > 0, "{sup:?}");
+    assert_eq!(plain.interventions, 0);
 }

@@ -28,7 +28,7 @@ const KNOWN_MISS: (LawName, u64, f64) = (LawName::Noilc, 1, 1.12);
 /// never above 1.1x cycle 1's (except [`KNOWN_MISS`]), no tilt oscillation between the
 /// limits; and that the plain runs break it.
 fn check_goal(opts: &CohortOptions) {
-    let runs = cohort(opts).unwrap();
+    let runs = cohort(opts, |_, _| {}).unwrap();
     let (sup, plain): (Vec<&CohortRun>, Vec<&CohortRun>) = runs.iter().partition(|r| r.supervised);
     assert_eq!(sup.len(), plain.len());
     assert!(!sup.is_empty());

@@ -11,7 +11,7 @@ use rehab_ilc::model::FirstOrderChannel;
 use rehab_ilc::plant::{KneeType, Population, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
-    cohort, cohort_csv, cohort_summary, fit_first_order, identify_patient, reproduce,
+    cohort, cohort_csv, cohort_summary, cohort_svg, fit_first_order, identify_patient, reproduce,
     simulate_patient, simulate_patient_with, uncertainty_bound, ChannelFit, CohortOptions,
     ReproduceOptions, StudyResult,
 };
@@ -370,7 +370,8 @@ pub struct CohortArgs {
     /// variation, foot repositioning): measurement noise and trial-to-trial variation only.
     #[arg(long)]
     pub no_disturbances: bool,
-    /// Write `cohort.csv` (one row per member, law and variant) into this directory.
+    /// Write `cohort.csv` (one row per member, law and variant) and `cohort.svg` (members
+    /// meeting the moment criterion by cycle, per law) into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -384,7 +385,16 @@ pub fn run_cohort(args: &CohortArgs) -> ExitCode {
         disturbances: !args.no_disturbances,
         ..CohortOptions::default()
     };
-    let runs = match cohort(&opts) {
+    let bar = ProgressBar::new(0);
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {msg}") {
+        bar.set_style(style);
+    }
+    let runs = cohort(&opts, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    });
+    bar.finish_and_clear();
+    let runs = match runs {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
@@ -397,7 +407,11 @@ pub fn run_cohort(args: &CohortArgs) -> ExitCode {
         if let Err(e) = std::fs::write(&path, cohort_csv(&runs)) {
             return fail(format!("{}: {e}", path.display()));
         }
-        println!("wrote {}", path.display());
+        let svg = dir.join("cohort.svg");
+        if let Err(e) = cohort_svg(&runs, opts.cycles, &svg) {
+            return fail(format!("{}: {e}", svg.display()));
+        }
+        println!("wrote {} and {}", path.display(), svg.display());
     }
     ExitCode::SUCCESS
 }

@@ -15,6 +15,7 @@ use std::ops::RangeInclusive;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::plot::{line_panel, Axes, Line, PlotResult};
 use super::reproduce::study_laws;
 use super::simulate::{simulate_patient_with, SimCycle};
 use crate::law::{LawError, LawName, LearningSupervisor, SupervisorSettings};
@@ -79,6 +80,26 @@ pub struct CohortRun {
     /// The tilt sat at a limit (max |alpha| within 1e-6 deg of it) in three consecutive
     /// cycles with alternating signs (sign of alpha at its largest |alpha|).
     pub limit_oscillation: bool,
+    /// Steady-state RMSE of M [Nm]: the mean over cycles 21-30 (over the last third of the
+    /// cycles in a shorter run).
+    pub steady_rmse_m: f64,
+    /// Diverged: the last cycle's max abs M above cycle 1's (learning left the knee worse off
+    /// than the first, unlearned cycle).
+    pub diverged: bool,
+    /// Supervisor interventions: back-offs in the run (0 for a plain run).
+    pub interventions: usize,
+    /// Cycles whose input broke the limits (9d), (9e) (must be 0).
+    pub limit_violations: usize,
+}
+
+/// The cycles (0-based range) the steady state is judged over: 21-30 of a 30-cycle run, the
+/// last third of a shorter one, the ten after cycle 20 of a longer one.
+fn steady_window(cycles: usize) -> std::ops::Range<usize> {
+    if cycles >= 30 {
+        20..30
+    } else {
+        cycles - cycles.div_ceil(3)..cycles
+    }
 }
 
 /// Whether alpha sits at a tilt limit with alternating sign in three consecutive cycles.
@@ -117,16 +138,22 @@ pub fn gain_factor(seed: u64, range: &RangeInclusive<f64>) -> f64 {
 }
 
 /// Runs every law of the study on every member, plain and supervised; a member whose gain
-/// cannot be reached is skipped.
-pub fn cohort(opts: &CohortOptions) -> Result<Vec<CohortRun>, LawError> {
+/// cannot be reached is skipped. `progress(done, total)` is called after each run.
+pub fn cohort(
+    opts: &CohortOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<CohortRun>, LawError> {
     let population = Population::default();
     let model = FirstOrderChannel::PAPER_MOMENT.gain;
     let limits = InputLimits::paper();
     let cycles = opts.cycles.max(1);
+    let laws = study_laws();
+    let total = opts.patients * laws.len() * 2;
     let mut out = Vec::new();
-    for member in opts.seed..opts.seed + opts.patients as u64 {
+    for (i, member) in (opts.seed..opts.seed + opts.patients as u64).enumerate() {
         let factor = gain_factor(member, &opts.gain);
         let Some(m) = population.member_with_gain(member, factor, model) else {
+            progress((i + 1) * laws.len() * 2, total);
             continue;
         };
         let session = if opts.disturbances {
@@ -137,20 +164,25 @@ pub fn cohort(opts: &CohortOptions) -> Result<Vec<CohortRun>, LawError> {
                 ..SimulationOptions::default()
             }
         };
-        for (name, law) in study_laws() {
+        for (k, (name, law)) in laws.iter().enumerate() {
             for supervised in [false, true] {
-                let run = if supervised {
+                let (run, interventions) = if supervised {
                     let mut sup = LearningSupervisor::new(law.build(), opts.supervisor.clone());
-                    simulate_patient_with(&mut sup, &m.params, cycles, session)?
+                    let run = simulate_patient_with(&mut sup, &m.params, cycles, session)?;
+                    (run, sup.last_report().map_or(0, |r| r.backoffs))
                 } else {
-                    simulate_patient_with(law.build().as_mut(), &m.params, cycles, session)?
+                    let run =
+                        simulate_patient_with(law.build().as_mut(), &m.params, cycles, session)?;
+                    (run, 0)
                 };
                 let peaks: Vec<f64> = run.iter().map(|c| c.figures.max_abs_m).collect();
                 let first = peaks[0];
+                let steady = &run[steady_window(run.len())];
+                let last = peaks[peaks.len() - 1];
                 out.push(CohortRun {
                     member,
                     gain_factor: factor,
-                    law: name,
+                    law: *name,
                     supervised,
                     first_max_abs_m: first,
                     worst_ratio: peaks.iter().fold(0.0_f64, |a, &p| a.max(p)) / first.max(1e-9),
@@ -158,9 +190,21 @@ pub fn cohort(opts: &CohortOptions) -> Result<Vec<CohortRun>, LawError> {
                         .iter()
                         .find(|c| c.figures.max_abs_m < 1.0)
                         .map(|c| c.cycle),
-                    last_max_abs_m: peaks[peaks.len() - 1],
+                    last_max_abs_m: last,
                     limit_oscillation: limit_oscillation(&run, &limits),
+                    steady_rmse_m: steady.iter().map(|c| c.figures.rmse_m).sum::<f64>()
+                        / steady.len() as f64,
+                    diverged: last > first,
+                    interventions,
+                    limit_violations: run
+                        .iter()
+                        .filter(|c| limits.check(&c.input).is_err())
+                        .count(),
                 });
+                progress(
+                    i * laws.len() * 2 + 2 * k + usize::from(supervised) + 1,
+                    total,
+                );
             }
         }
     }
@@ -176,7 +220,7 @@ fn median(mut v: Vec<usize>) -> Option<usize> {
 /// One row per run as CSV.
 pub fn cohort_csv(runs: &[CohortRun]) -> String {
     let mut s = String::from(
-        "member,gain_factor,law,supervised,first_max_abs_m,worst_ratio,cycles_to_moment_criterion,last_max_abs_m,limit_oscillation\n",
+        "member,gain_factor,law,supervised,first_max_abs_m,worst_ratio,cycles_to_moment_criterion,last_max_abs_m,limit_oscillation,steady_rmse_m,diverged,interventions,limit_violations\n",
     );
     for r in runs {
         let crit = r
@@ -184,7 +228,7 @@ pub fn cohort_csv(runs: &[CohortRun]) -> String {
             .map_or("never".to_string(), |c| c.to_string());
         let _ = writeln!(
             s,
-            "{},{:.3},{},{},{:.3},{:.3},{crit},{:.3},{}",
+            "{},{:.3},{},{},{:.3},{:.3},{crit},{:.3},{},{:.4},{},{},{}",
             r.member,
             r.gain_factor,
             r.law,
@@ -192,19 +236,25 @@ pub fn cohort_csv(runs: &[CohortRun]) -> String {
             r.first_max_abs_m,
             r.worst_ratio,
             r.last_max_abs_m,
-            r.limit_oscillation
+            r.limit_oscillation,
+            r.steady_rmse_m,
+            r.diverged,
+            r.interventions,
+            r.limit_violations
         );
     }
     s
 }
 
 /// Per law, plain and supervised: members, members meeting the moment criterion (max abs
-/// M < 1 Nm), the median cycle of meeting it among those, members whose max abs M rose above
-/// 1.1x cycle 1's at some cycle, the largest ratio to cycle 1, members with a limit
-/// oscillation, and members whose last cycle is above cycle 1's.
+/// M < 1 Nm), the median cycle of meeting it among those, members meeting it within 2 cycles,
+/// members whose max abs M rose above 1.1x cycle 1's at some cycle, the largest ratio to cycle
+/// 1, members with a limit oscillation, the mean steady-state RMSE of M, divergences (last
+/// cycle above cycle 1), supervisor interventions (back-offs, summed) and limit violations
+/// (cycles, summed).
 pub fn cohort_summary(runs: &[CohortRun]) -> String {
     let mut s = String::from(
-        "law        variant     members  met_criterion  median_cycles  above_1.1x_cycle1  worst_ratio  limit_oscillation  last_above_first\n",
+        "law        variant     members  met_criterion  median_cycles  within_2  above_1.1x_cycle1  worst_ratio  limit_oscillation  steady_rmse_m  diverged  interventions  limit_violations\n",
     );
     for name in LawName::ALL {
         for supervised in [false, true] {
@@ -216,27 +266,79 @@ pub fn cohort_summary(runs: &[CohortRun]) -> String {
                 continue;
             }
             let met: Vec<usize> = rs.iter().filter_map(|r| r.cycles_to_moment).collect();
+            let within_2 = met.iter().filter(|&&c| c <= 2).count();
             let above = rs.iter().filter(|r| r.worst_ratio > 1.1).count();
             let worst = rs.iter().fold(0.0_f64, |a, r| a.max(r.worst_ratio));
             let oscillating = rs.iter().filter(|r| r.limit_oscillation).count();
-            let last = rs
-                .iter()
-                .filter(|r| r.last_max_abs_m > r.first_max_abs_m)
-                .count();
+            let steady = rs.iter().map(|r| r.steady_rmse_m).sum::<f64>() / rs.len() as f64;
+            let diverged = rs.iter().filter(|r| r.diverged).count();
+            let interventions: usize = rs.iter().map(|r| r.interventions).sum();
+            let violations: usize = rs.iter().map(|r| r.limit_violations).sum();
             let _ = writeln!(
                 s,
-                "{:<10} {:<10} {:>8} {:>14} {:>14} {:>18} {:>12.2} {:>18} {:>17}",
+                "{:<10} {:<10} {:>8} {:>14} {:>14} {:>9} {:>18} {:>12.2} {:>18} {:>14.4} {:>9} {:>14} {:>17}",
                 name.as_str(),
                 if supervised { "supervised" } else { "plain" },
                 rs.len(),
                 met.len(),
                 median(met).map_or("-".to_string(), |m| m.to_string()),
+                within_2,
                 above,
                 worst,
                 oscillating,
-                last
+                steady,
+                diverged,
+                interventions,
+                violations
             );
         }
     }
     s
+}
+
+/// `cohort.svg`: per law, the share of members [%] that met the moment criterion (max abs
+/// M < 1 Nm) by each cycle (the distribution of cycles to the criterion, as a cumulative
+/// curve), plain and supervised.
+pub fn cohort_svg(runs: &[CohortRun], cycles: usize, path: &std::path::Path) -> PlotResult {
+    use plotters::prelude::*;
+    let root = SVGBackend::new(path, (1100, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        "Cohort: members meeting max |M| < 1 Nm by cycle",
+        ("sans-serif", 22),
+    )?;
+    let cycles = cycles.max(2);
+    for (panel, name) in root.split_evenly((3, 2)).iter().zip(LawName::ALL) {
+        let lines: Vec<Line> = [false, true]
+            .into_iter()
+            .enumerate()
+            .map(|(i, supervised)| {
+                let rs: Vec<&CohortRun> = runs
+                    .iter()
+                    .filter(|r| r.law == name && r.supervised == supervised)
+                    .collect();
+                let share = |k: usize| {
+                    let met = rs
+                        .iter()
+                        .filter(|r| r.cycles_to_moment.is_some_and(|c| c <= k));
+                    100.0 * met.count() as f64 / rs.len().max(1) as f64
+                };
+                let label = if supervised { "supervised" } else { "plain" };
+                Line::nth(
+                    i,
+                    label.into(),
+                    (1..=cycles).map(|k| (k as f64, share(k))).collect(),
+                )
+            })
+            .collect();
+        let axes = Axes {
+            x_desc: "cycle",
+            y_desc: "members met [%]",
+            x: 1.0..cycles as f64,
+            integer_x: true,
+        };
+        line_panel(panel, name.label(), axes, 0.0..105.0, lines)?;
+    }
+    root.present()?;
+    Ok(())
 }

@@ -3,11 +3,14 @@
 
 mod cohort;
 mod identify;
+mod plot;
 mod reproduce;
 
 mod simulate;
 
-pub use cohort::{cohort, cohort_csv, cohort_summary, gain_factor, CohortOptions, CohortRun};
+pub use cohort::{
+    cohort, cohort_csv, cohort_summary, cohort_svg, gain_factor, CohortOptions, CohortRun,
+};
 pub use identify::{
     fit_first_order, identify_leg, identify_patient, uncertainty_bound, ChannelFit, PatientFit,
 };

@@ -4,8 +4,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use plotters::element::DashedPathElement;
 use plotters::prelude::*;
+
+use super::plot::{line_panel, Axes, Line, PlotResult};
 
 use super::simulate::{simulate, SimCycle};
 use crate::law::{LawConfig, LawName};
@@ -203,182 +204,6 @@ pub fn reproduce(
     Ok(result)
 }
 
-const COLORS: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(230, 171, 2),
-    RGBColor(117, 112, 179),
-    RGBColor(27, 158, 119),
-    RGBColor(0, 0, 0),
-];
-
-/// Dash patterns and markers that tell the lines of a panel apart without colour (a grey-scale
-/// print, a colour-blind reader): line `i` takes `LOOKS[i]` and `COLORS[i]`.
-const LOOKS: [(Dash, Marker); 6] = [
-    (Dash::Solid, Marker::None),
-    (Dash::Dashed, Marker::None),
-    (Dash::Dotted, Marker::None),
-    (Dash::Solid, Marker::Circle),
-    (Dash::Dashed, Marker::Triangle),
-    (Dash::Dotted, Marker::Cross),
-];
-
-/// Every how many points a line carries its marker.
-const MARKER_EVERY: usize = 7;
-
-/// Width of the legend column right of each panel's plotting area [px].
-const LEGEND_WIDTH: u32 = 120;
-
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
-
-#[derive(Debug, Clone, Copy)]
-enum Dash {
-    Solid,
-    Dashed,
-    Dotted,
-}
-
-#[derive(Debug, Clone, Copy)]
-enum Marker {
-    None,
-    Circle,
-    Triangle,
-    Cross,
-}
-
-/// One labelled line of a panel.
-struct Line {
-    label: String,
-    color: RGBColor,
-    width: u32,
-    dash: Dash,
-    marker: Marker,
-    points: Vec<(f64, f64)>,
-}
-
-impl Line {
-    /// The `i`-th line of a panel: colour, dash and marker from the tables above.
-    fn nth(i: usize, label: String, points: Vec<(f64, f64)>) -> Self {
-        let (dash, marker) = LOOKS[i % LOOKS.len()];
-        Self {
-            label,
-            color: COLORS[i % COLORS.len()],
-            width: 2,
-            dash,
-            marker,
-            points,
-        }
-    }
-}
-
-/// Draws `points` (in the coordinates of `area`) with the line's dash pattern.
-fn draw_dashed<DB, CT>(area: &DrawingArea<DB, CT>, line: &Line, points: Vec<CT::From>) -> PlotResult
-where
-    DB: DrawingBackend,
-    DB::ErrorType: 'static,
-    CT: plotters::coord::CoordTranslate,
-    CT::From: Clone + 'static,
-{
-    let style = line.color.stroke_width(line.width);
-    match line.dash {
-        Dash::Solid => area.draw(&PathElement::new(points, style))?,
-        Dash::Dashed => area.draw(&DashedPathElement::new(points, 8, 4, style))?,
-        Dash::Dotted => area.draw(&DashedPathElement::new(points, 2, 4, style))?,
-    }
-    Ok(())
-}
-
-/// Draws the line's marker at `at` (in the coordinates of `area`).
-fn draw_marker<DB, CT>(area: &DrawingArea<DB, CT>, line: &Line, at: CT::From) -> PlotResult
-where
-    DB: DrawingBackend,
-    DB::ErrorType: 'static,
-    CT: plotters::coord::CoordTranslate,
-    CT::From: Clone + 'static,
-{
-    let style = line.color.stroke_width(line.width);
-    match line.marker {
-        Marker::None => {}
-        Marker::Circle => area.draw(&Circle::new(at, 4, style))?,
-        Marker::Triangle => area.draw(&TriangleMarker::new(at, 5, style))?,
-        Marker::Cross => area.draw(&Cross::new(at, 4, style))?,
-    }
-    Ok(())
-}
-
-/// A panel's axes: titles with units and the x range; `integer_x` puts a tick on whole numbers
-/// only (cycles).
-struct Axes<'a> {
-    x_desc: &'a str,
-    y_desc: &'a str,
-    x: std::ops::Range<f64>,
-    integer_x: bool,
-}
-
-/// A panel with caption, axes, the given lines and their legend in a column right of the
-/// plotting area, so that no legend covers data. `y` is a linear or a logarithmic range.
-fn line_panel<Y>(
-    area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
-    caption: &str,
-    axes: Axes<'_>,
-    y: Y,
-    lines: Vec<Line>,
-) -> PlotResult
-where
-    Y: plotters::coord::ranged1d::AsRangedCoord<Value = f64>,
-    Y::CoordDescType: plotters::coord::ranged1d::ValueFormatter<f64>,
-{
-    let width = area.dim_in_pixel().0;
-    let (plot, legend) = area.split_horizontally(width.saturating_sub(LEGEND_WIDTH));
-    let span = axes.x.end - axes.x.start;
-    let mut chart = ChartBuilder::on(&plot)
-        .caption(caption, ("sans-serif", 16))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(axes.x, y)?;
-    let mut mesh = chart.configure_mesh();
-    mesh.x_desc(axes.x_desc).y_desc(axes.y_desc);
-    let integer = |x: &f64| format!("{x:.0}");
-    if axes.integer_x {
-        // at most one label per whole number: the key points then fall on integers
-        mesh.x_labels((span.round() as usize + 1).min(31))
-            .x_label_formatter(&integer);
-    }
-    // two significant digits: a log axis's key points are not round in binary
-    let short = |v: &f64| {
-        let magnitude = if *v == 0.0 {
-            0.0
-        } else {
-            v.abs().log10().floor()
-        };
-        let digits = (1.0 - magnitude).clamp(0.0, 6.0) as usize;
-        format!("{v:.digits$}")
-    };
-    mesh.y_label_formatter(&short)
-        .x_max_light_lines(1)
-        .y_max_light_lines(1);
-    mesh.draw()?;
-    let data = chart.plotting_area();
-    for line in &lines {
-        draw_dashed(data, line, line.points.clone())?;
-        for p in line.points.iter().step_by(MARKER_EVERY) {
-            draw_marker(data, line, *p)?;
-        }
-    }
-    for (i, line) in lines.iter().enumerate() {
-        let y = 40 + 20 * i as i32;
-        draw_dashed(&legend, line, vec![(4, y), (38, y)])?;
-        draw_marker(&legend, line, (21, y))?;
-        legend.draw(&Text::new(
-            line.label.clone(),
-            (44, y - 7),
-            ("sans-serif", 13),
-        ))?;
-    }
-    Ok(())
-}
-
 /// Points `(k ts, v_k)` of a sampled signal.
 fn over_time(v: &[f64], ts: f64) -> Vec<(f64, f64)> {
     v.iter()
@@ -431,15 +256,14 @@ fn plot_fig4(result: &StudyResult, path: &Path) -> PlotResult {
             })
             .collect();
         if is_output && ch == 1 {
-            lines.push(Line {
-                color: BLACK,
-                width: 1,
-                ..Line::nth(
+            lines.push(
+                Line::nth(
                     lines.len(),
                     "reference".into(),
                     over_time(&crate::reference::paper_theta(71, ts), ts),
                 )
-            });
+                .pen(BLACK, 1),
+            );
         }
         let all: Vec<f64> = lines
             .iter()
