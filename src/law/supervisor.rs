@@ -19,9 +19,12 @@
 //!    squares of `dy_c = g p_c + d`), clamped to [`SupervisorSettings::gain_range`], and
 //!    smoothed conservatively: `g <- max(g_raw, (g + g_raw) / 2)` (the first estimate replaces
 //!    the prior [`SupervisorSettings::prior_gain`]). A `g_raw <= 0` (the plant answers against
-//!    the model's direction: a plate mounted mirrored, the other leg) is kept unclamped and
-//!    stops every step on that channel (`s_c = 0`). A change whose cause (step 5) is a
-//!    disturbance identifies nothing on M.
+//!    the model's direction: a plate mounted mirrored, the other leg) on M, when the error grew
+//!    (step 4), the change was mismatch (step 5) and `g_raw >= -g_max` (a plausible gain, not
+//!    a disturbance over a small step) in two significant steps without a change along the
+//!    model's direction between them (one may be a disturbance coinciding with a step), is kept unclamped and stops every step on M for
+//!    the session (`s_c = 0`); otherwise a `g_raw <= 0` identifies nothing. A change whose cause (step 5) is a disturbance
+//!    identifies nothing on M.
 //! 3. **Step length.** The law proposes `u_law`, i.e. `du_law = u_law - u_j` and the model's
 //!    output change `q = G du_law`. Under the identified gain the error after a step of length
 //!    `s` along it is `e_{j,c} - s g_c q_c`, smallest in the 2-norm at
@@ -58,6 +61,10 @@ use nalgebra::DVector;
 
 use super::{finish_input, LawError, LawName, LearningLaw, StepContext, StepOutcome};
 use crate::solver::project_onto_step_inputs;
+
+/// Consecutive significant steps on M that each grew the error against the model's direction
+/// (a gain factor <= 0) before the supervisor takes the moment's sign as reversed.
+const REVERSAL_EVIDENCE: usize = 2;
 
 /// The supervisor's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -207,6 +214,7 @@ impl LearningSupervisor {
         let mut backoffs = 0;
         let mut alarm = false;
         let mut cause = ChangeCause::FirstCycle;
+        let mut reversals = 0;
         let peak = |j: usize| max_abs_c(&(ctx.reference - &h[j].output), m, 0);
         let mut best = 0;
         for j in 1..h.len() {
@@ -241,16 +249,45 @@ impl LearningSupervisor {
             } else {
                 ChangeCause::Disturbance
             };
+            // Growth after the step, judged on max |e_M|: the error grew, and so did the part
+            // of it the step explains.
+            let (before, now) = (peak(j - 1), peak(j));
+            let grew = g0.is_some_and(|g| {
+                let e_prev = ctx.reference - &h[j - 1].output;
+                let attributed = max_abs_c(&(&e_prev - &p * g), m, 0);
+                now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before
+            });
             // A disturbance says nothing about the gain: identify only from the other changes.
             for (c, raw) in raw.iter().enumerate() {
                 let Some(raw) = *raw else { continue };
                 if c == 0 && cause == ChangeCause::Disturbance {
                     continue;
                 }
+                if c == 0 {
+                    let against = raw <= 0.0
+                        && grew
+                        && cause == ChangeCause::Mismatch
+                        && raw >= -s.gain_range.1;
+                    // a return from a wrong step (raw <= 0 again, the error shrinking) neither
+                    // counts nor clears; a change along the model's direction clears
+                    reversals = if against {
+                        reversals + 1
+                    } else if raw > 0.0 {
+                        0
+                    } else {
+                        reversals
+                    };
+                }
                 gain[c] = if raw <= 0.0 {
-                    // the plant answers against (or not at all along) the model's direction:
-                    // no step along it is safe
-                    raw
+                    if c == 0 && reversals >= REVERSAL_EVIDENCE {
+                        // the moment answered against the model's direction and grew, step
+                        // after step: no step along it is safe
+                        raw
+                    } else {
+                        // once (a disturbance may coincide with a step) or without growth a
+                        // sign against the model is not evidence enough
+                        continue;
+                    }
                 } else {
                     let raw = raw.clamp(s.gain_range.0, s.gain_range.1);
                     if identified[c] && gain[c] > 0.0 {
@@ -261,14 +298,11 @@ impl LearningSupervisor {
                 };
                 identified[c] = true;
             }
-            // Back-off and recovery, judged on max |e_M|.
+            // Back-off and recovery.
             alarm = false;
-            let (before, now) = (peak(j - 1), peak(j));
-            if let Some(g) = g0 {
-                let e_prev = ctx.reference - &h[j - 1].output;
-                let attributed = max_abs_c(&(&e_prev - &p * g), m, 0);
+            if g0.is_some() {
                 let returned = h[..j].iter().any(|c| c.input == h[j].input);
-                if now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before {
+                if grew {
                     b = (b * s.backoff).max(s.min_scale);
                     backoffs += 1;
                     alarm = true;

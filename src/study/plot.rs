@@ -151,8 +151,10 @@ where
     mesh.x_desc(axes.x_desc).y_desc(axes.y_desc);
     let integer = |x: &f64| format!("{x:.0}");
     if axes.integer_x {
-        // at most one label per whole number: the key points then fall on integers
-        mesh.x_labels((span.round() as usize + 1).min(31))
+        // at most one label per whole number (and one per 40 px): the key points, steps of
+        // 1, 2 or 5, then fall on integers
+        let room = (width.saturating_sub(LEGEND_WIDTH) / 40).max(2) as usize;
+        mesh.x_labels((span.round() as usize + 1).min(room))
             .x_label_formatter(&integer);
     }
     // two significant digits: a log axis's key points are not round in binary
