@@ -317,8 +317,8 @@ impl LawConfig {
         }
     }
 
-    /// Instantiates the law wrapped in a [`LearningSupervisor`] (opt-in: [`LawConfig::build`]
-    /// gives the plain law).
+    /// Instantiates the law wrapped in a [`LearningSupervisor`], as every station runs it
+    /// ([`LawConfig::build`] gives the plain law).
     pub fn build_supervised(&self, settings: SupervisorSettings) -> LearningSupervisor {
         LearningSupervisor::new(self.build(), settings)
     }
