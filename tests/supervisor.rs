@@ -330,8 +330,9 @@ fn the_station_supervises_its_law_on_patients_the_model_underestimates() {
 /// A patient whose moment answers the tilt with the opposite sign (the plate mounted mirrored,
 /// or the other leg on the plate than the model's): every model-based step then raises the
 /// moment. The supervised station backs off after the first (shortened) step, raises
-/// `learning_backed_off` (medium priority, no halt: all 15 cycles run) and learns no more on
-/// the moment (alpha stays at cycle 1's) while the knee angle still learns; the same law
+/// `learning_backed_off` (medium priority, no halt: all 15 cycles run), takes the sign as
+/// reversed after a second wrong step and learns no more on the moment (the alarm stays
+/// present from then on) while the knee angle still learns; the same law
 /// unsupervised keeps stepping the wrong way up to the edge of the moment alarm.
 #[test]
 fn a_reversed_moment_makes_the_station_back_off_and_raise_an_alarm() {
@@ -350,7 +351,11 @@ fn a_reversed_moment_makes_the_station_back_off_and_raise_an_alarm() {
         worst(&sup),
         worst(&plain)
     );
-    assert!(alarms > 0, "no back-off alarm: {sup:.2?}");
+    // the alarm stays present from the back-off that took the sign as reversed to the end
+    assert!(
+        alarms >= 10,
+        "the back-off alarm did not stay: {alarms} cycles, {sup:.2?}"
+    );
     assert_eq!(sup.len(), 15, "the station halted: {sup:.2?}");
     assert!(worst(&sup) < 1.5, "supervised rose to {:.2}x", worst(&sup));
     // after the one wrong step the moment only follows the knee angle's learning (the moment

@@ -40,6 +40,9 @@ struct Decision {
     next: TrajectoryMsg,
     /// Why the station halts with this cycle, if it does.
     halt: Option<String>,
+    /// Conditions of present alarms that go on without a new occurrence (the moment's sign
+    /// taken as reversed: learning on it stays stopped), so their alarms do not end.
+    persisting: Vec<AlarmCode>,
 }
 
 /// The law's step status as a cycle status.
@@ -135,6 +138,7 @@ impl Station {
                 LearningState::Learning | LearningState::Converged
             );
         let mut alarms = Vec::new();
+        let mut persisting = Vec::new();
         let mut halt: Option<String> = None;
         if let Some(f) = &flag {
             alarms.push(alarm(
@@ -166,6 +170,13 @@ impl Station {
                     lambda = out.diagnostics.lambda;
                     seconds = took;
                     stepped = true;
+                    let reversed = self
+                        .learner
+                        .supervision()
+                        .is_some_and(|r| r.gain.first().is_some_and(|g| *g <= 0.0));
+                    if reversed {
+                        persisting.push(AlarmCode::LearningBackedOff);
+                    }
                     if let Some(r) = self.learner.supervision().filter(|r| r.alarm) {
                         let gain = r.gain.first().copied().unwrap_or(1.0);
                         let then = if gain <= 0.0 {
@@ -247,6 +258,7 @@ impl Station {
             alarms,
             next,
             halt,
+            persisting,
         }
     }
 
@@ -288,17 +300,19 @@ impl Station {
             )],
             next,
             halt: Some(format!("{}: {why}", AlarmCode::ImplausibleMeasurement)),
+            persisting: Vec::new(),
         }
     }
 
-    /// The alarm events of a decision: the cycle's conditions of the last cycle it does not
-    /// raise again end, its new alarms are raised.
+    /// The alarm events of a decision: the cycle's conditions of the last cycle it neither
+    /// raises again nor reports as persisting end, its new alarms are raised.
     fn alarm_events(&self, d: &Decision) -> Vec<AlarmEvent> {
         let at = now();
-        let raised: Vec<AlarmCode> = d.alarms.iter().map(|a| a.code).collect();
+        let mut kept: Vec<AlarmCode> = d.alarms.iter().map(|a| a.code).collect();
+        kept.extend(&d.persisting);
         let mut events = self
             .alarms
-            .end(Ending::NextCycle, &raised, d.accepted.msg.cycle, at);
+            .end(Ending::NextCycle, &kept, d.accepted.msg.cycle, at);
         events.extend(self.alarms.raise(&d.alarms, at));
         events
     }
