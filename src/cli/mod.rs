@@ -1,5 +1,6 @@
 //! Subcommands: thin adapters from the command line to the library.
 
+mod console;
 pub mod robot;
 pub mod schema;
 pub mod serve;

@@ -10,6 +10,8 @@ use rehab_ilc::plant::KneeType;
 use rehab_ilc::robot::{run_robot, RobotOptions};
 use rehab_ilc::service::ZenohSettings;
 
+use super::console::Console;
+
 /// Arguments of `rehab-ilc serve`.
 #[derive(Debug, Args)]
 pub struct ServeArgs {
@@ -26,6 +28,10 @@ pub struct ServeArgs {
     /// Dashboard address, overriding `[dashboard] listen` (e.g. `127.0.0.1:8081`).
     #[arg(long)]
     pub dashboard: Option<String>,
+    /// Zenoh endpoint to listen on, overriding `[zenoh] listen` (e.g. `tcp/0.0.0.0:7448`;
+    /// repeat for several).
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
     /// Do not serve the dashboard.
     #[arg(long)]
     pub no_dashboard: bool,
@@ -61,6 +67,9 @@ pub fn run(args: &ServeArgs) -> ExitCode {
     if let Some(addr) = &args.dashboard {
         config.dashboard.listen = addr.clone();
     }
+    if !args.zenoh_listen.is_empty() {
+        config.zenoh.listen = args.zenoh_listen.clone();
+    }
     if args.no_dashboard {
         config.dashboard.enabled = false;
     }
@@ -78,6 +87,14 @@ pub fn run(args: &ServeArgs) -> ExitCode {
     runtime.block_on(async move {
         let service = match App::start(&config).await {
             Ok(s) => s,
+            Err(e) if in_use(&e.to_string()) => {
+                eprintln!(
+                    "error: Zenoh cannot listen on {}: Address already in use; choose another \
+                     endpoint with --zenoh-listen or `[zenoh] listen` in the configuration",
+                    config.zenoh.listen.join(", ")
+                );
+                return ExitCode::from(1);
+            }
             Err(e) => {
                 eprintln!("error: {e}");
                 return ExitCode::from(1);
@@ -94,6 +111,16 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         if config.dashboard.enabled {
             let listener = match tokio::net::TcpListener::bind(&config.dashboard.listen).await {
                 Ok(l) => l,
+                Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
+                    eprintln!(
+                        "error: the dashboard cannot listen on {}: Address already in use; \
+                         choose another address with --dashboard or `[dashboard] listen` in the \
+                         configuration (or --no-dashboard)",
+                        config.dashboard.listen
+                    );
+                    service.close().await;
+                    return ExitCode::from(1);
+                }
                 Err(e) => {
                     eprintln!("error: dashboard on {}: {e}", config.dashboard.listen);
                     service.close().await;
@@ -105,7 +132,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
                 .map_or(config.dashboard.listen.clone(), |a| a.to_string());
             println!("dashboard on http://{addr}/");
             if args.demo {
-                demo_account(&config);
+                demo_welcome(&config, &addr);
             }
             let dashboard = service.dashboard(&config.dashboard);
             tokio::spawn(async move {
@@ -117,24 +144,19 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         if args.demo {
             start_demo_robots(&config, args.speedup);
         }
+        if args.demo {
+            println!("Ctrl-C stops the service and its virtual robots.");
+        }
+        let console = Console::new();
         for id in service.station_ids() {
             if let Some(h) = service.station(&id) {
                 let mut rx = h.watch();
+                let mut line = console.line();
+                line.show(&rx.borrow_and_update().status);
                 tokio::spawn(async move {
                     while rx.changed().await.is_ok() {
-                        let s = rx.borrow_and_update().status.clone();
-                        if let Some(m) = &s.last {
-                            println!(
-                                "{:>8} cycle {:>3} {:?} robot {} max|M| {:6.3} Nm rmse_theta {:6.3} deg status {}",
-                                s.station,
-                                m.cycle,
-                                s.state,
-                                if s.robot_online { "online " } else { "offline" },
-                                m.max_abs_m,
-                                m.rmse_theta,
-                                m.status
-                            );
-                        }
+                        let status = rx.borrow_and_update().status.clone();
+                        line.show(&status);
                     }
                 });
             }
@@ -145,10 +167,18 @@ pub fn run(args: &ServeArgs) -> ExitCode {
     })
 }
 
-/// Demo only: with no account in the database, creates `demo` (admin) with a random password
-/// and prints it once.
-fn demo_account(config: &ServeConfig) {
+/// Whether a start error says an address is taken.
+fn in_use(message: &str) -> bool {
+    message.contains("Address already in use")
+        || message.contains("os error 98")
+        || message.contains("AddrInUse")
+}
+
+/// Demo only: what to open and how to log in. With no account in the database, creates
+/// `demo` (admin) with a random password and prints it, once.
+fn demo_welcome(config: &ServeConfig, addr: &str) {
     use rehab_ilc::storage::AccountStore;
+    println!("Open http://{addr}/ in a browser.");
     let Ok(mut store) = open_store(config) else {
         return;
     };
@@ -161,12 +191,28 @@ fn demo_account(config: &ServeConfig) {
             &password,
             "serve --demo",
         ) {
-            Ok(()) => println!("demo account: user demo, password {password} (admin)"),
+            Ok(()) => {
+                println!("demo account: user demo, password {password} (admin)");
+                println!(
+                    "The password is shown only this once; note it now (`rehab-ilc user \
+                     add demo --role admin` sets another)."
+                );
+            }
             Err(e) => eprintln!("demo account: {e}"),
         }
+    } else {
+        println!(
+            "Log in with an account of {} (the demo account's password was shown at its first \
+             start; `rehab-ilc user add demo --role admin` sets another).",
+            database_path(config).display()
+        );
     }
 }
 
+/// How long a demo robot waits for a halted station (or a silent service): the session.
+const DEMO_PATIENCE: Duration = Duration::from_secs(365 * 24 * 3600);
+
+/// Demo only: a virtual robot on every station, varus, normal and valgus knee in turn.
 fn start_demo_robots(config: &ServeConfig, speedup: f64) {
     let zenoh = ZenohSettings {
         listen: Vec::new(),
@@ -183,7 +229,8 @@ fn start_demo_robots(config: &ServeConfig, speedup: f64) {
             seed: i as u64,
             prefix: config.prefix.clone(),
             zenoh: zenoh.clone(),
-            patience: Duration::from_secs(30),
+            // a demo robot waits through any halt until a therapist resumes the station
+            patience: DEMO_PATIENCE,
         };
         tokio::spawn(async move {
             if let Err(e) = run_robot(&opts).await {

@@ -81,8 +81,14 @@ impl Line {
     }
 }
 
-/// Draws `points` (in the coordinates of `area`) with the line's dash pattern.
-fn draw_dashed<DB, CT>(area: &DrawingArea<DB, CT>, line: &Line, points: Vec<CT::From>) -> PlotResult
+/// Draws the line's `path` with its dash pattern and its marker at each of `marks` (both in the
+/// coordinates of `area`).
+fn draw_line<DB, CT>(
+    area: &DrawingArea<DB, CT>,
+    line: &Line,
+    path: Vec<CT::From>,
+    marks: Vec<CT::From>,
+) -> PlotResult
 where
     DB: DrawingBackend,
     DB::ErrorType: 'static,
@@ -91,27 +97,17 @@ where
 {
     let style = line.color.stroke_width(line.width);
     match line.dash {
-        Dash::Solid => area.draw(&PathElement::new(points, style))?,
-        Dash::Dashed => area.draw(&DashedPathElement::new(points, 8, 4, style))?,
-        Dash::Dotted => area.draw(&DashedPathElement::new(points, 2, 4, style))?,
+        Dash::Solid => area.draw(&PathElement::new(path, style))?,
+        Dash::Dashed => area.draw(&DashedPathElement::new(path, 8, 4, style))?,
+        Dash::Dotted => area.draw(&DashedPathElement::new(path, 2, 4, style))?,
     }
-    Ok(())
-}
-
-/// Draws the line's marker at `at` (in the coordinates of `area`).
-fn draw_marker<DB, CT>(area: &DrawingArea<DB, CT>, line: &Line, at: CT::From) -> PlotResult
-where
-    DB: DrawingBackend,
-    DB::ErrorType: 'static,
-    CT: plotters::coord::CoordTranslate,
-    CT::From: Clone + 'static,
-{
-    let style = line.color.stroke_width(line.width);
-    match line.marker {
-        Marker::None => {}
-        Marker::Circle => area.draw(&Circle::new(at, 4, style))?,
-        Marker::Triangle => area.draw(&TriangleMarker::new(at, 5, style))?,
-        Marker::Cross => area.draw(&Cross::new(at, 4, style))?,
+    for at in marks {
+        match line.marker {
+            Marker::None => {}
+            Marker::Circle => area.draw(&Circle::new(at, 4, style))?,
+            Marker::Triangle => area.draw(&TriangleMarker::new(at, 5, style))?,
+            Marker::Cross => area.draw(&Cross::new(at, 4, style))?,
+        }
     }
     Ok(())
 }
@@ -173,15 +169,12 @@ where
     mesh.draw()?;
     let data = chart.plotting_area();
     for line in &lines {
-        draw_dashed(data, line, line.points.clone())?;
-        for p in line.points.iter().step_by(MARKER_EVERY) {
-            draw_marker(data, line, *p)?;
-        }
+        let marks = line.points.iter().step_by(MARKER_EVERY).copied().collect();
+        draw_line(data, line, line.points.clone(), marks)?;
     }
     for (i, line) in lines.iter().enumerate() {
         let y = 40 + 20 * i as i32;
-        draw_dashed(&legend, line, vec![(4, y), (38, y)])?;
-        draw_marker(&legend, line, (21, y))?;
+        draw_line(&legend, line, vec![(4, y), (38, y)], vec![(21, y)])?;
         legend.draw(&Text::new(
             line.label.clone(),
             (44, y - 7),

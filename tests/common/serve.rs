@@ -5,7 +5,7 @@
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use super::ports;
@@ -30,9 +30,13 @@ pub fn config_file(dir: &Path, port: u16, stations: &[&str]) -> PathBuf {
     path
 }
 
+/// Lines a child printed on stdout so far.
+type Output = Arc<Mutex<Vec<String>>>;
+
 /// A running `rehab-ilc serve`.
 pub struct Served {
     child: Option<Child>,
+    output: Output,
     /// Its Zenoh port.
     pub port: u16,
     args: Vec<String>,
@@ -48,9 +52,10 @@ pub fn serve(args: &[&str], mut make: impl FnMut(u16) -> PathBuf) -> Served {
         let port = ports::port();
         let config = make(port);
         match spawn(&args, &config) {
-            Ok(child) => {
+            Ok((child, output)) => {
                 return Served {
                     child: Some(child),
+                    output,
                     port,
                     args,
                     config,
@@ -67,6 +72,12 @@ pub fn serve(args: &[&str], mut make: impl FnMut(u16) -> PathBuf) -> Served {
 }
 
 impl Served {
+    /// What it printed on stdout so far, line by line.
+    #[allow(dead_code)]
+    pub fn output(&self) -> Vec<String> {
+        self.output.lock().unwrap().clone()
+    }
+
     /// Kills it with SIGKILL and reaps it.
     pub fn kill(&mut self) {
         if let Some(mut child) = self.child.take() {
@@ -82,8 +93,9 @@ impl Served {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             match spawn(&self.args, &self.config) {
-                Ok(child) => {
+                Ok((child, output)) => {
                     self.child = Some(child);
+                    self.output = output;
                     return;
                 }
                 Err(e) if ports::in_use(&e) && Instant::now() < deadline => {
@@ -105,7 +117,7 @@ impl Drop for Served {
 }
 
 /// Spawns the child and waits for its "serving" line; `Err(stderr)` if it exits first.
-fn spawn(args: &[String], config: &Path) -> Result<Child, String> {
+fn spawn(args: &[String], config: &Path) -> Result<(Child, Output), String> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
         .arg("serve")
         .args(args)
@@ -117,12 +129,16 @@ fn spawn(args: &[String], config: &Path) -> Result<Child, String> {
         .unwrap();
     let (ready, serving) = mpsc::channel();
     let stdout = child.stdout.take().unwrap();
+    let output: Output = Arc::default();
+    let lines = output.clone();
     std::thread::spawn(move || {
-        // the first line says it serves; the rest is drained so the child never blocks
+        // the first line says it serves; the rest is kept and drained so the child never
+        // blocks
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             if line.starts_with("rehab-ilc serving") {
                 let _ = ready.send(());
             }
+            lines.lock().unwrap().push(line);
         }
     });
     let mut stderr = child.stderr.take().unwrap();
@@ -134,7 +150,7 @@ fn spawn(args: &[String], config: &Path) -> Result<Child, String> {
     let start = Instant::now();
     loop {
         match serving.recv_timeout(Duration::from_millis(50)) {
-            Ok(()) => return Ok(child),
+            Ok(()) => return Ok((child, output)),
             Err(mpsc::RecvTimeoutError::Timeout) if start.elapsed() < READY => {
                 if child.try_wait().unwrap().is_none() {
                     continue;
