@@ -7,6 +7,7 @@ mod common;
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
+use common::dashboard::{get_json, http, log_in, Login};
 use common::service::{add_account, config, robot, session, trajectory, Running};
 use rehab_ilc::accounts::{Role, MAX_FAILURES, MAX_PASSWORD};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
@@ -18,48 +19,6 @@ use reqwest::StatusCode;
 use serde_json::{json, Value};
 
 const PASSWORD: &str = "correct horse battery";
-
-fn http() -> reqwest::Client {
-    reqwest::Client::builder()
-        .redirect(reqwest::redirect::Policy::none())
-        .build()
-        .unwrap()
-}
-
-/// A logged-in browser-like client: its cookie and CSRF token.
-struct Login {
-    cookie: String,
-    csrf: String,
-    set_cookie: String,
-}
-
-async fn log_in(base: &str, name: &str, password: &str) -> Result<Login, StatusCode> {
-    let r = http()
-        .post(format!("{base}/login"))
-        .form(&[("name", name), ("password", password)])
-        .send()
-        .await
-        .unwrap();
-    if r.status() != StatusCode::SEE_OTHER {
-        return Err(r.status());
-    }
-    let set_cookie = r.headers()["set-cookie"].to_str().unwrap().to_string();
-    let cookie = set_cookie.split(';').next().unwrap().to_string();
-    let me: Value = http()
-        .get(format!("{base}/api/me"))
-        .header("cookie", &cookie)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    Ok(Login {
-        cookie,
-        csrf: me["csrf"].as_str().unwrap().to_string(),
-        set_cookie,
-    })
-}
 
 async fn control(
     base: &str,
@@ -81,17 +40,6 @@ async fn control(
     let r = req.send().await.unwrap();
     let status = r.status();
     (status, r.json().await.unwrap_or(Value::Null))
-}
-
-async fn get_json(base: &str, login: &Login, path: &str) -> Value {
-    let r = http()
-        .get(format!("{base}{path}"))
-        .header("cookie", &login.cookie)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::OK, "{path}");
-    r.json().await.unwrap()
 }
 
 /// A service with station `s1` and its dashboard, and `name` (an account of `role`) logged in.

@@ -7,18 +7,12 @@ mod common;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use common::dashboard::{get_json, http, log_in, Login};
 use common::serve::{config_file, serve, Served};
 use serde_json::Value;
 
 /// The robots' former patience with a halted station: a halt longer than this ended them.
 const FORMER_PATIENCE: Duration = Duration::from_secs(30);
-
-fn http() -> reqwest::Client {
-    reqwest::Client::builder()
-        .redirect(reqwest::redirect::Policy::none())
-        .build()
-        .unwrap()
-}
 
 /// Waits until `served` printed a line containing `text`; returns it.
 fn line_with(served: &Served, text: &str) -> String {
@@ -36,47 +30,15 @@ fn line_with(served: &Served, text: &str) -> String {
     }
 }
 
-/// A logged-in client's cookie and CSRF token.
-async fn log_in(base: &str, name: &str, password: &str) -> (String, String) {
-    let r = http()
-        .post(format!("{base}/login"))
-        .form(&[("name", name), ("password", password)])
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), reqwest::StatusCode::SEE_OTHER, "log-in refused");
-    let cookie = r.headers()["set-cookie"].to_str().unwrap();
-    let cookie = cookie.split(';').next().unwrap().to_string();
-    let me: Value = http()
-        .get(format!("{base}/api/me"))
-        .header("cookie", &cookie)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    (cookie, me["csrf"].as_str().unwrap().to_string())
+async fn status(base: &str, login: &Login, station: &str) -> Value {
+    get_json(base, login, &format!("/api/stations/{station}")).await["status"].clone()
 }
 
-async fn status(base: &str, cookie: &str, station: &str) -> Value {
-    let v: Value = http()
-        .get(format!("{base}/api/stations/{station}"))
-        .header("cookie", cookie)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    v["status"].clone()
-}
-
-async fn control(base: &str, login: &(String, String), station: &str, body: &str) {
+async fn control(base: &str, login: &Login, station: &str, body: &str) {
     let r = http()
         .post(format!("{base}/api/stations/{station}/control"))
-        .header("cookie", &login.0)
-        .header("x-csrf-token", &login.1)
+        .header("cookie", &login.cookie)
+        .header("x-csrf-token", &login.csrf)
         .header("content-type", "application/json")
         .body(body.to_string())
         .send()
@@ -86,10 +48,10 @@ async fn control(base: &str, login: &(String, String), station: &str, body: &str
 }
 
 /// Waits until the station's cycle number exceeds `after`; returns it.
-async fn cycle_beyond(base: &str, cookie: &str, station: &str, after: u64) -> u64 {
+async fn cycle_beyond(base: &str, login: &Login, station: &str, after: u64) -> u64 {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let c = status(base, cookie, station).await["cycle"]
+        let c = status(base, login, station).await["cycle"]
             .as_u64()
             .unwrap();
         if c > after {
@@ -131,24 +93,22 @@ async fn the_demo_says_what_to_do_and_its_robots_survive_a_halt() {
         .to_string();
     line_with(&served, "shown only this once");
     line_with(&served, "Ctrl-C stops");
-    let login = log_in(&base, "demo", &password).await;
+    let login = log_in(&base, "demo", &password)
+        .await
+        .expect("the demo account logs in");
 
     // the robots run; a halt longer than the robots' former patience, then a resume
-    let running = cycle_beyond(&base, &login.0, "s1", 3).await;
+    let running = cycle_beyond(&base, &login, "s1", 3).await;
     control(&base, &login, "s1", r#"{"action":"halt"}"#).await;
-    assert_eq!(status(&base, &login.0, "s1").await["state"], "halted");
+    assert_eq!(status(&base, &login, "s1").await["state"], "halted");
     tokio::time::sleep(FORMER_PATIENCE + Duration::from_secs(5)).await;
-    let halted_at = status(&base, &login.0, "s1").await["cycle"]
-        .as_u64()
-        .unwrap();
+    let halted_at = status(&base, &login, "s1").await["cycle"].as_u64().unwrap();
     assert!(halted_at >= running);
     control(&base, &login, "s1", r#"{"action":"resume"}"#).await;
-    let after = cycle_beyond(&base, &login.0, "s1", halted_at + 2).await;
+    let after = cycle_beyond(&base, &login, "s1", halted_at + 2).await;
     println!("s1: cycle {running} at the halt, {halted_at} at the resume, {after} after it");
     // the other station learned on meanwhile
-    let s2 = status(&base, &login.0, "s2").await["cycle"]
-        .as_u64()
-        .unwrap();
+    let s2 = status(&base, &login, "s2").await["cycle"].as_u64().unwrap();
     assert!(s2 > halted_at, "s2 at cycle {s2}");
 
     // a compact console: a line per station when its state changes and at most every 10 s,
