@@ -443,6 +443,29 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     );
     let m_plot = text(&c, "#plot-m").await;
     assert!(m_plot.contains("above the scale"), "{m_plot}");
+    // every legend sits above its plot's frame, none on the data
+    let legends: serde_json::Value = c
+        .execute(
+            "const out = { shown: 0, covering: [] }; \
+             for (const svg of document.querySelectorAll('svg')) { \
+               const frame = svg.querySelector('rect[stroke=\"#888\"]'); \
+               if (!frame) continue; \
+               const top = Number(frame.getAttribute('y')); \
+               for (const e of svg.querySelectorAll('text.legend')) { \
+                 out.shown += 1; const b = e.getBBox(); \
+                 if (b.y + b.height > top) out.covering.push(svg.id + ': ' + e.textContent); \
+               } \
+             } \
+             return out;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert!(
+        legends["shown"].as_u64().unwrap_or(0) >= 6,
+        "legends: {legends}"
+    );
+    assert_eq!(legends["covering"], serde_json::json!([]), "{legends}");
     screenshot(&c, "7-small-moment-to-scale").await;
 
     // halt from the overview: one click on the station's row

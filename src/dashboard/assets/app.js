@@ -45,18 +45,34 @@ function plot(svg, spec) {
   while (svg.firstChild) svg.removeChild(svg.firstChild);
   const W = svg.clientWidth || 480, H = svg.clientHeight || 260;
   svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
-  const m = { l: 58, r: 12, t: 24, b: 40 };
   const xs = [], ys = [];
   for (const s of spec.series) { s.x.forEach((v) => Number.isFinite(v) && xs.push(v)); s.y.forEach((v) => Number.isFinite(v) && ys.push(v)); }
   // a line marked `edge` (an alarm threshold) never stretches the scale: the data decide it
   for (const h of spec.hlines || []) if (Number.isFinite(h.y) && !h.edge) ys.push(h.y);
   const add = (tag, attrs, text) => { const e = document.createElementNS(SVG, tag); for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v); if (text !== undefined) e.textContent = text; svg.appendChild(e); return e; };
-  add("text", { x: m.l, y: 15, class: "title" }, spec.title);
+  add("text", { x: 58, y: 15, class: "title" }, spec.title);
   if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
   let [x0, x1] = [Math.min(...xs), Math.max(...xs)], [y0, y1] = [Math.min(...ys), Math.max(...ys)];
   if (x0 === x1) { x0 -= 1; x1 += 1; }
   if (y0 === y1) { y0 -= 1; y1 += 1; }
   const pad = (y1 - y0) * 0.06; y0 -= pad; y1 += pad;
+  // the legend (labelled series and lines) gets a band of its own between the title and the
+  // plot frame, so it never covers data
+  for (const h of spec.hlines || []) {
+    const off = h.y > y1 ? "above" : h.y < y0 ? "below" : null;
+    if (off && h.label) h.label = `${h.label} (${off} the scale)`;
+  }
+  const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
+  const itemWidth = (it) => 30 + 6.2 * it.label.length;
+  const place = [];
+  let row = 0, cx = 58;
+  for (const it of items) {
+    if (cx + itemWidth(it) > W - 12 && cx > 58) { row += 1; cx = 58; }
+    place.push({ x: cx, row });
+    cx += itemWidth(it) + 8;
+  }
+  const bands = items.length ? row + 1 : 0;
+  const m = { l: 58, r: 12, t: 24 + 16 * bands + (bands ? 4 : 0), b: 40 };
   const X = (v) => m.l + ((v - x0) / (x1 - x0)) * (W - m.l - m.r);
   const Y = (v) => H - m.b - ((v - y0) / (y1 - y0)) * (H - m.t - m.b);
   const g = add("g", { class: "grid" });
@@ -76,23 +92,16 @@ function plot(svg, spec) {
     const off = h.y > y1 ? "above" : h.y < y0 ? "below" : null;
     const at = off === "above" ? y1 : off === "below" ? y0 : h.y;
     add("line", { x1: m.l, x2: W - m.r, y1: Y(at), y2: Y(at), stroke: h.color, "stroke-dasharray": off ? "2 3" : (h.dash || "6 4"), "stroke-width": off ? 3 : 1.5, class: off ? "off-scale" : "" });
-    if (off && h.label) h.label = `${h.label} (${off} the scale)`;
   }
   for (const s of spec.series) {
     const pts = s.x.map((x, i) => (Number.isFinite(x) && Number.isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
     add("polyline", { points: pts.join(" "), fill: "none", stroke: s.color, "stroke-width": s.width || 1.5, "stroke-opacity": s.opacity === undefined ? 1 : s.opacity, "stroke-dasharray": s.dash || "none" });
   }
-  // legend: labelled series and lines
-  const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
-  const lw = Math.max(152, 30 + 6.2 * Math.max(0, ...items.map((it) => it.label.length)));
-  if (items.length) {
-    // a backdrop so the legend stays readable over the curves
-    add("rect", { x: W - m.r - lw - 4, y: m.t + 2, width: lw, height: items.length * 14 + 4, fill: "#fff", "fill-opacity": 0.85, stroke: "#d5d9e0" });
-  }
+  // legend: in its band above the frame
   items.forEach((it, i) => {
-    const lx = W - m.r - lw + 2, ly = m.t + 12 + i * 14;
-    add("line", { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: it.color, "stroke-width": 2, "stroke-dasharray": it.dash || "none" });
-    add("text", { x: lx + 22, y: ly }, it.label);
+    const lx = place[i].x, ly = 24 + 12 + place[i].row * 16;
+    add("line", { x1: lx, x2: lx + 18, y1: ly - 4, y2: ly - 4, stroke: it.color, "stroke-width": 2, "stroke-dasharray": it.dash || "none", class: "legend" });
+    add("text", { x: lx + 22, y: ly, class: "legend" }, it.label);
   });
 }
 
