@@ -466,6 +466,39 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
         "legends: {legends}"
     );
     assert_eq!(legends["covering"], serde_json::json!([]), "{legends}");
+    // the next trajectory has a line style and a legend entry of its own, and every sample,
+    // the last one too (an end-of-cycle step), is drawn inside the frame, not on its border
+    let lines: serde_json::Value = c
+        .execute(
+            "const out = { next: [], on_border: [] }; \
+             for (const id of ['plot-alpha', 'plot-y']) { \
+               const svg = document.getElementById(id); \
+               const frame = svg.querySelector('rect[stroke=\"#888\"]'); \
+               const left = Number(frame.getAttribute('x')); \
+               const right = left + Number(frame.getAttribute('width')); \
+               const legend = [...svg.querySelectorAll('text.legend')].map((t) => t.textContent); \
+               const styles = [...svg.querySelectorAll('polyline')].map((p) => p.getAttribute('stroke-dasharray') + ' ' + p.getAttribute('stroke')); \
+               out.next.push({ id, legend, styles }); \
+               for (const p of svg.querySelectorAll('polyline')) { \
+                 const xs = p.getAttribute('points').trim().split(' ').map((q) => Number(q.split(',')[0])); \
+                 if (Math.min(...xs) <= left + 1 || Math.max(...xs) >= right - 1) out.on_border.push(id); \
+               } \
+             } \
+             return out;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    for plot in lines["next"].as_array().unwrap() {
+        let legend: Vec<String> = serde_json::from_value(plot["legend"].clone()).unwrap();
+        let styles: Vec<String> = serde_json::from_value(plot["styles"].clone()).unwrap();
+        assert!(legend.iter().any(|l| l.starts_with("next (cycle")), "{plot}");
+        let mut distinct = styles.clone();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(distinct.len(), styles.len(), "two lines look alike: {plot}");
+    }
+    assert_eq!(lines["on_border"], serde_json::json!([]), "{lines}");
     screenshot(&c, "7-small-moment-to-scale").await;
 
     // halt from the overview: one click on the station's row

@@ -54,6 +54,9 @@ function plot(svg, spec) {
   if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
   let [x0, x1] = [Math.min(...xs), Math.max(...xs)], [y0, y1] = [Math.min(...ys), Math.max(...ys)];
   if (x0 === x1) { x0 -= 1; x1 += 1; }
+  // room at both ends: a cycle's first and last samples (an end-of-cycle step in alpha or y)
+  // are drawn inside the frame, not on its border
+  const xpad = (x1 - x0) * 0.015; x0 -= xpad; x1 += xpad;
   if (y0 === y1) { y0 -= 1; y1 += 1; }
   const pad = (y1 - y0) * 0.06; y0 -= pad; y1 += pad;
   // the legend (labelled series and lines) gets a band of its own between the title and the
