@@ -492,7 +492,10 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     for plot in lines["next"].as_array().unwrap() {
         let legend: Vec<String> = serde_json::from_value(plot["legend"].clone()).unwrap();
         let styles: Vec<String> = serde_json::from_value(plot["styles"].clone()).unwrap();
-        assert!(legend.iter().any(|l| l.starts_with("next (cycle")), "{plot}");
+        assert!(
+            legend.iter().any(|l| l.starts_with("next (cycle")),
+            "{plot}"
+        );
         let mut distinct = styles.clone();
         distinct.sort();
         distinct.dedup();
