@@ -329,40 +329,79 @@ fn the_station_supervises_its_law_on_patients_the_model_underestimates() {
 
 /// A patient whose moment answers the tilt with the opposite sign (the plate mounted mirrored,
 /// or the other leg on the plate than the model's): every model-based step then raises the
-/// moment. The supervised station backs off after the first (shortened) step, raises
-/// `learning_backed_off` (medium priority, no halt: all 15 cycles run), takes the sign as
-/// reversed after a second wrong step and learns no more on the moment (the alarm stays
-/// present from then on) while the knee angle still learns; the same law
-/// unsupervised keeps stepping the wrong way up to the edge of the moment alarm.
+/// moment. The supervised station backs off after the first (shortened) step with the medium
+/// `learning_backed_off`; when a second wrong step confirms the reversed sign it halts with a
+/// high (latched) `learning_backed_off` for a therapist to check the set-up. After a resume it
+/// learns no more on the moment, the alarm stays present, the knee angle still learns. The same
+/// law unsupervised keeps stepping the wrong way up to the edge of the moment alarm.
 #[test]
-fn a_reversed_moment_makes_the_station_back_off_and_raise_an_alarm() {
-    use rehab_ilc::plant::Member;
+fn a_reversed_moment_halts_the_station_for_a_therapist() {
+    use rehab_ilc::plant::{LegPressPatient, Member, SimulationOptions};
+    use rehab_ilc::protocol::{AlarmCode, AlarmPriority, LearningState};
+    use rehab_ilc::station::Control;
     let model = rehab_ilc::model::FirstOrderChannel::PAPER_MOMENT.gain;
     let mut member: Member = Population::default()
         .member_with_gain(5, 1.0, model)
         .expect("a member at the model's gain");
     member.params.lever = -member.params.lever;
-    let (sup, alarms) = station_run(&member, false);
-    let (plain, _) = station_run(&member, true);
+    let dir = tempfile::tempdir().unwrap();
+    let (mut st, mut store) = common::station::open(
+        common::station::spec("s", "P-001"),
+        &dir.path().join("db.sqlite"),
+    );
+    let quiet = SimulationOptions {
+        seed: member.session.seed,
+        ..SimulationOptions::default()
+    };
+    let mut p = LegPressPatient::with_parameters(member.params.clone(), st.trajectory().ts, quiet);
+    let mut peaks = Vec::new();
+    let mut halted_at = None;
+    let mut present_after = 0;
+    for cycle in 1..=15 {
+        let c = rehab_ilc::robot::run_cycle(&mut p, &st.trajectory());
+        peaks.push(c.m.iter().fold(0.0_f64, |a, m| a.max(m.abs())));
+        let next = st.submit(&c, &mut store).unwrap();
+        let backed_off = st
+            .status()
+            .alarms
+            .into_iter()
+            .find(|a| a.code == AlarmCode::LearningBackedOff && a.active);
+        if next.halt {
+            let a = backed_off.expect("the halt comes with the back-off alarm");
+            assert_eq!(a.priority, AlarmPriority::High, "{a:?}");
+            assert!(a.message.contains("mounting"), "{}", a.message);
+            assert_eq!(st.status().state, LearningState::Halted);
+            halted_at = Some(cycle);
+            st.control(&Control::Resume, "tom", &mut store).unwrap();
+        } else if halted_at.is_some() && backed_off.is_some() {
+            present_after += 1;
+        }
+    }
     let worst = |p: &[f64]| p.iter().fold(0.0_f64, |a, &m| a.max(m)) / p[0];
+    let (plain, _) = station_run(&member, true);
     println!(
-        "reversed moment: supervised {:.2}x ({alarms} cycles with the alarm) {sup:.2?}; \
-         plain {:.2}x {plain:.2?}",
-        worst(&sup),
+        "reversed moment: halted at cycle {halted_at:?}, alarm present in {present_after} cycles \
+         after the resume; supervised {:.2}x {peaks:.2?}; plain {:.2}x {plain:.2?}",
+        worst(&peaks),
         worst(&plain)
     );
-    // the alarm stays present from the back-off that took the sign as reversed to the end
-    assert!(
-        alarms >= 10,
-        "the back-off alarm did not stay: {alarms} cycles, {sup:.2?}"
+    let halted_at = halted_at.expect("the station halted");
+    assert!(halted_at <= 4, "halted only at cycle {halted_at}");
+    assert_eq!(
+        present_after,
+        15 - halted_at,
+        "the alarm did not stay present"
     );
-    assert_eq!(sup.len(), 15, "the station halted: {sup:.2?}");
-    assert!(worst(&sup) < 1.5, "supervised rose to {:.2}x", worst(&sup));
-    // after the one wrong step the moment only follows the knee angle's learning (the moment
-    // depends on the flexion), never back up to that step's peak
     assert!(
-        sup[2..].iter().all(|&m| m < sup[1]),
-        "the moment rose again after the back-off: {sup:.2?}"
+        worst(&peaks) < 1.5,
+        "supervised rose to {:.2}x",
+        worst(&peaks)
+    );
+    // after the wrong steps the moment only follows the knee angle's learning (the moment
+    // depends on the flexion), never back up to the first wrong step's peak
+    assert!(
+        peaks[2..].iter().all(|&m| m < peaks[1]),
+        "the moment rose again after the back-off: {peaks:.2?}"
     );
     assert!(
         worst(&plain) > 2.0,

@@ -179,20 +179,30 @@ impl Station {
                     }
                     if let Some(r) = self.learner.supervision().filter(|r| r.alarm) {
                         let gain = r.gain.first().copied().unwrap_or(1.0);
-                        let then = if gain <= 0.0 {
-                            "the moment answers the tilt against the model: learning on the \
-                             moment stops (check the plate's mounting and the leg side)"
+                        // a moment answering the tilt against the model is a set-up fault no
+                        // learning can mend: halt for a therapist (high, latched); else learn on
+                        let (priority, then) = if gain <= 0.0 {
+                            (
+                                AlarmPriority::High,
+                                "the moment answers the tilt against the model: the station \
+                                 halts; check the plate's mounting and the leg side, then resume \
+                                 (learning on the moment stays stopped this session)",
+                            )
                         } else {
-                            "learning goes on with shorter steps"
+                            (AlarmPriority::Medium, "learning goes on with shorter steps")
                         };
+                        let message = format!(
+                            "the moment error grew after the last step (gain {gain:.2}x the \
+                             model's): the next trajectory returns to cycle {}'s tilt; {then}",
+                            r.best_cycle + 1
+                        );
+                        if gain <= 0.0 && halt.is_none() {
+                            halt = Some(format!("{}: {message}", AlarmCode::LearningBackedOff));
+                        }
                         alarms.push(alarm(
-                            AlarmPriority::Medium,
+                            priority,
                             AlarmCode::LearningBackedOff,
-                            format!(
-                                "the moment error grew after the last step (gain {gain:.2}x the \
-                                 model's): the next trajectory returns to cycle {}'s tilt; {then}",
-                                r.best_cycle + 1
-                            ),
+                            message,
                             expected,
                         ));
                     }
