@@ -12,48 +12,48 @@
 //! output change), `dy = y_j - y_{j-1}`, subscript `c` an output channel's samples, `n = N + 1`
 //! samples, `sigma_c` the measurement noise of channel c.
 //!
-//! 1. **Significance.** The input change is significant on channel c when
-//!    `||p_c|| > k sigma_c sqrt(n)` (`k` = [`SupervisorSettings::significance`]); an error change
-//!    after an insignificant input change is a disturbance, never mismatch.
-//! 2. **Gain factor.** After a significant change, `g_raw = <dy_c, p_c> / ||p_c||^2` (least
-//!    squares of `dy_c = g p_c + d`), clamped to [`SupervisorSettings::gain_range`], and
-//!    smoothed conservatively: `g <- max(g_raw, (g + g_raw) / 2)` (the first estimate replaces
-//!    the prior [`SupervisorSettings::prior_gain`]). A `g_raw <= 0` (the plant answers against
-//!    the model's direction: a plate mounted mirrored, the other leg) on M, when the error grew
-//!    (step 4), the change was mismatch (step 5) and `g_raw >= -g_max` (a plausible gain, not
-//!    a disturbance over a small step) in two significant steps without a change along the
-//!    model's direction between them (one may be a disturbance coinciding with a step), is kept unclamped and stops every step on M for
-//!    the session (`s_c = 0`); otherwise a `g_raw <= 0` identifies nothing. A change whose cause (step 5) is a disturbance
-//!    identifies nothing on M.
-//! 3. **Step length.** The law proposes `u_law`, i.e. `du_law = u_law - u_j` and the model's
-//!    output change `q = G du_law`. Under the identified gain the error after a step of length
-//!    `s` along it is `e_{j,c} - s g_c q_c`, smallest in the 2-norm at
-//!    `s*_c = <e_{j,c}, q_c> / (g_c ||q_c||^2)` (an exact inversion `q = e` gives `1 / g_c`; a
-//!    law already stepping short, like NOILC, gives `s* >= 1`). The next input is
-//!    `u_{j+1} = u_j + s_c du_law` on input channel c with `s_c = b clamp(m s*_c, 0, 1)`, the
-//!    margin `m` and the back-off factor `b` (input channel c paired with output channel c).
-//!    Until every channel's gain is identified, and for a model with other than as many
-//!    outputs as inputs, every input takes the smallest `s_c`: the law's direction is kept, so
-//!    a full step on one channel cannot move the other's output through a coupling the model
-//!    lacks (the leg's moment depends on the flexion) while that channel steps short. With `0 <= s_c <= 1` this is a per-channel convex combination of the admissible
-//!    `u_j` and `u_law`, so (9d), (9e) and the last-sample rule still hold
-//!    ([`super::finish_input`] makes them exact).
+//! 1. **Significance.** The input change is significant on channel c when `||p_c|| > k sigma_c
+//!    sqrt(n)` (`k` = [`SupervisorSettings::significance`]); an error change after an insignificant
+//!    input change is a disturbance, never mismatch.
+//! 2. **Gain factor.** After a significant change, `g_raw = <dy_c, p_c> / ||p_c||^2` (least squares
+//!    of `dy_c = g p_c + d`), clamped to [`SupervisorSettings::gain_range`], and smoothed
+//!    conservatively: `g <- max(g_raw, (g + g_raw) / 2)` (the first estimate replaces the prior
+//!    [`SupervisorSettings::prior_gain`]). A `g_raw <= 0` (the plant answers against the model's
+//!    direction: a plate mounted mirrored, the other leg) on M, when the error grew (step 4), the
+//!    change was mismatch (step 5) and `g_raw >= -g_max` (a plausible gain, not a disturbance over
+//!    a small step) in two significant steps without a change along the model's direction between
+//!    them (one may be a disturbance coinciding with a step), is kept unclamped and stops every
+//!    step on M for the session (`s_c = 0`); otherwise a `g_raw <= 0` identifies nothing. A change
+//!    whose cause (step 5) is a disturbance identifies nothing on M.
+//! 3. **Step length.** The law proposes `u_law`, i.e. `du_law = u_law - u_j` and the model's output
+//!    change `q = G du_law`. Under the identified gain the error after a step of length `s` along
+//!    it is `e_{j,c} - s g_c q_c`, smallest in the 2-norm at `s*_c = <e_{j,c}, q_c> / (g_c
+//!    ||q_c||^2)` (an exact inversion `q = e` gives `1 / g_c`; a law already stepping short, like
+//!    NOILC, gives `s* >= 1`). The next input is `u_{j+1} = u_j + s_c du_law` on input channel c
+//!    with `s_c = b clamp(m s*_c, 0, 1)`, the margin `m` and the back-off factor `b` (input channel
+//!    c paired with output channel c). Until every channel's gain is identified, and for a model
+//!    with other than as many outputs as inputs, every input takes the smallest `s_c`: the law's
+//!    direction is kept, so a full step on one channel cannot move the other's output through a
+//!    coupling the model lacks (the leg's moment depends on the flexion) while that channel steps
+//!    short. With `0 <= s_c <= 1` this is a per-channel convex combination of the admissible `u_j`
+//!    and `u_law`, so (9d), (9e) and the last-sample rule still hold ([`super::finish_input`] makes
+//!    them exact).
 //! 4. **Back-off.** With `e_j = r - y_j` and `E_j = max_k |e_{M,j}(k)|` (channel 0), the part of
-//!    the error the step explains is `e_attr = e_{M,j-1} - g_raw p_M` (`g_raw` unclamped). When the change was
-//!    significant, `E_j > (1 + gamma) E_{j-1}` and `max |e_attr| > (1 + gamma) E_{j-1}`, learning
-//!    made it worse: `b <- max(b_min, beta b)`, an alarm is raised and, when this is the last
-//!    pair, the next input's moment channel (alpha) is the best input seen so far (smallest
-//!    `E`; every channel of it for a model with other than as many outputs as inputs), the
-//!    other channels take their step of 3., projected onto the limits. After a forward step (not a return to an earlier input) with
-//!    `E_j < (1 - gamma) E_{j-1}`, `b <- min(1, rho b)`.
+//!    the error the step explains is `e_attr = e_{M,j-1} - g_raw p_M` (`g_raw` unclamped). When the
+//!    change was significant, `E_j > (1 + gamma) E_{j-1}` and `max |e_attr| > (1 + gamma) E_{j-1}`,
+//!    learning made it worse: `b <- max(b_min, beta b)`, an alarm is raised and, when this is the
+//!    last pair, the next input's moment channel (alpha) is the best input seen so far (smallest
+//!    `E`; every channel of it for a model with other than as many outputs as inputs), the other
+//!    channels take their step of 3., projected onto the limits. After a forward step (not a return
+//!    to an earlier input) with `E_j < (1 - gamma) E_{j-1}`, `b <- min(1, rho b)`.
 //! 5. **Cause of the last change** ([`ChangeCause`]): with the model's prediction error of the
 //!    change `r_c = dy_c - p_c`: `Quiet` (insignificant input and output change), `Disturbance`
 //!    (the output changed with an insignificant input change, or `r_c` is mostly orthogonal to
 //!    `p_c`: `<r_c, p_c>^2 < 0.5 ||r_c||^2 ||p_c||^2`), `Mismatch` (`r_c` mostly along `p_c`),
 //!    `Consistent` (`||r_c||` within the noise: the model predicted the change).
-//! 6. **After a disturbance** the wrapped law sees the history from the last cycle on: the
-//!    cycles before show a plant state that no longer holds, and AOILC would otherwise read
-//!    the step in the moment as model uncertainty and stall (repeat the error for a cycle).
+//! 6. **After a disturbance** the wrapped law sees the history from the last cycle on: the cycles
+//!    before show a plant state that no longer holds, and AOILC would otherwise read the step in
+//!    the moment as model uncertainty and stall (repeat the error for a cycle).
 
 use std::time::Instant;
 
