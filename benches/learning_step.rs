@@ -42,10 +42,12 @@ fn case(samples: usize) -> Case {
         CycleRecord {
             output: plant.run(&u0),
             input: u0,
+            samples_run: None,
         },
         CycleRecord {
             output: plant.run(&u1),
             input: u1,
+            samples_run: None,
         },
     ];
     Case {

@@ -648,6 +648,7 @@ impl StepProblem {
                 Ok(CycleRecord {
                     input: interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
                     output: interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
+                    samples_run: None,
                 })
             })
             .collect()

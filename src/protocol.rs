@@ -51,6 +51,28 @@ pub struct CycleMsg {
     #[serde(deserialize_with = "samples")]
     #[schemars(with = "Vec<Option<f64>>")]
     pub theta: Vec<f64>,
+    /// `true` when the patient broke the cycle off: the four arrays then hold only the samples
+    /// actually run, `1 <= length < N + 1`, all four of the same length, from sample 0
+    /// (`proto/README.md`, "Aborted cycles"). Absent or `false` for a full cycle.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub aborted: bool,
+}
+
+impl CycleMsg {
+    /// This cycle as the robot submits it when the patient breaks it off after its first
+    /// `samples` samples (`aborted: true`, every array cut to that length).
+    pub fn broken_off(mut self, samples: usize) -> Self {
+        for v in [&mut self.alpha, &mut self.y, &mut self.m, &mut self.theta] {
+            v.truncate(samples);
+        }
+        self.aborted = true;
+        self
+    }
+
+    /// Samples the robot ran (the length of its arrays).
+    pub fn samples_run(&self) -> usize {
+        self.alpha.len()
+    }
 }
 
 /// Numbers, with `null` (how JSON encoders write NaN) read as NaN so that validation can
@@ -183,6 +205,10 @@ pub struct CycleMetrics {
     pub solve_seconds: f64,
     /// Whether the cycle was learned from.
     pub learned: bool,
+    /// Samples the cycle ran when the patient broke it off (the figures cover only those);
+    /// absent for a full cycle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples_run: Option<usize>,
 }
 
 /// How the learning step of a cycle ended: the law's own status, or why the last safe
@@ -268,6 +294,10 @@ pub enum AlarmCode {
     /// wrong for this patient) and backed off: the next trajectory returns to the best input
     /// seen, with shorter steps.
     LearningBackedOff,
+    /// The patient broke off several cycles in a row (`safety.abort_alarm_after`, default 3):
+    /// pain, fatigue or a set-up that does not fit; a therapist should look. Ends with the next
+    /// full cycle.
+    RepeatedAborts,
 }
 
 /// Why a law gave no usable answer (a fault of the learning step).
@@ -392,6 +422,9 @@ pub struct StatusMsg {
     /// The alarm signal to give (a robot's light tower, say): the highest priority among the
     /// shown alarms nobody has acknowledged; `null` when there is none.
     pub alarm_signal: Option<AlarmPriority>,
+    /// Cycles of the session the patient broke off (`aborted: true`).
+    #[serde(default)]
+    pub aborted_cycles: u64,
 }
 
 #[cfg(test)]
@@ -437,6 +470,7 @@ mod tests {
             (AlarmCode::NoSafeTrajectory, "no_safe_trajectory"),
             (AlarmCode::StationBusy, "station_busy"),
             (AlarmCode::LearningBackedOff, "learning_backed_off"),
+            (AlarmCode::RepeatedAborts, "repeated_aborts"),
         ]);
         pin(&[
             (CycleStatus::Solved, "solved"),

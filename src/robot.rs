@@ -157,6 +157,7 @@ pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> C
         y: trajectory.y.clone(),
         m: y.next().unwrap_or_default(),
         theta: y.next().unwrap_or_default(),
+        aborted: false,
     }
 }
 

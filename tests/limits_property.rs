@@ -73,6 +73,7 @@ proptest! {
             output: DVector::from_fn(2 * samples, |i, _| {
                 raw_y[(i + 3 * j) % raw_y.len()] + if i % 2 == 1 { bias } else { 0.0 }
             }),
+            samples_run: None,
         }).collect();
         check_all_laws(&system, &lim, &history)?;
     }
@@ -92,6 +93,7 @@ proptest! {
         let history: Vec<CycleRecord> = (0..2).map(|j| CycleRecord {
             input: feasible(&lim, &raw_u[j..], samples),
             output: DVector::from_fn(2 * samples, |i, _| raw_y[(i + j) % raw_y.len()]),
+            samples_run: None,
         }).collect();
         check_all_laws(&system, &lim, &history)?;
     }
@@ -107,6 +109,7 @@ fn an_applied_input_outside_the_limits_is_refused() {
     let history = [CycleRecord {
         input,
         output: DVector::zeros(20),
+        samples_run: None,
     }];
     for kind in KINDS {
         let ctx = StepContext {

@@ -19,6 +19,47 @@ fn exact_with(force: Option<f64>) -> SimulationOptions {
     }
 }
 
+/// The first knee angle [deg] and frontal arm [m] of `p` that the tilt limit of 2.5 deg cannot
+/// compensate (`|e_align| >= lever sin 2.5 deg`), if any.
+fn uncompensable_arm(p: &LegParameters) -> Option<(f64, f64)> {
+    [-20.0, -45.0, -70.0]
+        .into_iter()
+        .map(|theta| (theta, p.alignment_offset(theta).abs()))
+        .find(|&(_, arm)| arm >= p.lever * 2.5f64.to_radians().sin())
+}
+
+/// The corners of the ranges: the smallest and largest body, the narrowest and widest baseline,
+/// the full +-10 deg alignment (a huge spread clipped to the extremes). A small valgus knee with
+/// the widest baseline is the hardest to compensate; it must still be within the tilt limit
+/// (the random draws of the property test below found it was not while the condylar lever kept
+/// its size).
+#[test]
+fn the_corners_of_the_population_stay_compensable() {
+    for size in [0.9, 1.1] {
+        for baseline in [0.5, 1.5] {
+            let pop = Population {
+                size: size..=size,
+                baseline: baseline..=baseline,
+                alignment_sd: 1e6,
+                ..Population::default()
+            };
+            let mut seen = [false; 2];
+            for seed in 0..16 {
+                let p = pop.member(seed).params;
+                seen[usize::from(p.delta_deg > 0.0)] = true;
+                assert_eq!(p.delta_deg.abs(), 10.0);
+                assert!(
+                    uncompensable_arm(&p).is_none(),
+                    "size {size}, baseline {baseline}, delta {}: {:?}",
+                    p.delta_deg,
+                    uncompensable_arm(&p)
+                );
+            }
+            assert_eq!(seen, [true, true], "both varus and valgus corners drawn");
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
 
@@ -37,6 +78,7 @@ proptest! {
         prop_assert!((0.9..=1.1).contains(&size));
         prop_assert!((p.shank / 0.368 - size).abs() < 1e-12);
         prop_assert!((p.lever / rehab_ilc::plant::opensim_lever() - size).abs() < 1e-12);
+        prop_assert!((p.s_ft / LegParameters::of(KneeType::Normal).s_ft - size).abs() < 1e-12);
         prop_assert!((0.08..=0.12).contains(&p.tau_m));
         prop_assert!(p.laxity >= 0.0 && p.laxity <= 1.5 * 2e-4 * p.delta_deg.abs() / 10.0 + 1e-18);
         // the plate is set up so that y = 0.8 m is 70 deg flexion, as for the named knees
@@ -48,10 +90,7 @@ proptest! {
         prop_assert!((0.0..=0.1).contains(&s.repositioning.probability));
         prop_assert_eq!(s.noise, [0.05, 0.1]);
         // every member's baseline can be compensated within the tilt limit of 2.5 deg
-        for theta in [-20.0, -45.0, -70.0] {
-            let arm = p.alignment_offset(theta).abs();
-            prop_assert!(arm < p.lever * 2.5f64.to_radians().sin(), "{theta}: {arm} m");
-        }
+        prop_assert!(uncompensable_arm(p).is_none(), "{:?}", uncompensable_arm(p));
     }
 
     /// A member drawn with a gain factor has that alpha -> M gain at the operating point

@@ -313,6 +313,7 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         y: other.trajectory.y.clone(),
         m: vec![1.0; n],
         theta: vec![-40.0; n],
+        aborted: false,
     };
     let forged = serde_json::to_string(&forged).unwrap();
     assert_eq!(

@@ -57,6 +57,7 @@ fn cycle_msg(t: &TrajectoryMsg) -> CycleMsg {
         y: t.y.clone(),
         m: vec![5.0; n],
         theta: vec![-50.0; n],
+        aborted: false,
     }
 }
 

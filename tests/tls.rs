@@ -86,6 +86,7 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
         y: other.trajectory.y.clone(),
         m: vec![1.0; n],
         theta: vec![-40.0; n],
+        aborted: false,
     };
     let answer = ask(
         &robot,

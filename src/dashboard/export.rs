@@ -90,7 +90,7 @@ pub async fn session_json(
         .iter()
         .map(|c| {
             json!({
-                "cycle": c.msg.cycle, "learned": c.learned, "flag": c.flag,
+                "cycle": c.msg.cycle, "aborted": c.msg.aborted, "learned": c.learned, "flag": c.flag,
                 "alpha": c.msg.alpha, "y": c.msg.y, "m": c.msg.m, "theta": c.msg.theta,
                 "metrics": c.metrics,
             })

@@ -18,7 +18,8 @@ use crate::solver::UncertaintyWeight;
 /// `y_j - y_{j-1} = (G + Delta W) du` exactly: the observed plant lies in the uncertainty set.
 /// A channel whose input barely changed (`||(G du)_c||` below `min_excitation` of its output
 /// unit) carries no information and keeps the prior's factor. Until two cycles exist the prior
-/// is used as is.
+/// is used as is. When a cycle was broken off, the norms run over the samples both cycles ran
+/// ([`CycleRecord::common_samples`]), and the noise energy over as many.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdaptiveWeight {
     /// W used until the first identification.
@@ -117,9 +118,12 @@ pub fn identify_scale_model(
     fallback: &[f64],
 ) -> Vec<f64> {
     let m = system.outputs();
+    // only the samples both cycles ran (an aborted cycle's completed tail is no measurement);
+    // the model is causal, so the prediction there needs no later input
+    let run = CycleRecord::common_samples(previous, last, system.samples());
     let du = &last.input - &previous.input;
-    let predicted = system.apply(&du);
-    let residual: DVector<f64> = (&last.output - &previous.output) - &predicted;
+    let predicted = system.apply(&du).rows(0, run * m).into_owned();
+    let residual: DVector<f64> = (&last.output - &previous.output).rows(0, run * m) - &predicted;
     (0..m)
         .map(|c| {
             let norm = |v: &DVector<f64>| -> f64 {
@@ -136,7 +140,7 @@ pub fn identify_scale_model(
             }
             let mut energy = norm(&residual).powi(2);
             if let Some(sd) = cfg.noise.as_ref().and_then(|n| n.get(c)) {
-                energy = (energy - 2.0 * sd * sd * system.samples() as f64).max(0.0);
+                energy = (energy - 2.0 * sd * sd * run as f64).max(0.0);
             }
             (cfg.safety * energy.sqrt() / excitation).clamp(cfg.floor, cfg.cap)
         })

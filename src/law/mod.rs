@@ -35,6 +35,69 @@ pub struct CycleRecord {
     pub input: DVector<f64>,
     /// Measured output y_j.
     pub output: DVector<f64>,
+    /// `None` when the whole cycle ran; `Some(n)` when it was broken off after its first `n`
+    /// samples (`1 <= n < N + 1`) and the rest was completed by [`CycleRecord::aborted`].
+    pub samples_run: Option<usize>,
+}
+
+impl CycleRecord {
+    /// A cycle that ran to its end.
+    pub fn new(input: DVector<f64>, output: DVector<f64>) -> Self {
+        Self {
+            input,
+            output,
+            samples_run: None,
+        }
+    }
+
+    /// A cycle broken off after its first `n` samples (trials of varying length), completed to
+    /// the full horizon by the rule of the varying-trial-length ILC literature: the missing
+    /// samples count as **zero tracking error**, the compensated error
+    /// `e*_j(k) = gamma_j(k) e_j(k)` with `gamma_j(k) = 1` for `k < n` and 0 beyond (Li, Xu and
+    /// Huang, "An iterative learning control approach for linear systems with randomly varying
+    /// trial lengths", IEEE TAC 59(7), 2014; Shen and Li, "A survey on iterative learning
+    /// control with randomly varying trial lengths", Annual Reviews in Control 48, 2019;
+    /// Seel, Schauer and Raisch, "Monotonic convergence of iterative learning control systems
+    /// with variable pass length", Int. J. Control 90(3), 2017).
+    ///
+    /// So the completed output is the reference `r(k)` for `k >= n`, and the completed input is
+    /// the `issued` trajectory there (what the robot would have applied). `applied` and
+    /// `measured` are the lifted samples that ran (`n` samples each); `issued` and `reference`
+    /// cover the full horizon. Laws step on the completed record (a law whose step at sample
+    /// k uses only errors at k' >= k leaves the unrun tail's input unchanged); the
+    /// identifications (AOILC's W, the supervisor's gain and growth) look only at the samples
+    /// both compared cycles ran ([`CycleRecord::common_samples`]).
+    ///
+    /// # Panics
+    /// If the lengths disagree (the station validates them before).
+    pub fn aborted(
+        applied: &DVector<f64>,
+        measured: &DVector<f64>,
+        issued: &DVector<f64>,
+        reference: &DVector<f64>,
+        n: usize,
+    ) -> Self {
+        let mut input = issued.clone();
+        let mut output = reference.clone();
+        input.rows_mut(0, applied.len()).copy_from(applied);
+        output.rows_mut(0, measured.len()).copy_from(measured);
+        Self {
+            input,
+            output,
+            samples_run: Some(n),
+        }
+    }
+
+    /// Samples of this cycle that ran, of a horizon of `samples`.
+    pub fn observed(&self, samples: usize) -> usize {
+        self.samples_run.map_or(samples, |n| n.min(samples))
+    }
+
+    /// Samples both `a` and `b` ran, of a horizon of `samples`: what a comparison of the two
+    /// cycles may look at.
+    pub fn common_samples(a: &Self, b: &Self, samples: usize) -> usize {
+        a.observed(samples).min(b.observed(samples))
+    }
 }
 
 /// Everything a law may look at to compute the next cycle's input.

@@ -54,12 +54,15 @@
 //! 6. **After a disturbance** the wrapped law sees the history from the last cycle on: the cycles
 //!    before show a plant state that no longer holds, and AOILC would otherwise read the step in
 //!    the moment as model uncertainty and stall (repeat the error for a cycle).
+//! 7. **Aborted cycles** ([`CycleRecord::aborted`]): steps 1, 2, 4 and 5 compare a pair on the
+//!    samples both cycles ran (`n` is their number, `E` the peak over them), and an aborted cycle
+//!    is never the best input (its peak covers fewer samples).
 
 use std::time::Instant;
 
 use nalgebra::DVector;
 
-use super::{finish_input, LawError, LawName, LearningLaw, StepContext, StepOutcome};
+use super::{finish_input, CycleRecord, LawError, LawName, LearningLaw, StepContext, StepOutcome};
 use crate::solver::project_onto_step_inputs;
 
 /// Consecutive significant steps on M that each grew the error against the model's direction
@@ -204,7 +207,7 @@ impl LearningSupervisor {
         ctx.validate()?;
         let s = &self.settings;
         let m = ctx.system.outputs();
-        let n = ctx.system.samples() as f64;
+        let samples = ctx.system.samples();
         let h = ctx.history;
         let mut gain: Vec<f64> = (0..m)
             .map(|c| s.prior_gain.get(c).copied().unwrap_or(1.0))
@@ -215,15 +218,29 @@ impl LearningSupervisor {
         let mut alarm = false;
         let mut cause = ChangeCause::FirstCycle;
         let mut reversals = 0;
-        let peak = |j: usize| max_abs_c(&(ctx.reference - &h[j].output), m, 0);
+        // max |e_M| over the first `run` samples of cycle j
+        let peak_over = |j: usize, run: usize| {
+            max_abs_c(
+                &(ctx.reference - &h[j].output).rows(0, run * m).into_owned(),
+                m,
+                0,
+            )
+        };
+        let peak = |j: usize| peak_over(j, samples);
+        // an aborted cycle's peak covers fewer samples: it is never the best to return to
+        let complete = |j: usize| h[j].samples_run.is_none();
         let mut best = 0;
         for j in 1..h.len() {
-            if peak(j) < peak(best) {
+            if complete(j) && (!complete(best) || peak(j) < peak(best)) {
                 best = j;
             }
+            // compare the pair on the samples both ran (all of them unless one was aborted)
+            let run = CycleRecord::common_samples(&h[j - 1], &h[j], samples);
+            let prefix = |v: DVector<f64>| v.rows(0, run * m).into_owned();
             let du = &h[j].input - &h[j - 1].input;
-            let p = ctx.system.apply(&du);
-            let dy = &h[j].output - &h[j - 1].output;
+            let p = prefix(ctx.system.apply(&du));
+            let dy = prefix(&h[j].output - &h[j - 1].output);
+            let n = run as f64;
             let threshold = |c: usize| s.significance * self.noise(c) * n.sqrt();
             // Least-squares gain factor of each channel the change excited (unclamped).
             let raw: Vec<Option<f64>> = (0..m)
@@ -251,9 +268,9 @@ impl LearningSupervisor {
             };
             // Growth after the step, judged on max |e_M|: the error grew, and so did the part
             // of it the step explains.
-            let (before, now) = (peak(j - 1), peak(j));
+            let (before, now) = (peak_over(j - 1, run), peak_over(j, run));
             let grew = g0.is_some_and(|g| {
-                let e_prev = ctx.reference - &h[j - 1].output;
+                let e_prev = prefix(ctx.reference - &h[j - 1].output);
                 let attributed = max_abs_c(&(&e_prev - &p * g), m, 0);
                 now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before
             });

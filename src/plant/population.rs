@@ -30,7 +30,8 @@ pub struct Member {
 /// The ranges members are drawn from (uniform unless stated).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Population {
-    /// Body size factor on thigh, shank, ankle height and tilt lever.
+    /// Body size factor on thigh, shank, ankle height, tilt lever and the condylar lever `s_ft`
+    /// (every length of the leg scales with the body).
     pub size: RangeInclusive<f64>,
     /// Mean plate force [N], drawn log-uniformly.
     pub force: RangeInclusive<f64>,
@@ -120,6 +121,7 @@ impl Population {
         params.shank *= size;
         params.ankle_height *= size;
         params.lever = opensim_lever() * size;
+        params.s_ft *= size;
         params.force = force;
         params.e0 *= baseline;
         params.e1 *= baseline;

@@ -71,7 +71,8 @@ pub(super) fn ending(code: AlarmCode) -> Ending {
         | AlarmCode::LawDeadline
         | AlarmCode::UnsafeTrajectory
         | AlarmCode::NoSafeTrajectory
-        | AlarmCode::LearningBackedOff => Ending::NextCycle,
+        | AlarmCode::LearningBackedOff
+        | AlarmCode::RepeatedAborts => Ending::NextCycle,
     }
 }
 

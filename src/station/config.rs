@@ -82,6 +82,9 @@ pub struct SafetySpec {
     /// next trajectory's start, at the rate limit (default 10: 1 s); a start farther away
     /// fails the safety envelope.
     pub start_transfer_samples: usize,
+    /// This many aborted cycles in a row raise the medium alarm `repeated_aborts` for the
+    /// therapist (default 3; 1..=100).
+    pub abort_alarm_after: u32,
 }
 
 impl Default for SafetySpec {
@@ -93,6 +96,7 @@ impl Default for SafetySpec {
             max_jump_m: 15.0,
             max_jump_theta: 10.0,
             start_transfer_samples: 10,
+            abort_alarm_after: 3,
         }
     }
 }
@@ -102,6 +106,9 @@ impl SafetySpec {
         let bad = |f: &str, m: String| Err((format!("safety.{f}"), m));
         if !(1..=60_000).contains(&self.law_deadline_ms) {
             return bad("law_deadline_ms", "must lie in 1..=60000".into());
+        }
+        if !(1..=100).contains(&self.abort_alarm_after) {
+            return bad("abort_alarm_after", "must lie in 1..=100".into());
         }
         let [lo, hi] = self.theta_range;
         let (plo, phi) = super::validate::THETA_RANGE;

@@ -12,7 +12,7 @@ use crate::law::{
 };
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
-use crate::protocol::CycleMsg;
+use crate::protocol::{CycleMsg, TrajectoryMsg};
 use crate::signal::interleave;
 use crate::solver::project_onto_limits;
 
@@ -36,12 +36,21 @@ pub(super) fn supervised(config: &LawConfig) -> Box<dyn LearningLaw> {
     ))
 }
 
-/// A submitted cycle as the laws see it (lifted, interleaved per sample).
-pub(super) fn record(msg: &CycleMsg) -> CycleRecord {
-    CycleRecord {
-        input: interleave(&[msg.alpha.clone(), msg.y.clone()]),
-        output: interleave(&[msg.m.clone(), msg.theta.clone()]),
+/// A submitted cycle as the laws see it (lifted, interleaved per sample). An aborted cycle is
+/// completed to the full horizon by [`CycleRecord::aborted`] (zero error where it did not run)
+/// with the trajectory `issued` for it and the lifted `reference`.
+pub(super) fn record(
+    msg: &CycleMsg,
+    issued: &TrajectoryMsg,
+    reference: &DVector<f64>,
+) -> CycleRecord {
+    let input = interleave(&[msg.alpha.clone(), msg.y.clone()]);
+    let output = interleave(&[msg.m.clone(), msg.theta.clone()]);
+    if !msg.aborted {
+        return CycleRecord::new(input, output);
     }
+    let issued = interleave(&[issued.alpha.clone(), issued.y.clone()]);
+    CycleRecord::aborted(&input, &output, &issued, reference, msg.samples_run())
 }
 
 /// Model, reference, learned history and the law.

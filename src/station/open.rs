@@ -67,35 +67,40 @@ impl Station {
         let state = store
             .state(&id)?
             .map_or(LearningState::Learning, stored_state);
-        let (session, accepted, trajectory, superseded) = match store.active_session(&id)? {
-            Some(s) if envelope.check(&s.trajectory).is_ok() => {
-                (s.id, s.cycles, s.trajectory, s.superseded)
-            }
-            Some(s) => {
-                // the limits changed under the pending trajectory: never send it as stored;
-                // reissue its closest admissible version (forward clamp) and say so
-                let mut u = interleave(&[s.trajectory.alpha.clone(), s.trajectory.y.clone()]);
-                config.limits.clamp_forward(&mut u);
-                let t = trajectory_msg(&id, s.trajectory.cycle, ts, &u);
-                envelope
-                    .check(&t)
-                    .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
-                store.reissue(s.id, &t)?;
-                raised.push(alarm(
+        let (session, accepted, trajectory, superseded, issued_for_aborted) =
+            match store.active_session(&id)? {
+                Some(s) if envelope.check(&s.trajectory).is_ok() => (
+                    s.id,
+                    s.cycles,
+                    s.trajectory,
+                    s.superseded,
+                    s.issued_for_aborted,
+                ),
+                Some(s) => {
+                    // the limits changed under the pending trajectory: never send it as stored;
+                    // reissue its closest admissible version (forward clamp) and say so
+                    let mut u = interleave(&[s.trajectory.alpha.clone(), s.trajectory.y.clone()]);
+                    config.limits.clamp_forward(&mut u);
+                    let t = trajectory_msg(&id, s.trajectory.cycle, ts, &u);
+                    envelope
+                        .check(&t)
+                        .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
+                    store.reissue(s.id, &t)?;
+                    raised.push(alarm(
                     AlarmPriority::Medium,
                     AlarmCode::TrajectoryReissued,
                     "the stored trajectory violated the current limits; it was clamped into them"
                         .into(),
                     t.cycle,
                 ));
-                (s.id, s.cycles, t, s.superseded)
-            }
-            None => {
-                let first = first_trajectory(&config, &envelope).map_err(invalid)?;
-                let session = store.start_session(&id, &config.spec.patient, &first)?;
-                (session, Vec::new(), first, None)
-            }
-        };
+                    (s.id, s.cycles, t, s.superseded, s.issued_for_aborted)
+                }
+                None => {
+                    let first = first_trajectory(&config, &envelope).map_err(invalid)?;
+                    let session = store.start_session(&id, &config.spec.patient, &first)?;
+                    (session, Vec::new(), first, None, Vec::new())
+                }
+            };
         let mut alarms = Alarms::from_log(&id, &store.alarm_log(&id)?);
         // a one-off event still shown unacknowledged is not raised again at every start
         raised.retain(|a| !alarms.unacknowledged(a.code));
@@ -105,10 +110,15 @@ impl Station {
             store.record_system(&id, &effects)?;
             alarms.apply(&events);
         }
+        let mut issued = issued_for_aborted.iter();
         let history = accepted
             .iter()
-            .filter(|c| c.learned)
-            .map(|c| record(&c.msg))
+            .filter_map(|c| {
+                // every aborted cycle has its issued trajectory, learned or not
+                let ran = if c.msg.aborted { issued.next() } else { None };
+                c.learned
+                    .then(|| record(&c.msg, ran.unwrap_or(&trajectory), &reference))
+            })
             .collect();
         let learner = Learner::new(system, reference, &config.law, history);
         Ok(Self {

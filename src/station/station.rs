@@ -56,6 +56,10 @@ pub(super) struct Session {
     pub(super) accepted: Vec<AcceptedCycle>,
     /// Figures of the accepted cycles (exactly the latest [`METRICS_HISTORY`]).
     pub(super) metrics: VecDeque<CycleMetrics>,
+    /// Accepted cycles of the session the patient broke off.
+    pub(super) aborted: u64,
+    /// Of them, how many in a row up to the last accepted cycle.
+    pub(super) aborts_in_row: u32,
 }
 
 impl Session {
@@ -70,6 +74,8 @@ impl Session {
             .skip(accepted.len().saturating_sub(METRICS_HISTORY))
             .map(|c| c.metrics.clone())
             .collect();
+        let aborted = accepted.iter().filter(|c| c.msg.aborted).count() as u64;
+        let aborts_in_row = accepted.iter().rev().take_while(|c| c.msg.aborted).count() as u32;
         trim(&mut accepted, KEEP_CYCLES);
         Self {
             id,
@@ -77,6 +83,8 @@ impl Session {
             superseded: None,
             accepted,
             metrics,
+            aborted,
+            aborts_in_row,
         }
     }
 
@@ -91,6 +99,12 @@ impl Session {
             self.metrics.pop_front();
         }
         self.metrics.push_back(accepted.metrics.clone());
+        if accepted.msg.aborted {
+            self.aborted += 1;
+            self.aborts_in_row += 1;
+        } else {
+            self.aborts_in_row = 0;
+        }
         self.accepted.push(accepted);
         trim(&mut self.accepted, KEEP_CYCLES);
         self.trajectory = next;
@@ -187,6 +201,7 @@ impl Station {
             last: self.session.accepted.last().map(|c| c.metrics.clone()),
             alarms: self.alarms.shown(),
             alarm_signal: self.alarms.signal(),
+            aborted_cycles: self.session.aborted,
         }
     }
 

@@ -152,13 +152,35 @@ impl Station {
             halt = Some(format!("{code}: {message}"));
             alarms.push(alarm(AlarmPriority::High, code, message, expected));
         }
+        if msg.aborted {
+            let (in_row, after) = (
+                self.session.aborts_in_row + 1,
+                self.config.spec.safety.abort_alarm_after,
+            );
+            if in_row == after {
+                alarms.push(alarm(
+                    AlarmPriority::Medium,
+                    AlarmCode::RepeatedAborts,
+                    format!(
+                        "the patient broke off {in_row} cycles in a row (the last after {} of {} \
+                         samples): check pain, fatigue and the set-up",
+                        msg.samples_run(),
+                        self.config.spec.samples
+                    ),
+                    expected,
+                ));
+            } else if in_row > after {
+                persisting.push(AlarmCode::RepeatedAborts);
+            }
+        }
 
         let (mut next_input, mut status, mut lambda, mut seconds) =
             (self.session.input(), CycleStatus::Repeated, None, 0.0);
         let mut fault: Option<(FaultCode, String)> = None;
         let mut stepped = false;
         if learn {
-            let r = self.learner.rebase(record(msg), &self.config.limits);
+            let r = record(msg, &self.session.trajectory, self.reference());
+            let r = self.learner.rebase(r, &self.config.limits);
             let deadline = Duration::from_millis(self.config.spec.safety.law_deadline_ms);
             match self
                 .learner
@@ -391,7 +413,9 @@ impl Station {
         learned: bool,
     ) -> CycleMetrics {
         let y = interleave(&[msg.m.clone(), msg.theta.clone()]);
-        let f = crate::metrics::tracking(self.reference(), &y);
+        // an aborted cycle's figures cover the samples it ran
+        let r = self.reference().rows(0, y.len()).into_owned();
+        let f = crate::metrics::tracking(&r, &y);
         CycleMetrics {
             cycle: msg.cycle,
             rmse_m: f.rmse_m,
@@ -406,6 +430,7 @@ impl Station {
             status,
             solve_seconds,
             learned,
+            samples_run: msg.aborted.then(|| msg.samples_run()),
         }
     }
 }
@@ -415,6 +440,7 @@ fn same_content(a: &CycleMsg, b: &CycleMsg) -> bool {
         x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
     };
     a.cycle == b.cycle
+        && a.aborted == b.aborted
         && eq(&a.alpha, &b.alpha)
         && eq(&a.y, &b.y)
         && eq(&a.m, &b.m)

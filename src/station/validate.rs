@@ -62,14 +62,30 @@ fn fields<'a>(
     ]
 }
 
-/// A protocol mistake of the robot: an array without one value per sample (`bad_length`).
+/// A protocol mistake of the robot (`bad_length`): a full cycle whose arrays do not hold one
+/// value per sample; an aborted cycle (`proto/README.md`, "Aborted cycles") whose arrays are
+/// empty, hold the whole cycle, or differ in length.
 pub fn check_lengths(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Result<(), Refusal> {
+    let bad = |m: String| Err(Refusal::new(ErrorCode::BadLength, m));
+    let run = msg.samples_run();
+    if msg.aborted && !(1..samples).contains(&run) {
+        return bad(format!(
+            "an aborted cycle holds 1 to {} samples, alpha has {run}",
+            samples - 1
+        ));
+    }
+    let expected = if msg.aborted { run } else { samples };
     for (name, values, _) in fields(msg, device) {
-        if values.len() != samples {
-            return Err(Refusal::new(
-                ErrorCode::BadLength,
-                format!("{name} has {} values, expected {samples}", values.len()),
-            ));
+        if values.len() != expected {
+            return bad(if msg.aborted {
+                format!(
+                    "{name} has {} values, alpha {run}: an aborted cycle's arrays have one \
+                     length",
+                    values.len()
+                )
+            } else {
+                format!("{name} has {} values, expected {samples}", values.len())
+            });
         }
     }
     Ok(())

@@ -93,6 +93,9 @@ pub struct StoredSession {
     /// The trajectory issued for the same (pending) cycle before a limits override replaced
     /// it, if any: the robot may be running it.
     pub superseded: Option<TrajectoryMsg>,
+    /// The trajectories issued for the session's aborted cycles, in their order: what the
+    /// learner completes them with (`law::CycleRecord::aborted`).
+    pub issued_for_aborted: Vec<TrajectoryMsg>,
 }
 
 /// One attributable action (who, when, on which station, old and new value), kept

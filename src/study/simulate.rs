@@ -93,6 +93,7 @@ pub fn simulate_patient_with(
         history.push(CycleRecord {
             input: input.clone(),
             output: output.clone(),
+            samples_run: None,
         });
         let start = Instant::now();
         let ctx = StepContext {

@@ -56,6 +56,7 @@ pub fn closed_loop(law: &LawConfig, cycles: usize) -> Vec<Cycle> {
         history.push(CycleRecord {
             input: input.clone(),
             output: output.clone(),
+            samples_run: None,
         });
         let ctx = StepContext {
             system: &sys,

@@ -166,7 +166,7 @@ function cyclePlot(svgId, title, ylabel, recent, key, ts, extra) {
   const series = recent.map((c, i) => ({
     x: c[key].map((_, k) => k * ts), y: c[key], color: COLORS.latest,
     opacity: i === n - 1 ? 1 : 0.12 + (0.45 * (i + 1)) / n, width: i === n - 1 ? 2 : 1,
-    label: i === n - 1 ? `cycle ${c.cycle}` : (i === 0 && n > 1 ? `cycles ${recent[0].cycle}–${recent[n - 2].cycle}` : undefined),
+    label: i === n - 1 ? `cycle ${c.cycle}${c.aborted ? ` (aborted after ${c[key].length} samples)` : ""}` : (i === 0 && n > 1 ? `cycles ${recent[0].cycle}–${recent[n - 2].cycle}` : undefined),
   }));
   plot(document.getElementById(svgId), { title, xlabel: "time [s]", ylabel, series: (extra.series || []).concat(series), hlines: extra.hlines || [] });
 }
@@ -229,7 +229,9 @@ function renderStation(d) {
   const diag = document.getElementById("diagnostics"); diag.replaceChildren();
   [["last cycle", last ? String(last.cycle) : "–"], ["step status", last ? last.status : "–"],
    ["lambda", last ? fmt(last.lambda, 4) : "–"], ["solve time [ms]", last ? fmt(last.solve_seconds * 1000, 2) : "–"],
-   ["max |M| [Nm]", last ? fmt(last.max_abs_m, 3) : "–"], ["RMS alpha change [deg]", last ? fmt(last.rms_alpha_change, 4) : "–"]].forEach(([a, b]) => {
+   ["max |M| [Nm]", last ? fmt(last.max_abs_m, 3) : "–"], ["RMS alpha change [deg]", last ? fmt(last.rms_alpha_change, 4) : "–"],
+   ["last cycle aborted", last && last.samples_run ? `yes, after ${last.samples_run} samples` : "no"],
+   ["aborted cycles this session", String(s.aborted_cycles || 0)]].forEach(([a, b]) => {
     const tr = el("tr"); tr.appendChild(el("th", {}, a)); tr.appendChild(el("td", {}, b)); diag.appendChild(tr);
   });
   const form = document.getElementById("limits-form");

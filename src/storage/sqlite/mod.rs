@@ -414,10 +414,23 @@ impl Store for SqliteStore {
             )
             .optional()
             .map_err(err)?;
+        let mut issued_for_aborted = Vec::new();
+        for c in cycles.iter().filter(|c| c.msg.aborted) {
+            let payload: String = self
+                .conn
+                .query_row(
+                    "SELECT payload FROM trajectories WHERE session = ?1 AND cycle = ?2",
+                    params![id, c.msg.cycle as i64],
+                    |r| r.get(0),
+                )
+                .map_err(err)?;
+            issued_for_aborted.push(serde_json::from_str(&payload).map_err(err)?);
+        }
         Ok(Some(StoredSession {
             id,
             cycles,
             trajectory,
+            issued_for_aborted,
             superseded: superseded
                 .map(|p| serde_json::from_str(&p))
                 .transpose()
