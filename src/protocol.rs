@@ -180,6 +180,10 @@ pub enum LearningState {
     Paused,
     /// Trajectories say `halt`; submissions are refused until a therapist resumes.
     Halted,
+    /// No session: the trajectory is the hold pose with `halt`, submissions are refused with
+    /// `halted`, until a therapist starts a session for a patient (never stored: a station
+    /// without an active session is idle).
+    Idle,
 }
 
 /// Figures of the last accepted cycle.
@@ -401,8 +405,8 @@ pub struct AlarmMsg {
 pub struct StatusMsg {
     /// Station id.
     pub station: String,
-    /// Patient pseudonym (never a name).
-    pub patient: String,
+    /// Patient pseudonym of the active session (never a name); `null` while idle.
+    pub patient: Option<String>,
     /// The cycle the station expects next.
     pub cycle: u64,
     /// Law name.
@@ -454,6 +458,7 @@ mod tests {
             (LearningState::Converged, "converged"),
             (LearningState::Paused, "paused"),
             (LearningState::Halted, "halted"),
+            (LearningState::Idle, "idle"),
         ]);
         pin(&[
             (AlarmCode::InputDeviation, "input_deviation"),

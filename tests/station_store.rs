@@ -7,7 +7,7 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::station::Station;
 use rehab_ilc::storage::{
-    AcceptedCycle, AlarmEvent, AuditEntry, Effect, Store, StoreError, StoredSession,
+    AcceptedCycle, AlarmEvent, AuditEntry, Effect, NewSession, Store, StoreError, StoredSession,
 };
 
 /// The real store with a switch that makes commits fail (a full disk, say).
@@ -51,8 +51,11 @@ impl<S: Store> Store for Flaky<S> {
     fn active_session(&mut self, s: &str) -> Result<Option<StoredSession>, StoreError> {
         self.inner.active_session(s)
     }
-    fn start_session(&mut self, s: &str, p: &str, t: &TrajectoryMsg) -> Result<i64, StoreError> {
-        self.inner.start_session(s, p, t)
+    fn has_sessions(&mut self, s: &str) -> Result<bool, StoreError> {
+        self.inner.has_sessions(s)
+    }
+    fn start_session(&mut self, s: &str, start: &NewSession<'_>) -> Result<i64, StoreError> {
+        self.inner.start_session(s, start)
     }
     fn reissue(&mut self, session: i64, t: &TrajectoryMsg) -> Result<(), StoreError> {
         self.inner.reissue(session, t)

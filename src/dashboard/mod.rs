@@ -10,12 +10,13 @@ mod auth;
 mod export;
 mod login;
 mod pages;
+mod patients;
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
 use axum::http::{header, HeaderValue};
-use axum::routing::{delete, get, post};
+use axum::routing::{delete, get, post, put};
 use axum::Router;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
@@ -113,6 +114,20 @@ impl Dashboard {
             )
             .route("/api/stations/{id}/export.json", get(export::session_json))
             .route("/api/stations/{id}/export.csv", get(export::session_csv))
+            .route(
+                "/api/patients",
+                get(patients::patients).post(patients::add_patient),
+            )
+            .route("/api/patients/{pseudonym}", get(patients::patient))
+            .route(
+                "/api/patients/{pseudonym}/prescription",
+                put(patients::put_prescription),
+            )
+            .route("/api/stations/{id}/session", post(patients::start_session))
+            .route(
+                "/api/stations/{id}/session/end",
+                post(patients::end_session),
+            )
             .route("/api/audit", get(api::all_audit))
             .route("/api/users", get(api::users).post(api::add_user))
             .route("/api/users/{name}", delete(api::delete_user))

@@ -7,7 +7,9 @@ use std::sync::Arc;
 use tokio::sync::{mpsc, oneshot, watch};
 
 use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
-use crate::station::{admit_robot, Control, ControlError, Station, StationSnapshot};
+use crate::station::{
+    admit_robot, Control, ControlError, SessionStart, Station, StationSnapshot, WarmStart,
+};
 use crate::storage::{AcceptedCycle, Store};
 
 /// What readers see of a station without waiting for its queue.
@@ -56,6 +58,12 @@ enum Command {
     ),
     Robot(String, bool),
     Control(Control, String, ControlReply),
+    StartSession(
+        SessionStart,
+        String,
+        oneshot::Sender<Result<WarmStart, ControlError>>,
+    ),
+    EndSession(String, ControlReply),
     Export(oneshot::Sender<Result<SessionExport, ExportError>>),
 }
 
@@ -174,6 +182,40 @@ impl StationHandle {
                         publish(&view_tx, &station);
                         let _ = reply.send(result);
                     }
+                    Command::StartSession(start, user, reply) => {
+                        let Some((st, sto, result)) =
+                            off_runtime(station, store, move |st, sto| {
+                                let r = st.start_session(&start, &user, sto);
+                                tracing::info!(station = st.id(), user = %user, patient = %start.patient, ok = r.is_ok(), "session start");
+                                r
+                            })
+                            .await
+                        else {
+                            let _ = reply
+                                .send(Err(ControlError::Internal("station task panicked".into())));
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        publish(&view_tx, &station);
+                        let _ = reply.send(result);
+                    }
+                    Command::EndSession(user, reply) => {
+                        let Some((st, sto, result)) =
+                            off_runtime(station, store, move |st, sto| {
+                                let r = st.end_session(&user, sto);
+                                tracing::info!(station = st.id(), user = %user, ok = r.is_ok(), "session end");
+                                r
+                            })
+                            .await
+                        else {
+                            let _ = reply
+                                .send(Err(ControlError::Internal("station task panicked".into())));
+                            break;
+                        };
+                        (station, store) = (st, sto);
+                        publish(&view_tx, &station);
+                        let _ = reply.send(result);
+                    }
                     Command::Export(reply) => {
                         // every cycle, from the store (memory holds only the latest)
                         let Some((st, sto, session)) =
@@ -186,7 +228,7 @@ impl StationHandle {
                         let _ = reply.send(match session {
                             Ok(Some(s)) => Ok(SessionExport {
                                 session: s.id,
-                                patient: station.config().spec.patient.clone(),
+                                patient: s.patient,
                                 cycles: s.cycles,
                             }),
                             Ok(None) => Err(ExportError::NoSession),
@@ -242,6 +284,33 @@ impl StationHandle {
         let (tx, rx) = oneshot::channel();
         self.tx
             .send(Command::Control(command, user.to_string(), tx))
+            .await
+            .map_err(|_| stopped())?;
+        rx.await.map_err(|_| stopped())?
+    }
+
+    /// Starts a session on this idle station on behalf of `user` (see
+    /// [`Station::start_session`]); resolves once it is stored.
+    pub async fn start_session(
+        &self,
+        start: SessionStart,
+        user: &str,
+    ) -> Result<WarmStart, ControlError> {
+        let stopped = || ControlError::Internal("station task stopped".into());
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Command::StartSession(start, user.to_string(), tx))
+            .await
+            .map_err(|_| stopped())?;
+        rx.await.map_err(|_| stopped())?
+    }
+
+    /// Ends the active session on behalf of `user`; `Ok(false)` when the station was idle.
+    pub async fn end_session(&self, user: &str) -> Result<bool, ControlError> {
+        let stopped = || ControlError::Internal("station task stopped".into());
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Command::EndSession(user.to_string(), tx))
             .await
             .map_err(|_| stopped())?;
         rx.await.map_err(|_| stopped())?

@@ -13,7 +13,7 @@ mod noilc;
 mod robust;
 mod supervisor;
 
-pub use adaptive::{identify_scale_model, AdaptiveWeight};
+pub use adaptive::{identify_scale_model, AdaptiveWeight, MOMENT_CRITERION};
 pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
 pub use name::{LawName, UnknownLaw};
 pub use noilc::NormOptimalIlc;

@@ -17,9 +17,11 @@ use crate::problem::{LawName, LawSpec, LimitsSpec, ModelSpec, ProblemError};
 pub struct StationSpec {
     /// Station id, `[a-z0-9-]{1,32}`.
     pub id: StationId,
-    /// Patient pseudonym: 1-32 characters of `[A-Za-z0-9_-]` containing at least one digit
-    /// (e.g. `P-017`), so that a plain name cannot be entered by mistake.
-    pub patient: String,
+    /// Patient pseudonym ([`check_pseudonym`]) whose session the station starts when it has
+    /// none; absent: the station waits idle for a therapist to start one (`POST
+    /// /api/stations/<id>/session`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patient: Option<String>,
     /// Samples per cycle (default 71).
     #[serde(default = "default_samples")]
     pub samples: usize,
@@ -186,7 +188,7 @@ impl StationSpec {
     pub fn new(id: StationId, patient: &str) -> Self {
         Self {
             id,
-            patient: patient.to_string(),
+            patient: Some(patient.to_string()),
             samples: default_samples(),
             ts: default_ts(),
             law: default_law(),
@@ -261,22 +263,27 @@ pub fn within_device(limits: &InputLimits, device: &InputLimits) -> Result<(), P
     Ok(())
 }
 
+/// A patient pseudonym is 1-32 characters of `[A-Za-z0-9_-]` containing at least one digit
+/// (e.g. `P-017`), so that a plain name cannot be entered by mistake.
+pub fn check_pseudonym(p: &str) -> Result<(), String> {
+    let ok = !p.is_empty()
+        && p.len() <= 32
+        && p.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        && p.bytes().any(|b| b.is_ascii_digit());
+    if ok {
+        Ok(())
+    } else {
+        Err("a pseudonym is 1-32 characters of [A-Za-z0-9_-] with at least one digit (e.g. P-017), never a name".into())
+    }
+}
+
 impl StationConfig {
     /// Validates a spec against the device's hard limits.
     pub fn new(spec: StationSpec, device: &InputLimits) -> Result<Self, ConfigError> {
         let id = spec.id.clone();
-        let p = &spec.patient;
-        let pseudonym_ok = !p.is_empty()
-            && p.len() <= 32
-            && p.bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-            && p.bytes().any(|b| b.is_ascii_digit());
-        if !pseudonym_ok {
-            return Err(field(
-                &id,
-                "patient",
-                "a pseudonym is 1-32 characters of [A-Za-z0-9_-] with at least one digit (e.g. P-017), never a name".into(),
-            ));
+        if let Some(Err(why)) = spec.patient.as_deref().map(check_pseudonym) {
+            return Err(field(&id, "patient", why));
         }
         if spec.samples < 2 || spec.samples > crate::problem::MAX_SAMPLES {
             return Err(field(

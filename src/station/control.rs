@@ -16,7 +16,7 @@ use crate::limits::InputLimits;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
 use crate::protocol::LearningState;
 use crate::solver::project_onto_limits;
-use crate::storage::{AuditAction, AuditEntry, Effect, Store, StoreError};
+use crate::storage::{AuditAction, AuditEntry, Effect, NewSession, Store, StoreError};
 
 /// A change of the safety limits; absent fields keep their current value. Units: alpha deg,
 /// y m, rates per sample (0.1 s), moment Nm.
@@ -148,7 +148,7 @@ pub enum ControlError {
     Internal(String),
 }
 
-fn refused(field: &str, message: impl Into<String>) -> ControlError {
+pub(super) fn refused(field: &str, message: impl Into<String>) -> ControlError {
     ControlError::Refused {
         field: field.into(),
         message: message.into(),
@@ -171,7 +171,7 @@ pub(super) fn check_moment_alarm(v: f64) -> Result<f64, ControlError> {
     moment_alarm_in_range(v).map_err(|message| refused("moment_alarm", message))
 }
 
-fn json<T: Serialize>(v: &T) -> String {
+pub(super) fn json<T: Serialize>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_default()
 }
 
@@ -210,6 +210,17 @@ impl Station {
         let id = self.id().to_string();
         let audit =
             |old: String, new: String| AuditEntry::new(user, &id, command.action(), old, new);
+        if self.state == LearningState::Idle
+            && matches!(
+                command,
+                Control::Pause | Control::Resume | Control::Halt | Control::Reset
+            )
+        {
+            return Err(refused(
+                "action",
+                "the station is idle: start a session for a patient first",
+            ));
+        }
         match command {
             Control::Pause | Control::Resume | Control::Halt => {
                 let target = match command {
@@ -244,11 +255,20 @@ impl Station {
                 // the old session's cycle conditions end with it; latched alarms stay
                 // shown until acknowledged
                 let ended = self.alarms.end(Ending::NextCycle, &[], first.cycle, now());
+                let prescription = self
+                    .prescription
+                    .as_ref()
+                    .map(serde_json::to_string)
+                    .transpose()
+                    .map_err(|e| refused("reset", e.to_string()))?;
+                let patient = self.patient.clone().unwrap_or_default();
                 let mut effects = vec![
-                    Effect::NewSession {
-                        patient: &self.config.spec.patient,
+                    Effect::NewSession(NewSession {
+                        patient: &patient,
                         first: &first,
-                    },
+                        prescription: prescription.as_deref(),
+                        carried_from: None,
+                    }),
                     Effect::State(LearningState::Learning),
                 ];
                 effects.extend(ended.iter().map(Effect::Alarm));

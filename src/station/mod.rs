@@ -9,8 +9,10 @@ mod id;
 mod learner;
 mod open;
 mod overrides;
+mod prescription;
 mod robots;
 mod safety;
+mod session;
 mod snapshot;
 #[allow(clippy::module_inception)]
 mod station;
@@ -18,16 +20,18 @@ mod submit;
 mod validate;
 
 pub use config::{
-    within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig, StationSpec,
-    MOMENT_ALARM_RANGE,
+    check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig,
+    StationSpec, MOMENT_ALARM_RANGE,
 };
 pub use control::{Control, ControlError, LimitsOverride};
 pub use guard::{LawFault, LawInput, LawRunner};
 pub use id::StationId;
 pub use learner::KEEP_HISTORY;
 pub use overrides::StoredOverrides;
+pub use prescription::{path_phase, Prescription, DURATION_RANGE, FLEXION_RANGE};
 pub use robots::admit_robot;
 pub use safety::SafetyEnvelope;
+pub use session::{carry_over, SessionStart, WarmStart};
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
 pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES};
 pub use validate::{

@@ -10,6 +10,7 @@ use thiserror::Error;
 use super::alarms::{alarm, now, Alarms, Ending};
 use super::learner::{trim, Learner};
 use super::overrides::Overrides;
+use super::prescription::Prescription;
 use super::robots::{admit_robot, RobotBinding};
 use super::safety::SafetyEnvelope;
 use super::validate::Refusal;
@@ -119,7 +120,14 @@ impl Session {
 
 /// A station and its active session.
 pub struct Station {
-    /// Configuration in force (limits and law include the therapist's overrides).
+    /// The configuration the station was opened with (the file's), before the session's
+    /// prescription and the therapist's overrides.
+    pub(super) base: StationConfig,
+    /// The active session's patient (`None` while idle).
+    pub(super) patient: Option<String>,
+    /// The active session's prescription (`None`: the configuration's cycle, law and alarm).
+    pub(super) prescription: Option<Prescription>,
+    /// Configuration in force (the session's prescription, then the therapist's overrides).
     pub(super) config: StationConfig,
     /// The device's hard limits.
     pub(super) device: InputLimits,
@@ -159,9 +167,9 @@ impl Station {
         &self.config
     }
 
-    /// The trajectory to run next (a halt trajectory when halted).
+    /// The trajectory to run next (a halt trajectory when halted or idle).
     pub fn trajectory(&self) -> TrajectoryMsg {
-        if self.state == LearningState::Halted {
+        if matches!(self.state, LearningState::Halted | LearningState::Idle) {
             self.hold(self.session.trajectory.cycle)
         } else {
             self.session.trajectory.clone()
@@ -192,7 +200,7 @@ impl Station {
     pub fn status(&self) -> StatusMsg {
         StatusMsg {
             station: self.id().to_string(),
-            patient: self.config.spec.patient.clone(),
+            patient: self.patient.clone(),
             cycle: self.session.trajectory.cycle,
             law: self.config.law.kind(),
             state: self.state,
@@ -294,6 +302,16 @@ impl Station {
     /// rebuilt; the status keeps naming the configured law.
     pub fn replace_law(&mut self, law: Box<dyn LearningLaw>) {
         self.learner.replace_law(law);
+    }
+
+    /// The active session's patient (`None` while idle).
+    pub fn patient(&self) -> Option<&str> {
+        self.patient.as_deref()
+    }
+
+    /// The active session's prescription, if it runs one.
+    pub fn prescription(&self) -> Option<&Prescription> {
+        self.prescription.as_ref()
     }
 
     /// Station limits in force.

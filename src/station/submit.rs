@@ -104,6 +104,12 @@ impl Station {
                 "the station is halted; a therapist must resume it".into(),
             ));
         }
+        if self.state == LearningState::Idle {
+            return Err(refuse(
+                ErrorCode::Halted,
+                "the station is idle: no session; a therapist must start one for a patient".into(),
+            ));
+        }
         if msg.cycle != expected {
             return Err(refuse(
                 ErrorCode::WrongCycle,

@@ -6,9 +6,11 @@
 //! before the service replies.
 
 mod accounts;
+mod patients;
 mod sqlite;
 
 pub use accounts::{AccountStore, LoginRecord, Role, UserRecord};
+pub use patients::{Carryover, PatientRecord, PatientStore, SessionSummary};
 pub use sqlite::SqliteStore;
 
 use std::sync::{Arc, Mutex};
@@ -86,6 +88,8 @@ pub enum AlarmChange {
 pub struct StoredSession {
     /// Session id.
     pub id: i64,
+    /// Patient pseudonym.
+    pub patient: String,
     /// Accepted cycles in order.
     pub cycles: Vec<AcceptedCycle>,
     /// The last issued trajectory.
@@ -96,6 +100,10 @@ pub struct StoredSession {
     /// The trajectories issued for the session's aborted cycles, in their order: what the
     /// learner completes them with (`law::CycleRecord::aborted`).
     pub issued_for_aborted: Vec<TrajectoryMsg>,
+    /// The prescription it runs (JSON), `None` for a session of the configuration file.
+    pub prescription: Option<String>,
+    /// What the session it started from had learned (warm start), if any.
+    pub carried: Option<Carryover>,
 }
 
 /// One attributable action (who, when, on which station, old and new value), kept
@@ -157,6 +165,12 @@ pub enum AuditAction {
     UserAdd,
     /// Account deleted.
     UserDelete,
+    /// A session started for a patient on an idle station.
+    SessionStart,
+    /// The active session ended; the station is idle.
+    SessionEnd,
+    /// A patient registered, or its prescription changed.
+    Prescription,
 }
 
 impl AuditAction {
@@ -183,12 +197,23 @@ pub enum Effect<'a> {
     /// The station serves this robot from now on (`None`: nobody is bound).
     Binding(Option<&'a str>),
     /// A new session starts (ending the active one) with its first trajectory.
-    NewSession {
-        /// Patient pseudonym.
-        patient: &'a str,
-        /// First trajectory.
-        first: &'a TrajectoryMsg,
-    },
+    NewSession(NewSession<'a>),
+    /// The active session ends; the station is idle.
+    EndSession,
+}
+
+/// A session to start.
+#[derive(Debug, Clone, Copy)]
+pub struct NewSession<'a> {
+    /// Patient pseudonym.
+    pub patient: &'a str,
+    /// First trajectory.
+    pub first: &'a TrajectoryMsg,
+    /// The prescription it runs (JSON), `None` for a patient of the configuration file
+    /// without one.
+    pub prescription: Option<&'a str>,
+    /// The session whose learning it starts from (warm start).
+    pub carried_from: Option<i64>,
 }
 
 /// The storage interface the station logic needs.
@@ -219,13 +244,10 @@ pub trait Store: Send {
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError>;
     /// The active session, if any.
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError>;
+    /// Whether the station ever had a session.
+    fn has_sessions(&mut self, station: &str) -> Result<bool, StoreError>;
     /// Starts a new session (ending any active one) with its first trajectory.
-    fn start_session(
-        &mut self,
-        station: &str,
-        patient: &str,
-        first: &TrajectoryMsg,
-    ) -> Result<i64, StoreError>;
+    fn start_session(&mut self, station: &str, start: &NewSession<'_>) -> Result<i64, StoreError>;
     /// Replaces the pending trajectory of a session (after the limits changed under it).
     fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError>;
     /// Atomically stores an accepted cycle, the trajectory issued after it, the alarm events
@@ -242,9 +264,9 @@ pub trait Store: Send {
 }
 
 /// A whole database: the stations' store and the accounts' store in one backend.
-pub trait Database: Store + AccountStore {}
+pub trait Database: Store + AccountStore + PatientStore {}
 
-impl<T: Store + AccountStore> Database for T {}
+impl<T: Store + AccountStore + PatientStore> Database for T {}
 
 /// One database shared by every station and the dashboard: each call takes the lock, so
 /// writers queue in order instead of colliding on the backend's own locks (SQLite's busy
@@ -305,13 +327,11 @@ impl Store for SharedStore {
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
         self.with(|s| s.active_session(station))
     }
-    fn start_session(
-        &mut self,
-        station: &str,
-        patient: &str,
-        first: &TrajectoryMsg,
-    ) -> Result<i64, StoreError> {
-        self.with(|s| s.start_session(station, patient, first))
+    fn start_session(&mut self, station: &str, start: &NewSession<'_>) -> Result<i64, StoreError> {
+        self.with(|s| s.start_session(station, start))
+    }
+    fn has_sessions(&mut self, station: &str) -> Result<bool, StoreError> {
+        self.with(|s| s.has_sessions(station))
     }
     fn reissue(&mut self, session: i64, trajectory: &TrajectoryMsg) -> Result<(), StoreError> {
         self.with(|s| s.reissue(session, trajectory))
@@ -325,6 +345,28 @@ impl Store for SharedStore {
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         self.with(|s| s.commit_cycle(session, cycle, next, alarms, action))
+    }
+}
+
+impl PatientStore for SharedStore {
+    fn patients(&mut self) -> Result<Vec<PatientRecord>, StoreError> {
+        self.with(|s| s.patients())
+    }
+    fn patient(&mut self, pseudonym: &str) -> Result<Option<PatientRecord>, StoreError> {
+        self.with(|s| s.patient(pseudonym))
+    }
+    fn put_patient(
+        &mut self,
+        record: &PatientRecord,
+        audit: &AuditEntry,
+    ) -> Result<(), StoreError> {
+        self.with(|s| s.put_patient(record, audit))
+    }
+    fn patient_sessions(&mut self, pseudonym: &str) -> Result<Vec<SessionSummary>, StoreError> {
+        self.with(|s| s.patient_sessions(pseudonym))
+    }
+    fn carryover(&mut self, pseudonym: &str, keep: usize) -> Result<Option<Carryover>, StoreError> {
+        self.with(|s| s.carryover(pseudonym, keep))
     }
 }
 
@@ -382,6 +424,9 @@ mod tests {
             (AuditAction::Refused, "refused"),
             (AuditAction::UserAdd, "user_add"),
             (AuditAction::UserDelete, "user_delete"),
+            (AuditAction::SessionStart, "session_start"),
+            (AuditAction::SessionEnd, "session_end"),
+            (AuditAction::Prescription, "prescription"),
         ] {
             assert_eq!(a.as_str(), name);
         }

@@ -7,8 +7,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rusqlite::{params, Connection, OptionalExtension};
 
 mod accounts;
+mod migrate;
+mod patients;
 
-use super::{AcceptedCycle, AlarmEvent, AuditEntry, Effect, Store, StoreError, StoredSession};
+use super::{
+    AcceptedCycle, AlarmEvent, AuditEntry, Effect, NewSession, Store, StoreError, StoredSession,
+};
 use crate::protocol::{
     from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
 };
@@ -157,22 +161,85 @@ fn insert_alarm(tx: &Connection, e: &AlarmEvent) -> Result<(), StoreError> {
 fn insert_session(
     tx: &Connection,
     station: &str,
-    patient: &str,
-    first: &TrajectoryMsg,
+    start: &NewSession<'_>,
 ) -> Result<i64, StoreError> {
+    end_sessions(tx, station)?;
     tx.execute(
-        "UPDATE sessions SET active = 0 WHERE station = ?1",
-        params![station],
+        "INSERT INTO sessions (station, patient, started_at, active, prescription, carried_from) \
+         VALUES (?1, ?2, ?3, 1, ?4, ?5)",
+        params![
+            station,
+            start.patient,
+            now(),
+            start.prescription,
+            start.carried_from
+        ],
     )
     .map_err(err)?;
-    tx.execute(
-        "INSERT INTO sessions (station, patient, started_at, active) VALUES (?1, ?2, ?3, 1)",
-        params![station, patient, now()],
-    )
-    .map_err(err)?;
+    let first = start.first;
     let id = tx.last_insert_rowid();
     insert_trajectory(tx, id, first)?;
     Ok(id)
+}
+
+/// Ends the active session of `station`, if any.
+fn end_sessions(tx: &Connection, station: &str) -> Result<(), StoreError> {
+    tx.execute(
+        "UPDATE sessions SET active = 0, ended_at = ?2 WHERE station = ?1 AND active = 1",
+        params![station, now()],
+    )
+    .map(|_| ())
+    .map_err(err)
+}
+
+/// The accepted cycles of session `id`, in order.
+fn session_cycles(conn: &Connection, id: i64) -> Result<Vec<AcceptedCycle>, StoreError> {
+    let mut stmt = conn
+        .prepare(
+            "SELECT payload, learned, flag, metrics FROM cycles WHERE session = ?1 ORDER BY cycle",
+        )
+        .map_err(err)?;
+    let rows = stmt
+        .query_map(params![id], |r| {
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get::<_, bool>(1)?,
+                r.get::<_, Option<String>>(2)?,
+                r.get::<_, String>(3)?,
+            ))
+        })
+        .map_err(err)?;
+    let mut cycles = Vec::new();
+    for row in rows {
+        let (payload, learned, flag, metrics) = row.map_err(err)?;
+        cycles.push(AcceptedCycle {
+            msg: serde_json::from_str::<CycleMsg>(&payload).map_err(err)?,
+            learned,
+            flag,
+            metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
+        });
+    }
+    Ok(cycles)
+}
+
+/// The trajectories issued in session `id` for the aborted ones of `cycles`, in order.
+fn issued_for_aborted(
+    conn: &Connection,
+    id: i64,
+    cycles: &[AcceptedCycle],
+) -> Result<Vec<TrajectoryMsg>, StoreError> {
+    let mut issued = Vec::new();
+    for c in cycles.iter().filter(|c| c.msg.aborted) {
+        let payload: String = conn
+            .query_row(
+                "SELECT payload FROM trajectories WHERE session = ?1 AND cycle = ?2",
+                params![id, c.msg.cycle as i64],
+                |r| r.get(0),
+            )
+            .map_err(err)?;
+        issued.push(serde_json::from_str(&payload).map_err(err)?);
+    }
+    Ok(issued)
 }
 
 /// A stored snake_case name read back as its enum; an unknown name is a storage error.
@@ -233,9 +300,10 @@ fn apply_effects(
                 )
                 .map_err(err)?;
             }
-            Effect::NewSession { patient, first } => {
-                session = Some(insert_session(tx, station, patient, first)?);
+            Effect::NewSession(ref start) => {
+                session = Some(insert_session(tx, station, start)?);
             }
+            Effect::EndSession => end_sessions(tx, station)?,
         }
     }
     Ok(session)
@@ -277,6 +345,7 @@ impl SqliteStore {
             .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
         conn.execute_batch(accounts::SCHEMA).map_err(err)?;
+        migrate::migrate(&conn)?;
         Ok(Self { conn })
     }
 }
@@ -360,42 +429,19 @@ impl Store for SqliteStore {
     }
 
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
-        let id: Option<i64> = self
+        let found: Option<(i64, String)> = self
             .conn
             .query_row(
-                "SELECT id FROM sessions WHERE station = ?1 AND active = 1 ORDER BY id DESC LIMIT 1",
+                "SELECT id, patient FROM sessions WHERE station = ?1 AND active = 1 ORDER BY id DESC LIMIT 1",
                 params![station],
-                |r| r.get(0),
+                |r| Ok((r.get(0)?, r.get(1)?)),
             )
             .optional()
             .map_err(err)?;
-        let Some(id) = id else { return Ok(None) };
-        let mut stmt = self
-            .conn
-            .prepare(
-                "SELECT payload, learned, flag, metrics FROM cycles WHERE session = ?1 ORDER BY cycle",
-            )
-            .map_err(err)?;
-        let rows = stmt
-            .query_map(params![id], |r| {
-                Ok((
-                    r.get::<_, String>(0)?,
-                    r.get::<_, bool>(1)?,
-                    r.get::<_, Option<String>>(2)?,
-                    r.get::<_, String>(3)?,
-                ))
-            })
-            .map_err(err)?;
-        let mut cycles = Vec::new();
-        for row in rows {
-            let (payload, learned, flag, metrics) = row.map_err(err)?;
-            cycles.push(AcceptedCycle {
-                msg: serde_json::from_str::<CycleMsg>(&payload).map_err(err)?,
-                learned,
-                flag,
-                metrics: serde_json::from_str::<CycleMetrics>(&metrics).map_err(err)?,
-            });
-        }
+        let Some((id, patient)) = found else {
+            return Ok(None);
+        };
+        let cycles = session_cycles(&self.conn, id)?;
         let payload: String = self
             .conn
             .query_row(
@@ -414,23 +460,27 @@ impl Store for SqliteStore {
             )
             .optional()
             .map_err(err)?;
-        let mut issued_for_aborted = Vec::new();
-        for c in cycles.iter().filter(|c| c.msg.aborted) {
-            let payload: String = self
-                .conn
-                .query_row(
-                    "SELECT payload FROM trajectories WHERE session = ?1 AND cycle = ?2",
-                    params![id, c.msg.cycle as i64],
-                    |r| r.get(0),
-                )
-                .map_err(err)?;
-            issued_for_aborted.push(serde_json::from_str(&payload).map_err(err)?);
-        }
+        let issued_for_aborted = issued_for_aborted(&self.conn, id, &cycles)?;
+        let (prescription, carried_from): (Option<String>, Option<i64>) = self
+            .conn
+            .query_row(
+                "SELECT prescription, carried_from FROM sessions WHERE id = ?1",
+                params![id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .map_err(err)?;
+        let carried = match carried_from {
+            Some(from) => patients::carryover_of(&self.conn, from, crate::station::KEEP_HISTORY)?,
+            None => None,
+        };
         Ok(Some(StoredSession {
             id,
+            patient,
             cycles,
             trajectory,
             issued_for_aborted,
+            prescription,
+            carried,
             superseded: superseded
                 .map(|p| serde_json::from_str(&p))
                 .transpose()
@@ -438,14 +488,19 @@ impl Store for SqliteStore {
         }))
     }
 
-    fn start_session(
-        &mut self,
-        station: &str,
-        patient: &str,
-        first: &TrajectoryMsg,
-    ) -> Result<i64, StoreError> {
+    fn has_sessions(&mut self, station: &str) -> Result<bool, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT EXISTS (SELECT 1 FROM sessions WHERE station = ?1)",
+                params![station],
+                |r| r.get(0),
+            )
+            .map_err(err)
+    }
+
+    fn start_session(&mut self, station: &str, start: &NewSession<'_>) -> Result<i64, StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
-        let id = insert_session(&tx, station, patient, first)?;
+        let id = insert_session(&tx, station, start)?;
         tx.commit().map_err(err)?;
         Ok(id)
     }

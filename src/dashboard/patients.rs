@@ -1,0 +1,253 @@
+//! The clinic's workflow over HTTP: patients and their prescriptions, their sessions and
+//! progress, and starting and ending a session on a station. Writing needs a therapist or an
+//! admin (and the CSRF header); every write is audited.
+
+use axum::body::Bytes;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, StatusCode};
+use axum::Json;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::api::{handle, parse};
+use super::auth::{blocking, may_act, ApiError, Caller};
+use super::Dashboard;
+use crate::law::MOMENT_CRITERION;
+use crate::station::{check_pseudonym, ControlError, Prescription, SessionStart, WarmStart};
+use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore, SessionSummary};
+
+fn control_error(e: ControlError) -> ApiError {
+    match e {
+        ControlError::Refused { field, message } => ApiError::Refused { field, message },
+        ControlError::Store(e) => ApiError::Storage(e.to_string()),
+        ControlError::Internal(e) => ApiError::Internal(e),
+    }
+}
+
+fn prescription_of(r: &PatientRecord) -> Result<Prescription, ApiError> {
+    serde_json::from_str(&r.prescription).map_err(|e| ApiError::Storage(e.to_string()))
+}
+
+fn checked(rx: &Prescription) -> Result<(), ApiError> {
+    rx.check().map_err(|(field, message)| ApiError::Refused {
+        field: format!("prescription.{field}"),
+        message,
+    })
+}
+
+/// A session's progress figures: first-cycle and last-cycle max |M| [Nm], the first cycle
+/// meeting the moment criterion (max |M| < 1 Nm), and its aborted cycles.
+fn session_view(s: &SessionSummary) -> Value {
+    let m = &s.metrics;
+    json!({
+        "id": s.id,
+        "station": s.station,
+        "started_at": s.started_at,
+        "ended_at": s.ended_at,
+        "active": s.active,
+        "carried_from": s.carried_from,
+        "prescription": s.prescription.as_deref().and_then(|t| serde_json::from_str::<Value>(t).ok()),
+        "cycles": m.len(),
+        "aborted_cycles": m.iter().filter(|c| c.samples_run.is_some()).count(),
+        "first_max_abs_m_nm": m.first().map(|c| c.max_abs_m),
+        "last_max_abs_m_nm": m.last().map(|c| c.max_abs_m),
+        "cycle_meeting_criterion": m
+            .iter()
+            .find(|c| c.samples_run.is_none() && c.max_abs_m < MOMENT_CRITERION)
+            .map(|c| c.cycle),
+        "max_abs_m_nm": m.iter().map(|c| c.max_abs_m).collect::<Vec<_>>(),
+    })
+}
+
+/// `GET /api/patients`: every patient with its prescription.
+pub async fn patients(State(state): State<Dashboard>, _: Caller) -> Result<Json<Value>, ApiError> {
+    let mut store = state.store.clone();
+    let all = blocking(move || Ok(store.patients()?)).await?;
+    let mut out = Vec::new();
+    for r in &all {
+        out.push(json!({ "pseudonym": r.pseudonym, "created_at": r.created_at, "prescription": prescription_of(r)? }));
+    }
+    Ok(Json(json!(out)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewPatient {
+    pseudonym: String,
+    #[serde(default)]
+    prescription: Prescription,
+}
+
+/// `POST /api/patients` (therapist or admin, CSRF header): `{"pseudonym", "prescription"?}`
+/// registers a patient (the prescription's absent fields take their defaults). 422 naming
+/// the field for a pseudonym that is no pseudonym, one already registered, or a prescription
+/// value out of range.
+pub async fn add_patient(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<(StatusCode, Json<Value>), ApiError> {
+    may_act(&login, &headers)?;
+    let p: NewPatient = parse(&body)?;
+    check_pseudonym(&p.pseudonym).map_err(|message| ApiError::Refused {
+        field: "pseudonym".into(),
+        message,
+    })?;
+    checked(&p.prescription)?;
+    let mut store = state.store.clone();
+    let rx =
+        serde_json::to_string(&p.prescription).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let record = PatientRecord {
+        pseudonym: p.pseudonym.clone(),
+        created_at: 0.0,
+        prescription: rx.clone(),
+    };
+    blocking(move || {
+        if store.patient(&record.pseudonym)?.is_some() {
+            return Err(ApiError::Refused {
+                field: "pseudonym".into(),
+                message: format!("patient {} is registered already", record.pseudonym),
+            });
+        }
+        let audit = AuditEntry::new(
+            &login.user,
+            "",
+            AuditAction::Prescription,
+            String::new(),
+            format!("patient {} registered, prescription {rx}", record.pseudonym),
+        );
+        Ok(store.put_patient(&record, &audit)?)
+    })
+    .await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(json!({ "pseudonym": p.pseudonym, "prescription": p.prescription })),
+    ))
+}
+
+/// `GET /api/patients/{pseudonym}`: the prescription, the sessions and their progress.
+pub async fn patient(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(pseudonym): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let mut store = state.store.clone();
+    let (record, sessions) = blocking(move || {
+        let Some(r) = store.patient(&pseudonym)? else {
+            return Err(ApiError::NotFound(format!("no patient {pseudonym:?}")));
+        };
+        let s = store.patient_sessions(&pseudonym)?;
+        Ok((r, s))
+    })
+    .await?;
+    Ok(Json(json!({
+        "pseudonym": record.pseudonym,
+        "created_at": record.created_at,
+        "prescription": prescription_of(&record)?,
+        "sessions": sessions.iter().map(session_view).collect::<Vec<_>>(),
+    })))
+}
+
+/// `PUT /api/patients/{pseudonym}/prescription` (therapist or admin, CSRF header): a whole
+/// prescription (absent fields take their defaults). It applies from the patient's next
+/// session on; 422 naming the field when a value is out of range.
+pub async fn put_prescription(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    Path(pseudonym): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    may_act(&login, &headers)?;
+    let rx: Prescription = parse(&body)?;
+    checked(&rx)?;
+    let text = serde_json::to_string(&rx).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let mut store = state.store.clone();
+    blocking(move || {
+        let Some(old) = store.patient(&pseudonym)? else {
+            return Err(ApiError::NotFound(format!("no patient {pseudonym:?}")));
+        };
+        let audit = AuditEntry::new(
+            &login.user,
+            "",
+            AuditAction::Prescription,
+            format!("patient {pseudonym}: {}", old.prescription),
+            format!("patient {pseudonym}: {text}"),
+        );
+        let record = PatientRecord {
+            prescription: text,
+            ..old
+        };
+        Ok(store.put_patient(&record, &audit)?)
+    })
+    .await?;
+    Ok(Json(json!({ "prescription": rx })))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StartRequest {
+    patient: String,
+}
+
+/// `POST /api/stations/{id}/session` (therapist or admin, CSRF header): `{"patient"}` starts
+/// a session of that registered patient on this idle station, with the patient's prescription
+/// and a warm start from what the patient's last session learned (`station::carry_over`).
+/// 422 `patient` for an unknown patient, `station` when the station is in a session.
+pub async fn start_session(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    let h = handle(&state, &id)?;
+    may_act(&login, &headers)?;
+    let req: StartRequest = parse(&body)?;
+    let mut store = state.store.clone();
+    let patient = req.patient.clone();
+    let (record, carryover) = blocking(move || {
+        let Some(r) = store.patient(&patient)? else {
+            return Err(ApiError::Refused {
+                field: "patient".into(),
+                message: format!("no patient {patient:?} is registered"),
+            });
+        };
+        let c = store.carryover(&patient, crate::station::KEEP_HISTORY)?;
+        Ok((r, c))
+    })
+    .await?;
+    let start = SessionStart {
+        patient: req.patient,
+        prescription: prescription_of(&record)?,
+        carryover,
+    };
+    let warm = h
+        .start_session(start, &login.user)
+        .await
+        .map_err(control_error)?;
+    let warm_start = match warm {
+        WarmStart::Nominal => json!({ "from": null }),
+        WarmStart::Carried { from, mapped } => json!({ "from": from, "mapped": mapped }),
+    };
+    Ok(Json(
+        json!({ "warm_start": warm_start, "status": h.view().status }),
+    ))
+}
+
+/// `POST /api/stations/{id}/session/end` (therapist or admin, CSRF header): ends the active
+/// session; the station is idle. `{"changed": false}` when it was idle already.
+pub async fn end_session(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Json<Value>, ApiError> {
+    let h = handle(&state, &id)?;
+    may_act(&login, &headers)?;
+    let changed = h.end_session(&login.user).await.map_err(control_error)?;
+    Ok(Json(
+        json!({ "changed": changed, "status": h.view().status }),
+    ))
+}

@@ -1,0 +1,73 @@
+//! Schema versions (`PRAGMA user_version`). Version 0 is the schema of `SCHEMA` as the first
+//! release wrote it; each migration brings a database one version up, in one transaction, so
+//! a database written by any earlier version opens with all its history.
+
+use rusqlite::Connection;
+
+use super::err;
+use crate::storage::StoreError;
+
+/// The migrations, in order: entry `i` brings version `i` to `i + 1`.
+const MIGRATIONS: &[&str] = &[
+    // 1: patients and their prescriptions (issue #11); a session records the prescription it
+    // runs, when it ended and the session its learning started from
+    "CREATE TABLE patients (
+        pseudonym TEXT PRIMARY KEY,
+        created_at REAL NOT NULL,
+        prescription TEXT NOT NULL
+    );
+    ALTER TABLE sessions ADD COLUMN prescription TEXT;
+    ALTER TABLE sessions ADD COLUMN ended_at REAL;
+    ALTER TABLE sessions ADD COLUMN carried_from INTEGER REFERENCES sessions(id);
+    CREATE INDEX sessions_patient ON sessions (patient, id);",
+];
+
+/// The schema version this code writes.
+pub const VERSION: usize = MIGRATIONS.len();
+
+/// Brings `conn` to [`VERSION`]; refuses a database written by a newer version. Each step
+/// reads the version inside its own write transaction, so two services opening the same
+/// database migrate it once.
+pub fn migrate(conn: &Connection) -> Result<(), StoreError> {
+    loop {
+        conn.execute_batch("BEGIN IMMEDIATE").map_err(err)?;
+        let step = step(conn);
+        let done = match step {
+            Ok(done) => {
+                conn.execute_batch("COMMIT").map_err(err)?;
+                done
+            }
+            Err(e) => {
+                let _ = conn.execute_batch("ROLLBACK");
+                return Err(e);
+            }
+        };
+        if done {
+            return Ok(());
+        }
+    }
+}
+
+/// One migration inside the open transaction; `true` when the schema is current.
+fn step(conn: &Connection) -> Result<bool, StoreError> {
+    let version: i64 = conn
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .map_err(err)?;
+    let version = usize::try_from(version).map_err(err)?;
+    if version > VERSION {
+        return Err(StoreError(format!(
+            "the database has schema version {version}, newer than this version's {VERSION}"
+        )));
+    }
+    let Some(sql) = MIGRATIONS.get(version) else {
+        return Ok(true);
+    };
+    conn.execute_batch(&format!("{sql}; PRAGMA user_version = {};", version + 1))
+        .map_err(|e| {
+            StoreError(format!(
+                "migrating the schema to version {}: {e}",
+                version + 1
+            ))
+        })?;
+    Ok(false)
+}
