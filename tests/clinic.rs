@@ -115,7 +115,7 @@ fn an_idle_station_holds_and_refuses_until_a_session_starts_and_after_it_ends() 
     idle(&st);
     let trail = store.audit_trail(Some("s1")).unwrap();
     let actions: Vec<String> = trail.iter().map(|a| a.action.as_str()).collect();
-    assert_eq!(actions, ["session_start", "session_end"]);
+    assert_eq!(actions, ["session_start", "refused", "session_end"]);
 }
 
 /// The warm start, measured: session 1 on station s1 from the nominal model, 10 cycles;

@@ -5,12 +5,13 @@ use std::fmt::Write;
 use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
-use serde_json::json;
+use serde_json::{json, Value};
 
 use super::api::{audit_of, handle};
-use super::auth::{ApiError, Caller};
+use super::auth::{blocking, ApiError, Caller};
 use super::Dashboard;
 use crate::host::{ExportError, SessionExport};
+use crate::storage::{AcceptedCycle, PatientStore, SessionSummary};
 
 fn download(body: String, mime: &'static str, name: String) -> Response {
     (
@@ -78,6 +79,15 @@ pub async fn session_csv(
     Ok(download(session_csv_text(&id, &s, ts), "text/csv", name))
 }
 
+/// One accepted cycle as exported (JSON).
+fn cycle_json(c: &AcceptedCycle) -> Value {
+    json!({
+        "cycle": c.msg.cycle, "aborted": c.msg.aborted, "learned": c.learned, "flag": c.flag,
+        "alpha": c.msg.alpha, "y": c.msg.y, "m": c.msg.m, "theta": c.msg.theta,
+        "metrics": c.metrics,
+    })
+}
+
 /// `GET /api/stations/{id}/export.json`.
 pub async fn session_json(
     State(state): State<Dashboard>,
@@ -85,17 +95,7 @@ pub async fn session_json(
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
     let s = session(&state, &id).await?;
-    let cycles: Vec<_> = s
-        .cycles
-        .iter()
-        .map(|c| {
-            json!({
-                "cycle": c.msg.cycle, "aborted": c.msg.aborted, "learned": c.learned, "flag": c.flag,
-                "alpha": c.msg.alpha, "y": c.msg.y, "m": c.msg.m, "theta": c.msg.theta,
-                "metrics": c.metrics,
-            })
-        })
-        .collect();
+    let cycles: Vec<_> = s.cycles.iter().map(cycle_json).collect();
     let body = json!({
         "station": id, "session": s.session, "patient": s.patient,
         "units": {"alpha": "deg", "y": "m", "m": "Nm", "theta": "deg"},
@@ -103,6 +103,96 @@ pub async fn session_json(
     });
     let name = format!("{id}-session-{}.json", s.session);
     Ok(download(body.to_string(), "application/json", name))
+}
+
+/// Every session of patient `pseudonym` with all its cycles, and the sample time of each.
+async fn patient_sessions(
+    state: &Dashboard,
+    pseudonym: String,
+) -> Result<Vec<(SessionSummary, SessionExport, f64)>, ApiError> {
+    let mut store = state.store.clone();
+    let p = pseudonym.clone();
+    let sessions = blocking(move || {
+        if store.patient(&p)?.is_none() {
+            return Err(ApiError::NotFound(format!("no patient {p:?}")));
+        }
+        let mut out = Vec::new();
+        for s in store.patient_sessions(&p)? {
+            let cycles = store.cycles_of(s.id)?;
+            out.push((s, cycles));
+        }
+        Ok(out)
+    })
+    .await?;
+    Ok(sessions
+        .into_iter()
+        .map(|(s, cycles)| {
+            let ts = state
+                .stations
+                .station(&s.station)
+                .map_or(0.1, |h| h.view().snapshot.ts);
+            let export = SessionExport {
+                session: s.id,
+                patient: pseudonym.clone(),
+                cycles,
+            };
+            (s, export, ts)
+        })
+        .collect())
+}
+
+/// `GET /api/patients/{pseudonym}/export.csv`: every sample of every session of the patient,
+/// one row per sample (the columns of the session export, units in the header).
+pub async fn patient_csv(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(pseudonym): Path<String>,
+) -> Result<Response, ApiError> {
+    let empty = SessionExport {
+        session: 0,
+        patient: pseudonym.clone(),
+        cycles: Vec::new(),
+    };
+    let mut out = session_csv_text("", &empty, 0.1);
+    for (s, export, ts) in &patient_sessions(&state, pseudonym.clone()).await? {
+        // the header once
+        for line in session_csv_text(&s.station, export, *ts).lines().skip(1) {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    Ok(download(out, "text/csv", format!("{pseudonym}.csv")))
+}
+
+/// `GET /api/patients/{pseudonym}/export.json`: the patient's sessions with their cycles,
+/// units named.
+pub async fn patient_json(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(pseudonym): Path<String>,
+) -> Result<Response, ApiError> {
+    let sessions: Vec<Value> = patient_sessions(&state, pseudonym.clone())
+        .await?
+        .iter()
+        .map(|(s, export, ts)| {
+            json!({
+                "session": s.id, "station": s.station, "started_at": s.started_at,
+                "ended_at": s.ended_at, "carried_from": s.carried_from, "ts_s": ts,
+                "prescription": s.prescription.as_deref().and_then(|t| serde_json::from_str::<Value>(t).ok()),
+                "cycles": export.cycles.iter().map(cycle_json).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let body = json!({
+        "patient": pseudonym,
+        "units": {"alpha": "deg", "y": "m", "m": "Nm", "theta": "deg", "t": "s"},
+        "sessions": sessions,
+    });
+    Ok(download(
+        body.to_string(),
+        "application/json",
+        format!("{pseudonym}.json"),
+    ))
 }
 
 fn csv_field(s: &str) -> String {

@@ -120,6 +120,14 @@ impl Dashboard {
             )
             .route("/api/patients/{pseudonym}", get(patients::patient))
             .route(
+                "/api/patients/{pseudonym}/export.csv",
+                get(export::patient_csv),
+            )
+            .route(
+                "/api/patients/{pseudonym}/export.json",
+                get(export::patient_json),
+            )
+            .route(
                 "/api/patients/{pseudonym}/prescription",
                 put(patients::put_prescription),
             )

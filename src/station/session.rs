@@ -55,6 +55,27 @@ impl Station {
         user: &str,
         store: &mut dyn Store,
     ) -> Result<WarmStart, ControlError> {
+        let result = self.try_start_session(start, user, store);
+        if let Err(ControlError::Refused { field, message }) = &result {
+            // who tried what, and why it was refused (as for every control)
+            let tried = AuditEntry::new(
+                user,
+                self.id(),
+                AuditAction::Refused,
+                format!("session of {}", start.patient),
+                format!("session_start: {field}: {message}"),
+            );
+            let _ = store.record_action(&tried, &[]);
+        }
+        result
+    }
+
+    fn try_start_session(
+        &mut self,
+        start: &SessionStart,
+        user: &str,
+        store: &mut dyn Store,
+    ) -> Result<WarmStart, ControlError> {
         if self.state != LearningState::Idle {
             return Err(refused(
                 "station",

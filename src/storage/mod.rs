@@ -368,6 +368,9 @@ impl PatientStore for SharedStore {
     fn carryover(&mut self, pseudonym: &str, keep: usize) -> Result<Option<Carryover>, StoreError> {
         self.with(|s| s.carryover(pseudonym, keep))
     }
+    fn cycles_of(&mut self, session: i64) -> Result<Vec<AcceptedCycle>, StoreError> {
+        self.with(|s| s.cycles_of(session))
+    }
 }
 
 impl AccountStore for SharedStore {

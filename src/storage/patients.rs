@@ -65,6 +65,8 @@ pub trait PatientStore: Send {
         -> Result<(), StoreError>;
     /// The patient's sessions, oldest first.
     fn patient_sessions(&mut self, pseudonym: &str) -> Result<Vec<SessionSummary>, StoreError>;
+    /// Every accepted cycle of session `session`, in order (for export).
+    fn cycles_of(&mut self, session: i64) -> Result<Vec<AcceptedCycle>, StoreError>;
     /// What the patient's latest session with a learned cycle learned (its last `keep`
     /// learned cycles), if any.
     fn carryover(&mut self, pseudonym: &str, keep: usize) -> Result<Option<Carryover>, StoreError>;

@@ -61,3 +61,26 @@ pub async fn get_json(base: &str, cookie: &(impl AsRef<str> + ?Sized), path: &st
     assert_eq!(r.status(), StatusCode::OK, "{path}");
     r.json().await.unwrap()
 }
+
+/// `method base + path` with `body` as JSON, the login's cookie and CSRF header (when given);
+/// the status and the JSON answer (`null` if none).
+pub async fn send(
+    method: reqwest::Method,
+    base: &str,
+    login: Option<&Login>,
+    path: &str,
+    body: &str,
+) -> (StatusCode, Value) {
+    let mut req = http()
+        .request(method, format!("{base}{path}"))
+        .header("content-type", "application/json")
+        .body(body.to_string());
+    if let Some(l) = login {
+        req = req
+            .header("cookie", &l.cookie)
+            .header("x-csrf-token", &l.csrf);
+    }
+    let r = req.send().await.unwrap();
+    let status = r.status();
+    (status, r.json().await.unwrap_or(Value::Null))
+}

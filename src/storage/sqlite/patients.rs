@@ -6,7 +6,7 @@ use rusqlite::{params, Connection, OptionalExtension};
 use super::{err, insert_audit, issued_for_aborted, now, session_cycles, SqliteStore};
 use crate::protocol::TrajectoryMsg;
 use crate::storage::{
-    AuditEntry, Carryover, PatientRecord, PatientStore, SessionSummary, StoreError,
+    AcceptedCycle, AuditEntry, Carryover, PatientRecord, PatientStore, SessionSummary, StoreError,
 };
 
 /// What session `id` learned: its last issued trajectory and its last `keep` learned cycles;
@@ -130,6 +130,10 @@ impl PatientStore for SqliteStore {
                 .collect();
         }
         Ok(sessions)
+    }
+
+    fn cycles_of(&mut self, session: i64) -> Result<Vec<AcceptedCycle>, StoreError> {
+        session_cycles(&self.conn, session)
     }
 
     fn carryover(&mut self, pseudonym: &str, keep: usize) -> Result<Option<Carryover>, StoreError> {
