@@ -539,3 +539,123 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     drop(driver);
     run.stop().await;
 }
+
+/// Sets the value of the `<select>` `id` to `value` inside the page.
+async fn select(c: &Client, id: &str, value: &str) {
+    c.execute(
+        "const s = document.getElementById(arguments[0]); s.value = arguments[1]; return s.value;",
+        vec![json!(id), json!(value)],
+    )
+    .await
+    .unwrap();
+}
+
+/// The clinic's workflow in the browser (issue #11): register a patient, start a session on an
+/// idle station, watch its cycles arrive, end it from the station page, start the next one on
+/// the other station and see the warm start in the progress plot and the sessions table.
+/// Screenshots `clinic-*.png`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| {
+        let mut c = config(dir.path(), port, &["s1", "s2"]);
+        for s in &mut c.stations {
+            s.patient = None;
+        }
+        c
+    })
+    .await;
+    let (base, port) = (run.base.clone(), run.zenoh_port);
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    click(&c, "login").await;
+    wait_text(&c, "#row-s1 .patient", "idle stations", |t| {
+        t.contains("idle")
+    })
+    .await;
+
+    // register a patient
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    set_field(&c, "new-pseudonym", "P-301").await;
+    click(&c, "btn-add-patient").await;
+    wait_text(&c, "#patient-P-301", "registered", |t| t.contains("20–70")).await;
+    screenshot(&c, "clinic-1-patients").await;
+
+    // start a session on s1 and watch its cycles arrive
+    c.goto(&format!("{base}/patients/P-301")).await.unwrap();
+    wait_text(&c, "#start-station", "idle stations listed", |t| {
+        t.contains("s1")
+    })
+    .await;
+    select(&c, "start-station", "s1").await;
+    click(&c, "btn-start").await;
+    wait_text(&c, "#patient-message", "session started", |t| {
+        t.contains("started on s1 from the nominal model")
+    })
+    .await;
+    let mut opts = robot("s1", KneeType::Normal, 6, 3, port);
+    opts.speedup = 35.0;
+    run_robot(&opts).await.unwrap();
+    let cycles = "#sessions tbody tr:nth-child(1) td:nth-child(5)";
+    wait_text(&c, cycles, "cycles arrive", |t| t == "6").await;
+    screenshot(&c, "clinic-2-first-session").await;
+
+    // end it from the station page
+    c.goto(&format!("{base}/stations/s1")).await.unwrap();
+    wait_text(&c, "#summary", "station page", |t| t.contains("P-301")).await;
+    click(&c, "btn-end-session").await;
+    c.accept_alert().await.unwrap();
+    wait_text(&c, "#summary", "idle", |t| t.contains("Idle")).await;
+
+    // the next session on s2 starts warm
+    c.goto(&format!("{base}/patients/P-301")).await.unwrap();
+    wait_text(&c, "#start-station", "both idle", |t| t.contains("s2")).await;
+    select(&c, "start-station", "s2").await;
+    click(&c, "btn-start").await;
+    wait_text(&c, "#patient-message", "warm start", |t| {
+        t.contains("started on s2 from what session")
+    })
+    .await;
+    let mut opts = robot("s2", KneeType::Normal, 2, 4, port);
+    opts.speedup = 35.0;
+    run_robot(&opts).await.unwrap();
+    wait_text(
+        &c,
+        "#sessions tbody tr:nth-child(2) td:nth-child(5)",
+        "second session",
+        |t| t == "2",
+    )
+    .await;
+    let from = text(&c, "#sessions tbody tr:nth-child(2) td:nth-child(10)").await;
+    assert!(from.starts_with("session "), "{from}");
+    let m = |row: usize| {
+        let c = &c;
+        async move {
+            text(
+                c,
+                &format!("#sessions tbody tr:nth-child({row}) td:nth-child(7)"),
+            )
+            .await
+            .parse::<f64>()
+            .unwrap()
+        }
+    };
+    let (m1, m2) = (m(1).await, m(2).await);
+    assert!(m2 < 0.25 * m1, "first-cycle max |M|: {m1} then {m2}");
+    let legend = text(&c, "#plot-progress").await;
+    assert!(legend.contains("(warm start)"), "{legend}");
+    assert_eq!(
+        c.find_all(Locator::Css("#plot-progress polyline"))
+            .await
+            .unwrap()
+            .len(),
+        2
+    );
+    screenshot(&c, "clinic-3-warm-start").await;
+    c.close().await.unwrap();
+    run.stop().await;
+}

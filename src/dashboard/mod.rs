@@ -98,6 +98,8 @@ impl Dashboard {
             .route("/login", get(pages::login_page).post(login::login))
             .route("/stations/{id}", get(pages::station_page))
             .route("/admin", get(pages::admin_page))
+            .route("/patients", get(pages::patients_page))
+            .route("/patients/{pseudonym}", get(pages::patient_page))
             .route("/assets/app.js", get(pages::app_js))
             .route("/assets/style.css", get(pages::style_css))
             .route("/api/logout", post(login::logout))

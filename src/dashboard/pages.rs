@@ -42,7 +42,7 @@ pub fn escape(s: &str) -> String {
 fn page(title: &str, body_attrs: &str, user: Option<(&str, Role)>, main: &str) -> Html<String> {
     let who = match user {
         Some((name, role)) => format!(
-            r#"<nav><a href="/">Stations</a>{admin}<span class="who">{name} ({role})</span><button id="logout" type="button">Log out</button></nav>"#,
+            r#"<nav><a href="/">Stations</a><a href="/patients" id="nav-patients">Patients</a>{admin}<span class="who">{name} ({role})</span><button id="logout" type="button">Log out</button></nav>"#,
             admin = if role == Role::Admin {
                 r#"<a href="/admin">Accounts</a>"#
             } else {
@@ -120,7 +120,7 @@ pub async fn station_page(
         let options = law_options();
         format!(
             r#"<section id="controls"><h3>Controls</h3>
-<div class="buttons"><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
+<div class="buttons"><button id="btn-end-session" type="button">End session</button><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
 <form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
 <form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
@@ -153,6 +153,78 @@ pub async fn station_page(
 {controls}
 <section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Action</th><th>Change (field: old -> new)</th></tr></thead><tbody></tbody></table>
 <p><a href="/api/stations/{id}/audit.csv" id="audit-csv">Audit trail (CSV)</a> · <a href="/api/stations/{id}/export.csv" id="export-csv">Session cycles (CSV)</a> · <a href="/api/stations/{id}/export.json" id="export-json">Session cycles (JSON)</a></p></section>"#
+        ),
+    )
+    .into_response()
+}
+
+/// `GET /patients`: the patient list, and (therapists) registering a patient.
+pub async fn patients_page(State(state): State<Dashboard>, headers: HeaderMap) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    let form = if login.role.can_act() {
+        r#"<form id="patient-form"><h3>Register a patient</h3><label>Pseudonym (never a name, e.g. P-017) <input id="new-pseudonym" required></label><button type="submit" id="btn-add-patient">Register</button><p class="hint">The prescription starts at the paper's cycle (20-70 deg, 7 s); edit it on the patient's page.</p></form>"#
+    } else {
+        ""
+    };
+    page(
+        "Patients",
+        r#"data-page="patients""#,
+        Some((&login.user, login.role)),
+        &format!(
+            r#"<h2>Patients</h2>
+<table id="patients" class="grid"><thead><tr><th>Pseudonym</th><th>Range of motion [deg flexion]</th><th>Cycle [s]</th><th>Sets x repetitions</th><th>Law</th></tr></thead><tbody></tbody></table>
+{form}<p id="patient-message" role="status"></p>"#
+        ),
+    )
+    .into_response()
+}
+
+/// `GET /patients/{pseudonym}`: prescription (editable by therapists), sessions, progress
+/// across sessions, starting a session on an idle station, export.
+pub async fn patient_page(
+    State(state): State<Dashboard>,
+    Path(pseudonym): Path<String>,
+    headers: HeaderMap,
+) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    let p = escape(&pseudonym);
+    let disabled = if login.role.can_act() {
+        ""
+    } else {
+        " disabled"
+    };
+    let (save, start) = if login.role.can_act() {
+        (
+            r#"<button type="submit" id="btn-rx">Save prescription</button>"#,
+            r#"<form id="start-form"><h3>Start a session</h3><label>Idle station <select id="start-station"></select></label><button type="submit" id="btn-start">Start session</button></form>"#,
+        )
+    } else {
+        (
+            "",
+            r#"<p class="hint">Viewer: prescriptions and sessions are for therapists.</p>"#,
+        )
+    };
+    let options = law_options();
+    page(
+        &format!("Patient {p}"),
+        &format!(r#"data-page="patient" data-patient="{p}""#),
+        Some((&login.user, login.role)),
+        &format!(
+            r#"<h2>Patient {p}</h2>
+<form id="rx-form"><fieldset{disabled}><legend>Prescription</legend>
+<label>flexion from [deg] <input id="rx-least" type="number" step="any"></label><label>flexion to [deg] <input id="rx-most" type="number" step="any"></label>
+<label>cycle duration [s] <input id="rx-duration" type="number" step="any"></label><label>sets <input id="rx-sets" type="number" step="1"></label>
+<label>repetitions <input id="rx-reps" type="number" step="1"></label><label>rest between sets [s] <input id="rx-rest" type="number" step="any"></label>
+<label>moment alarm [Nm] <input id="rx-moment" type="number" step="any"></label><label>law <select id="rx-law">{options}</select></label></fieldset>
+{save}</form>
+{start}<p id="patient-message" role="status"></p>
+<div class="plots"><svg id="plot-progress" class="plot"></svg><svg id="plot-sessions" class="plot"></svg></div>
+<section><h3>Sessions</h3><table id="sessions" class="grid"><thead><tr><th>Session</th><th>Station</th><th>Started</th><th>Ended</th><th>Cycles</th><th>Aborted</th><th>first max |M| [Nm]</th><th>last max |M| [Nm]</th><th>cycle max |M| &lt; 1 Nm</th><th>Warm start from</th></tr></thead><tbody></tbody></table>
+<p><a href="/api/patients/{p}/export.csv" id="patient-csv">All sessions (CSV)</a> · <a href="/api/patients/{p}/export.json" id="patient-json">All sessions (JSON)</a></p></section>"#
         ),
     )
     .into_response()

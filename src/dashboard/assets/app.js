@@ -39,7 +39,7 @@ function niceTicks(lo, hi, n) {
   return ticks;
 }
 
-// spec: {title, xlabel, ylabel, series: [{x, y, color, opacity, width, dash, label}],
+// spec: {title, xlabel, ylabel, integerX, series: [{x, y, color, opacity, width, dash, label}],
 //        hlines: [{y, color, dash, label}]}
 function plot(svg, spec) {
   while (svg.firstChild) svg.removeChild(svg.firstChild);
@@ -79,7 +79,8 @@ function plot(svg, spec) {
   const X = (v) => m.l + ((v - x0) / (x1 - x0)) * (W - m.l - m.r);
   const Y = (v) => H - m.b - ((v - y0) / (y1 - y0)) * (H - m.t - m.b);
   const g = add("g", { class: "grid" });
-  for (const t of niceTicks(x0, x1, 7)) {
+  // spec.integerX: a count on the x axis (sessions) gets whole ticks only
+  for (const t of niceTicks(x0, x1, 7).filter((v) => !spec.integerX || Number.isInteger(v))) {
     const l = document.createElementNS(SVG, "line"); l.setAttribute("x1", X(t)); l.setAttribute("x2", X(t)); l.setAttribute("y1", m.t); l.setAttribute("y2", H - m.b); g.appendChild(l);
     add("text", { x: X(t), y: H - m.b + 14, "text-anchor": "middle" }, String(t));
   }
@@ -126,7 +127,7 @@ function overviewRow(s) {
   const link = el("td"); link.appendChild(el("a", { href: "/stations/" + encodeURIComponent(s.station) }, s.station));
   tr.appendChild(link);
   const last = s.last || {};
-  const cells = [s.patient, s.robot_online ? "online" : "offline", String(s.cycle), s.law, s.state,
+  const cells = [s.patient || "– (idle)", s.robot_online ? "online" : "offline", String(s.cycle), s.law, s.state,
     fmt(last.max_abs_m, 2), fmt(last.rmse_m, 3), fmt(last.rmse_theta, 3),
     s.alarms.map(alarmText).join("; ") || "none"];
   const names = ["patient", "robot", "cycle", "law", "state", "max-m", "rmse-m", "rmse-theta", "alarms"];
@@ -178,7 +179,7 @@ function renderStation(d) {
   const robot = document.getElementById("robot");
   robot.textContent = "robot " + (s.robot_online ? "online" : "offline") + (s.robot ? ` (${s.robot})` : ""); robot.className = "badge " + (s.robot_online ? "online" : "offline");
   document.getElementById("summary").textContent =
-    `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` + (d.trajectory.halt ? " · next trajectory: HALT" : "");
+    (s.patient ? `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` : "Idle: no session; start one from a patient's page") + (d.trajectory.halt ? " · next trajectory: HALT" : "");
   const alarms = document.getElementById("alarms"); alarms.replaceChildren();
   s.alarms.forEach((a) => {
     const li = el("li", { id: "alarm-" + a.id, class: `${a.priority} ${a.acknowledged_by ? "acknowledged" : "unacknowledged"} ${a.active ? "present" : "ended"}` });
@@ -306,6 +307,15 @@ async function stationPage() {
     const id = e.target.dataset && e.target.dataset.alarm;
     if (id) send({ action: "acknowledge", alarm: Number(id) });
   });
+  const endButton = document.getElementById("btn-end-session");
+  if (endButton) endButton.addEventListener("click", async () => {
+    if (!confirm(`End the session on station ${id}? The station becomes idle.`)) return;
+    try {
+      const r = await api("POST", `/api/stations/${encodeURIComponent(id)}/session/end`);
+      say(r.changed ? "session ended: the station is idle" : "the station was idle already", true);
+      renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)); await refreshAudit(id);
+    } catch (e) { say(`end session refused: ${e.message}`, false); }
+  });
   const lawForm = document.getElementById("law-form");
   if (lawForm) lawForm.addEventListener("submit", (e) => { e.preventDefault(); send({ action: "law", law: document.getElementById("law").value }); });
   const limForm = document.getElementById("limits-form");
@@ -320,6 +330,102 @@ async function stationPage() {
   const es = new EventSource(`/api/stations/${encodeURIComponent(id)}/events`);
   es.addEventListener("station", (e) => renderStation(JSON.parse(e.data)));
   window.addEventListener("resize", async () => renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)));
+}
+
+// ---- patients -------------------------------------------------------------------------------
+
+async function patientsPage() {
+  const msg = document.getElementById("patient-message");
+  const load = async () => {
+    const body = document.querySelector("#patients tbody"); body.replaceChildren();
+    for (const p of await api("GET", "/api/patients")) {
+      const r = p.prescription, tr = el("tr", { id: "patient-" + p.pseudonym });
+      const td = el("td"); td.appendChild(el("a", { href: "/patients/" + encodeURIComponent(p.pseudonym) }, p.pseudonym)); tr.appendChild(td);
+      [`${r.flexion_deg[0]}–${r.flexion_deg[1]}`, String(r.duration_s), `${r.sets} x ${r.repetitions}`, r.law].forEach((c) => tr.appendChild(el("td", {}, c)));
+      body.appendChild(tr);
+    }
+  };
+  const form = document.getElementById("patient-form");
+  if (form) form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const pseudonym = document.getElementById("new-pseudonym").value;
+    try { await api("POST", "/api/patients", { pseudonym }); msg.textContent = `registered ${pseudonym}`; msg.className = "ok"; load(); }
+    catch (err) { msg.textContent = `refused: ${err.message}`; msg.className = "error"; }
+  });
+  load();
+}
+
+const RX_FIELDS = [["rx-least", (r) => r.flexion_deg[0]], ["rx-most", (r) => r.flexion_deg[1]], ["rx-duration", (r) => r.duration_s],
+  ["rx-sets", (r) => r.sets], ["rx-reps", (r) => r.repetitions], ["rx-rest", (r) => r.rest_s], ["rx-moment", (r) => r.moment_alarm]];
+
+function renderPatient(p) {
+  RX_FIELDS.forEach(([id, get]) => { document.getElementById(id).value = get(p.prescription); });
+  document.getElementById("rx-law").value = p.prescription.law;
+  const body = document.querySelector("#sessions tbody"); body.replaceChildren();
+  p.sessions.forEach((x) => {
+    const tr = el("tr", { id: "session-" + x.id });
+    const st = el("td"); st.appendChild(el("a", { href: "/stations/" + encodeURIComponent(x.station) }, x.station));
+    tr.appendChild(el("td", {}, String(x.id))); tr.appendChild(st);
+    [new Date(x.started_at * 1000).toLocaleString(), x.active ? "running" : (x.ended_at ? new Date(x.ended_at * 1000).toLocaleString() : "–"),
+      String(x.cycles), String(x.aborted_cycles), fmt(x.first_max_abs_m_nm, 2), fmt(x.last_max_abs_m_nm, 2),
+      x.cycle_meeting_criterion === null ? "–" : String(x.cycle_meeting_criterion), x.carried_from === null ? "nominal model" : `session ${x.carried_from}`]
+      .forEach((c) => tr.appendChild(el("td", {}, c)));
+    body.appendChild(tr);
+  });
+  // progress across sessions: every cycle's max |M|, the sessions one after the other
+  const series = []; let offset = 0;
+  p.sessions.forEach((x, i) => {
+    const xs = x.max_abs_m_nm.map((_, k) => offset + k + 1);
+    series.push({ x: xs, y: x.max_abs_m_nm, color: i % 2 ? COLORS.theta : COLORS.m, width: 2, label: `session ${x.id}` + (x.carried_from === null ? "" : " (warm start)") });
+    offset += x.max_abs_m_nm.length;
+  });
+  plot(document.getElementById("plot-progress"), { title: "max |M| per cycle across sessions", xlabel: "cycle (all sessions)", ylabel: "max |M| [Nm]", series, hlines: [{ y: 1, color: COLORS.ref, label: "criterion 1 Nm" }] });
+  const n = p.sessions.map((_, i) => i + 1);
+  plot(document.getElementById("plot-sessions"), { title: "per session", xlabel: "session", integerX: true, ylabel: "max |M| [Nm] / cycles", series: [
+    { x: n, y: p.sessions.map((x) => x.first_max_abs_m_nm), color: COLORS.m, width: 2, label: "first-cycle max |M|" },
+    { x: n, y: p.sessions.map((x) => x.last_max_abs_m_nm), color: COLORS.theta, width: 2, label: "last-cycle max |M|" },
+    { x: n, y: p.sessions.map((x) => x.cycle_meeting_criterion), color: COLORS.limit, dash: "6 4", label: "cycles to < 1 Nm" },
+    { x: n, y: p.sessions.map((x) => x.aborted_cycles), color: COLORS.ref, dash: "2 3", label: "aborted cycles" }] });
+}
+
+async function patientPage() {
+  const pseudonym = document.body.dataset.patient, msg = document.getElementById("patient-message");
+  const say = (text, ok) => { msg.textContent = text; msg.className = ok ? "ok" : "error"; };
+  const path = `/api/patients/${encodeURIComponent(pseudonym)}`;
+  const load = async () => renderPatient(await api("GET", path));
+  const stations = async () => {
+    const sel = document.getElementById("start-station"); if (!sel) return;
+    sel.replaceChildren();
+    (await api("GET", "/api/stations")).filter((s) => s.state === "idle").forEach((s) => sel.appendChild(el("option", { value: s.station }, s.station)));
+  };
+  document.getElementById("rx-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const v = (i) => Number(document.getElementById(i).value);
+    try {
+      await api("PUT", `${path}/prescription`, { flexion_deg: [v("rx-least"), v("rx-most")], duration_s: v("rx-duration"), sets: v("rx-sets"),
+        repetitions: v("rx-reps"), rest_s: v("rx-rest"), moment_alarm: v("rx-moment"), law: document.getElementById("rx-law").value });
+      say("prescription saved: it applies from the next session", true); load();
+    } catch (err) { say(`refused: ${err.message}`, false); load(); }
+  });
+  const start = document.getElementById("start-form");
+  if (start) start.addEventListener("submit", async (e) => {
+    e.preventDefault(); e.stopPropagation();
+    const station = document.getElementById("start-station").value;
+    try {
+      const r = await api("POST", `/api/stations/${encodeURIComponent(station)}/session`, { patient: pseudonym });
+      say(`session started on ${station}` + (r.warm_start.from === null ? " from the nominal model" : ` from what session ${r.warm_start.from} learned`), true);
+      load(); stations();
+    } catch (err) { say(`start refused: ${err.message}`, false); }
+  });
+  await load(); await stations();
+  // live: a session's cycles arrive through the stations' status stream
+  const es = new EventSource("/api/events");
+  let pending = null;
+  es.addEventListener("status", (e) => {
+    const st = JSON.parse(e.data);
+    if (st.patient !== pseudonym && st.state !== "idle") return;
+    clearTimeout(pending); pending = setTimeout(() => { load(); stations(); }, 200);
+  });
 }
 
 // ---- admin ----------------------------------------------------------------------------------
@@ -362,4 +468,6 @@ async function adminPage() {
   if (pageName === "overview") overviewPage();
   if (pageName === "station") stationPage();
   if (pageName === "admin") adminPage();
+  if (pageName === "patients") patientsPage();
+  if (pageName === "patient") patientPage();
 })();
