@@ -32,6 +32,8 @@ enum Command {
     Cohort(cli::study::CohortArgs),
     /// Manage dashboard accounts (add, list, delete).
     User(cli::user::UserArgs),
+    /// Manage patients and their prescriptions (add, prescribe, list, show).
+    Patient(cli::patient::PatientArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
     Schema(cli::schema::SchemaArgs),
 }
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::Step(args) => cli::step::run(&args),
         Command::Schema(args) => cli::schema::run(&args),
         Command::User(args) => cli::user::run(&args),
+        Command::Patient(args) => cli::patient::run(&args),
         Command::Serve(args) => cli::serve::run(&args),
         Command::Robot(args) => cli::robot::run(&args),
         Command::Simulate(args) => cli::study::run_simulate(&args),

@@ -30,5 +30,9 @@ pub fn all() -> Vec<(&'static str, String)> {
             "dashboard-control.schema.json",
             pretty(&schema_for!(Control)),
         ),
+        (
+            "prescription.schema.json",
+            pretty(&schema_for!(crate::station::Prescription)),
+        ),
     ]
 }

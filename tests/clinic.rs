@@ -281,3 +281,49 @@ fn a_database_of_the_previous_version_opens_with_all_its_history() {
         assert_eq!(sessions[0].metrics.len(), 6);
     }
 }
+
+/// `rehab-ilc patient`: the same rules from the command line, on the service database.
+#[test]
+fn patients_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("rehab-ilc.toml");
+    std::fs::write(&cfg, format!("data_dir = {:?}\n", dir.path())).unwrap();
+    let cli = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+            .arg("patient")
+            .args(args)
+            .arg("--config")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (code, out, _) = cli(&["add", "P-555", "--flexion", "25", "65", "--law", "noilc"]);
+    assert_eq!(code, Some(0));
+    assert!(
+        out.contains("flexion 25-65 deg") && out.contains("noilc"),
+        "{out}"
+    );
+    let (code, _, err) = cli(&["add", "John-Smith"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("pseudonym"), "{err}");
+    let (code, _, err) = cli(&["add", "P-555"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("registered already"), "{err}");
+    let (code, _, err) = cli(&["prescribe", "P-555", "--duration", "30"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("prescription.duration_s"), "{err}");
+    let (code, out, _) = cli(&["prescribe", "P-555", "--duration", "6"]);
+    assert_eq!(code, Some(0));
+    assert!(out.contains("flexion 25-65 deg, 6 s cycles"), "{out}");
+    let (_, out, _) = cli(&["list"]);
+    assert_eq!(out.lines().count(), 1);
+    assert!(out.starts_with("P-555\t"), "{out}");
+    let (code, out, _) = cli(&["show", "P-555"]);
+    assert_eq!(code, Some(0));
+    assert!(out.contains("6 s cycles"), "{out}");
+}

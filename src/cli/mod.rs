@@ -1,6 +1,7 @@
 //! Subcommands: thin adapters from the command line to the library.
 
 mod console;
+pub mod patient;
 pub mod robot;
 pub mod schema;
 pub mod serve;

@@ -13,8 +13,10 @@ use super::api::{handle, parse};
 use super::auth::{blocking, may_act, ApiError, Caller};
 use super::Dashboard;
 use crate::law::MOMENT_CRITERION;
-use crate::station::{check_pseudonym, ControlError, Prescription, SessionStart, WarmStart};
-use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore, SessionSummary};
+use crate::station::{
+    change_prescription, register_patient, ControlError, Prescription, SessionStart, WarmStart,
+};
+use crate::storage::{PatientRecord, PatientStore, SessionSummary};
 
 fn control_error(e: ControlError) -> ApiError {
     match e {
@@ -26,13 +28,6 @@ fn control_error(e: ControlError) -> ApiError {
 
 fn prescription_of(r: &PatientRecord) -> Result<Prescription, ApiError> {
     serde_json::from_str(&r.prescription).map_err(|e| ApiError::Storage(e.to_string()))
-}
-
-fn checked(rx: &Prescription) -> Result<(), ApiError> {
-    rx.check().map_err(|(field, message)| ApiError::Refused {
-        field: format!("prescription.{field}"),
-        message,
-    })
 }
 
 /// A session's progress figures: first-cycle and last-cycle max |M| [Nm], the first cycle
@@ -90,34 +85,10 @@ pub async fn add_patient(
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
     may_act(&login, &headers)?;
     let p: NewPatient = parse(&body)?;
-    check_pseudonym(&p.pseudonym).map_err(|message| ApiError::Refused {
-        field: "pseudonym".into(),
-        message,
-    })?;
-    checked(&p.prescription)?;
     let mut store = state.store.clone();
-    let rx =
-        serde_json::to_string(&p.prescription).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let record = PatientRecord {
-        pseudonym: p.pseudonym.clone(),
-        created_at: 0.0,
-        prescription: rx.clone(),
-    };
+    let (pseudonym, rx) = (p.pseudonym.clone(), p.prescription.clone());
     blocking(move || {
-        if store.patient(&record.pseudonym)?.is_some() {
-            return Err(ApiError::Refused {
-                field: "pseudonym".into(),
-                message: format!("patient {} is registered already", record.pseudonym),
-            });
-        }
-        let audit = AuditEntry::new(
-            &login.user,
-            "",
-            AuditAction::Prescription,
-            String::new(),
-            format!("patient {} registered, prescription {rx}", record.pseudonym),
-        );
-        Ok(store.put_patient(&record, &audit)?)
+        register_patient(&mut store, &pseudonym, &rx, &login.user).map_err(control_error)
     })
     .await?;
     Ok((
@@ -161,27 +132,15 @@ pub async fn put_prescription(
 ) -> Result<Json<Value>, ApiError> {
     may_act(&login, &headers)?;
     let rx: Prescription = parse(&body)?;
-    checked(&rx)?;
-    let text = serde_json::to_string(&rx).map_err(|e| ApiError::Internal(e.to_string()))?;
     let mut store = state.store.clone();
-    blocking(move || {
-        let Some(old) = store.patient(&pseudonym)? else {
-            return Err(ApiError::NotFound(format!("no patient {pseudonym:?}")));
-        };
-        let audit = AuditEntry::new(
-            &login.user,
-            "",
-            AuditAction::Prescription,
-            format!("patient {pseudonym}: {}", old.prescription),
-            format!("patient {pseudonym}: {text}"),
-        );
-        let record = PatientRecord {
-            prescription: text,
-            ..old
-        };
-        Ok(store.put_patient(&record, &audit)?)
+    let rx2 = rx.clone();
+    let found = blocking(move || {
+        change_prescription(&mut store, &pseudonym, &rx2, &login.user).map_err(control_error)
     })
     .await?;
+    if !found {
+        return Err(ApiError::NotFound("no such patient".into()));
+    }
     Ok(Json(json!({ "prescription": rx })))
 }
 

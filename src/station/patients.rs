@@ -1,0 +1,71 @@
+//! The rules of registering a patient and changing a prescription, over any
+//! [`PatientStore`]: the dashboard and `rehab-ilc patient` both go through them.
+
+use super::control::{refused, ControlError};
+use super::{check_pseudonym, Prescription};
+use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore};
+
+fn checked(rx: &Prescription) -> Result<String, ControlError> {
+    rx.check()
+        .map_err(|(f, m)| refused(&format!("prescription.{f}"), m))?;
+    serde_json::to_string(rx).map_err(|e| ControlError::Internal(e.to_string()))
+}
+
+/// Registers `pseudonym` with `rx` on behalf of `by` (audited as `prescription`). Refused
+/// (`pseudonym`) for a name that is no pseudonym or one registered already, and
+/// (`prescription.<field>`) for a value out of range; nothing changes then.
+pub fn register_patient(
+    store: &mut dyn PatientStore,
+    pseudonym: &str,
+    rx: &Prescription,
+    by: &str,
+) -> Result<(), ControlError> {
+    check_pseudonym(pseudonym).map_err(|m| refused("pseudonym", m))?;
+    let text = checked(rx)?;
+    if store.patient(pseudonym)?.is_some() {
+        return Err(refused(
+            "pseudonym",
+            format!("patient {pseudonym} is registered already"),
+        ));
+    }
+    let audit = AuditEntry::new(
+        by,
+        "",
+        AuditAction::Prescription,
+        String::new(),
+        format!("patient {pseudonym} registered, prescription {text}"),
+    );
+    let record = PatientRecord {
+        pseudonym: pseudonym.into(),
+        created_at: 0.0,
+        prescription: text,
+    };
+    Ok(store.put_patient(&record, &audit)?)
+}
+
+/// Replaces the prescription of `pseudonym` with `rx` on behalf of `by` (audited); it
+/// applies from the patient's next session. `Ok(false)` when no such patient is registered.
+pub fn change_prescription(
+    store: &mut dyn PatientStore,
+    pseudonym: &str,
+    rx: &Prescription,
+    by: &str,
+) -> Result<bool, ControlError> {
+    let text = checked(rx)?;
+    let Some(old) = store.patient(pseudonym)? else {
+        return Ok(false);
+    };
+    let audit = AuditEntry::new(
+        by,
+        "",
+        AuditAction::Prescription,
+        format!("patient {pseudonym}: {}", old.prescription),
+        format!("patient {pseudonym}: {text}"),
+    );
+    let record = PatientRecord {
+        prescription: text,
+        ..old
+    };
+    store.put_patient(&record, &audit)?;
+    Ok(true)
+}
