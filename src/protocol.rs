@@ -186,6 +186,47 @@ pub enum LearningState {
     Idle,
 }
 
+/// Where a session stands in its prescription: the pending cycle is repetition `repetition`
+/// of `repetitions` in set `set` of `sets` (1-based); `done` once every prescribed cycle ran
+/// (then `set = sets`, `repetition = repetitions`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct SessionProgress {
+    /// Set of the pending cycle.
+    pub set: u32,
+    /// Sets prescribed.
+    pub sets: u32,
+    /// Repetition of the pending cycle within its set.
+    pub repetition: u32,
+    /// Repetitions per set.
+    pub repetitions: u32,
+    /// Every prescribed cycle ran.
+    pub done: bool,
+}
+
+impl SessionProgress {
+    /// The progress after `accepted` accepted cycles of `sets` x `repetitions`.
+    pub fn after(accepted: u64, sets: u32, repetitions: u32) -> Self {
+        let reps = u64::from(repetitions.max(1));
+        let total = u64::from(sets) * reps;
+        if accepted >= total {
+            return Self {
+                set: sets,
+                sets,
+                repetition: repetitions,
+                repetitions,
+                done: true,
+            };
+        }
+        Self {
+            set: (accepted / reps + 1) as u32,
+            sets,
+            repetition: (accepted % reps + 1) as u32,
+            repetitions,
+            done: false,
+        }
+    }
+}
+
 /// Figures of the last accepted cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CycleMetrics {
@@ -429,6 +470,10 @@ pub struct StatusMsg {
     /// Cycles of the session the patient broke off (`aborted: true`).
     #[serde(default)]
     pub aborted_cycles: u64,
+    /// Where the session stands in its prescription (sets x repetitions), counting the
+    /// pending cycle; `null` for a session without a prescription and while idle.
+    #[serde(default)]
+    pub progress: Option<SessionProgress>,
 }
 
 #[cfg(test)]

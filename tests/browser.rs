@@ -177,19 +177,22 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     set_field(&c, "name", "tom").await;
     set_field(&c, "password", PASSWORD).await;
     click(&c, "login").await;
-    wait_text(&c, "#row-station-1 .state", "overview", |t| t == "learning").await;
-    assert!(text(&c, "#row-station-1 .robot").await.contains("offline"));
+    wait_text(&c, "#card-station-1 .state", "overview", |t| {
+        t == "learning"
+    })
+    .await;
+    assert!(text(&c, "#card-station-1 .robot").await.contains("offline"));
 
     // a virtual robot starts: the overview turns it online and counts cycles, no reload
     let mut opts = robot("station-1", KneeType::Varus, 10_000, 7, port);
     opts.speedup = 35.0; // a 7 s cycle in 0.2 s
     opts.patience = Duration::from_secs(60);
     let robot_task = tokio::spawn(async move { run_robot(&opts).await });
-    wait_text(&c, "#row-station-1 .robot", "robot online", |t| {
+    wait_text(&c, "#card-station-1 .robot", "robot online", |t| {
         t == "online"
     })
     .await;
-    wait_text(&c, "#row-station-1 .cycle", "overview counts", |t| {
+    wait_text(&c, "#card-station-1 .cycle", "overview counts", |t| {
         t.parse::<u64>().unwrap_or(0) >= 3
     })
     .await;
@@ -506,11 +509,11 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
 
     // halt from the overview: one click on the station's row
     c.goto(&base).await.unwrap();
-    wait_text(&c, "#row-station-2 .state", "overview again", |t| {
+    wait_text(&c, "#card-station-2 .state", "overview again", |t| {
         t == "learning" || t == "converged"
     })
     .await;
-    c.find(Locator::Css("#row-station-2 button.halt-button"))
+    c.find(Locator::Css("#card-station-2 button.halt-button"))
         .await
         .unwrap()
         .click()
@@ -518,7 +521,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
         .unwrap();
     wait_text(
         &c,
-        "#row-station-2 .state",
+        "#card-station-2 .state",
         "halted from the overview",
         |t| t == "halted",
     )
@@ -573,7 +576,7 @@ async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
     set_field(&c, "name", "tom").await;
     set_field(&c, "password", PASSWORD).await;
     click(&c, "login").await;
-    wait_text(&c, "#row-s1 .patient", "idle stations", |t| {
+    wait_text(&c, "#card-s1 .patient", "idle stations", |t| {
         t.contains("idle")
     })
     .await;
@@ -603,6 +606,22 @@ async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
     let cycles = "#sessions tbody tr:nth-child(1) td:nth-child(5)";
     wait_text(&c, cycles, "cycles arrive", |t| t == "6").await;
     screenshot(&c, "clinic-2-first-session").await;
+
+    // the overview's card: patient, where the session stands, the last cycle's M trace
+    c.goto(&base).await.unwrap();
+    wait_text(&c, "#card-s1 .progress", "card progress", |t| {
+        t == "set 1 of 3 · repetition 7 of 10"
+    })
+    .await;
+    assert_eq!(text(&c, "#card-s1 .patient").await, "P-301");
+    assert!(text(&c, "#card-s1 svg.trace").await.contains("M, cycle 6"));
+    assert!(!c
+        .find_all(Locator::Css("#card-s1 svg.trace polyline"))
+        .await
+        .unwrap()
+        .is_empty());
+    assert_eq!(text(&c, "#card-s2 .progress").await, "idle: no session");
+    screenshot(&c, "clinic-2b-overview-cards").await;
 
     // end it from the station page
     c.goto(&format!("{base}/stations/s1")).await.unwrap();

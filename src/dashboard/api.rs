@@ -92,6 +92,46 @@ pub async fn overview_events(
     }))
 }
 
+/// A station's card on the overview: its status and the M trace of its last cycle (the
+/// service sees a cycle once it is finished), with the sample time and the moment alarm.
+fn card(view: &View) -> Value {
+    let last = view.snapshot.recent.last();
+    json!({
+        "status": view.status,
+        "ts": view.snapshot.ts,
+        "moment_alarm": view.snapshot.moment_alarm,
+        "m": last.map(|c| c.m.clone()),
+        "m_cycle": last.map(|c| c.cycle),
+        "m_aborted": last.is_some_and(|c| c.aborted),
+    })
+}
+
+/// `GET /api/overview`: every station's card (see [`overview_events`]).
+pub async fn overview(State(state): State<Dashboard>, _: Caller) -> Json<Value> {
+    let all: Vec<_> = state
+        .station_ids()
+        .iter()
+        .filter_map(|id| state.stations.station(id))
+        .map(|h| card(&h.view()))
+        .collect();
+    Json(json!(all))
+}
+
+/// `GET /api/overview/events`: server-sent `card` events (status and the last cycle's M
+/// trace), one per station change, every station's current card first.
+pub async fn overview_cards(
+    State(state): State<Dashboard>,
+    _: Caller,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let mut map = StreamMap::new();
+    for id in state.station_ids() {
+        if let Some(h) = state.stations.station(&id) {
+            map.insert(id, WatchStream::new(h.watch()));
+        }
+    }
+    sse(map.filter_map(|(_, view)| Event::default().event("card").json_data(card(&view)).ok()))
+}
+
 /// `GET /api/stations/{id}/events`: server-sent `station` events with the whole detail of
 /// [`station`], on every change (the current one first).
 pub async fn station_events(

@@ -106,6 +106,8 @@ impl Dashboard {
             .route("/api/me", get(api::me))
             .route("/api/stations", get(api::stations))
             .route("/api/events", get(api::overview_events))
+            .route("/api/overview", get(api::overview))
+            .route("/api/overview/events", get(api::overview_cards))
             .route("/api/stations/{id}", get(api::station))
             .route("/api/stations/{id}/events", get(api::station_events))
             .route("/api/stations/{id}/control", post(api::control))

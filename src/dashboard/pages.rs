@@ -97,8 +97,8 @@ pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Res
         r#"data-page="overview""#,
         Some((&login.user, login.role)),
         r#"<h2>Stations</h2>
-<table id="stations" class="grid"><thead><tr><th>Station</th><th>Patient</th><th>Robot</th><th>Cycle</th><th>Law</th><th>State</th><th>max |M| [Nm]</th><th>RMSE M [Nm]</th><th>RMSE Θ [deg]</th><th>Alarms</th><th></th></tr></thead><tbody></tbody></table>
-<p class="hint">Updates live; a row takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station's state is shown in red. Halt stops that station's robot at once.</p>"#,
+<div id="cards" class="cards"></div>
+<p class="hint">Updates live. A card takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station is red like a high alarm. The trace is M of the station's last finished cycle. Halt stops that station's robot at once.</p>"#,
     )
     .into_response()
 }

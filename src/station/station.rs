@@ -20,7 +20,8 @@ use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 use crate::plant::nominal_first_input;
 use crate::protocol::{
-    AlarmCode, AlarmPriority, CycleMetrics, LearningState, StatusMsg, TrajectoryMsg,
+    AlarmCode, AlarmPriority, CycleMetrics, LearningState, SessionProgress, StatusMsg,
+    TrajectoryMsg,
 };
 use crate::reference::paper_theta;
 use crate::signal::{deinterleave, interleave};
@@ -57,7 +58,9 @@ pub(super) struct Session {
     pub(super) accepted: Vec<AcceptedCycle>,
     /// Figures of the accepted cycles (exactly the latest [`METRICS_HISTORY`]).
     pub(super) metrics: VecDeque<CycleMetrics>,
-    /// Accepted cycles of the session the patient broke off.
+    /// Accepted cycles of the session.
+    pub(super) cycles: u64,
+    /// Of them, those the patient broke off.
     pub(super) aborted: u64,
     /// Of them, how many in a row up to the last accepted cycle.
     pub(super) aborts_in_row: u32,
@@ -75,6 +78,7 @@ impl Session {
             .skip(accepted.len().saturating_sub(METRICS_HISTORY))
             .map(|c| c.metrics.clone())
             .collect();
+        let cycles = accepted.len() as u64;
         let aborted = accepted.iter().filter(|c| c.msg.aborted).count() as u64;
         let aborts_in_row = accepted.iter().rev().take_while(|c| c.msg.aborted).count() as u32;
         trim(&mut accepted, KEEP_CYCLES);
@@ -84,6 +88,7 @@ impl Session {
             superseded: None,
             accepted,
             metrics,
+            cycles,
             aborted,
             aborts_in_row,
         }
@@ -100,6 +105,7 @@ impl Session {
             self.metrics.pop_front();
         }
         self.metrics.push_back(accepted.metrics.clone());
+        self.cycles += 1;
         if accepted.msg.aborted {
             self.aborted += 1;
             self.aborts_in_row += 1;
@@ -210,6 +216,10 @@ impl Station {
             alarms: self.alarms.shown(),
             alarm_signal: self.alarms.signal(),
             aborted_cycles: self.session.aborted,
+            progress: self
+                .prescription
+                .as_ref()
+                .map(|rx| SessionProgress::after(self.session.cycles, rx.sets, rx.repetitions)),
         }
     }
 

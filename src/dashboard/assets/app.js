@@ -122,40 +122,72 @@ function alarmText(a) {
   return `${a.priority}: ${a.code}` + (a.acknowledged_by ? " (acknowledged)" : "") + (a.active ? "" : " (ended)");
 }
 
-function overviewRow(s) {
-  const tr = el("tr", { id: "row-" + s.station, class: alarmClass(s) });
-  const link = el("td"); link.appendChild(el("a", { href: "/stations/" + encodeURIComponent(s.station) }, s.station));
-  tr.appendChild(link);
-  const last = s.last || {};
-  const cells = [s.patient || "– (idle)", s.robot_online ? "online" : "offline", String(s.cycle), s.law, s.state,
-    fmt(last.max_abs_m, 2), fmt(last.rmse_m, 3), fmt(last.rmse_theta, 3),
-    s.alarms.map(alarmText).join("; ") || "none"];
-  const names = ["patient", "robot", "cycle", "law", "state", "max-m", "rmse-m", "rmse-theta", "alarms"];
-  cells.forEach((c, i) => tr.appendChild(el("td", { class: names[i] + (names[i] === "state" ? " state-" + s.state : "") }, c)));
+function progressText(s) {
+  if (!s.patient) return "idle: no session";
+  const p = s.progress;
+  if (!p) return `cycle ${s.cycle}`;
+  if (p.done) return `done: ${p.sets} of ${p.sets} sets`;
+  return `set ${p.set} of ${p.sets} · repetition ${p.repetition} of ${p.repetitions}`;
+}
+
+// A small plot of the last finished cycle's M (the service sees a cycle when it ends)
+function trace(svg, d) {
+  const s = d.status;
+  if (!d.m || !d.m.length) { plot(svg, { title: "M, last cycle", xlabel: "t [s]", ylabel: "M [Nm]", series: [] }); return; }
+  plot(svg, { title: `M, cycle ${d.m_cycle}` + (d.m_aborted ? " (aborted)" : ""), xlabel: "t [s]", ylabel: "M [Nm]",
+    series: [{ x: d.m.map((_, k) => k * d.ts), y: d.m, color: COLORS.m, width: 2 }],
+    hlines: [{ y: 0, color: COLORS.ref, dash: "4 3" }, { y: d.moment_alarm, color: "#a4161a", edge: true }, { y: -d.moment_alarm, color: "#a4161a", edge: true }] });
+  svg.dataset.state = s.state;
+}
+
+// One card per station: patient, session progress, the last cycle's M trace, state and
+// alarms in colour (a halt as visible as a high alarm), and a halt button.
+function overviewCard(d) {
+  const s = d.status, last = s.last || {};
+  const halted = s.state === "halted";
+  const card = el("div", { id: "card-" + s.station, class: "card " + alarmClass(s) + (halted ? " halted" : "") });
+  const head = el("div", { class: "card-head" });
+  head.appendChild(el("a", { href: "/stations/" + encodeURIComponent(s.station), class: "station" }, s.station));
+  head.appendChild(el("span", { class: "state badge " + s.state }, s.state));
+  head.appendChild(el("span", { class: "robot badge " + (s.robot_online ? "online" : "offline") }, s.robot_online ? "online" : "offline"));
+  card.appendChild(head);
+  const patient = el("div", { class: "patient" });
+  if (s.patient) patient.appendChild(el("a", { href: "/patients/" + encodeURIComponent(s.patient) }, s.patient)); else patient.textContent = "– (idle)";
+  card.appendChild(patient);
+  card.appendChild(el("div", { class: "progress" }, progressText(s)));
+  const figures = el("div", { class: "figures" });
+  figures.appendChild(el("span", {}, "cycle "));
+  figures.appendChild(el("span", { class: "cycle" }, String(s.cycle)));
+  figures.appendChild(el("span", {}, ` · ${s.law} · max |M| `));
+  figures.appendChild(el("span", { class: "max-m" }, fmt(last.max_abs_m, 2)));
+  figures.appendChild(el("span", {}, " Nm"));
+  card.appendChild(figures);
+  const svg = document.createElementNS(SVG, "svg"); svg.setAttribute("class", "plot trace"); card.appendChild(svg);
+  card.appendChild(el("div", { class: "alarms" }, s.alarms.map(alarmText).join("; ") || "no alarms"));
   if (me && me.role !== "viewer") {
-    const td = el("td", { class: "actions" });
-    const b = el("button", { type: "button", class: "danger halt-button", "data-station": s.station }, s.state === "halted" ? "Halted" : "Halt");
-    if (s.state === "halted") b.disabled = true;
-    td.appendChild(b); tr.appendChild(td);
+    const b = el("button", { type: "button", class: "danger halt-button", "data-station": s.station }, halted ? "Halted" : "Halt");
+    if (halted || s.state === "idle") b.disabled = true;
+    card.appendChild(b);
   }
-  return tr;
+  return [card, svg];
 }
 
 async function overviewPage() {
-  const body = document.querySelector("#stations tbody");
-  const put = (s) => {
-    const row = overviewRow(s), old = document.getElementById(row.id);
-    if (old) old.replaceWith(row); else body.appendChild(row);
+  const cards = document.getElementById("cards");
+  const put = (d) => {
+    const [card, svg] = overviewCard(d), old = document.getElementById(card.id);
+    if (old) old.replaceWith(card); else cards.appendChild(card);
+    trace(svg, d);
   };
-  (await api("GET", "/api/stations")).forEach(put);
-  document.querySelector("#stations").addEventListener("click", async (e) => {
+  (await api("GET", "/api/overview")).forEach(put);
+  cards.addEventListener("click", async (e) => {
     const id = e.target.dataset && e.target.dataset.station;
     if (!id) return;
     try { await api("POST", `/api/stations/${encodeURIComponent(id)}/control`, { action: "halt" }); }
     catch (err) { alert(`halt ${id} refused: ${err.message}`); }
   });
-  const es = new EventSource("/api/events");
-  es.addEventListener("status", (e) => put(JSON.parse(e.data)));
+  const es = new EventSource("/api/overview/events");
+  es.addEventListener("card", (e) => put(JSON.parse(e.data)));
 }
 
 // ---- station page ---------------------------------------------------------------------------
@@ -395,8 +427,11 @@ async function patientPage() {
   const load = async () => renderPatient(await api("GET", path));
   const stations = async () => {
     const sel = document.getElementById("start-station"); if (!sel) return;
-    sel.replaceChildren();
-    (await api("GET", "/api/stations")).filter((s) => s.state === "idle").forEach((s) => sel.appendChild(el("option", { value: s.station }, s.station)));
+    // fetch first, then swap the options at once, keeping the therapist's choice
+    const idle = (await api("GET", "/api/stations")).filter((s) => s.state === "idle");
+    const chosen = sel.value;
+    sel.replaceChildren(...idle.map((s) => el("option", { value: s.station }, s.station)));
+    if (idle.some((s) => s.station === chosen)) sel.value = chosen;
   };
   document.getElementById("rx-form").addEventListener("submit", async (e) => {
     e.preventDefault();
