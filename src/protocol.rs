@@ -82,6 +82,21 @@ fn samples<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
     Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
 }
 
+/// Samples of the cycle that is running, published (put) by the robot to
+/// `<prefix>/<station>/live` while the cycle runs, for the therapists' live trace. Display
+/// only: never learned from, never stored, never a reason to change anything; the cycle's
+/// submission is the record (`proto/README.md`, "Live samples").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LiveMsg {
+    /// The cycle that is running (the pending trajectory's `cycle`).
+    pub cycle: u64,
+    /// Index of the first sample in `m` (0-based, from the start of the cycle).
+    pub first: usize,
+    /// Measured knee adduction moment [Nm] of samples `first, first + 1, ...`.
+    pub m: Vec<f64>,
+}
+
 /// Why [`decode_strict`] refused a JSON document.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 #[error("{}{message}", if path.is_empty() { String::new() } else { format!("{path}: ") })]

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::plant::{KneeType, LegPressPatient, SimulationOptions};
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, TrajectoryMsg};
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, LiveMsg, TrajectoryMsg};
 use crate::service::ZenohSettings;
 use crate::signal::{deinterleave, interleave};
 
@@ -62,6 +62,9 @@ pub enum RobotError {
     #[error("bad answer: {0}")]
     BadAnswer(String),
 }
+
+/// Samples per live message of the running cycle (0.5 s at 0.1 s).
+const LIVE_CHUNK: usize = 5;
 
 /// Per-request timeout before a retry.
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
@@ -201,8 +204,22 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         halted_since = None;
         let msg = run_cycle(&mut patient, &trajectory);
         if opts.speedup > 0.0 {
+            // the cycle runs: its samples go out live as they come (display only), in chunks
             let cycle_s = (trajectory.alpha.len().saturating_sub(1)) as f64 * trajectory.ts;
-            tokio::time::sleep(Duration::from_secs_f64(cycle_s / opts.speedup)).await;
+            let chunks = msg.m.len().div_ceil(LIVE_CHUNK).max(1);
+            let pause = Duration::from_secs_f64(cycle_s / opts.speedup / chunks as f64);
+            for (i, m) in msg.m.chunks(LIVE_CHUNK).enumerate() {
+                tokio::time::sleep(pause).await;
+                let live = LiveMsg {
+                    cycle: msg.cycle,
+                    first: i * LIVE_CHUNK,
+                    m: m.to_vec(),
+                };
+                if let Ok(text) = serde_json::to_string(&live) {
+                    // a lost live sample is no fault: the submission is the record
+                    let _ = session.put(format!("{base}/live"), text).await;
+                }
+            }
         }
         let payload =
             serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;

@@ -24,6 +24,10 @@ pub fn all() -> Vec<(&'static str, String)> {
             pretty(&schema_for!(TrajectoryMsg)),
         ),
         ("cycle.schema.json", pretty(&schema_for!(CycleMsg))),
+        (
+            "live.schema.json",
+            pretty(&schema_for!(crate::protocol::LiveMsg)),
+        ),
         ("error.schema.json", pretty(&schema_for!(ErrorMsg))),
         ("status.schema.json", pretty(&schema_for!(StatusMsg))),
         (

@@ -621,6 +621,15 @@ async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
         .unwrap()
         .is_empty());
     assert_eq!(text(&c, "#card-s2 .progress").await, "idle: no session");
+    // the robot's live samples of the running cycle show on the card as they come
+    let z = session(port).await;
+    let live = serde_json::json!({"cycle": 7, "first": 0, "m": [0.5, 0.8, 1.2, 1.0, 0.7, 0.4]});
+    z.put("rehab/s1/live", live.to_string()).await.unwrap();
+    wait_text(&c, "#card-s1 svg.trace", "live trace", |t| {
+        t.contains("M, cycle 7 (running)")
+    })
+    .await;
+    z.close().await.unwrap();
     screenshot(&c, "clinic-2b-overview-cards").await;
 
     // end it from the station page

@@ -153,6 +153,48 @@ async fn patients_prescriptions_and_sessions_over_http() {
         .await
         .unwrap();
     assert_eq!(report.accepted, 6);
+
+    // live samples of the running cycle 7 reach the overview's card; others are ignored, and
+    // none changes anything at the station
+    let z = common::service::session(run.zenoh_port).await;
+    for body in [
+        r#"{"cycle": 3, "first": 0, "m": [9.0]}"#,
+        r#"{"cycle": 7, "first": 69, "m": [1.0, 2.0, 3.0]}"#,
+        r#"{"cycle": 7, "first": 0, "m": [1.5, 2.5]}"#,
+        r#"{"cycle": 7, "first": 5, "m": [3.5]}"#,
+    ] {
+        z.put("rehab/s1/live", body).await.unwrap();
+    }
+    let card = |cards: Value| {
+        cards
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["status"]["station"] == "s1")
+            .cloned()
+            .unwrap()
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let shown = loop {
+        let c = card(get_json(&base, &vic, "/api/overview").await);
+        let arrived = c["live"]["m"].as_array().is_some_and(|m| m.len() == 6);
+        if arrived || std::time::Instant::now() > deadline {
+            break c;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    };
+    assert_eq!(shown["live"]["cycle"], 7, "{shown}");
+    assert_eq!(
+        shown["live"]["m"],
+        serde_json::json!([1.5, 2.5, null, null, null, 3.5])
+    );
+    assert_eq!(shown["status"]["cycle"], 7);
+    assert_eq!(
+        shown["m"].as_array().unwrap().len(),
+        71,
+        "the last finished cycle"
+    );
+    z.close().await.unwrap();
     let (s, v) = post(Some(&anna), "/api/stations/s1/session/end", "").await;
     assert_eq!(
         (s, v["changed"].as_bool()),

@@ -92,14 +92,21 @@ pub async fn overview_events(
     }))
 }
 
-/// A station's card on the overview: its status and the M trace of its last cycle (the
-/// service sees a cycle once it is finished), with the sample time and the moment alarm.
-fn card(view: &View) -> Value {
+/// A station's card on the overview: its status, the M trace of the running cycle as its
+/// robot publishes it (`live`, when it belongs to the pending cycle) and of the last finished
+/// cycle, with the sample time, the samples per cycle and the moment alarm.
+fn card(h: &StationHandle) -> Value {
+    let view = h.view();
     let last = view.snapshot.recent.last();
+    let live = h.live_trace();
+    let running = (live.cycle == view.trajectory.cycle && !view.trajectory.halt && !live.m.is_empty())
+        .then(|| json!({ "cycle": live.cycle, "m": live.m.iter().map(|v| v.is_finite().then_some(*v)).collect::<Vec<_>>() }));
     json!({
         "status": view.status,
         "ts": view.snapshot.ts,
+        "samples": view.trajectory.alpha.len(),
         "moment_alarm": view.snapshot.moment_alarm,
+        "live": running,
         "m": last.map(|c| c.m.clone()),
         "m_cycle": last.map(|c| c.cycle),
         "m_aborted": last.is_some_and(|c| c.aborted),
@@ -112,7 +119,7 @@ pub async fn overview(State(state): State<Dashboard>, _: Caller) -> Json<Value> 
         .station_ids()
         .iter()
         .filter_map(|id| state.stations.station(id))
-        .map(|h| card(&h.view()))
+        .map(card)
         .collect();
     Json(json!(all))
 }
@@ -126,10 +133,17 @@ pub async fn overview_cards(
     let mut map = StreamMap::new();
     for id in state.station_ids() {
         if let Some(h) = state.stations.station(&id) {
-            map.insert(id, WatchStream::new(h.watch()));
+            // a change of the station or of its live trace
+            let changes = WatchStream::new(h.watch())
+                .map(|_| ())
+                .merge(WatchStream::new(h.watch_live()).map(|_| ()));
+            let h = h.clone();
+            let cards: std::pin::Pin<Box<dyn Stream<Item = Value> + Send>> =
+                Box::pin(changes.map(move |()| card(&h)));
+            map.insert(id, cards);
         }
     }
-    sse(map.filter_map(|(_, view)| Event::default().event("card").json_data(card(&view)).ok()))
+    sse(map.filter_map(|(_, card)| Event::default().event("card").json_data(card).ok()))
 }
 
 /// `GET /api/stations/{id}/events`: server-sent `station` events with the whole detail of

@@ -98,7 +98,7 @@ pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Res
         Some((&login.user, login.role)),
         r#"<h2>Stations</h2>
 <div id="cards" class="cards"></div>
-<p class="hint">Updates live. A card takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station is red like a high alarm. The trace is M of the station's last finished cycle. Halt stops that station's robot at once.</p>"#,
+<p class="hint">Updates live. A card takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station is red like a high alarm. The trace is M of the running cycle as the robot sends it (over the last finished cycle, faded). Halt stops that station's robot at once.</p>"#,
     )
     .into_response()
 }

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use tokio::sync::{mpsc, oneshot, watch};
 
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
+use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, LiveMsg, StatusMsg, TrajectoryMsg};
 use crate::station::{
     admit_robot, Control, ControlError, SessionStart, Station, StationSnapshot, WarmStart,
 };
@@ -21,6 +21,16 @@ pub struct View {
     pub status: StatusMsg,
     /// Limits, reference, latest cycles and figures (shared between readers).
     pub snapshot: Arc<StationSnapshot>,
+}
+
+/// What a station's robot has published of the cycle that is running ([`LiveMsg`]): M [Nm]
+/// per sample so far (NaN where a sample has not arrived). Display only.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LiveTrace {
+    /// The running cycle.
+    pub cycle: u64,
+    /// M per sample so far.
+    pub m: Vec<f64>,
 }
 
 /// Every accepted cycle of a station's active session (for export).
@@ -72,6 +82,7 @@ enum Command {
 pub struct StationHandle {
     tx: mpsc::Sender<Command>,
     view: watch::Receiver<View>,
+    live: Arc<watch::Sender<LiveTrace>>,
 }
 
 fn internal(message: &str) -> ErrorMsg {
@@ -239,7 +250,11 @@ impl StationHandle {
                 slot = Some((station, store));
             }
         });
-        Self { tx, view }
+        Self {
+            tx,
+            view,
+            live: Arc::new(watch::channel(LiveTrace::default()).0),
+        }
     }
 
     /// Submits a finished cycle run by `robot` (as it names itself); resolves once it is
@@ -324,6 +339,46 @@ impl StationHandle {
             .await
             .map_err(|_| ExportError::Stopped)?;
         rx.await.map_err(|_| ExportError::Stopped)?
+    }
+
+    /// Takes the samples `msg` of the running cycle into the live trace, if they belong to it
+    /// (its number is the pending cycle, the station is learning or paused, the samples are
+    /// finite and within the cycle); `false` (ignored) otherwise. Changes nothing else.
+    pub fn live(&self, msg: &LiveMsg) -> bool {
+        let view = self.view();
+        let samples = view.trajectory.alpha.len();
+        let running = !view.trajectory.halt && msg.cycle == view.trajectory.cycle;
+        let fits = msg
+            .first
+            .checked_add(msg.m.len())
+            .is_some_and(|end| end <= samples);
+        if !(running && fits && msg.m.iter().all(|v| v.is_finite())) {
+            return false;
+        }
+        self.live.send_modify(|t| {
+            if t.cycle != msg.cycle {
+                *t = LiveTrace {
+                    cycle: msg.cycle,
+                    m: Vec::new(),
+                };
+            }
+            let end = msg.first + msg.m.len();
+            if t.m.len() < end {
+                t.m.resize(end, f64::NAN);
+            }
+            t.m[msg.first..end].copy_from_slice(&msg.m);
+        });
+        true
+    }
+
+    /// The live trace of the running cycle (empty, or of an earlier cycle, when none).
+    pub fn live_trace(&self) -> LiveTrace {
+        self.live.borrow().clone()
+    }
+
+    /// A receiver that sees every change of the live trace.
+    pub fn watch_live(&self) -> watch::Receiver<LiveTrace> {
+        self.live.subscribe()
     }
 
     /// The current view.

@@ -6,7 +6,7 @@
 
 mod handle;
 
-pub use handle::{ExportError, SessionExport, StationHandle, View};
+pub use handle::{ExportError, LiveTrace, SessionExport, StationHandle, View};
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

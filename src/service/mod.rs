@@ -17,7 +17,7 @@ use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::host::StationHost;
-use crate::protocol::{decode_strict, CycleMsg, ErrorCode, ErrorMsg, MAX_CYCLE_BYTES};
+use crate::protocol::{decode_strict, CycleMsg, ErrorCode, ErrorMsg, LiveMsg, MAX_CYCLE_BYTES};
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -110,6 +110,30 @@ impl Service {
                     if let Some(h) = stations.station(id) {
                         h.robot_presence(robot, sample.kind() == SampleKind::Put)
                             .await;
+                    }
+                }
+            }));
+        }
+        // the robots' live samples of the running cycle (display only)
+        let live = session
+            .declare_subscriber(format!("{prefix}/*/live"))
+            .await
+            .map_err(zerr)?;
+        {
+            let stations = stations.clone();
+            let prefix = prefix.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Ok(sample) = live.recv_async().await {
+                    let Some(h) = station_of(sample.key_expr().as_str(), &prefix)
+                        .and_then(|id| stations.station(id))
+                    else {
+                        continue;
+                    };
+                    if sample.payload().len() > MAX_CYCLE_BYTES {
+                        continue;
+                    }
+                    if let Ok(msg) = decode_strict::<LiveMsg>(&sample.payload().to_bytes()) {
+                        h.live(&msg);
                     }
                 }
             }));

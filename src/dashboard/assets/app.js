@@ -130,14 +130,20 @@ function progressText(s) {
   return `set ${p.set} of ${p.sets} · repetition ${p.repetition} of ${p.repetitions}`;
 }
 
-// A small plot of the last finished cycle's M (the service sees a cycle when it ends)
+// A small plot of M: the running cycle as its robot publishes it (live), over the last
+// finished cycle (faded); the finished cycle alone between cycles.
 function trace(svg, d) {
-  const s = d.status;
-  if (!d.m || !d.m.length) { plot(svg, { title: "M, last cycle", xlabel: "t [s]", ylabel: "M [Nm]", series: [] }); return; }
-  plot(svg, { title: `M, cycle ${d.m_cycle}` + (d.m_aborted ? " (aborted)" : ""), xlabel: "t [s]", ylabel: "M [Nm]",
-    series: [{ x: d.m.map((_, k) => k * d.ts), y: d.m, color: COLORS.m, width: 2 }],
-    hlines: [{ y: 0, color: COLORS.ref, dash: "4 3" }, { y: d.moment_alarm, color: "#a4161a", edge: true }, { y: -d.moment_alarm, color: "#a4161a", edge: true }] });
-  svg.dataset.state = s.state;
+  const span = { x: [0, (d.samples - 1) * d.ts], y: [null, null], color: "none" };
+  const hlines = [{ y: 0, color: COLORS.ref, dash: "4 3" }, { y: d.moment_alarm, color: "#a4161a", edge: true }, { y: -d.moment_alarm, color: "#a4161a", edge: true }];
+  if (!d.live && !(d.m && d.m.length)) { plot(svg, { title: "M: no cycle yet", xlabel: "t [s]", ylabel: "M [Nm]", series: [] }); return; }
+  const series = [span];
+  if (d.m && d.m.length) series.push({ x: d.m.map((_, k) => k * d.ts), y: d.m, color: COLORS.m, width: d.live ? 1 : 2, opacity: d.live ? 0.3 : 1 });
+  let title = "M: no cycle yet";
+  if (d.live) {
+    series.push({ x: d.live.m.map((_, k) => k * d.ts), y: d.live.m, color: COLORS.m, width: 2 });
+    title = `M, cycle ${d.live.cycle} (running)`;
+  } else if (d.m && d.m.length) title = `M, cycle ${d.m_cycle}` + (d.m_aborted ? " (aborted)" : "");
+  plot(svg, { title, xlabel: "t [s]", ylabel: "M [Nm]", series, hlines });
 }
 
 // One card per station: patient, session progress, the last cycle's M trace, state and
