@@ -321,6 +321,37 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         None
     );
 
+    // its live samples reach station 1 through the router, never station 2
+    let live = |station: &str| {
+        let v = service.station(station).unwrap().view();
+        serde_json::json!({"cycle": v.trajectory.cycle, "first": 0, "m": [0.25, 0.5]}).to_string()
+    };
+    robot
+        .put("rehab/station-2/live", live("station-2"))
+        .await
+        .unwrap();
+    robot
+        .put("rehab/station-1/live", live("station-1"))
+        .await
+        .unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while service.station("station-1").unwrap().live_trace().m != [0.25, 0.5] {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "live samples of station 1 did not arrive"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(
+        service
+            .station("station-2")
+            .unwrap()
+            .live_trace()
+            .m
+            .is_empty(),
+        "station 1's certificate published to station 2"
+    );
+
     // it may follow station 1's status, not station 2's
     let own_status = robot
         .declare_subscriber("rehab/station-1/status")
