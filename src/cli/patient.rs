@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
-use rehab_ilc::app::{open_store, ServeConfig};
 use rehab_ilc::problem::LawName;
 use rehab_ilc::station::{change_prescription, register_patient, Prescription};
 use rehab_ilc::storage::PatientStore;
@@ -115,17 +114,7 @@ fn describe(rx: &Prescription) -> String {
 }
 
 fn run_inner(args: &PatientArgs) -> Result<(), String> {
-    let config = match &args.config {
-        None => ServeConfig::default(),
-        Some(path) => std::fs::read_to_string(path)
-            .map_err(|e| format!("{}: {e}", path.display()))
-            .and_then(|t| ServeConfig::from_toml(&t))?,
-    };
-    let mut store = open_store(&config).map_err(|e| e.to_string())?;
-    let by = format!(
-        "cli:{}",
-        std::env::var("USER").unwrap_or_else(|_| "unknown".into())
-    );
+    let (mut store, by) = super::service_store(args.config.as_deref())?;
     let parse = |text: &str| serde_json::from_str::<Prescription>(text).map_err(|e| e.to_string());
     match &args.command {
         PatientCommand::Add { pseudonym, rx } => {

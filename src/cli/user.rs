@@ -6,7 +6,6 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand, ValueEnum};
 use rehab_ilc::accounts::{self, Role};
-use rehab_ilc::app::{open_store, ServeConfig};
 use rehab_ilc::storage::AccountStore;
 
 /// Arguments of `rehab-ilc user`.
@@ -92,17 +91,7 @@ pub fn run(args: &UserArgs) -> ExitCode {
 }
 
 fn run_inner(args: &UserArgs) -> Result<(), String> {
-    let config = match &args.config {
-        None => ServeConfig::default(),
-        Some(path) => std::fs::read_to_string(path)
-            .map_err(|e| format!("{}: {e}", path.display()))
-            .and_then(|t| ServeConfig::from_toml(&t))?,
-    };
-    let mut store = open_store(&config).map_err(|e| e.to_string())?;
-    let by = format!(
-        "cli:{}",
-        std::env::var("USER").unwrap_or_else(|_| "unknown".into())
-    );
+    let (mut store, by) = super::service_store(args.config.as_deref())?;
     match &args.command {
         UserCommand::Add { name, role } => {
             let password = read_password()?;

@@ -35,6 +35,16 @@ pub(super) fn parse<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     decode_strict(body).map_err(|e| ApiError::Malformed(e.to_string()))
 }
 
+/// A station's refusal or fault as the API's error: `refused` (422) naming the field,
+/// `storage` or `internal` (500).
+pub(super) fn control_error(e: ControlError) -> ApiError {
+    match e {
+        ControlError::Refused { field, message } => ApiError::Refused { field, message },
+        ControlError::Store(e) => ApiError::Storage(e.to_string()),
+        ControlError::Internal(e) => ApiError::Internal(e),
+    }
+}
+
 /// `GET /api/me`: who is logged in, the role, and the CSRF token for the page's requests.
 pub async fn me(Caller(login): Caller) -> Json<Value> {
     Json(json!({ "user": login.user, "role": login.role, "csrf": login.csrf }))
@@ -78,18 +88,28 @@ pub async fn overview_events(
     State(state): State<Dashboard>,
     _: Caller,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
-    let mut map = StreamMap::new();
-    for id in state.station_ids() {
-        if let Some(h) = state.stations.station(&id) {
-            map.insert(id, WatchStream::new(h.watch()));
-        }
-    }
+    let map = per_station(&state, |h| WatchStream::new(h.watch()));
     sse(map.filter_map(|(_, view)| {
         Event::default()
             .event("status")
             .json_data(&view.status)
             .ok()
     }))
+}
+
+/// Every hosted station's stream `of(handle)`, merged and keyed by station id.
+fn per_station<S: Stream + Unpin>(
+    state: &Dashboard,
+    of: impl Fn(&StationHandle) -> S,
+) -> StreamMap<String, S> {
+    let mut map = StreamMap::new();
+    for id in state.station_ids() {
+        if let Some(h) = state.stations.station(&id) {
+            let s = of(h);
+            map.insert(id, s);
+        }
+    }
+    map
 }
 
 /// A station's card on the overview: its status, the M trace of the running cycle as its
@@ -130,19 +150,16 @@ pub async fn overview_cards(
     State(state): State<Dashboard>,
     _: Caller,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
-    let mut map = StreamMap::new();
-    for id in state.station_ids() {
-        if let Some(h) = state.stations.station(&id) {
-            // a change of the station or of its live trace
-            let changes = WatchStream::new(h.watch())
-                .map(|_| ())
-                .merge(WatchStream::new(h.watch_live()).map(|_| ()));
-            let h = h.clone();
-            let cards: std::pin::Pin<Box<dyn Stream<Item = Value> + Send>> =
-                Box::pin(changes.map(move |()| card(&h)));
-            map.insert(id, cards);
-        }
-    }
+    let map = per_station(&state, |h| {
+        // a change of the station or of its live trace
+        let changes = WatchStream::new(h.watch())
+            .map(|_| ())
+            .merge(WatchStream::new(h.watch_live()).map(|_| ()));
+        let h = h.clone();
+        let cards: std::pin::Pin<Box<dyn Stream<Item = Value> + Send>> =
+            Box::pin(changes.map(move |()| card(&h)));
+        cards
+    });
     sse(map.filter_map(|(_, card)| Event::default().event("card").json_data(card).ok()))
 }
 
@@ -175,11 +192,10 @@ pub async fn control(
     let h = handle(&state, &id)?;
     may_act(&login, &headers)?;
     let command: Control = parse(&body)?;
-    let changed = h.control(command, &login.user).await.map_err(|e| match e {
-        ControlError::Refused { field, message } => ApiError::Refused { field, message },
-        ControlError::Store(e) => ApiError::Storage(e.to_string()),
-        ControlError::Internal(e) => ApiError::Internal(e),
-    })?;
+    let changed = h
+        .control(command, &login.user)
+        .await
+        .map_err(control_error)?;
     let view = h.view();
     Ok(Json(
         json!({ "changed": changed, "status": view.status, "snapshot": *view.snapshot }),

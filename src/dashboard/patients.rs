@@ -9,22 +9,14 @@ use axum::Json;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use super::api::{handle, parse};
+use super::api::{control_error, handle, parse};
 use super::auth::{blocking, may_act, ApiError, Caller};
 use super::Dashboard;
 use crate::law::MOMENT_CRITERION;
 use crate::station::{
-    change_prescription, register_patient, ControlError, Prescription, SessionStart, WarmStart,
+    change_prescription, register_patient, Prescription, SessionStart, WarmStart,
 };
 use crate::storage::{PatientRecord, PatientStore, SessionSummary};
-
-fn control_error(e: ControlError) -> ApiError {
-    match e {
-        ControlError::Refused { field, message } => ApiError::Refused { field, message },
-        ControlError::Store(e) => ApiError::Storage(e.to_string()),
-        ControlError::Internal(e) => ApiError::Internal(e),
-    }
-}
 
 fn prescription_of(r: &PatientRecord) -> Result<Prescription, ApiError> {
     serde_json::from_str(&r.prescription).map_err(|e| ApiError::Storage(e.to_string()))

@@ -58,7 +58,11 @@ pub enum ExportError {
     Stopped,
 }
 
-type ControlReply = oneshot::Sender<Result<bool, ControlError>>;
+/// A therapist's action: runs on the station and its store, and returns how to answer; the
+/// answer is sent once the station's new view is published (a caller reading the view after
+/// the answer sees the action's effect).
+type Action = Box<dyn FnOnce(&mut Station, &mut dyn Store) -> Answer + Send>;
+type Answer = Box<dyn FnOnce() + Send>;
 
 enum Command {
     Submit(
@@ -67,13 +71,9 @@ enum Command {
         oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>,
     ),
     Robot(String, bool),
-    Control(Control, String, ControlReply),
-    StartSession(
-        SessionStart,
-        String,
-        oneshot::Sender<Result<WarmStart, ControlError>>,
-    ),
-    EndSession(String, ControlReply),
+    /// A therapist's action on the station and its store, answering through its own reply
+    /// channel (dropped unanswered if it panics: the caller sees the task stopped).
+    Act(Action),
     Export(oneshot::Sender<Result<SessionExport, ExportError>>),
 }
 
@@ -161,71 +161,16 @@ impl StationHandle {
                         }
                         publish(&view_tx, &station);
                     }
-                    Command::Control(command, user, reply) => {
-                        let Some((st, sto, result)) =
-                            off_runtime(station, store, move |st, sto| {
-                                let r = st.control(&command, &user, sto);
-                                match &r {
-                                    Ok(changed) => tracing::info!(
-                                        station = st.id(),
-                                        user = %user,
-                                        action = %command.action().as_str(),
-                                        changed,
-                                        "control"
-                                    ),
-                                    Err(e) => tracing::warn!(
-                                        station = st.id(),
-                                        user = %user,
-                                        action = %command.action().as_str(),
-                                        error = %e,
-                                        "control refused"
-                                    ),
-                                }
-                                r
-                            })
-                            .await
+                    Command::Act(action) => {
+                        // a therapist's action; it answers through its own reply channel
+                        let Some((st, sto, answer)) =
+                            off_runtime(station, store, move |st, sto| action(st, sto)).await
                         else {
-                            let _ = reply
-                                .send(Err(ControlError::Internal("station task panicked".into())));
                             break;
                         };
                         (station, store) = (st, sto);
                         publish(&view_tx, &station);
-                        let _ = reply.send(result);
-                    }
-                    Command::StartSession(start, user, reply) => {
-                        let Some((st, sto, result)) =
-                            off_runtime(station, store, move |st, sto| {
-                                let r = st.start_session(&start, &user, sto);
-                                tracing::info!(station = st.id(), user = %user, patient = %start.patient, ok = r.is_ok(), "session start");
-                                r
-                            })
-                            .await
-                        else {
-                            let _ = reply
-                                .send(Err(ControlError::Internal("station task panicked".into())));
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        publish(&view_tx, &station);
-                        let _ = reply.send(result);
-                    }
-                    Command::EndSession(user, reply) => {
-                        let Some((st, sto, result)) =
-                            off_runtime(station, store, move |st, sto| {
-                                let r = st.end_session(&user, sto);
-                                tracing::info!(station = st.id(), user = %user, ok = r.is_ok(), "session end");
-                                r
-                            })
-                            .await
-                        else {
-                            let _ = reply
-                                .send(Err(ControlError::Internal("station task panicked".into())));
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        publish(&view_tx, &station);
-                        let _ = reply.send(result);
+                        answer();
                     }
                     Command::Export(reply) => {
                         // every cycle, from the store (memory holds only the latest)
@@ -292,16 +237,41 @@ impl StationHandle {
         Ok(view.trajectory.clone())
     }
 
-    /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves
-    /// once it is stored. `Ok(false)`: it changed nothing.
-    pub async fn control(&self, command: Control, user: &str) -> Result<bool, ControlError> {
+    /// Runs `f` on the station and its store in the station's task, in order with its
+    /// submissions; resolves with its answer once it is stored.
+    async fn act<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Station, &mut dyn Store) -> Result<T, ControlError> + Send + 'static,
+    ) -> Result<T, ControlError> {
         let stopped = || ControlError::Internal("station task stopped".into());
         let (tx, rx) = oneshot::channel();
+        let action: Action = Box::new(move |st, sto| {
+            let result = f(st, sto);
+            Box::new(move || {
+                let _ = tx.send(result);
+            })
+        });
         self.tx
-            .send(Command::Control(command, user.to_string(), tx))
+            .send(Command::Act(action))
             .await
             .map_err(|_| stopped())?;
         rx.await.map_err(|_| stopped())?
+    }
+
+    /// Applies a therapist's command on behalf of `user` (see [`Station::control`]); resolves
+    /// once it is stored. `Ok(false)`: it changed nothing.
+    pub async fn control(&self, command: Control, user: &str) -> Result<bool, ControlError> {
+        let user = user.to_string();
+        self.act(move |st, sto| {
+            let r = st.control(&command, &user, sto);
+            let action = command.action().as_str();
+            match &r {
+                Ok(changed) => tracing::info!(station = st.id(), user = %user, action = %action, changed, "control"),
+                Err(e) => tracing::warn!(station = st.id(), user = %user, action = %action, error = %e, "control refused"),
+            }
+            r
+        })
+        .await
     }
 
     /// Starts a session on this idle station on behalf of `user` (see
@@ -311,24 +281,24 @@ impl StationHandle {
         start: SessionStart,
         user: &str,
     ) -> Result<WarmStart, ControlError> {
-        let stopped = || ControlError::Internal("station task stopped".into());
-        let (tx, rx) = oneshot::channel();
-        self.tx
-            .send(Command::StartSession(start, user.to_string(), tx))
-            .await
-            .map_err(|_| stopped())?;
-        rx.await.map_err(|_| stopped())?
+        let user = user.to_string();
+        self.act(move |st, sto| {
+            let r = st.start_session(&start, &user, sto);
+            tracing::info!(station = st.id(), user = %user, patient = %start.patient, ok = r.is_ok(), "session start");
+            r
+        })
+        .await
     }
 
     /// Ends the active session on behalf of `user`; `Ok(false)` when the station was idle.
     pub async fn end_session(&self, user: &str) -> Result<bool, ControlError> {
-        let stopped = || ControlError::Internal("station task stopped".into());
-        let (tx, rx) = oneshot::channel();
-        self.tx
-            .send(Command::EndSession(user.to_string(), tx))
-            .await
-            .map_err(|_| stopped())?;
-        rx.await.map_err(|_| stopped())?
+        let user = user.to_string();
+        self.act(move |st, sto| {
+            let r = st.end_session(&user, sto);
+            tracing::info!(station = st.id(), user = %user, ok = r.is_ok(), "session end");
+            r
+        })
+        .await
     }
 
     /// Every accepted cycle of the active session, in order.
