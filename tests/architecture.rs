@@ -6,6 +6,8 @@
 //!   storage module, or uses `zenoh`, `axum`, `tokio` or `rusqlite`;
 //! - the station logic (`src/station`) uses `zenoh` or `axum`, or a concrete store
 //!   (`SqliteStore`, `rusqlite`, `crate::storage::sqlite`);
+//! - the storage (`src/storage`) reaches the station logic, the host, an adapter, the
+//!   composition root or the accounts' rules (it writes what it is given);
 //! - the service (`src/service`) reaches the dashboard, or the dashboard the service.
 //!
 //! What counts as a use: a `crate::` path (in a `use` or in code, `use crate::{a, b::c}`
@@ -58,6 +60,14 @@ const RULES: &[Rule] = &[
         modules: &["storage::sqlite", "service", "dashboard", "app"],
         crates: &["zenoh", "axum", "rusqlite"],
         names: &["SqliteStore"],
+    },
+    Rule {
+        // the store writes what it is given: it knows no station rule, no adapter
+        layer: "storage",
+        scope: &["src/storage/"],
+        modules: &["station", "host", "service", "dashboard", "app", "accounts"],
+        crates: &["zenoh", "axum"],
+        names: &[],
     },
     Rule {
         layer: "service",

@@ -470,7 +470,8 @@ impl Store for SqliteStore {
             )
             .map_err(err)?;
         let carried = match carried_from {
-            Some(from) => patients::carryover_of(&self.conn, from, crate::station::KEEP_HISTORY)?,
+            // every learned cycle it carried over; the learner keeps what it needs
+            Some(from) => patients::carryover_of(&self.conn, from, usize::MAX)?,
             None => None,
         };
         Ok(Some(StoredSession {
