@@ -188,17 +188,37 @@ impl Station {
         store: &mut dyn Store,
     ) -> Result<bool, ControlError> {
         let result = self.apply_control(command, user, store);
-        if let Err(ControlError::Refused { field, message }) = &result {
-            let tried = AuditEntry::new(
+        self.record_refusal(
+            &result,
+            user,
+            &json(command),
+            &command.action().as_str(),
+            store,
+        );
+        result
+    }
+
+    /// If `result` is a refusal, records it in the audit trail as `refused`: who (`user`)
+    /// tried what (`tried`, the action `what`), and why; if even that cannot be stored, the
+    /// refusal is still the answer.
+    pub(super) fn record_refusal<T>(
+        &self,
+        result: &Result<T, ControlError>,
+        user: &str,
+        tried: &str,
+        what: &str,
+        store: &mut dyn Store,
+    ) {
+        if let Err(ControlError::Refused { field, message }) = result {
+            let entry = AuditEntry::new(
                 user,
                 self.id(),
                 AuditAction::Refused,
-                json(command),
-                format!("{}: {field}: {message}", command.action().as_str()),
+                tried.to_string(),
+                format!("{what}: {field}: {message}"),
             );
-            let _ = store.record_action(&tried, &[]);
+            let _ = store.record_action(&entry, &[]);
         }
-        result
     }
 
     fn apply_control(

@@ -56,17 +56,8 @@ impl Station {
         store: &mut dyn Store,
     ) -> Result<WarmStart, ControlError> {
         let result = self.try_start_session(start, user, store);
-        if let Err(ControlError::Refused { field, message }) = &result {
-            // who tried what, and why it was refused (as for every control)
-            let tried = AuditEntry::new(
-                user,
-                self.id(),
-                AuditAction::Refused,
-                format!("session of {}", start.patient),
-                format!("session_start: {field}: {message}"),
-            );
-            let _ = store.record_action(&tried, &[]);
-        }
+        let tried = format!("session of {}", start.patient);
+        self.record_refusal(&result, user, &tried, "session_start", store);
         result
     }
 
