@@ -120,6 +120,14 @@ async fn request_patiently(
     loop {
         match request(session, key, payload.clone()).await? {
             Answer::Trajectory(t) => return Ok(t),
+            // a fault of the service, not of the cycle (`proto/README.md`): send it again
+            Answer::Refused(e) if matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) => {
+                if start.elapsed() > patience {
+                    return Err(RobotError::Refused(e));
+                }
+                *retries += 1;
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
             Answer::Refused(e) => return Err(RobotError::Refused(e)),
             Answer::Silent => {
                 if start.elapsed() > patience {

@@ -26,33 +26,6 @@ use rehab_ilc::service::ZenohSettings;
 const INSTALL: &str = "install it with `cargo install zenohd --version 1.10.2 --locked` \
      (the zenoh version of Cargo.lock; .ci/run does this) or point ZENOHD at the binary";
 
-/// The zenohd binary: `$ZENOHD`, `zenohd` on `PATH`, `$CARGO_HOME/bin/zenohd`.
-fn zenohd_binary() -> PathBuf {
-    if let Some(p) = std::env::var_os("ZENOHD").filter(|p| !p.is_empty()) {
-        let p = PathBuf::from(p);
-        assert!(
-            p.is_file(),
-            "ZENOHD={} is not a file; {INSTALL}",
-            p.display()
-        );
-        return p;
-    }
-    let on_path = std::env::var_os("PATH")
-        .map(|paths| std::env::split_paths(&paths).collect::<Vec<_>>())
-        .unwrap_or_default();
-    let cargo_home = std::env::var_os("CARGO_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cargo")));
-    on_path
-        .into_iter()
-        .chain(cargo_home.map(|h| h.join("bin")))
-        .map(|dir| dir.join("zenohd"))
-        .find(|p| p.is_file())
-        .unwrap_or_else(|| {
-            panic!("no zenohd binary (ZENOHD unset, none on PATH or in $CARGO_HOME/bin); {INSTALL}")
-        })
-}
-
 /// A running zenohd, killed when dropped.
 struct Zenohd {
     child: Child,
@@ -65,7 +38,7 @@ impl Zenohd {
     /// loopback port and waits until it accepts connections; a port taken in between is
     /// retried on another.
     async fn start(dir: &Path, tls: &Path) -> Self {
-        let binary = zenohd_binary();
+        let binary = common::zenohd::binary();
         let version = Command::new(&binary).arg("--version").output();
         eprintln!(
             "{}: {}",

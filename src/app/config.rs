@@ -9,6 +9,7 @@ use crate::limits::InputLimits;
 use crate::problem::LimitsSpec;
 use crate::service::ZenohSettings;
 use crate::station::{StationId, StationSpec};
+use crate::storage::PgSettings;
 
 /// The whole service configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,6 +24,9 @@ pub struct ServeConfig {
     /// Directory of the SQLite database `rehab-ilc.sqlite` (default `./data`).
     #[serde(default = "default_data_dir")]
     pub data_dir: PathBuf,
+    /// The database (`[storage]`; default SQLite in `data_dir`).
+    #[serde(default)]
+    pub storage: StorageSettings,
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohSettings,
@@ -35,6 +39,83 @@ pub struct ServeConfig {
     /// Hosted stations (`[[station]]` blocks).
     #[serde(default, rename = "station")]
     pub stations: Vec<StationSpec>,
+}
+
+/// Where the record is kept: SQLite in `data_dir` (the default), or a PostgreSQL database
+/// shared by several instances (`deploy/ha.md`). The password is never in the configuration:
+/// it is read from `password_file`, else from the environment variable
+/// `REHAB_ILC_PG_PASSWORD`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StorageSettings {
+    /// libpq-style connection string without a password, e.g.
+    /// `host=db1 port=5432 user=rehab dbname=rehab`.
+    #[serde(default)]
+    pub postgres: Option<String>,
+    /// File holding the PostgreSQL password (its first line).
+    #[serde(default)]
+    pub password_file: Option<PathBuf>,
+    /// How long a station's lease lasts without renewal [ms] (default 2000): an instance that
+    /// stops renewing loses its stations this long after its last renewal.
+    #[serde(default = "default_lease_ms")]
+    pub lease_ms: u64,
+    /// How often the owner renews its leases and the instances rebalance [ms] (default 500).
+    #[serde(default = "default_renew_ms")]
+    pub renew_ms: u64,
+}
+
+/// The environment variable of the PostgreSQL password.
+pub const PASSWORD_ENV: &str = "REHAB_ILC_PG_PASSWORD";
+
+fn default_lease_ms() -> u64 {
+    2000
+}
+fn default_renew_ms() -> u64 {
+    500
+}
+
+impl Default for StorageSettings {
+    fn default() -> Self {
+        Self {
+            postgres: None,
+            password_file: None,
+            lease_ms: default_lease_ms(),
+            renew_ms: default_renew_ms(),
+        }
+    }
+}
+
+impl StorageSettings {
+    /// The PostgreSQL settings, with the password from its file or the environment; `None`
+    /// for SQLite.
+    pub fn postgres(&self) -> Result<Option<PgSettings>, String> {
+        let Some(conninfo) = &self.postgres else {
+            return Ok(None);
+        };
+        let password = match &self.password_file {
+            Some(path) => Some(
+                std::fs::read_to_string(path)
+                    .map_err(|e| format!("storage.password_file {}: {e}", path.display()))?
+                    .lines()
+                    .next()
+                    .unwrap_or_default()
+                    .to_string(),
+            ),
+            None => std::env::var(PASSWORD_ENV).ok(),
+        };
+        let settings = PgSettings {
+            conninfo: conninfo.clone(),
+            password,
+        };
+        settings.config().map_err(|e| e.0)?;
+        if self.renew_ms == 0 || self.renew_ms * 2 > self.lease_ms {
+            return Err(format!(
+                "storage: renew_ms ({}) must be positive and at most half of lease_ms ({})",
+                self.renew_ms, self.lease_ms
+            ));
+        }
+        Ok(Some(settings))
+    }
 }
 
 fn default_prefix() -> String {
@@ -62,6 +143,7 @@ impl Default for ServeConfig {
             prefix: default_prefix(),
             instance: default_instance(),
             data_dir: default_data_dir(),
+            storage: StorageSettings::default(),
             zenoh: ZenohSettings::default(),
             device: None,
             dashboard: DashboardSettings::default(),

@@ -6,16 +6,19 @@
 
 mod config;
 
-pub use config::ServeConfig;
+pub use config::{ServeConfig, StorageSettings, PASSWORD_ENV};
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
 
 use thiserror::Error;
 
 use crate::dashboard::{Dashboard, DashboardSettings};
+use crate::host::ownership::{LeaseSettings, Ownership};
 use crate::host::{HostError, StationHandle, StationHost};
 use crate::service::{Service, ServiceError};
-use crate::storage::{SharedStore, SqliteStore, StoreError};
+use crate::storage::{Fence, LeaseStore, PgLeases, PgStore, SharedStore, SqliteStore, StoreError};
 
 /// File name of the database inside `data_dir`.
 pub const DATABASE: &str = "rehab-ilc.sqlite";
@@ -42,27 +45,87 @@ pub fn database_path(config: &ServeConfig) -> PathBuf {
     config.data_dir.join(DATABASE)
 }
 
-/// Opens the database of `config` (SQLite, created if needed), shared by stations and
-/// dashboard.
+/// Opens the database of `config` (SQLite, created if needed, or PostgreSQL), shared by
+/// stations and dashboard. Blocks; call it off the async threads.
 pub fn open_store(config: &ServeConfig) -> Result<SharedStore, StoreError> {
-    Ok(SharedStore::new(SqliteStore::open(&database_path(config))?))
+    match config.storage.postgres().map_err(StoreError)? {
+        None => Ok(SharedStore::new(SqliteStore::open(&database_path(config))?)),
+        Some(pg) => Ok(SharedStore::new(PgStore::open(&pg, None)?)),
+    }
+}
+
+/// Where `config` keeps its record, for people: the SQLite file or the PostgreSQL database.
+pub fn database_name(config: &ServeConfig) -> String {
+    match &config.storage.postgres {
+        None => database_path(config).display().to_string(),
+        Some(conninfo) => format!("postgres ({conninfo})"),
+    }
 }
 
 /// A running service: the hosted stations and their Zenoh adapter.
 pub struct App {
     host: StationHost,
     service: Service,
+    ownership: Option<Arc<Ownership>>,
 }
 
 impl App {
     /// Opens the database and every station (resuming stored sessions), then starts the
-    /// Zenoh service over them. Must run inside a tokio runtime.
+    /// Zenoh service over them. On PostgreSQL the instance hosts the stations it holds the
+    /// lease of ([`crate::host::ownership`]). Must run inside a tokio runtime.
     pub async fn start(config: &ServeConfig) -> Result<Self, StartError> {
         let device = config.device_limits().map_err(StartError::Config)?;
-        let host = StationHost::open(&config.stations, &device, open_store(config)?)?;
-        let service =
-            Service::start(&config.zenoh, &config.prefix, &config.instance, &host).await?;
-        Ok(Self { host, service })
+        let Some(pg) = config.storage.postgres().map_err(StartError::Config)? else {
+            let host = StationHost::open(&config.stations, &device, open_store(config)?)?;
+            let service =
+                Service::start(&config.zenoh, &config.prefix, &config.instance, &host, None)
+                    .await?;
+            return Ok(Self {
+                host,
+                service,
+                ownership: None,
+            });
+        };
+        let fence = Fence::new(&config.instance);
+        let layout =
+            serde_json::json!({ "stations": config.stations, "device": config.device }).to_string();
+        let opened = {
+            let fence = fence.clone();
+            tokio::task::spawn_blocking(move || -> Result<_, StoreError> {
+                let store = PgStore::open(&pg, Some(fence.clone()))?;
+                let mut leases = PgLeases::open(&pg, fence)?;
+                leases.claim_layout(&layout)?;
+                Ok((store, leases))
+            })
+            .await
+            .map_err(|e| StartError::Config(e.to_string()))??
+        };
+        let (store, leases) = opened;
+        let host = StationHost::shared(&config.stations, &device, SharedStore::new(store))?;
+        let settings = LeaseSettings {
+            lease: Duration::from_millis(config.storage.lease_ms),
+            renew: Duration::from_millis(config.storage.renew_ms),
+        };
+        let ownership = Arc::new(Ownership::start(
+            host.clone(),
+            Box::new(leases),
+            fence,
+            settings,
+            tokio::runtime::Handle::current(),
+        ));
+        let service = Service::start(
+            &config.zenoh,
+            &config.prefix,
+            &config.instance,
+            &host,
+            Some(ownership.clone()),
+        )
+        .await?;
+        Ok(Self {
+            host,
+            service,
+            ownership: Some(ownership),
+        })
     }
 
     /// The hosted stations.
@@ -71,7 +134,7 @@ impl App {
     }
 
     /// A hosted station.
-    pub fn station(&self, id: &str) -> Option<&StationHandle> {
+    pub fn station(&self, id: &str) -> Option<StationHandle> {
         self.host.station(id)
     }
 
@@ -85,8 +148,12 @@ impl App {
         Dashboard::new(self.host.clone(), settings)
     }
 
-    /// Stops the Zenoh service.
+    /// Hands the stations over to the other instances (on PostgreSQL: their leases are
+    /// released once their queued commands are done), then stops the Zenoh service.
     pub async fn close(self) {
+        if let Some(ownership) = self.ownership {
+            let _ = tokio::task::spawn_blocking(move || ownership.shutdown()).await;
+        }
         self.service.close().await;
     }
 }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Args;
-use rehab_ilc::app::{database_path, open_store, App, ServeConfig};
+use rehab_ilc::app::{database_name, open_store, App, ServeConfig};
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::robot::{run_robot, RobotOptions};
 use rehab_ilc::service::ZenohSettings;
@@ -106,7 +106,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             service.station_ids().join(", "),
             config.zenoh.listen,
             config.prefix,
-            database_path(&config).display()
+            database_name(&config)
         );
         if config.dashboard.enabled {
             let listener = match tokio::net::TcpListener::bind(&config.dashboard.listen).await {
@@ -204,7 +204,7 @@ fn demo_welcome(config: &ServeConfig, addr: &str) {
         println!(
             "Log in with an account of {} (the demo account's password was shown at its first \
              start; `rehab-ilc user add demo --role admin` sets another).",
-            database_path(config).display()
+            database_name(config)
         );
     }
 }

@@ -22,7 +22,7 @@ use crate::protocol::decode_strict;
 use crate::station::{Control, ControlError};
 use crate::storage::{AccountStore, AuditEntry, Store};
 
-pub(super) fn handle<'a>(state: &'a Dashboard, id: &str) -> Result<&'a StationHandle, ApiError> {
+pub(super) fn handle(state: &Dashboard, id: &str) -> Result<StationHandle, ApiError> {
     state
         .stations
         .station(id)
@@ -105,7 +105,7 @@ fn per_station<S: Stream + Unpin>(
     let mut map = StreamMap::new();
     for id in state.station_ids() {
         if let Some(h) = state.stations.station(&id) {
-            let s = of(h);
+            let s = of(&h);
             map.insert(id, s);
         }
     }
@@ -139,7 +139,7 @@ pub async fn overview(State(state): State<Dashboard>, _: Caller) -> Json<Value> 
         .station_ids()
         .iter()
         .filter_map(|id| state.stations.station(id))
-        .map(card)
+        .map(|h| card(&h))
         .collect();
     Json(json!(all))
 }

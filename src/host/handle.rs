@@ -75,6 +75,8 @@ enum Command {
     /// channel (dropped unanswered if it panics: the caller sees the task stopped).
     Act(Action),
     Export(oneshot::Sender<Result<SessionExport, ExportError>>),
+    /// Ends the task once the commands queued before it are done.
+    Stop(oneshot::Sender<()>),
 }
 
 /// Handle of a running station task.
@@ -121,6 +123,11 @@ impl StationHandle {
                     break;
                 };
                 match cmd {
+                    Command::Stop(done) => {
+                        drop((station, store));
+                        let _ = done.send(());
+                        break;
+                    }
                     Command::Submit(msg, robot, reply) => {
                         let cycle = msg.cycle;
                         let before = station.accepted().last().map(|c| c.msg.cycle);
@@ -215,6 +222,15 @@ impl StationHandle {
             .await
             .map_err(|_| internal("station task stopped"))?;
         rx.await.map_err(|_| internal("station task stopped"))?
+    }
+
+    /// Ends the station's task once the commands queued before are done; later commands
+    /// are answered `internal` ("station task stopped").
+    pub async fn stop(&self) {
+        let (tx, rx) = oneshot::channel();
+        if self.tx.send(Command::Stop(tx)).await.is_ok() {
+            let _ = rx.await;
+        }
     }
 
     /// Records that `robot`'s liveliness token appeared or vanished.

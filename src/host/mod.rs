@@ -3,15 +3,23 @@
 //! ([`crate::dashboard`]) reach stations only through these handles, so a control and a
 //! submission never interleave. Knows nothing of Zenoh or HTTP; the store is whatever
 //! backend the composition root hands it.
+//!
+//! Alone on its database the host hosts every configured station from the start
+//! ([`StationHost::open`]). Sharing a database with other instances ([`StationHost::shared`])
+//! it hosts the stations it holds the lease of: [`ownership`] adopts and releases them, and
+//! the adapters follow [`StationHost::watch_hosted`].
 
 mod handle;
+pub mod ownership;
 
 pub use handle::{ExportError, LiveTrace, SessionExport, StationHandle, View};
 
-use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::Instant;
 
 use thiserror::Error;
+use tokio::sync::watch;
 
 use crate::limits::InputLimits;
 use crate::station::{Station, StationConfig, StationError, StationSpec};
@@ -31,10 +39,16 @@ pub enum HostError {
     Store(#[from] StoreError),
 }
 
-/// Every hosted station by id (sorted), shared by the adapters.
+/// The configured stations and those hosted here (by id, sorted), shared by the adapters.
 #[derive(Clone)]
 pub struct StationHost {
-    stations: Arc<BTreeMap<String, StationHandle>>,
+    configs: Arc<BTreeMap<String, StationConfig>>,
+    device: InputLimits,
+    hosted: Arc<RwLock<BTreeMap<String, StationHandle>>>,
+    hosted_ids: Arc<watch::Sender<BTreeSet<String>>>,
+    /// Until when this instance's leases are surely its own (`None`: no leases, alone on its
+    /// database); past it the hosted stations are not reachable.
+    deadline: Arc<Mutex<Option<Instant>>>,
     store: SharedStore,
 }
 
@@ -46,39 +60,123 @@ impl StationHost {
         device: &InputLimits,
         store: SharedStore,
     ) -> Result<Self, HostError> {
-        let mut stations = BTreeMap::new();
+        let host = Self::shared(specs, device, store)?;
+        for id in host.ids() {
+            host.adopt(&id)?;
+        }
+        Ok(host)
+    }
+
+    /// The stations of `specs`, none hosted yet: [`StationHost::adopt`] opens one once this
+    /// instance holds its lease.
+    pub fn shared(
+        specs: &[StationSpec],
+        device: &InputLimits,
+        store: SharedStore,
+    ) -> Result<Self, HostError> {
+        let mut configs = BTreeMap::new();
         for spec in specs {
             let id = spec.id.to_string();
-            if stations.contains_key(&id) {
+            if configs.contains_key(&id) {
                 return Err(HostError::Config(format!(
                     "station {id} is configured twice"
                 )));
             }
             let config = StationConfig::new(spec.clone(), device)
                 .map_err(|e| HostError::Config(e.to_string()))?;
-            let mut station_store = store.clone();
-            let station = Station::open(config, device, &mut station_store)?;
-            stations.insert(id, StationHandle::spawn(station, station_store));
+            configs.insert(id, config);
         }
         Ok(Self {
-            stations: Arc::new(stations),
+            configs: Arc::new(configs),
+            device: device.clone(),
+            hosted: Arc::default(),
+            hosted_ids: Arc::new(watch::channel(BTreeSet::new()).0),
+            deadline: Arc::default(),
             store,
         })
     }
 
-    /// A hosted station.
-    pub fn station(&self, id: &str) -> Option<&StationHandle> {
-        self.stations.get(id)
+    /// Opens station `id` from the store (its stored session, state and alarms) and hosts it.
+    /// Must run inside a tokio runtime, off its async threads (the store blocks).
+    pub fn adopt(&self, id: &str) -> Result<(), HostError> {
+        let config = self
+            .configs
+            .get(id)
+            .ok_or_else(|| HostError::Config(format!("no station {id:?} is configured")))?;
+        let mut store = self.store.clone();
+        let station = Station::open(config.clone(), &self.device, &mut store)?;
+        let handle = StationHandle::spawn(station, store);
+        if let Ok(mut hosted) = self.hosted.write() {
+            hosted.insert(id.to_string(), handle);
+        }
+        self.publish_hosted();
+        Ok(())
+    }
+
+    /// Stops hosting station `id`: the adapters stop routing to it at once, and the call
+    /// resolves once the commands already queued for it are done (nothing half-done is left
+    /// for the next owner).
+    pub async fn release(&self, id: &str) {
+        let handle = self.hosted.write().ok().and_then(|mut h| h.remove(id));
+        self.publish_hosted();
+        if let Some(handle) = handle {
+            handle.stop().await;
+        }
+    }
+
+    fn publish_hosted(&self) {
+        let ids: BTreeSet<String> = self
+            .hosted
+            .read()
+            .map(|h| h.keys().cloned().collect())
+            .unwrap_or_default();
+        self.hosted_ids.send_if_modified(|old| {
+            let changed = *old != ids;
+            *old = ids;
+            changed
+        });
+    }
+
+    /// A hosted station; `None` also while this instance's leases may have lapsed (it does
+    /// not answer for a station another instance may own by now).
+    pub fn station(&self, id: &str) -> Option<StationHandle> {
+        if let Ok(deadline) = self.deadline.lock() {
+            if deadline.is_some_and(|d| Instant::now() >= d) {
+                return None;
+            }
+        }
+        self.hosted.read().ok()?.get(id).cloned()
+    }
+
+    /// Sets until when the hosted stations are surely this instance's (the lease keeper, after
+    /// each renewal).
+    pub fn set_deadline(&self, deadline: Option<Instant>) {
+        if let Ok(mut d) = self.deadline.lock() {
+            *d = deadline;
+        }
     }
 
     /// Every hosted station, by id.
-    pub fn stations(&self) -> impl Iterator<Item = (&String, &StationHandle)> {
-        self.stations.iter()
+    pub fn stations(&self) -> Vec<(String, StationHandle)> {
+        self.hosted
+            .read()
+            .map(|h| h.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
+            .unwrap_or_default()
     }
 
-    /// Ids of the hosted stations, sorted.
+    /// Whether station `id` is configured (hosted here or not).
+    pub fn is_configured(&self, id: &str) -> bool {
+        self.configs.contains_key(id)
+    }
+
+    /// Ids of the configured stations, sorted.
     pub fn ids(&self) -> Vec<String> {
-        self.stations.keys().cloned().collect()
+        self.configs.keys().cloned().collect()
+    }
+
+    /// Ids of the stations hosted here, as they change.
+    pub fn watch_hosted(&self) -> watch::Receiver<BTreeSet<String>> {
+        self.hosted_ids.subscribe()
     }
 
     /// The database the stations write to (audit trail and accounts for the dashboard).

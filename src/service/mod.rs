@@ -11,11 +11,15 @@ mod config;
 
 pub use config::ZenohSettings;
 
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
 use thiserror::Error;
 use tokio::task::JoinHandle;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
+use crate::host::ownership::Ownership;
 use crate::host::StationHost;
 use crate::protocol::{decode_strict, CycleMsg, ErrorCode, ErrorMsg, LiveMsg, MAX_CYCLE_BYTES};
 
@@ -41,14 +45,16 @@ pub struct Service {
 }
 
 impl Service {
-    /// Declares the queryables of every station of `host` under `prefix`, the service's
-    /// liveliness token `<prefix>/service/<instance>` and the robots' liveliness subscriber,
-    /// and starts publishing status.
+    /// Declares the queryables of the stations `host` hosts under `prefix` (and follows them
+    /// as they change), the service's liveliness token `<prefix>/service/<instance>` and the
+    /// robots' liveliness subscriber, and starts publishing status. With `ownership`, the
+    /// other instances' liveliness reaches it.
     pub async fn start(
         zenoh: &ZenohSettings,
         prefix: &str,
         instance: &str,
         host: &StationHost,
+        ownership: Option<Arc<Ownership>>,
     ) -> Result<Self, ServiceError> {
         let stations = host.clone();
         let zcfg = zenoh.to_zenoh().map_err(ServiceError::Config)?;
@@ -56,41 +62,25 @@ impl Service {
         let prefix = prefix.to_string();
         let mut tasks = Vec::new();
 
-        for (suffix, kind) in [
-            ("trajectory", Kind::Trajectory),
-            ("cycle", Kind::Cycle),
-            ("status", Kind::Status),
-        ] {
+        // every instance answers for stations nobody hosts: `unknown_station` for an id that
+        // is not configured; silence for one between owners (the robot retries)
+        for (suffix, kind) in KINDS {
             let queryable = session
                 .declare_queryable(format!("{prefix}/*/{suffix}"))
                 .await
                 .map_err(zerr)?;
-            let stations = stations.clone();
-            let prefix = prefix.clone();
-            tasks.push(tokio::spawn(async move {
-                while let Ok(query) = queryable.recv_async().await {
-                    let stations = stations.clone();
-                    let prefix = prefix.clone();
-                    tokio::spawn(async move { answer(query, kind, &prefix, &stations).await });
-                }
-            }));
+            tasks.push(tokio::spawn(serve(
+                queryable,
+                kind,
+                prefix.clone(),
+                stations.clone(),
+            )));
         }
-
-        for (id, handle) in stations.stations() {
-            let mut rx = handle.watch();
-            let session = session.clone();
-            let key = format!("{prefix}/{id}/status");
-            tasks.push(tokio::spawn(async move {
-                while rx.changed().await.is_ok() {
-                    let status = rx.borrow_and_update().status.clone();
-                    if let Ok(json) = serde_json::to_string(&status) {
-                        if let Err(e) = session.put(&key, json).await {
-                            tracing::debug!(key = %key, error = %e, "status not published");
-                        }
-                    }
-                }
-            }));
-        }
+        tasks.push(tokio::spawn(follow_hosted(
+            session.clone(),
+            prefix.clone(),
+            stations.clone(),
+        )));
 
         let robots = session
             .liveliness()
@@ -138,6 +128,26 @@ impl Service {
                 }
             }));
         }
+        if let Some(ownership) = ownership {
+            let instances = session
+                .liveliness()
+                .declare_subscriber(format!("{prefix}/service/*"))
+                .history(true)
+                .await
+                .map_err(zerr)?;
+            let me = instance.to_string();
+            tasks.push(tokio::spawn(async move {
+                while let Ok(sample) = instances.recv_async().await {
+                    let key = sample.key_expr().as_str();
+                    let Some((_, name)) = key.rsplit_once('/') else {
+                        continue;
+                    };
+                    if name != me {
+                        ownership.instance_presence(name, sample.kind() == SampleKind::Put);
+                    }
+                }
+            }));
+        }
         let token = session
             .liveliness()
             .declare_token(format!("{prefix}/service/{instance}"))
@@ -158,6 +168,115 @@ impl Service {
         }
         let _ = self.session.close().await;
     }
+}
+
+const KINDS: [(&str, Kind); 3] = [
+    ("trajectory", Kind::Trajectory),
+    ("cycle", Kind::Cycle),
+    ("status", Kind::Status),
+];
+
+/// Answers the queries of `queryable`, each on its own task.
+async fn serve(
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
+    kind: Kind,
+    prefix: String,
+    stations: StationHost,
+) {
+    while let Ok(query) = queryable.recv_async().await {
+        let stations = stations.clone();
+        let prefix = prefix.clone();
+        tokio::spawn(async move { answer(query, kind, &prefix, &stations).await });
+    }
+}
+
+/// Declares the queryables of every station hosted here, `complete` so that Zenoh routes a
+/// station's queries to its one owner, and publishes its status on every change; undeclares
+/// them when the station leaves.
+async fn follow_hosted(session: zenoh::Session, prefix: String, stations: StationHost) {
+    let mut hosted = stations.watch_hosted();
+    let mut declared: BTreeMap<String, Vec<JoinHandle<()>>> = BTreeMap::new();
+    loop {
+        let now = hosted.borrow_and_update().clone();
+        declared.retain(|id, tasks| {
+            let keep = now.contains(id);
+            if !keep {
+                tasks.iter().for_each(JoinHandle::abort);
+            }
+            keep
+        });
+        for id in now {
+            if declared.contains_key(&id) {
+                continue;
+            }
+            match declare_station(&session, &prefix, &id, &stations).await {
+                Ok(tasks) => {
+                    declared.insert(id, tasks);
+                }
+                Err(e) => tracing::error!(station = %id, error = %e, "queryables not declared"),
+            }
+        }
+        if hosted.changed().await.is_err() {
+            return;
+        }
+    }
+}
+
+async fn declare_station(
+    session: &zenoh::Session,
+    prefix: &str,
+    id: &str,
+    stations: &StationHost,
+) -> Result<Vec<JoinHandle<()>>, ServiceError> {
+    let Some(handle) = stations.station(id) else {
+        return Ok(Vec::new());
+    };
+    let mut tasks = Vec::new();
+    for (suffix, kind) in KINDS {
+        let queryable = session
+            .declare_queryable(format!("{prefix}/{id}/{suffix}"))
+            .complete(true)
+            .await
+            .map_err(zerr)?;
+        tasks.push(tokio::spawn(serve(
+            queryable,
+            kind,
+            prefix.to_string(),
+            stations.clone(),
+        )));
+    }
+    // the robots present now (a station taken over from another instance learns them here)
+    let present = session
+        .liveliness()
+        .get(format!("{prefix}/{id}/robot/*"))
+        .await
+        .map_err(zerr)?;
+    while let Ok(reply) = present.recv_async().await {
+        if let Some(robot) = reply
+            .result()
+            .ok()
+            .and_then(|s| robot_of(s.key_expr().as_str()))
+        {
+            handle.robot_presence(robot, true).await;
+        }
+    }
+    let mut rx = handle.watch();
+    let session = session.clone();
+    let key = format!("{prefix}/{id}/status");
+    tasks.push(tokio::spawn(async move {
+        loop {
+            let status = rx.borrow_and_update().status.clone();
+            if let Ok(json) = serde_json::to_string(&status) {
+                if let Err(e) = session.put(&key, json).await {
+                    tracing::debug!(key = %key, error = %e, "status not published");
+                }
+            }
+            if rx.changed().await.is_err() {
+                return;
+            }
+        }
+    }));
+    Ok(tasks)
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -193,6 +312,9 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
         .unwrap_or_default()
         .to_string();
     let result: Result<String, ErrorMsg> = match stations.station(&id) {
+        // configured, hosted by no instance right now (or by another one): stay silent, the
+        // robot retries and reaches the owner
+        None if stations.is_configured(&id) => return,
         None => Err(ErrorMsg {
             code: ErrorCode::UnknownStation,
             message: format!("no station {id:?} is hosted here"),

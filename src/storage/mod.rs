@@ -1,15 +1,21 @@
-//! Durable storage behind two small interfaces: [`Store`] (stations) and [`AccountStore`]
-//! (dashboard accounts); [`Database`] is both, and the backend is chosen by the composition
-//! root.
+//! Durable storage behind small interfaces: [`Store`] (stations), [`AccountStore`]
+//! (dashboard accounts), [`PatientStore`] (patients) and, for several instances sharing one
+//! database, [`LeaseStore`] (station leases and fencing); [`Database`] is the first three.
+//! Two backends: [`SqliteStore`] (embedded, the default) and [`PgStore`] (PostgreSQL, shared
+//! by several instances); the composition root chooses.
 //!
 //! Every accepted cycle, every issued trajectory and every configuration change is committed
 //! before the service replies.
 
 mod accounts;
+mod lease;
 mod patients;
+mod postgres;
 mod sqlite;
 
+pub use self::postgres::{PgLeases, PgSettings, PgStore};
 pub use accounts::{AccountStore, LoginRecord, Role, UserRecord};
+pub use lease::{Fence, Lease, LeaseStore};
 pub use patients::{Carryover, PatientRecord, PatientStore, SessionSummary};
 pub use sqlite::SqliteStore;
 

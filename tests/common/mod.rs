@@ -8,9 +8,11 @@
 pub mod dashboard;
 pub mod pki;
 pub mod ports;
+pub mod postgres;
 pub mod serve;
 pub mod service;
 pub mod station;
+pub mod zenohd;
 
 use std::path::Path;
 

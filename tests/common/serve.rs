@@ -78,6 +78,40 @@ impl Served {
         self.output.lock().unwrap().clone()
     }
 
+    /// Its process id, while it runs.
+    #[allow(dead_code)]
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// Sends it `signal` (`STOP`, `CONT`, `TERM`, ...) with kill(1).
+    #[allow(dead_code)]
+    pub fn signal(&self, signal: &str) {
+        let pid = self.pid().expect("running");
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(pid.to_string())
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(ok, "kill -{signal} {pid}");
+    }
+
+    /// Waits until it exits (after SIGTERM, say); its exit status, `None` if it still runs
+    /// after `within`.
+    #[allow(dead_code)]
+    pub fn wait_exit(&mut self, within: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + within;
+        while Instant::now() < deadline {
+            if let Some(status) = self.child.as_mut()?.try_wait().ok().flatten() {
+                self.child = None;
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
     /// Kills it with SIGKILL and reaps it.
     pub fn kill(&mut self) {
         if let Some(mut child) = self.child.take() {

@@ -1,0 +1,451 @@
+//! Several `rehab-ilc serve` instances on one PostgreSQL database behind a `zenohd` router
+//! (issue #13), all real: a throw-away PostgreSQL server (`common::postgres`), the router
+//! binary, the service as child processes, and robots as Zenoh clients of the router.
+//!
+//! - Failover: two instances, four stations, robots running; the owner of a station is
+//!   killed with SIGKILL 20 times (and restarted): no acknowledged cycle lost or duplicated,
+//!   every station's trajectories identical to an uninterrupted run, failover time per kill
+//!   printed (last answer before the kill -> first answer after it, at the robot).
+//! - Fencing: an owner stopped with SIGSTOP past its lease loses its stations to the other
+//!   instance; continued with SIGCONT it commits nothing for them and stops answering.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use common::postgres::PgCluster;
+use common::serve::{serve, Served};
+use common::zenohd::Router;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::{ErrorCode, ErrorMsg, TrajectoryMsg};
+use rehab_ilc::robot::run_cycle;
+use rehab_ilc::service::ZenohSettings;
+use rehab_ilc::storage::PgSettings;
+
+const STATIONS: [&str; 4] = ["s1", "s2", "s3", "s4"];
+/// The robots' cycle period (a 7 s cycle compressed 35x).
+const PERIOD: Duration = Duration::from_millis(200);
+
+/// The configuration of instance `name` (`data_dir` unused on PostgreSQL).
+fn instance_config(dir: &Path, name: &str, router: &str, db: &PgSettings) -> PathBuf {
+    let password = dir.join("pg-password");
+    std::fs::write(&password, db.password.as_deref().unwrap_or_default()).unwrap();
+    let mut text = format!(
+        "instance = {name:?}\ndata_dir = {:?}\n\
+         [storage]\npostgres = {:?}\npassword_file = {password:?}\n\
+         [zenoh]\nmode = \"client\"\nlisten = []\nconnect = [{router:?}]\n\
+         [dashboard]\nenabled = false\n",
+        dir.join(name),
+        db.conninfo,
+    );
+    for (i, id) in STATIONS.iter().enumerate() {
+        text.push_str(&format!(
+            "[[station]]\nid = \"{id}\"\npatient = \"P-{i:03}\"\n\
+             [station.safety]\nlaw_deadline_ms = 20000\n"
+        ));
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn start_instance(dir: &Path, name: &str, router: &Router, db: &PgSettings) -> Served {
+    let config = instance_config(dir, name, &router.endpoint(), db);
+    serve(&[], move |_| config.clone())
+}
+
+/// The owner of each station's lease (unexpired ones).
+fn owners(db: &PgSettings) -> BTreeMap<String, String> {
+    let mut c = db.connect().unwrap();
+    c.query(
+        "SELECT station, owner FROM leases
+         WHERE owner IS NOT NULL AND expires_at > EXTRACT(EPOCH FROM clock_timestamp())",
+        &[],
+    )
+    .unwrap()
+    .iter()
+    .map(|r| (r.get(0), r.get(1)))
+    .collect()
+}
+
+/// The stored cycle numbers of a station, in order.
+fn stored_cycles(db: &PgSettings, station: &str) -> Vec<i64> {
+    let mut c = db.connect().unwrap();
+    c.query(
+        "SELECT c.cycle FROM cycles c JOIN sessions s ON s.id = c.session
+         WHERE s.station = $1 ORDER BY c.cycle",
+        &[&station],
+    )
+    .unwrap()
+    .iter()
+    .map(|r| r.get(0))
+    .collect()
+}
+
+/// Waits until `done` holds (polling), or panics after `within` saying `what`.
+fn wait_until(within: Duration, what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + within;
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Every answer a robot got: when, and the trajectory.
+type Answers = Arc<Mutex<Vec<(Instant, TrajectoryMsg)>>>;
+
+fn client(router: &str) -> zenoh::Config {
+    ZenohSettings {
+        mode: "client".into(),
+        listen: Vec::new(),
+        connect: vec![router.to_string()],
+        ..ZenohSettings::default()
+    }
+    .to_zenoh()
+    .unwrap()
+}
+
+/// One query with the robot's retry rule (`proto/README.md`): silence, `storage` and
+/// `internal` are sent again; anything else is the answer.
+async fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<String>,
+) -> Result<TrajectoryMsg, ErrorMsg> {
+    let me = session.zid().to_string();
+    loop {
+        let mut get = session
+            .get(key)
+            .attachment(me.clone())
+            .timeout(Duration::from_secs(2));
+        if let Some(p) = &payload {
+            get = get.payload(p.clone());
+        }
+        let replies = get.await.unwrap();
+        if let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(s) => return Ok(serde_json::from_slice(&s.payload().to_bytes()).unwrap()),
+                Err(e) => {
+                    let e: ErrorMsg = serde_json::from_slice(&e.payload().to_bytes()).unwrap();
+                    if !matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) {
+                        return Err(e);
+                    }
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// A robot on `station` until `stop`: runs each trajectory on its simulated patient (seed
+/// `seed`) and records every answer.
+async fn robot(station: &str, seed: u64, router: String, stop: Arc<AtomicBool>, log: Answers) {
+    let session = zenoh::open(client(&router)).await.unwrap();
+    let _token = session
+        .liveliness()
+        .declare_token(format!("rehab/{station}/robot/{}", session.zid()))
+        .await
+        .unwrap();
+    let mut trajectory = ask(&session, &format!("rehab/{station}/trajectory"), None)
+        .await
+        .unwrap();
+    log.lock()
+        .unwrap()
+        .push((Instant::now(), trajectory.clone()));
+    let mut patient = patient(trajectory.ts, seed);
+    let key = format!("rehab/{station}/cycle");
+    while !stop.load(Ordering::SeqCst) {
+        assert!(!trajectory.halt, "{station} halted: {trajectory:?}");
+        let cycle = run_cycle(&mut patient, &trajectory);
+        tokio::time::sleep(PERIOD).await;
+        let payload = serde_json::to_string(&cycle).unwrap();
+        trajectory = ask(&session, &key, Some(payload))
+            .await
+            .unwrap_or_else(|e| panic!("{station}: cycle {} refused: {e:?}", cycle.cycle));
+        log.lock()
+            .unwrap()
+            .push((Instant::now(), trajectory.clone()));
+    }
+    let _ = session.close().await;
+}
+
+fn patient(ts: f64, seed: u64) -> LegPressPatient {
+    LegPressPatient::new(
+        KneeType::Normal,
+        ts,
+        SimulationOptions {
+            seed,
+            ..SimulationOptions::default()
+        },
+    )
+}
+
+/// The trajectories an uninterrupted station gives the same patient for `cycles` cycles.
+fn uninterrupted(station: &str, patient_id: &str, seed: u64, cycles: usize) -> Vec<TrajectoryMsg> {
+    let dir = tempfile::tempdir().unwrap();
+    let mut spec = common::station::spec(station, patient_id);
+    spec.safety.law_deadline_ms = 20_000;
+    let (mut st, mut store) = common::station::open(spec, &dir.path().join("ref.sqlite"));
+    let mut p = patient(st.trajectory().ts, seed);
+    let mut out = vec![st.trajectory()];
+    for _ in 0..cycles {
+        let c = run_cycle(&mut p, &st.trajectory());
+        out.push(st.submit(&c, &mut store).unwrap());
+    }
+    out
+}
+
+struct Robots {
+    runtime: tokio::runtime::Runtime,
+    stop: Arc<AtomicBool>,
+    logs: Vec<Answers>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Robots {
+    fn start(router: &Router) -> Self {
+        let runtime = tokio::runtime::Runtime::new().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut logs = Vec::new();
+        let mut tasks = Vec::new();
+        for (i, id) in STATIONS.iter().enumerate() {
+            let log = Answers::default();
+            logs.push(log.clone());
+            tasks.push(runtime.spawn(robot(
+                id,
+                100 + i as u64,
+                router.endpoint(),
+                stop.clone(),
+                log,
+            )));
+        }
+        Self {
+            runtime,
+            stop,
+            logs,
+            tasks,
+        }
+    }
+
+    fn answers(&self, i: usize) -> Vec<(Instant, TrajectoryMsg)> {
+        self.logs[i].lock().unwrap().clone()
+    }
+
+    /// The last answer of station `i` before `t`, and the first after it.
+    fn around(&self, i: usize, t: Instant) -> (Option<Instant>, Option<Instant>) {
+        let a = self.answers(i);
+        (
+            a.iter().rev().map(|x| x.0).find(|x| *x <= t),
+            a.iter().map(|x| x.0).find(|x| *x > t),
+        )
+    }
+
+    fn stop(self) -> Vec<Vec<TrajectoryMsg>> {
+        self.stop.store(true, Ordering::SeqCst);
+        for t in self.tasks {
+            self.runtime.block_on(t).expect("robot ran to the end");
+        }
+        self.logs
+            .iter()
+            .map(|l| l.lock().unwrap().iter().map(|x| x.1.clone()).collect())
+            .collect()
+    }
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let rank = ((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+/// Checks what every robot was acknowledged against the database and an uninterrupted run.
+fn check_nothing_lost(db: &PgSettings, answers: &[Vec<TrajectoryMsg>]) {
+    for (i, id) in STATIONS.iter().enumerate() {
+        let got = &answers[i];
+        let acknowledged = got.len() - 1;
+        let stored = stored_cycles(db, id);
+        let expected: Vec<i64> = (1..=acknowledged as i64).collect();
+        assert_eq!(stored, expected, "{id}: stored cycles = acknowledged ones");
+        let reference = uninterrupted(id, &format!("P-{i:03}"), 100 + i as u64, acknowledged);
+        assert!(
+            *got == reference,
+            "{id}: the trajectories differ from an uninterrupted run"
+        );
+    }
+}
+
+#[test]
+fn killing_owners_loses_and_duplicates_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = PgCluster::start();
+    let db = cluster.create_db("ha_failover");
+    let router = Router::start();
+    let mut instances = [
+        start_instance(dir.path(), "a", &router, &db),
+        start_instance(dir.path(), "b", &router, &db),
+    ];
+    let names = ["a", "b"];
+    wait_until(Duration::from_secs(20), "all stations owned", || {
+        owners(&db).len() == STATIONS.len()
+    });
+    let robots = Robots::start(&router);
+    wait_until(Duration::from_secs(30), "robots running", || {
+        (0..STATIONS.len()).all(|i| robots.answers(i).len() >= 3)
+    });
+    let mut failovers = Vec::new();
+    let mut spreads = Vec::new();
+    for kill in 0..20 {
+        // both instances share the stations before each kill
+        wait_until(Duration::from_secs(30), "stations spread over both", || {
+            let o = owners(&db);
+            o.len() == STATIONS.len() && names.iter().all(|n| o.values().any(|v| v == n))
+        });
+        let o = owners(&db);
+        spreads.push(names.map(|n| o.values().filter(|v| *v == n).count()));
+        let station = STATIONS[kill % STATIONS.len()];
+        let victim = names.iter().position(|n| *n == o[station]).unwrap();
+        let affected: Vec<usize> = (0..STATIONS.len())
+            .filter(|i| o[STATIONS[*i]] == names[victim])
+            .collect();
+        std::thread::sleep(Duration::from_millis(150 + (37 * kill as u64) % 200));
+        let killed_at = Instant::now();
+        instances[victim].kill();
+        wait_until(
+            Duration::from_secs(30),
+            "the stations answering again",
+            || {
+                affected
+                    .iter()
+                    .all(|&i| robots.around(i, killed_at).1.is_some())
+            },
+        );
+        let worst = affected
+            .iter()
+            .map(|&i| {
+                let (last, first) = robots.around(i, killed_at);
+                (first.unwrap() - last.unwrap()).as_secs_f64()
+            })
+            .fold(0.0_f64, f64::max);
+        eprintln!(
+            "kill {:2}: instance {} ({} stations), failover {worst:.3} s",
+            kill + 1,
+            names[victim],
+            affected.len()
+        );
+        failovers.push(worst);
+        instances[victim].restart();
+    }
+    let answers = robots.stop();
+    let mut sorted = failovers.clone();
+    sorted.sort_by(f64::total_cmp);
+    eprintln!(
+        "failover over {} kills: p50 {:.3} s, p95 {:.3} s, max {:.3} s \
+         (lease 2000 ms, renewal 500 ms; robot cycle period {} ms)",
+        sorted.len(),
+        percentile(&sorted, 0.5),
+        percentile(&sorted, 0.95),
+        sorted[sorted.len() - 1],
+        PERIOD.as_millis()
+    );
+    eprintln!("stations per instance (a, b) before each kill: {spreads:?}");
+    eprintln!(
+        "cycles acknowledged: {:?}",
+        answers.iter().map(|a| a.len() - 1).collect::<Vec<_>>()
+    );
+    // every kill was followed by a takeover (the goal of p95 <= 3 s is reported above)
+    assert!(sorted[sorted.len() - 1] < 15.0);
+    check_nothing_lost(&db, &answers);
+}
+
+#[test]
+fn a_paused_owner_is_fenced_and_stops_answering() {
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = PgCluster::start();
+    let db = cluster.create_db("ha_fencing");
+    let router = Router::start();
+    let a = start_instance(dir.path(), "a", &router, &db);
+    wait_until(Duration::from_secs(20), "a owns every station", || {
+        owners(&db).len() == STATIONS.len()
+    });
+    let robots = Robots::start(&router);
+    wait_until(Duration::from_secs(30), "robots running", || {
+        (0..STATIONS.len()).all(|i| robots.answers(i).len() >= 3)
+    });
+    let _b = start_instance(dir.path(), "b", &router, &db);
+    wait_until(Duration::from_secs(30), "b owns some stations", || {
+        owners(&db).values().any(|o| o == "b")
+    });
+    let held_by_a: Vec<String> = owners(&db)
+        .into_iter()
+        .filter(|(_, o)| o == "a")
+        .map(|(s, _)| s)
+        .collect();
+    assert!(!held_by_a.is_empty(), "the stations spread over both");
+    a.signal("STOP");
+    let stopped_at = Instant::now();
+    // past a's lease (2 s), b takes a's stations and accepts their cycles
+    wait_until(Duration::from_secs(30), "b owns every station", || {
+        let o = owners(&db);
+        o.len() == STATIONS.len() && o.values().all(|o| o == "b")
+    });
+    let taken: BTreeMap<String, usize> = held_by_a
+        .iter()
+        .map(|s| (s.clone(), stored_cycles(&db, s).len()))
+        .collect();
+    wait_until(
+        Duration::from_secs(30),
+        "b accepting a's stations' cycles",
+        || {
+            held_by_a
+                .iter()
+                .all(|s| stored_cycles(&db, s).len() >= taken[s] + 3)
+        },
+    );
+    eprintln!(
+        "a stopped; b took over {held_by_a:?} within {:.3} s",
+        stopped_at.elapsed().as_secs_f64()
+    );
+    // a continues: whatever it still had queued must not reach the database
+    let by_a = || -> i64 {
+        let mut c = db.connect().unwrap();
+        c.query_one(
+            "SELECT count(*) FROM cycles c JOIN sessions s ON s.id = c.session
+             WHERE s.station = ANY($1) AND c.instance = 'a'",
+            &[&held_by_a],
+        )
+        .unwrap()
+        .get(0)
+    };
+    let committed_by_a = by_a();
+    a.signal("CONT");
+    std::thread::sleep(Duration::from_secs(4));
+    let answers = robots.stop();
+    assert_eq!(
+        by_a(),
+        committed_by_a,
+        "a committed nothing after it lost its leases"
+    );
+    // nothing answers stale: with the robots stopped, every query for a's former stations
+    // gets the pending trajectory of the database (a stale owner would answer an older cycle)
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let session = zenoh::open(client(&router.endpoint())).await.unwrap();
+        for s in &held_by_a {
+            let pending = stored_cycles(&db, s).last().copied().unwrap_or(0) as u64 + 1;
+            for _ in 0..20 {
+                // this session is not the station's robot: the answer may be `station_busy`,
+                // which names the pending cycle too
+                let cycle = match ask(&session, &format!("rehab/{s}/trajectory"), None).await {
+                    Ok(t) => Some(t.cycle),
+                    Err(e) => e.expected_cycle,
+                };
+                assert_eq!(cycle, Some(pending), "{s}: answered by its current owner");
+            }
+        }
+        let _ = session.close().await;
+    });
+    check_nothing_lost(&db, &answers);
+}
