@@ -129,12 +129,17 @@ async fn ask(
         if let Ok(reply) = replies.recv_async().await {
             match reply.result() {
                 Ok(s) => return Ok(serde_json::from_slice(&s.payload().to_bytes()).unwrap()),
-                Err(e) => {
-                    let e: ErrorMsg = serde_json::from_slice(&e.payload().to_bytes()).unwrap();
-                    if !matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) {
-                        return Err(e);
+                Err(e) => match serde_json::from_slice::<ErrorMsg>(&e.payload().to_bytes()) {
+                    Ok(e) if !matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) => {
+                        return Err(e)
                     }
-                }
+                    Ok(_) => {}
+                    // Zenoh's own error replies (a timeout on the way): silence
+                    Err(_) => eprintln!(
+                        "{key}: {}",
+                        String::from_utf8_lossy(&e.payload().to_bytes())
+                    ),
+                },
             }
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -343,7 +348,7 @@ fn killing_owners_loses_and_duplicates_nothing() {
     sorted.sort_by(f64::total_cmp);
     eprintln!(
         "failover over {} kills: p50 {:.3} s, p95 {:.3} s, max {:.3} s \
-         (lease 2000 ms, renewal 500 ms; robot cycle period {} ms)",
+         (lease 1500 ms, renewal 250 ms; robot cycle period {} ms)",
         sorted.len(),
         percentile(&sorted, 0.5),
         percentile(&sorted, 0.95),
@@ -362,7 +367,11 @@ fn killing_owners_loses_and_duplicates_nothing() {
 
 #[test]
 fn a_paused_owner_is_fenced_and_stops_answering() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = tempfile::Builder::new()
+        .prefix("ha-fencing-")
+        .tempdir()
+        .unwrap();
+    eprintln!("logs in {}", dir.path().display());
     let cluster = PgCluster::start();
     let db = cluster.create_db("ha_fencing");
     let router = Router::start();
@@ -408,33 +417,60 @@ fn a_paused_owner_is_fenced_and_stops_answering() {
         "a stopped; b took over {held_by_a:?} within {:.3} s",
         stopped_at.elapsed().as_secs_f64()
     );
-    // a continues: whatever it still had queued must not reach the database
-    let by_a = || -> i64 {
+    // a continues: whatever it still had queued under the leases it lost must not reach the
+    // database (later, back among the live instances, it may be handed its stations again,
+    // under a new epoch)
+    let epochs: BTreeMap<String, i64> = {
         let mut c = db.connect().unwrap();
-        c.query_one(
-            "SELECT count(*) FROM cycles c JOIN sessions s ON s.id = c.session
-             WHERE s.station = ANY($1) AND c.instance = 'a'",
-            &[&held_by_a],
-        )
-        .unwrap()
-        .get(0)
+        held_by_a
+            .iter()
+            .map(|s| {
+                let e: i64 = c
+                    .query_one(
+                        "SELECT max(c.epoch) FROM cycles c JOIN sessions s ON s.id = c.session
+                         WHERE s.station = $1 AND c.instance = 'a'",
+                        &[s],
+                    )
+                    .unwrap()
+                    .get(0);
+                (s.clone(), e)
+            })
+            .collect()
     };
-    let committed_by_a = by_a();
+    let under_lost_lease = || -> i64 {
+        let mut c = db.connect().unwrap();
+        epochs
+            .iter()
+            .map(|(s, e)| -> i64 {
+                c.query_one(
+                    "SELECT count(*) FROM cycles c JOIN sessions s ON s.id = c.session
+                     WHERE s.station = $1 AND c.instance = 'a' AND c.epoch = $2",
+                    &[s, e],
+                )
+                .unwrap()
+                .get(0)
+            })
+            .sum()
+    };
+    let committed_by_a = under_lost_lease();
     a.signal("CONT");
     std::thread::sleep(Duration::from_secs(4));
     let answers = robots.stop();
     assert_eq!(
-        by_a(),
+        under_lost_lease(),
         committed_by_a,
-        "a committed nothing after it lost its leases"
+        "a committed nothing under the leases it lost"
     );
     // nothing answers stale: with the robots stopped, every query for a's former stations
     // gets the pending trajectory of the database (a stale owner would answer an older cycle)
+    let pending: Vec<u64> = held_by_a
+        .iter()
+        .map(|s| stored_cycles(&db, s).last().copied().unwrap_or(0) as u64 + 1)
+        .collect();
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let session = zenoh::open(client(&router.endpoint())).await.unwrap();
-        for s in &held_by_a {
-            let pending = stored_cycles(&db, s).last().copied().unwrap_or(0) as u64 + 1;
+        for (s, &pending) in held_by_a.iter().zip(&pending) {
             for _ in 0..20 {
                 // this session is not the station's robot: the answer may be `station_busy`,
                 // which names the pending cycle too

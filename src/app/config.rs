@@ -55,11 +55,11 @@ pub struct StorageSettings {
     /// File holding the PostgreSQL password (its first line).
     #[serde(default)]
     pub password_file: Option<PathBuf>,
-    /// How long a station's lease lasts without renewal [ms] (default 2000): an instance that
+    /// How long a station's lease lasts without renewal [ms] (default 1500): an instance that
     /// stops renewing loses its stations this long after its last renewal.
     #[serde(default = "default_lease_ms")]
     pub lease_ms: u64,
-    /// How often the owner renews its leases and the instances rebalance [ms] (default 500).
+    /// How often the owner renews its leases and the instances rebalance [ms] (default 250).
     #[serde(default = "default_renew_ms")]
     pub renew_ms: u64,
 }
@@ -68,10 +68,10 @@ pub struct StorageSettings {
 pub const PASSWORD_ENV: &str = "REHAB_ILC_PG_PASSWORD";
 
 fn default_lease_ms() -> u64 {
-    2000
+    1500
 }
 fn default_renew_ms() -> u64 {
-    500
+    250
 }
 
 impl Default for StorageSettings {

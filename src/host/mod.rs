@@ -148,6 +148,12 @@ impl StationHost {
         self.hosted.read().ok()?.get(id).cloned()
     }
 
+    /// A hosted station even while this instance's leases may have lapsed (for the adapters'
+    /// declarations, never for answers).
+    pub fn hosted(&self, id: &str) -> Option<StationHandle> {
+        self.hosted.read().ok()?.get(id).cloned()
+    }
+
     /// Sets until when the hosted stations are surely this instance's (the lease keeper, after
     /// each renewal).
     pub fn set_deadline(&self, deadline: Option<Instant>) {

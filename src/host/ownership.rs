@@ -7,12 +7,14 @@
 //! 2. gives a station it hosts to the live instance that prefers it (rendezvous hashing over
 //!    the live instances: about even spread, and few moves when one joins or leaves), one per
 //!    interval;
-//! 3. takes the stations it prefers that are free, expired or held by an instance that is
-//!    gone, and any expired one (its owner stopped renewing), and opens them from the store.
+//! 3. takes the stations it prefers that are free (released) or expired, and any expired
+//!    one (its owner stopped renewing), and opens them from the store.
 //!
-//! Liveliness of instances comes from the adapter ([`Ownership::instance_presence`]); a
-//! departure wakes the keeper at once. Correctness never rests on it: every commit is fenced
-//! by the lease epoch in the database (`storage::lease`).
+//! Liveliness of instances comes from the adapter ([`Ownership::instance_presence`]): it
+//! decides the preferences, and a departure wakes the keeper at once. It never takes an
+//! unexpired lease: an instance cut off from Zenoh sees every other instance leave, and must
+//! not take their stations. Correctness never rests on it: every commit is fenced by the
+//! lease epoch in the database (`storage::lease`).
 
 use std::collections::BTreeSet;
 use std::sync::mpsc;
@@ -33,11 +35,10 @@ pub struct LeaseSettings {
     pub renew: Duration,
 }
 
-/// The instances this one has seen.
+/// The instances this one sees alive.
 #[derive(Debug, Default)]
 struct Peers {
     live: BTreeSet<String>,
-    gone: BTreeSet<String>,
 }
 
 enum Wake {
@@ -101,10 +102,8 @@ impl Ownership {
         if let Ok(mut p) = self.peers.lock() {
             if present {
                 p.live.insert(name.to_string());
-                p.gone.remove(name);
             } else {
                 p.live.remove(name);
-                p.gone.insert(name.to_string());
             }
         }
         let _ = self.wake.send(Wake::Tick);
@@ -215,8 +214,8 @@ impl Keeper {
 
     fn balance(&mut self) {
         let me = self.fence.instance().to_string();
-        let (mut live, gone) = match self.peers.lock() {
-            Ok(p) => (p.live.clone(), p.gone.iter().cloned().collect::<Vec<_>>()),
+        let mut live = match self.peers.lock() {
+            Ok(p) => p.live.clone(),
             Err(_) => return,
         };
         live.insert(me.clone());
@@ -235,13 +234,11 @@ impl Keeper {
             }
             let lease = leases.iter().find(|l| l.station == id);
             let stalled = lease.is_some_and(|l| l.owner.is_some() && l.expires_in < 0.0);
-            let dead = lease
-                .and_then(|l| l.owner.as_ref())
-                .is_some_and(|o| gone.contains(o) || *o == me);
-            if !(prefers || stalled || dead) {
+            let mine = lease.is_some_and(|l| l.owner.as_deref() == Some(me.as_str()));
+            if !(prefers || stalled || mine) {
                 continue;
             }
-            match self.leases.acquire(&id, self.settings.lease, &gone) {
+            match self.leases.acquire(&id, self.settings.lease) {
                 Ok(Some(epoch)) => {
                     let _guard = self.runtime.enter();
                     match self.host.adopt(&id) {

@@ -228,7 +228,7 @@ async fn declare_station(
     id: &str,
     stations: &StationHost,
 ) -> Result<Vec<JoinHandle<()>>, ServiceError> {
-    let Some(handle) = stations.station(id) else {
+    let Some(handle) = stations.hosted(id) else {
         return Ok(Vec::new());
     };
     let mut tasks = Vec::new();

@@ -79,16 +79,10 @@ impl Fence {
 
 /// The lease record of a shared database.
 pub trait LeaseStore: Send {
-    /// Grants `station` to this instance for `ttl` if it is unowned, released, expired,
-    /// owned by one of `gone` (instances known to have died) or by an earlier run of this
-    /// instance; returns the new epoch and records it in the fence. `None`: another instance
-    /// holds it.
-    fn acquire(
-        &mut self,
-        station: &str,
-        ttl: Duration,
-        gone: &[String],
-    ) -> Result<Option<i64>, StoreError>;
+    /// Grants `station` to this instance for `ttl` if it is unowned, released, expired or
+    /// held by an earlier run of this instance; returns the new epoch and records it in the
+    /// fence. `None`: another instance holds it.
+    fn acquire(&mut self, station: &str, ttl: Duration) -> Result<Option<i64>, StoreError>;
     /// Extends every lease this instance holds by `ttl` from now; returns the stations whose
     /// lease was lost (another epoch, another owner), which leave the fence.
     fn renew(&mut self, ttl: Duration) -> Result<Vec<String>, StoreError>;

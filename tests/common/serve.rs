@@ -175,10 +175,22 @@ fn spawn(args: &[String], config: &Path) -> Result<(Child, Output), String> {
             lines.lock().unwrap().push(line);
         }
     });
+    // its log (stderr) is kept beside its configuration, for a failing test to be read
     let mut stderr = child.stderr.take().unwrap();
+    let log = config.with_extension("log");
     let errors = std::thread::spawn(move || {
         let mut text = String::new();
-        let _ = stderr.read_to_string(&mut text);
+        let mut file = std::fs::File::create(&log).ok();
+        let mut chunk = [0u8; 4096];
+        while let Ok(n) = stderr.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            if let Some(f) = file.as_mut() {
+                let _ = std::io::Write::write_all(f, &chunk[..n]);
+            }
+            text.push_str(&String::from_utf8_lossy(&chunk[..n]));
+        }
         text
     });
     let start = Instant::now();

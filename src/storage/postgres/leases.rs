@@ -54,12 +54,7 @@ impl PgLeases {
 }
 
 impl LeaseStore for PgLeases {
-    fn acquire(
-        &mut self,
-        station: &str,
-        ttl: Duration,
-        gone: &[String],
-    ) -> Result<Option<i64>, StoreError> {
+    fn acquire(&mut self, station: &str, ttl: Duration) -> Result<Option<i64>, StoreError> {
         let ttl = ttl.as_secs_f64();
         self.run(|c, fence| {
             let sql = format!(
@@ -68,11 +63,11 @@ impl LeaseStore for PgLeases {
                  SET owner = EXCLUDED.owner, epoch = leases.epoch + 1,
                      expires_at = EXCLUDED.expires_at
                  WHERE leases.owner IS NULL OR leases.expires_at < {NOW}
-                     OR leases.owner = ANY($4) OR leases.owner = $2
+                     OR leases.owner = $2
                  RETURNING epoch"
             );
             let row = c
-                .query_opt(&sql, &[&station, &fence.instance(), &ttl, &gone])
+                .query_opt(&sql, &[&station, &fence.instance(), &ttl])
                 .map_err(err)?;
             let Some(row) = row else {
                 return Ok(None);

@@ -69,6 +69,15 @@ impl PgSettings {
         if config.get_connect_timeout().is_none() {
             config.connect_timeout(Duration::from_secs(3));
         }
+        // a paused or partitioned instance must not hold locks the others wait for: the
+        // server ends a transaction left idle, and no statement waits long for a lock
+        let ours = "-c idle_in_transaction_session_timeout=1000 -c lock_timeout=2000 \
+                    -c statement_timeout=10000";
+        let options = match config.get_options() {
+            Some(theirs) => format!("{theirs} {ours}"),
+            None => ours.to_string(),
+        };
+        config.options(&options);
         config.keepalives(true);
         config.keepalives_idle(Duration::from_secs(5));
         config.application_name("rehab-ilc");
@@ -128,12 +137,12 @@ fn check_lease(
     tx: &mut impl GenericClient,
     fence: Option<&Fence>,
     station: &str,
-) -> Result<(), StoreError> {
+) -> Result<Option<i64>, StoreError> {
     let Some(fence) = fence else {
-        return Ok(());
+        return Ok(None);
     };
     if station.is_empty() {
-        return Ok(());
+        return Ok(None);
     }
     let Some(epoch) = fence.epoch(station) else {
         return Err(fenced(station));
@@ -148,7 +157,7 @@ fn check_lease(
         fence.drop_station(station);
         return Err(fenced(station));
     }
-    Ok(())
+    Ok(Some(epoch))
 }
 
 /// [`check_lease`] for the station of session `session`.
@@ -156,9 +165,9 @@ fn check_session_lease(
     tx: &mut impl GenericClient,
     fence: Option<&Fence>,
     session: i64,
-) -> Result<(), StoreError> {
+) -> Result<Option<i64>, StoreError> {
     if fence.is_none() {
-        return Ok(());
+        return Ok(None);
     }
     let row = tx
         .query_opt("SELECT station FROM sessions WHERE id = $1", &[&session])
@@ -606,10 +615,11 @@ impl Store for PgStore {
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         self.transaction(|tx, fence| {
-            check_session_lease(tx, fence, session)?;
+            let epoch = check_session_lease(tx, fence, session)?;
             tx.execute(
-                "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics, instance)
-                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
+                "INSERT INTO cycles
+                 (session, cycle, at, payload, learned, flag, metrics, instance, epoch)
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
                 &[
                     &session,
                     &(cycle.msg.cycle as i64),
@@ -619,6 +629,7 @@ impl Store for PgStore {
                     &cycle.flag,
                     &json(&cycle.metrics)?,
                     &fence.map(Fence::instance),
+                    &epoch,
                 ],
             )
             .map_err(err)?;

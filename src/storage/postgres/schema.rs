@@ -50,6 +50,7 @@ CREATE TABLE cycles (
     flag TEXT,
     metrics TEXT NOT NULL,
     instance TEXT,
+    epoch BIGINT,
     PRIMARY KEY (session, cycle)
 );
 CREATE TABLE alarm_log (
