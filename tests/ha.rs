@@ -275,9 +275,36 @@ fn check_nothing_lost(db: &PgSettings, answers: &[Vec<TrajectoryMsg>]) {
         let expected: Vec<i64> = (1..=acknowledged as i64).collect();
         assert_eq!(stored, expected, "{id}: stored cycles = acknowledged ones");
         let reference = uninterrupted(id, &format!("P-{i:03}"), 100 + i as u64, acknowledged);
+        let first = got.iter().zip(&reference).position(|(a, b)| a != b);
+        if let Some(k) = first {
+            let mut c = db.connect().unwrap();
+            for r in c
+                .query(
+                    "SELECT c.cycle, c.learned, c.flag, c.instance, c.epoch, c.metrics FROM cycles c
+                     JOIN sessions s ON s.id = c.session WHERE s.station = $1
+                     AND c.cycle BETWEEN $2 AND $3 ORDER BY c.cycle",
+                    &[id, &(k as i64 - 3), &(k as i64 + 1)],
+                )
+                .unwrap()
+            {
+                let (cy, l, f, i, e, m): (i64, bool, Option<String>, Option<String>, Option<i64>, String) =
+                    (r.get(0), r.get(1), r.get(2), r.get(3), r.get(4), r.get(5));
+                eprintln!("{id} cycle {cy}: learned {l} flag {f:?} by {i:?}/{e:?} {}", &m[..m.len().min(300)]);
+            }
+            for r in c
+                .query(
+                    "SELECT alarm, change, payload FROM alarm_log WHERE station = $1",
+                    &[id],
+                )
+                .unwrap()
+            {
+                let (a, ch, p): (i64, String, String) = (r.get(0), r.get(1), r.get(2));
+                eprintln!("{id} alarm {a} {ch} {p}");
+            }
+        }
         assert!(
-            *got == reference,
-            "{id}: the trajectories differ from an uninterrupted run"
+            first.is_none(),
+            "{id}: the trajectories differ from an uninterrupted run from cycle {first:?} on"
         );
     }
 }
@@ -304,11 +331,11 @@ fn killing_owners_loses_and_duplicates_nothing() {
     let mut spreads = Vec::new();
     for kill in 0..20 {
         // both instances share the stations before each kill
+        let mut o = BTreeMap::new();
         wait_until(Duration::from_secs(30), "stations spread over both", || {
-            let o = owners(&db);
+            o = owners(&db);
             o.len() == STATIONS.len() && names.iter().all(|n| o.values().any(|v| v == n))
         });
-        let o = owners(&db);
         spreads.push(names.map(|n| o.values().filter(|v| *v == n).count()));
         let station = STATIONS[kill % STATIONS.len()];
         let victim = names.iter().position(|n| *n == o[station]).unwrap();

@@ -26,6 +26,19 @@ pub(super) fn trim<T>(v: &mut Vec<T>, keep: usize) {
     }
 }
 
+/// Keeps of the `n = v.len()` records of a reopened station exactly what a station that ran
+/// them without a restart holds after [`trim`]ming at every push: all of them up to
+/// `2 keep`, then `keep + (n - 2 keep - 1) mod (keep + 1)`. A station reopened by a restart
+/// or taken over by another instance then learns exactly as an uninterrupted one (the
+/// supervisor's best input is taken over the history it holds).
+pub(super) fn resume<T>(v: &mut Vec<T>, keep: usize) {
+    let n = v.len();
+    if n > 2 * keep {
+        let held = keep + (n - 2 * keep - 1) % (keep + 1);
+        v.drain(..n - held);
+    }
+}
+
 /// The law of `config` under the learning supervisor (`law::LearningSupervisor`: it
 /// re-identifies the gain, shortens steps and backs off when the moment error grows), as
 /// every station runs its configured law.
@@ -75,7 +88,7 @@ impl Learner {
         config: &LawConfig,
         mut history: Vec<CycleRecord>,
     ) -> Self {
-        trim(&mut history, KEEP_HISTORY);
+        resume(&mut history, KEEP_HISTORY);
         Self {
             system,
             reference,
@@ -157,5 +170,25 @@ impl Learner {
         r.output += self.system.apply(&(&admissible - &r.input));
         r.input = admissible;
         r
+    }
+}
+
+#[cfg(test)]
+mod resume_tests {
+    use super::{resume, trim};
+
+    /// Resuming from all records holds what trimming at every push holds.
+    #[test]
+    fn resuming_holds_what_an_uninterrupted_run_holds() {
+        for keep in [1, 2, 5, 16] {
+            let mut running = Vec::new();
+            for n in 1..=200_usize {
+                running.push(n);
+                trim(&mut running, keep);
+                let mut reopened: Vec<usize> = (1..=n).collect();
+                resume(&mut reopened, keep);
+                assert_eq!(reopened, running, "keep {keep}, n {n}");
+            }
+        }
     }
 }

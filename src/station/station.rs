@@ -8,7 +8,7 @@ use nalgebra::DVector;
 use thiserror::Error;
 
 use super::alarms::{alarm, now, Alarms, Ending};
-use super::learner::{trim, Learner};
+use super::learner::{resume, trim, Learner};
 use super::overrides::Overrides;
 use super::prescription::Prescription;
 use super::robots::{admit_robot, RobotBinding};
@@ -81,7 +81,7 @@ impl Session {
         let cycles = accepted.len() as u64;
         let aborted = accepted.iter().filter(|c| c.msg.aborted).count() as u64;
         let aborts_in_row = accepted.iter().rev().take_while(|c| c.msg.aborted).count() as u32;
-        trim(&mut accepted, KEEP_CYCLES);
+        resume(&mut accepted, KEEP_CYCLES);
         Self {
             id,
             trajectory,
