@@ -102,3 +102,40 @@ fn the_router_admits_a_robot_for_every_example_station() {
         }
     }
 }
+
+#[test]
+fn example_ha_instance_config_is_valid_and_holds_no_password() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc-ha.toml"
+    ))
+    .unwrap();
+    let cfg = ServeConfig::from_toml(&text).unwrap();
+    let device = cfg.device_limits().unwrap();
+    assert_eq!(cfg.stations.len(), 4);
+    for spec in cfg.stations.clone() {
+        StationConfig::new(spec, &device).unwrap();
+    }
+    let conninfo = cfg.storage.postgres.clone().unwrap();
+    assert!(!conninfo.contains("password"), "{conninfo}");
+    assert!(cfg.storage.password_file.is_some());
+    assert_eq!((cfg.storage.lease_ms, cfg.storage.renew_ms), (1500, 250));
+    // the unit hands the password over as a credential, at the config's path
+    let unit = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/rehab-ilc-ha@.service"
+    ))
+    .unwrap();
+    assert!(unit.contains("LoadCredential=pg-password:"));
+    let file = cfg.storage.password_file.clone().unwrap();
+    assert!(
+        file.starts_with("/run/credentials/rehab-ilc-ha@"),
+        "{file:?}"
+    );
+    // a password in the connection string is refused
+    let mut bad = cfg.storage.clone();
+    bad.postgres = Some(format!("{conninfo} password=secret"));
+    bad.password_file = None;
+    let e = bad.postgres().unwrap_err();
+    assert!(e.contains("never in the configuration"), "{e}");
+}

@@ -512,3 +512,30 @@ fn a_paused_owner_is_fenced_and_stops_answering() {
     });
     check_nothing_lost(&db, &answers);
 }
+
+#[test]
+fn a_database_down_at_start_is_one_clear_line_and_exit_1() {
+    let dir = tempfile::tempdir().unwrap();
+    // a loopback port nobody listens on
+    let port = common::ports::port();
+    let config = dir.path().join("down.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "instance = \"x\"\n[storage]\npostgres = \"host=127.0.0.1 port={port} user=rehab \
+             dbname=rehab connect_timeout=2\"\n[zenoh]\nlisten = []\n[dashboard]\nenabled = \
+             false\n[[station]]\nid = \"s1\"\n"
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+        .args(["serve", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "{stderr}");
+    assert!(lines[0].contains("postgres: cannot connect"), "{stderr}");
+}
