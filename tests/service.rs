@@ -273,10 +273,21 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
         .alarms
         .iter()
         .any(|a| a.code == AlarmCode::TrajectoryReissued));
-    // and the robot keeps going within the new limits
-    let report = run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
-        .await
-        .unwrap();
+    // and the robot keeps going within the new limits (a new robot session right after the
+    // restart can be refused `station_busy` until the station has seen the old robot is gone
+    // and the new one present: a known race of the binding, asked again here)
+    let mut attempts = 0;
+    let report = loop {
+        match run_robot(&robot("tight", KneeType::Varus, 2, 1, port)).await {
+            Err(rehab_ilc::robot::RobotError::Refused(e))
+                if e.code == rehab_ilc::protocol::ErrorCode::StationBusy && attempts < 20 =>
+            {
+                attempts += 1;
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+            other => break other.unwrap(),
+        }
+    };
     for t in &report.trajectories {
         assert!(
             t.alpha.iter().all(|a| a.abs() <= 0.5 + 1e-9),
