@@ -129,7 +129,8 @@ fn example_ha_instance_config_is_valid_and_holds_no_password() {
     assert!(unit.contains("LoadCredential=pg-password:"));
     let file = cfg.storage.password_file.clone().unwrap();
     assert!(
-        file.starts_with("/run/credentials/rehab-ilc-ha@"),
+        file.to_string_lossy()
+            .starts_with("/run/credentials/rehab-ilc-ha@"),
         "{file:?}"
     );
     // a password in the connection string is refused
