@@ -31,14 +31,14 @@ const STATIONS: [&str; 4] = ["s1", "s2", "s3", "s4"];
 const PERIOD: Duration = Duration::from_millis(200);
 
 /// The configuration of instance `name` (`data_dir` unused on PostgreSQL).
-fn instance_config(dir: &Path, name: &str, router: &str, db: &PgSettings) -> PathBuf {
+fn instance_config(dir: &Path, name: &str, router: &str, db: &PgSettings, port: u16) -> PathBuf {
     let password = dir.join("pg-password");
     std::fs::write(&password, db.password.as_deref().unwrap_or_default()).unwrap();
     let mut text = format!(
         "instance = {name:?}\ndata_dir = {:?}\n\
          [storage]\npostgres = {:?}\npassword_file = {password:?}\n\
          [zenoh]\nmode = \"client\"\nlisten = []\nconnect = [{router:?}]\n\
-         [dashboard]\nenabled = false\n",
+         [dashboard]\nlisten = \"127.0.0.1:{port}\"\n",
         dir.join(name),
         db.conninfo,
     );
@@ -54,8 +54,15 @@ fn instance_config(dir: &Path, name: &str, router: &str, db: &PgSettings) -> Pat
 }
 
 fn start_instance(dir: &Path, name: &str, router: &Router, db: &PgSettings) -> Served {
-    let config = instance_config(dir, name, &router.endpoint(), db);
-    serve(&[], move |_| config.clone())
+    let (dir, name, router, db) = (
+        dir.to_path_buf(),
+        name.to_string(),
+        router.endpoint(),
+        db.clone(),
+    );
+    serve(&[], move |port| {
+        instance_config(&dir, &name, &router, &db, port)
+    })
 }
 
 /// The owner of each station's lease (unexpired ones).
@@ -538,4 +545,159 @@ fn a_database_down_at_start_is_one_clear_line_and_exit_1() {
     let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "{stderr}");
     assert!(lines[0].contains("postgres: cannot connect"), "{stderr}");
+}
+
+/// Waits until `done` yields a value (polling), or panics after `within` saying `what`.
+async fn eventually<T, F: std::future::Future<Output = Option<T>>>(
+    within: Duration,
+    what: &str,
+    mut done: impl FnMut() -> F,
+) -> T {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(v) = done().await {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// The stations of a list of cards or statuses (`key` points at the id).
+fn ids_of(list: &serde_json::Value, key: &str) -> Vec<String> {
+    list.as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.pointer(key).and_then(|s| s.as_str()).unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn either_dashboard_shows_and_controls_every_station() {
+    use common::dashboard::{get_json, http, log_in, send};
+    use rehab_ilc::accounts::{self, Role};
+    use rehab_ilc::storage::PgStore;
+    const PASSWORD: &str = "correct horse battery";
+
+    let dir = tempfile::Builder::new()
+        .prefix("ha-dashboard-")
+        .tempdir()
+        .unwrap();
+    eprintln!("logs in {}", dir.path().display());
+    let cluster = PgCluster::start();
+    let db = cluster.create_db("ha_dashboard");
+    let router = Router::start();
+    let a = start_instance(dir.path(), "a", &router, &db);
+    let b = start_instance(dir.path(), "b", &router, &db);
+    wait_until(
+        Duration::from_secs(60),
+        "stations spread over a and b",
+        || {
+            let o = owners(&db);
+            o.len() == STATIONS.len()
+                && o.values().any(|o| o == "a")
+                && o.values().any(|o| o == "b")
+        },
+    );
+    let mut store = PgStore::open(&db, None).unwrap();
+    accounts::add_user(&mut store, "tess", Role::Therapist, PASSWORD, "test").unwrap();
+    let on_b = owners(&db)
+        .into_iter()
+        .find(|(_, o)| o == "b")
+        .map(|(s, _)| s)
+        .unwrap();
+    let (base_a, base_b) = (
+        format!("http://127.0.0.1:{}", a.port),
+        format!("http://127.0.0.1:{}", b.port),
+    );
+    let all: Vec<String> = STATIONS.iter().map(|s| s.to_string()).collect();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let login = eventually(Duration::from_secs(20), "a's dashboard", || async {
+            log_in(&base_a, "tess", PASSWORD).await.ok()
+        })
+        .await;
+        // one login (in the shared database) is valid on both; both show every station
+        for base in [&base_a, &base_b] {
+            eventually(Duration::from_secs(20), "every station's card", || async {
+                let cards = get_json(base, &login, "/api/overview").await;
+                (ids_of(&cards, "/status/station") == all).then_some(())
+            })
+            .await;
+            let statuses = get_json(base, &login, "/api/stations").await;
+            assert_eq!(ids_of(&statuses, "/station"), all, "{base}");
+        }
+        // a control sent to a reaches b, which applies it
+        let path = format!("/api/stations/{on_b}/control");
+        let (status, answer) = send(
+            reqwest::Method::POST,
+            &base_a,
+            Some(&login),
+            &path,
+            r#"{"action":"pause"}"#,
+        )
+        .await;
+        assert_eq!(status, reqwest::StatusCode::OK, "{answer}");
+        assert_eq!(answer["changed"], true);
+        assert_eq!(answer["status"]["state"], "paused");
+        let at_b = get_json(&base_b, &login, &format!("/api/stations/{on_b}")).await;
+        assert_eq!(at_b["status"]["state"], "paused");
+        // the CSRF rule holds across the hop: without the token, refused and not applied
+        let (status, _) = send(reqwest::Method::POST, &base_a, None, &path, "{}").await;
+        assert_eq!(status, reqwest::StatusCode::UNAUTHORIZED);
+        let refused = http()
+            .post(format!("{base_a}{path}"))
+            .header("cookie", &login.cookie)
+            .body(r#"{"action":"resume"}"#)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(refused.status(), reqwest::StatusCode::FORBIDDEN);
+        // a forwarded request is never forwarded again: a does not host b's station
+        let hop = http()
+            .get(format!("{base_a}/api/stations/{on_b}"))
+            .header("cookie", &login.cookie)
+            .header("x-rehab-ilc-forwarded", "1")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(hop.status(), reqwest::StatusCode::SERVICE_UNAVAILABLE);
+        // a's overview stream carries every station's card, b's included
+        let mut events = http()
+            .get(format!("{base_a}/api/overview/events"))
+            .header("cookie", &login.cookie)
+            .send()
+            .await
+            .unwrap();
+        let mut seen = std::collections::BTreeSet::new();
+        let mut text = String::new();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while seen.len() < STATIONS.len() {
+            assert!(Instant::now() < deadline, "cards seen: {seen:?}");
+            let chunk = tokio::time::timeout(Duration::from_secs(20), events.chunk())
+                .await
+                .expect("an event")
+                .unwrap()
+                .expect("the stream goes on");
+            text.push_str(&String::from_utf8_lossy(&chunk));
+            for line in text.lines().filter_map(|l| l.strip_prefix("data: ")) {
+                if let Ok(card) = serde_json::from_str::<serde_json::Value>(line) {
+                    if let Some(id) = card.pointer("/status/station").and_then(|s| s.as_str()) {
+                        seen.insert(id.to_string());
+                    }
+                }
+            }
+        }
+    });
+    // applied and audited once, by the owner
+    let mut c = db.connect().unwrap();
+    let rows = c
+        .query(
+            "SELECT action FROM audit WHERE station = $1 AND actor = 'tess'",
+            &[&on_b],
+        )
+        .unwrap();
+    let actions: Vec<String> = rows.iter().map(|r| r.get(0)).collect();
+    assert_eq!(actions, ["pause"], "the audit trail of {on_b}");
+    drop((a, b));
 }

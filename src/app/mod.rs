@@ -112,6 +112,7 @@ impl App {
             fence,
             settings,
             tokio::runtime::Handle::current(),
+            config.dashboard.advertised().as_deref(),
         ));
         let service = Service::start(
             &config.zenoh,
@@ -143,9 +144,14 @@ impl App {
         self.host.ids()
     }
 
-    /// The therapists' dashboard over the same stations and database.
-    pub fn dashboard(&self, settings: &DashboardSettings) -> Dashboard {
-        Dashboard::new(self.host.clone(), settings)
+    /// The therapists' dashboard over the same stations and database (and, on a shared
+    /// database, over the other instances' stations).
+    pub async fn dashboard(&self, settings: &DashboardSettings) -> Dashboard {
+        let dashboard = Dashboard::new(self.host.clone(), settings).await;
+        match &self.ownership {
+            Some(o) => dashboard.with_peers(o.directory()),
+            None => dashboard,
+        }
     }
 
     /// Hands the stations over to the other instances (on PostgreSQL: their leases are

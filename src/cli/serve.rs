@@ -134,7 +134,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             if args.demo {
                 demo_welcome(&config, &addr);
             }
-            let dashboard = service.dashboard(&config.dashboard);
+            let dashboard = service.dashboard(&config.dashboard).await;
             tokio::spawn(async move {
                 if let Err(e) = dashboard.serve(listener).await {
                     eprintln!("dashboard: {e}");

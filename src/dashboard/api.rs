@@ -15,7 +15,7 @@ use tokio_stream::wrappers::WatchStream;
 use tokio_stream::{Stream, StreamExt, StreamMap};
 
 use super::auth::{blocking, may_act, may_admin, ApiError, Caller};
-use super::Dashboard;
+use super::{forward, Dashboard};
 use crate::accounts::{self, AccountError, Role};
 use crate::host::{StationHandle, View};
 use crate::protocol::decode_strict;
@@ -50,15 +50,67 @@ pub async fn me(Caller(login): Caller) -> Json<Value> {
     Json(json!({ "user": login.user, "role": login.role, "csrf": login.csrf }))
 }
 
-/// `GET /api/stations`: every station's status.
-pub async fn stations(State(state): State<Dashboard>, _: Caller) -> Json<Value> {
-    let all: Vec<_> = state
+/// `GET /api/stations`: every station's status (of every instance sharing the database).
+pub async fn stations(
+    State(state): State<Dashboard>,
+    _: Caller,
+    headers: HeaderMap,
+) -> Json<Value> {
+    let local = state
         .station_ids()
         .iter()
         .filter_map(|id| state.stations.station(id))
-        .map(|h| h.view().status)
+        .map(|h| json!(h.view().status))
         .collect();
-    Json(json!(all))
+    Json(json!(
+        everywhere(&state, &headers, "/api/stations", local, |v| v["station"]
+            .as_str())
+        .await
+    ))
+}
+
+/// `local` and, unless the request was forwarded, the lists the other owners answer for
+/// `path`, in station order.
+async fn everywhere(
+    state: &Dashboard,
+    headers: &HeaderMap,
+    path: &str,
+    local: Vec<Value>,
+    key: fn(&Value) -> Option<&str>,
+) -> Vec<Value> {
+    let remote = match forward::merging(state, headers) {
+        Some(peers) => forward::remote_lists(peers, headers, path).await,
+        None => Vec::new(),
+    };
+    forward::merged(local, remote, key)
+}
+
+/// The hosted stations' events `local` and, unless the request was forwarded, the other
+/// owners' events of `path`; the stream ends when the owners change (the browser
+/// reconnects and gets every station's current state first).
+async fn events_everywhere(
+    state: &Dashboard,
+    headers: &HeaderMap,
+    path: &str,
+    local: forward::Events,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let mut all = StreamMap::new();
+    all.insert(String::new(), local);
+    if let Some(peers) = forward::merging(state, headers) {
+        for (i, remote) in forward::remote_events(peers, headers, path)
+            .await
+            .into_iter()
+            .enumerate()
+        {
+            all.insert(format!("{i}"), remote);
+        }
+    }
+    let state = state.clone();
+    let end = async move { forward::layout_changed(&state).await };
+    sse(futures_util::StreamExt::take_until(
+        all.map(|(_, e)| e),
+        end,
+    ))
 }
 
 fn detail(view: &View) -> Value {
@@ -87,14 +139,16 @@ where
 pub async fn overview_events(
     State(state): State<Dashboard>,
     _: Caller,
+    headers: HeaderMap,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let map = per_station(&state, |h| WatchStream::new(h.watch()));
-    sse(map.filter_map(|(_, view)| {
+    let local = Box::pin(map.filter_map(|(_, view)| {
         Event::default()
             .event("status")
             .json_data(&view.status)
             .ok()
-    }))
+    }));
+    events_everywhere(&state, &headers, "/api/events", local).await
 }
 
 /// Every hosted station's stream `of(handle)`, merged and keyed by station id.
@@ -133,15 +187,25 @@ fn card(h: &StationHandle) -> Value {
     })
 }
 
+fn card_station(card: &Value) -> Option<&str> {
+    card["status"]["station"].as_str()
+}
+
 /// `GET /api/overview`: every station's card (see [`overview_events`]).
-pub async fn overview(State(state): State<Dashboard>, _: Caller) -> Json<Value> {
-    let all: Vec<_> = state
+pub async fn overview(
+    State(state): State<Dashboard>,
+    _: Caller,
+    headers: HeaderMap,
+) -> Json<Value> {
+    let local = state
         .station_ids()
         .iter()
         .filter_map(|id| state.stations.station(id))
         .map(|h| card(&h))
         .collect();
-    Json(json!(all))
+    Json(json!(
+        everywhere(&state, &headers, "/api/overview", local, card_station).await
+    ))
 }
 
 /// `GET /api/overview/events`: server-sent `card` events (status and the last cycle's M
@@ -149,6 +213,7 @@ pub async fn overview(State(state): State<Dashboard>, _: Caller) -> Json<Value> 
 pub async fn overview_cards(
     State(state): State<Dashboard>,
     _: Caller,
+    headers: HeaderMap,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let map = per_station(&state, |h| {
         // a change of the station or of its live trace
@@ -160,7 +225,9 @@ pub async fn overview_cards(
             Box::pin(changes.map(move |()| card(&h)));
         cards
     });
-    sse(map.filter_map(|(_, card)| Event::default().event("card").json_data(card).ok()))
+    let local =
+        Box::pin(map.filter_map(|(_, card)| Event::default().event("card").json_data(card).ok()));
+    events_everywhere(&state, &headers, "/api/overview/events", local).await
 }
 
 /// `GET /api/stations/{id}/events`: server-sent `station` events with the whole detail of

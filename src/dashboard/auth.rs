@@ -42,6 +42,9 @@ pub enum ApiError {
     Storage(String),
     /// An internal fault (a station's task stopped); nothing changed (500).
     Internal(String),
+    /// The station is hosted by another service instance that cannot be reached now, or it
+    /// is moving between instances (503); try again in a moment.
+    Unavailable(String),
 }
 
 impl From<StoreError> for ApiError {
@@ -76,6 +79,7 @@ impl IntoResponse for ApiError {
             ),
             ApiError::Storage(m) => (StatusCode::INTERNAL_SERVER_ERROR, "storage", m, None),
             ApiError::Internal(m) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", m, None),
+            ApiError::Unavailable(m) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable", m, None),
         };
         let mut body = json!({ "error": code, "message": message });
         if let Some(f) = field {

@@ -8,6 +8,7 @@
 mod api;
 mod auth;
 mod export;
+mod forward;
 mod login;
 mod pages;
 mod patients;
@@ -22,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 
 use crate::accounts::LoginLimiter;
+use crate::host::ownership::Directory;
 use crate::host::StationHost;
 use crate::storage::{AccountStore, SharedStore};
 
@@ -39,6 +41,11 @@ pub struct DashboardSettings {
     /// Behind a reverse proxy on loopback: take the client address for the login rate limit
     /// from the last `X-Forwarded-For` entry (default false: the TCP peer).
     pub trust_forwarded_for: bool,
+    /// Where the other service instances sharing the database reach this dashboard (they
+    /// forward requests for the stations this one hosts, `deploy/ha.md`), e.g.
+    /// `http://10.0.0.11:8080`. Default: `http://<listen>` when `listen` names an address
+    /// and port (not `0.0.0.0` or port 0).
+    pub advertise: Option<String>,
 }
 
 impl Default for DashboardSettings {
@@ -48,6 +55,24 @@ impl Default for DashboardSettings {
             listen: "127.0.0.1:8080".into(),
             secure_cookie: false,
             trust_forwarded_for: false,
+            advertise: None,
+        }
+    }
+}
+
+impl DashboardSettings {
+    /// The address announced to the other instances ([`Self::advertise`]); `None` when the
+    /// dashboard is off or `listen` names no reachable address.
+    pub fn advertised(&self) -> Option<String> {
+        if !self.enabled {
+            return None;
+        }
+        if let Some(a) = &self.advertise {
+            return Some(a.trim_end_matches('/').to_string());
+        }
+        match self.listen.parse::<SocketAddr>() {
+            Ok(a) if a.ip().is_unspecified() || a.port() == 0 => None,
+            _ => Some(format!("http://{}", self.listen)),
         }
     }
 }
@@ -63,19 +88,33 @@ pub struct Dashboard {
     limiter: Arc<Mutex<LoginLimiter>>,
     secure_cookie: bool,
     trust_forwarded_for: bool,
+    peers: Option<forward::Peers>,
 }
 
 impl Dashboard {
     /// A dashboard over the hosted stations and their database. The failed-login counts are
-    /// restored from the database (a restart does not reset them).
-    pub fn new(stations: StationHost, settings: &DashboardSettings) -> Self {
+    /// restored from the database (a restart does not reset them), off the async threads.
+    pub async fn new(stations: StationHost, settings: &DashboardSettings) -> Self {
         let mut store = stations.store();
         let now = crate::accounts::now();
-        let limiter = match store.login_failures(now - crate::accounts::WINDOW.as_secs_f64()) {
-            Ok(failures) => LoginLimiter::restored(&failures, now, std::time::Instant::now()),
+        let since = now - crate::accounts::WINDOW.as_secs_f64();
+        let failures = tokio::task::spawn_blocking(move || {
+            let failures = store.login_failures(since);
+            (store, failures)
+        })
+        .await;
+        let (store, limiter) = match failures {
+            Ok((store, Ok(failures))) => (
+                store,
+                LoginLimiter::restored(&failures, now, std::time::Instant::now()),
+            ),
+            Ok((store, Err(e))) => {
+                tracing::warn!(error = %e, "failed logins not restored");
+                (store, LoginLimiter::default())
+            }
             Err(e) => {
                 tracing::warn!(error = %e, "failed logins not restored");
-                LoginLimiter::default()
+                (stations.store(), LoginLimiter::default())
             }
         };
         Self {
@@ -84,7 +123,16 @@ impl Dashboard {
             limiter: Arc::new(Mutex::new(limiter)),
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
+            peers: None,
         }
+    }
+
+    /// Shows and controls the stations other instances own too (several instances on one
+    /// database): requests for them are forwarded to their owner's dashboard, which
+    /// authenticates the caller from the shared database and applies and audits them.
+    pub fn with_peers(mut self, directory: tokio::sync::watch::Receiver<Directory>) -> Self {
+        self.peers = forward::Peers::new(directory);
+        self
     }
 
     fn station_ids(&self) -> Vec<String> {
@@ -143,6 +191,10 @@ impl Dashboard {
             .route("/api/audit", get(api::all_audit))
             .route("/api/users", get(api::users).post(api::add_user))
             .route("/api/users/{name}", delete(api::delete_user))
+            .layer(axum::middleware::from_fn_with_state(
+                self.clone(),
+                forward::to_owner,
+            ))
             .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
             .layer(axum::middleware::map_response(security_headers))
             .with_state(self)

@@ -5,7 +5,6 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 
-use super::api::handle;
 use super::auth::login_of;
 use super::Dashboard;
 use crate::accounts::Role;
@@ -112,7 +111,7 @@ pub async fn station_page(
     let Ok(Some(login)) = login_of(&state, &headers).await else {
         return Redirect::to("/login").into_response();
     };
-    if handle(&state, &id).is_err() {
+    if !state.stations.is_configured(&id) {
         return (axum::http::StatusCode::NOT_FOUND, "no such station").into_response();
     }
     let id = escape(&id);

@@ -16,7 +16,7 @@
 //! not take their stations. Correctness never rests on it: every commit is fenced by the
 //! lease epoch in the database (`storage::lease`).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -35,6 +35,22 @@ pub struct LeaseSettings {
     pub renew: Duration,
 }
 
+/// Which other instance owns which station, as the keeper last read the leases: where the
+/// dashboard forwards requests for stations hosted elsewhere.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Directory {
+    /// Station id -> the dashboard address of its owner, for every station another instance
+    /// holds an unexpired lease of (`None`: that instance announced no dashboard).
+    pub owners: BTreeMap<String, Option<String>>,
+}
+
+impl Directory {
+    /// The distinct dashboard addresses of the other owners.
+    pub fn dashboards(&self) -> BTreeSet<String> {
+        self.owners.values().flatten().cloned().collect()
+    }
+}
+
 /// The instances this one sees alive.
 #[derive(Debug, Default)]
 struct Peers {
@@ -50,6 +66,7 @@ enum Wake {
 pub struct Ownership {
     peers: Arc<Mutex<Peers>>,
     wake: mpsc::Sender<Wake>,
+    directory: tokio::sync::watch::Receiver<Directory>,
 }
 
 /// The rendezvous score of `instance` for `station`.
@@ -68,16 +85,19 @@ pub fn preferred<'a>(station: &str, live: impl IntoIterator<Item = &'a str>) -> 
 impl Ownership {
     /// Starts the keeper of instance `fence.instance()` over `host` (built with
     /// [`StationHost::shared`]), granting through `leases`. `runtime` runs the stations'
-    /// tasks.
+    /// tasks. `dashboard`: where this instance's dashboard answers the others (announced in
+    /// the database, see [`Directory`]).
     pub fn start(
         host: StationHost,
         leases: Box<dyn LeaseStore>,
         fence: Fence,
         settings: LeaseSettings,
         runtime: tokio::runtime::Handle,
+        dashboard: Option<&str>,
     ) -> Self {
         let peers = Arc::new(Mutex::new(Peers::default()));
         let (wake, rx) = mpsc::channel();
+        let (directory_tx, directory) = tokio::sync::watch::channel(Directory::default());
         let keeper = Keeper {
             host,
             leases,
@@ -86,6 +106,9 @@ impl Ownership {
             runtime,
             peers: peers.clone(),
             renewed: None,
+            directory: directory_tx,
+            dashboard: dashboard.map(str::to_string),
+            announced: false,
         };
         std::thread::Builder::new()
             .name("lease-keeper".into())
@@ -94,7 +117,16 @@ impl Ownership {
                 |e| tracing::error!(error = %e, "lease keeper not started"),
                 |_| (),
             );
-        Self { peers, wake }
+        Self {
+            peers,
+            wake,
+            directory,
+        }
+    }
+
+    /// The stations other instances own, updated every renewal interval.
+    pub fn directory(&self) -> tokio::sync::watch::Receiver<Directory> {
+        self.directory.clone()
     }
 
     /// Records that instance `name`'s liveliness token appeared or vanished.
@@ -129,6 +161,10 @@ struct Keeper {
     peers: Arc<Mutex<Peers>>,
     /// When the last renewal that succeeded started.
     renewed: Option<Instant>,
+    directory: tokio::sync::watch::Sender<Directory>,
+    /// Where this instance's dashboard answers the others, and whether that is recorded.
+    dashboard: Option<String>,
+    announced: bool,
 }
 
 impl Keeper {
@@ -180,6 +216,12 @@ impl Keeper {
     }
 
     fn tick(&mut self) {
+        if !self.announced {
+            match self.leases.announce(self.dashboard.as_deref()) {
+                Ok(()) => self.announced = true,
+                Err(e) => tracing::warn!(error = %e, "dashboard address not announced"),
+            }
+        }
         let started = Instant::now();
         match self.leases.renew(self.settings.lease) {
             Ok(lost) => {
@@ -222,6 +264,18 @@ impl Keeper {
         let Ok(leases) = self.leases.leases() else {
             return;
         };
+        let directory = Directory {
+            owners: leases
+                .iter()
+                .filter(|l| l.expires_in > 0.0 && l.owner.as_ref().is_some_and(|o| *o != me))
+                .map(|l| (l.station.clone(), l.dashboard.clone()))
+                .collect(),
+        };
+        self.directory.send_if_modified(|d| {
+            let changed = *d != directory;
+            *d = directory;
+            changed
+        });
         let mut handed_over = false;
         for id in self.host.ids() {
             let prefers = preferred(&id, live.iter().map(String::as_str)) == Some(me.as_str());

@@ -23,6 +23,8 @@ pub struct Lease {
     pub epoch: i64,
     /// Seconds until it expires by the database's clock (negative: expired).
     pub expires_in: f64,
+    /// Where the owner's dashboard answers other instances ([`LeaseStore::announce`]).
+    pub dashboard: Option<String>,
 }
 
 /// The epochs this instance was granted, shared by its lease keeper (which grants and
@@ -89,8 +91,11 @@ pub trait LeaseStore: Send {
     /// Gives `station` up (if still held at its epoch) so another instance may take it at
     /// once; it leaves the fence.
     fn release(&mut self, station: &str) -> Result<(), StoreError>;
-    /// Every lease, by station.
+    /// Every lease, by station, with its owner's dashboard address.
     fn leases(&mut self) -> Result<Vec<Lease>, StoreError>;
+    /// Records where this instance's dashboard answers the other instances (`None`: it does
+    /// not), so that they can forward requests for its stations.
+    fn announce(&mut self, dashboard: Option<&str>) -> Result<(), StoreError>;
     /// Records the layout (station list and device limits, JSON) this instance serves.
     /// Refused while another instance holding an unexpired lease serves a different one;
     /// otherwise it becomes the database's layout.

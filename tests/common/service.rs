@@ -206,7 +206,7 @@ impl Running {
     async fn with(service: App, config: ServeConfig) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
-        let dashboard = service.dashboard(&DashboardSettings::default());
+        let dashboard = service.dashboard(&DashboardSettings::default()).await;
         let dashboard = tokio::spawn(async move {
             dashboard.serve(listener).await.unwrap();
         });

@@ -124,7 +124,9 @@ impl LeaseStore for PgLeases {
     fn leases(&mut self) -> Result<Vec<Lease>, StoreError> {
         self.run(|c, _| {
             let sql = format!(
-                "SELECT station, owner, epoch, expires_at - {NOW} FROM leases ORDER BY station"
+                "SELECT l.station, l.owner, l.epoch, l.expires_at - {NOW}, i.dashboard
+                 FROM leases l LEFT JOIN instances i ON i.instance = l.owner
+                 ORDER BY l.station"
             );
             c.query(&sql, &[])
                 .map_err(err)?
@@ -135,9 +137,23 @@ impl LeaseStore for PgLeases {
                         owner: col(r, 1)?,
                         epoch: col(r, 2)?,
                         expires_in: col(r, 3)?,
+                        dashboard: col(r, 4)?,
                     })
                 })
                 .collect()
+        })
+    }
+
+    fn announce(&mut self, dashboard: Option<&str>) -> Result<(), StoreError> {
+        self.run(|c, fence| {
+            let sql = format!(
+                "INSERT INTO instances (instance, dashboard, seen_at) VALUES ($1, $2, {NOW})
+                 ON CONFLICT (instance) DO UPDATE
+                 SET dashboard = EXCLUDED.dashboard, seen_at = EXCLUDED.seen_at"
+            );
+            c.execute(&sql, &[&fence.instance(), &dashboard])
+                .map(|_| ())
+                .map_err(err)
         })
     }
 

@@ -10,7 +10,8 @@ use crate::storage::StoreError;
 
 /// The migrations, in order: entry `i` brings version `i` to `i + 1`. Version 1 is the
 /// schema of SQLite's version 1 (`storage::sqlite`), plus the leases of several instances.
-const MIGRATIONS: &[&str] = &["
+const MIGRATIONS: &[&str] = &[
+    "
 CREATE FUNCTION rehab_append_only() RETURNS trigger LANGUAGE plpgsql AS $$
 BEGIN RAISE EXCEPTION 'the % is append-only', TG_ARGV[0]; END $$;
 CREATE TABLE config_changes (
@@ -144,7 +145,15 @@ CREATE TABLE layout (
     by TEXT NOT NULL,
     at DOUBLE PRECISION NOT NULL
 );
-"];
+",
+    "
+CREATE TABLE instances (
+    instance TEXT PRIMARY KEY,
+    dashboard TEXT,
+    seen_at DOUBLE PRECISION NOT NULL
+);
+",
+];
 
 /// The schema version this code writes.
 pub const VERSION: usize = MIGRATIONS.len();
