@@ -116,12 +116,16 @@ fn client(router: &str) -> zenoh::Config {
     .unwrap()
 }
 
+/// The `storage` and `internal` refusals robots were sent again after: when, and which.
+type Refusals = Arc<Mutex<Vec<(Instant, ErrorCode)>>>;
+
 /// One query with the robot's retry rule (`proto/README.md`): silence, `storage` and
-/// `internal` are sent again; anything else is the answer.
+/// `internal` are sent again (and recorded in `seen`); anything else is the answer.
 async fn ask(
     session: &zenoh::Session,
     key: &str,
     payload: Option<String>,
+    seen: Option<&Refusals>,
 ) -> Result<TrajectoryMsg, ErrorMsg> {
     let me = session.zid().to_string();
     loop {
@@ -140,7 +144,11 @@ async fn ask(
                     Ok(e) if !matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) => {
                         return Err(e)
                     }
-                    Ok(_) => {}
+                    Ok(e) => {
+                        if let Some(seen) = seen {
+                            seen.lock().unwrap().push((Instant::now(), e.code));
+                        }
+                    }
                     // Zenoh's own error replies (a timeout on the way): silence
                     Err(_) => eprintln!(
                         "{key}: {}",
@@ -155,16 +163,28 @@ async fn ask(
 
 /// A robot on `station` until `stop`: runs each trajectory on its simulated patient (seed
 /// `seed`) and records every answer.
-async fn robot(station: &str, seed: u64, router: String, stop: Arc<AtomicBool>, log: Answers) {
+async fn robot(
+    station: &str,
+    seed: u64,
+    router: String,
+    stop: Arc<AtomicBool>,
+    log: Answers,
+    refusals: Refusals,
+) {
     let session = zenoh::open(client(&router)).await.unwrap();
     let _token = session
         .liveliness()
         .declare_token(format!("rehab/{station}/robot/{}", session.zid()))
         .await
         .unwrap();
-    let mut trajectory = ask(&session, &format!("rehab/{station}/trajectory"), None)
-        .await
-        .unwrap();
+    let mut trajectory = ask(
+        &session,
+        &format!("rehab/{station}/trajectory"),
+        None,
+        Some(&refusals),
+    )
+    .await
+    .unwrap();
     log.lock()
         .unwrap()
         .push((Instant::now(), trajectory.clone()));
@@ -175,7 +195,7 @@ async fn robot(station: &str, seed: u64, router: String, stop: Arc<AtomicBool>, 
         let cycle = run_cycle(&mut patient, &trajectory);
         tokio::time::sleep(PERIOD).await;
         let payload = serde_json::to_string(&cycle).unwrap();
-        trajectory = ask(&session, &key, Some(payload))
+        trajectory = ask(&session, &key, Some(payload), Some(&refusals))
             .await
             .unwrap_or_else(|e| panic!("{station}: cycle {} refused: {e:?}", cycle.cycle));
         log.lock()
@@ -215,6 +235,7 @@ struct Robots {
     runtime: tokio::runtime::Runtime,
     stop: Arc<AtomicBool>,
     logs: Vec<Answers>,
+    refusals: Refusals,
     tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
@@ -224,6 +245,7 @@ impl Robots {
         let stop = Arc::new(AtomicBool::new(false));
         let mut logs = Vec::new();
         let mut tasks = Vec::new();
+        let refusals = Refusals::default();
         for (i, id) in STATIONS.iter().enumerate() {
             let log = Answers::default();
             logs.push(log.clone());
@@ -233,12 +255,14 @@ impl Robots {
                 router.endpoint(),
                 stop.clone(),
                 log,
+                refusals.clone(),
             )));
         }
         Self {
             runtime,
             stop,
             logs,
+            refusals,
             tasks,
         }
     }
@@ -508,7 +532,8 @@ fn a_paused_owner_is_fenced_and_stops_answering() {
             for _ in 0..20 {
                 // this session is not the station's robot: the answer may be `station_busy`,
                 // which names the pending cycle too
-                let cycle = match ask(&session, &format!("rehab/{s}/trajectory"), None).await {
+                let cycle = match ask(&session, &format!("rehab/{s}/trajectory"), None, None).await
+                {
                     Ok(t) => Some(t.cycle),
                     Err(e) => e.expected_cycle,
                 };
@@ -700,4 +725,150 @@ fn either_dashboard_shows_and_controls_every_station() {
     let actions: Vec<String> = rows.iter().map(|r| r.get(0)).collect();
     assert_eq!(actions, ["pause"], "the audit trail of {on_b}");
     drop((a, b));
+}
+
+#[test]
+fn a_database_lost_mid_session_refuses_with_storage_and_recovers() {
+    let dir = tempfile::Builder::new()
+        .prefix("ha-db-lost-")
+        .tempdir()
+        .unwrap();
+    eprintln!("logs in {}", dir.path().display());
+    let cluster = PgCluster::start();
+    let db = cluster.create_db("ha_db_lost");
+    let router = Router::start();
+    let mut a = start_instance(dir.path(), "a", &router, &db);
+    wait_until(Duration::from_secs(20), "a owns every station", || {
+        owners(&db).len() == STATIONS.len()
+    });
+    let robots = Robots::start(&router);
+    wait_until(Duration::from_secs(30), "robots running", || {
+        (0..STATIONS.len()).all(|i| robots.answers(i).len() >= 3)
+    });
+    cluster.stop();
+    let lost = Instant::now();
+    // past the lease: the instance refuses with `storage`, then stops answering
+    std::thread::sleep(Duration::from_secs(5));
+    let answered_while_down: Vec<usize> = (0..STATIONS.len())
+        .map(|i| {
+            let a = robots.answers(i);
+            a.iter()
+                .filter(|x| x.0 > lost + Duration::from_millis(500))
+                .count()
+        })
+        .collect();
+    cluster.restart();
+    let back = Instant::now();
+    wait_until(
+        Duration::from_secs(60),
+        "every station answering again",
+        || {
+            (0..STATIONS.len())
+                .all(|i| robots.answers(i).iter().filter(|x| x.0 > back).count() >= 3)
+        },
+    );
+    let recovery: Vec<f64> = (0..STATIONS.len())
+        .map(|i| {
+            let (_, first) = robots.around(i, back);
+            first.unwrap().duration_since(back).as_secs_f64()
+        })
+        .collect();
+    let refusals: Vec<ErrorCode> = robots
+        .refusals
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, _)| *t > lost && *t < back)
+        .map(|(_, c)| *c)
+        .collect();
+    eprintln!(
+        "database down {:.1} s: {} refusals while down, first answers {recovery:.2?} s after it \
+         returned",
+        back.duration_since(lost).as_secs_f64(),
+        refusals.len()
+    );
+    assert!(
+        refusals.contains(&ErrorCode::Storage),
+        "robots were told `storage` while the database was down: {refusals:?}"
+    );
+    assert_eq!(
+        answered_while_down,
+        vec![0; STATIONS.len()],
+        "nothing is acknowledged while the database is down"
+    );
+    assert!(
+        a.wait_exit(Duration::ZERO).is_none(),
+        "the instance kept running"
+    );
+    let answers = robots.stop();
+    check_nothing_lost(&db, &answers);
+}
+
+#[test]
+fn instances_with_different_layouts_refuse_to_share_a_database() {
+    let dir = tempfile::Builder::new()
+        .prefix("ha-layout-")
+        .tempdir()
+        .unwrap();
+    let cluster = PgCluster::start();
+    let db = cluster.create_db("ha_layout");
+    let router = Router::start();
+    let _a = start_instance(dir.path(), "a", &router, &db);
+    wait_until(Duration::from_secs(20), "a owns every station", || {
+        owners(&db).len() == STATIONS.len()
+    });
+    let b = instance_config(
+        dir.path(),
+        "b",
+        &router.endpoint(),
+        &db,
+        common::ports::port(),
+    );
+    let same = std::fs::read_to_string(&b).unwrap();
+    for (what, text) in [
+        (
+            "another station list",
+            format!("{same}[[station]]\nid = \"s5\"\npatient = \"P-005\"\n"),
+        ),
+        (
+            "other device limits",
+            same.replace(
+                "[storage]",
+                "[device]\nalpha = [-3.0, 3.0]\ny = [0.6, 0.85]\nalpha_rate = 0.4\n\
+                 y_rate = 0.03\n[storage]",
+            ),
+        ),
+    ] {
+        std::fs::write(&b, text).unwrap();
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
+            .args(["serve", "--config"])
+            .arg(&b)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let status = loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                break status;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                panic!("{what}: b did not refuse to start");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+        assert_eq!(status.code(), Some(1), "{what}: {stderr}");
+        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "{what}: one line: {stderr}");
+        assert!(
+            lines[0].contains("instance \"a\" serves a different station list or device limits"),
+            "{what}: {stderr}"
+        );
+    }
+    // a was not disturbed
+    assert_eq!(owners(&db).len(), STATIONS.len());
+    assert!(owners(&db).values().all(|o| o == "a"));
 }
