@@ -5,8 +5,8 @@
 //!    at once, and so is every station when no renewal succeeded for a whole lease (the
 //!    lease may be anybody's by now: the instance stops answering for its stations);
 //! 2. gives a station it hosts to the live instance that prefers it (rendezvous hashing over
-//!    the live instances: about even spread, and few moves when one joins or leaves), one per
-//!    interval;
+//!    the live instances: about even spread, and few moves when one joins or leaves), a
+//!    sixteenth of its stations (at least one) per interval;
 //! 3. takes the stations it prefers that are free (released) or expired, and any expired
 //!    one (its owner stopped renewing), and opens them from the store.
 //!
@@ -276,20 +276,23 @@ impl Keeper {
             *d = directory;
             changed
         });
-        let mut handed_over = false;
+        // a few per interval: a joining instance gets its share within about 16 intervals
+        let mut hand_over = (self.host.stations().len() / 16).max(1);
         for id in self.host.ids() {
             let prefers = preferred(&id, live.iter().map(String::as_str)) == Some(me.as_str());
             if self.host.station(&id).is_some() {
-                if !prefers && !handed_over {
+                if !prefers && hand_over > 0 {
                     self.hand_over(&id);
-                    handed_over = true;
+                    hand_over -= 1;
                 }
                 continue;
             }
             let lease = leases.iter().find(|l| l.station == id);
             let stalled = lease.is_some_and(|l| l.owner.is_some() && l.expires_in < 0.0);
             let mine = lease.is_some_and(|l| l.owner.as_deref() == Some(me.as_str()));
-            if !(prefers || stalled || mine) {
+            // another instance's unexpired lease: nothing to ask the database for
+            let held_elsewhere = lease.is_some_and(|l| l.owner.is_some() && l.expires_in >= 0.0);
+            if !(prefers || stalled || mine) || (held_elsewhere && !mine) {
                 continue;
             }
             match self.leases.acquire(&id, self.settings.lease) {

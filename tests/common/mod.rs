@@ -9,6 +9,7 @@ pub mod dashboard;
 pub mod pki;
 pub mod ports;
 pub mod postgres;
+pub mod retry;
 pub mod serve;
 pub mod service;
 pub mod station;
