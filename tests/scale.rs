@@ -1,10 +1,11 @@
 //! Scale (issue #13), on demand: 1000 stations over two `rehab-ilc serve` instances on one
 //! PostgreSQL database, next to the same 1000 stations on one instance with SQLite, all
 //! behind a real `zenohd` router; virtual robots submit a cycle per station every
-//! [`PERIOD`] (a 7 s cycle compressed 3.5x). Prints the committed cycles per second and the
+//! `SCALE_PERIOD_S` seconds. Prints the committed cycles per second and the
 //! latency of a submission (sent -> next trajectory received, resends included).
 //!
-//! `cargo test --test scale -- --ignored --nocapture` (several minutes; not a CI test).
+//! `SCALE_PERIOD_S=10 cargo test --test scale -- --ignored --nocapture` (several minutes; not
+//! a CI test).
 
 mod common;
 
@@ -21,8 +22,12 @@ use rehab_ilc::robot::run_cycle;
 use rehab_ilc::storage::PgSettings;
 
 const STATIONS: usize = 1000;
-/// Each station's cycle period.
-const PERIOD: Duration = Duration::from_secs(2);
+/// Each station's cycle period: `SCALE_PERIOD_S` seconds (default 10: a 7 s cycle with a
+/// 3 s pause; 2 offers more than the 2-core machine commits).
+fn period() -> Duration {
+    let s = std::env::var("SCALE_PERIOD_S").map_or(10.0, |v| v.parse::<f64>().unwrap());
+    Duration::from_secs_f64(s)
+}
 /// Robots' Zenoh sessions (stations share them).
 const SESSIONS: usize = 10;
 /// Measured after every station has answered once, for this long.
@@ -112,7 +117,7 @@ fn run_robots(router: &Router, label: &str) {
                     },
                 );
                 // spread the stations over the period
-                let phase = PERIOD.mul_f64(i as f64 / STATIONS as f64);
+                let phase = period().mul_f64(i as f64 / STATIONS as f64);
                 let mut next = tokio::time::Instant::now() + phase;
                 let key = format!("rehab/{id}/cycle");
                 loop {
@@ -122,7 +127,7 @@ fn run_robots(router: &Router, label: &str) {
                     }
                     let cycle = run_cycle(&mut patient, &trajectory);
                     tokio::time::sleep_until(next).await;
-                    next += PERIOD;
+                    next += period();
                     let sent = Instant::now();
                     trajectory = ask(
                         &session,
@@ -132,6 +137,7 @@ fn run_robots(router: &Router, label: &str) {
                     )
                     .await
                     .unwrap_or_else(|e| panic!("{id}: cycle {} refused: {e:?}", cycle.cycle));
+                    let done = *end.lock().unwrap();
                     let mut f = figures.lock().unwrap();
                     if f.ready.is_some_and(|r| sent >= r) && done.is_some_and(|d| sent < d) {
                         f.latencies.push(sent.elapsed().as_secs_f64());
@@ -159,7 +165,7 @@ fn run_robots(router: &Router, label: &str) {
         l.len(),
         WINDOW.as_secs_f64(),
         l.len() as f64 / WINDOW.as_secs_f64(),
-        STATIONS as f64 / PERIOD.as_secs_f64(),
+        STATIONS as f64 / period().as_secs_f64(),
         pct(0.5),
         pct(0.99),
         pct(1.0),

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use postgres::Client;
 
-use super::{col, err, PgSettings};
+use super::{col, err, Connection, PgSettings};
 use crate::storage::{Fence, Lease, LeaseStore, StoreError};
 
 /// The database's clock, Unix seconds.
@@ -14,8 +14,7 @@ const NOW: &str = "EXTRACT(EPOCH FROM clock_timestamp())::FLOAT8";
 
 /// The lease keeper's connection and the fence it grants into.
 pub struct PgLeases {
-    settings: PgSettings,
-    client: Option<Client>,
+    connection: Connection,
     fence: Fence,
 }
 
@@ -23,8 +22,7 @@ impl PgLeases {
     /// Connects (the schema is the store's: open a [`super::PgStore`] first).
     pub fn open(settings: &PgSettings, fence: Fence) -> Result<Self, StoreError> {
         Ok(Self {
-            settings: settings.clone(),
-            client: Some(settings.connect()?),
+            connection: Connection::open(settings)?,
             fence,
         })
     }
@@ -38,18 +36,8 @@ impl PgLeases {
         &mut self,
         f: impl FnOnce(&mut Client, &Fence) -> Result<T, StoreError>,
     ) -> Result<T, StoreError> {
-        if self.client.as_ref().map_or(true, Client::is_closed) {
-            self.client = None;
-            self.client = Some(self.settings.connect()?);
-        }
-        let Some(client) = self.client.as_mut() else {
-            return Err(StoreError("postgres: no connection".into()));
-        };
-        let result = f(client, &self.fence);
-        if result.is_err() && client.is_closed() {
-            self.client = None;
-        }
-        result
+        let fence = &self.fence;
+        self.connection.run(|client| f(client, fence))
     }
 }
 

@@ -92,11 +92,45 @@ impl PgSettings {
     }
 }
 
+/// A connection that reopens itself: after an error that closed it, the next call
+/// connects again (the store's and the lease keeper's).
+struct Connection {
+    settings: PgSettings,
+    client: Option<Client>,
+}
+
+impl Connection {
+    fn open(settings: &PgSettings) -> Result<Self, StoreError> {
+        Ok(Self {
+            settings: settings.clone(),
+            client: Some(settings.connect()?),
+        })
+    }
+
+    /// Runs `f` on the connection (reopened first if it was lost).
+    fn run<T>(
+        &mut self,
+        f: impl FnOnce(&mut Client) -> Result<T, StoreError>,
+    ) -> Result<T, StoreError> {
+        if self.client.as_ref().map_or(true, Client::is_closed) {
+            self.client = None;
+            self.client = Some(self.settings.connect()?);
+        }
+        let Some(client) = self.client.as_mut() else {
+            return Err(StoreError("postgres: no connection".into()));
+        };
+        let result = f(client);
+        if result.is_err() && client.is_closed() {
+            self.client = None;
+        }
+        result
+    }
+}
+
 /// A connection to the shared database (shared by the stations of an instance through
 /// [`super::SharedStore`]).
 pub struct PgStore {
-    settings: PgSettings,
-    client: Option<Client>,
+    connection: Connection,
     fence: Option<Fence>,
 }
 
@@ -384,33 +418,18 @@ impl PgStore {
     /// Connects to the database of `settings`, creating or migrating its schema. With a
     /// `fence`, every write for a station checks that this instance holds its lease.
     pub fn open(settings: &PgSettings, fence: Option<Fence>) -> Result<Self, StoreError> {
-        let mut client = settings.connect()?;
-        schema::migrate(&mut client)?;
-        Ok(Self {
-            settings: settings.clone(),
-            client: Some(client),
-            fence,
-        })
+        let mut connection = Connection::open(settings)?;
+        connection.run(schema::migrate)?;
+        Ok(Self { connection, fence })
     }
 
-    /// Runs `f` on the connection (reopened first if it was lost); a connection found closed
-    /// after an error is reopened by the next call.
+    /// Runs `f` on the connection (reopened first if it was lost).
     fn run<T>(
         &mut self,
         f: impl FnOnce(&mut Client, Option<&Fence>) -> Result<T, StoreError>,
     ) -> Result<T, StoreError> {
-        if self.client.as_ref().map_or(true, Client::is_closed) {
-            self.client = None;
-            self.client = Some(self.settings.connect()?);
-        }
-        let Some(client) = self.client.as_mut() else {
-            return Err(StoreError("postgres: no connection".into()));
-        };
-        let result = f(client, self.fence.as_ref());
-        if result.is_err() && client.is_closed() {
-            self.client = None;
-        }
-        result
+        let fence = self.fence.as_ref();
+        self.connection.run(|client| f(client, fence))
     }
 
     /// Runs `f` in one transaction, committed when it succeeds.
