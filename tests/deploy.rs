@@ -1,6 +1,7 @@
 //! The files in `deploy/` are valid: the example configuration parses and validates, the
-//! Zenoh configurations (router, service, robot) are accepted by zenoh and the router admits
-//! a robot for every example station.
+//! Zenoh configurations (routers, service, robot) are accepted by zenoh and the routers admit
+//! a robot for every example station; the two routers of the highly available layout are
+//! mirror images of each other.
 
 use rehab_ilc::app::ServeConfig;
 use rehab_ilc::station::StationConfig;
@@ -66,6 +67,8 @@ fn a_name_is_not_a_pseudonym() {
 fn zenoh_configs_are_accepted_by_zenoh() {
     for file in [
         "zenohd.json5",
+        "zenohd-ha-1.json5",
+        "zenohd-ha-2.json5",
         "zenoh-service-router.json5",
         "zenoh-service-tls.json5",
         "zenoh-robot-tls.json5",
@@ -139,4 +142,85 @@ fn example_ha_instance_config_is_valid_and_holds_no_password() {
     bad.password_file = None;
     let e = bad.postgres().unwrap_err();
     assert!(e.contains("never in the configuration"), "{e}");
+}
+
+/// `text` with the names of the two HA routers exchanged: `zenohd-1` and `zenohd-2`,
+/// `zenohd-ha-1` and `zenohd-ha-2`, `zenohd@1` and `zenohd@2`.
+fn other_router(text: &str) -> String {
+    let pairs = [
+        ("zenohd-ha-1", "zenohd-ha-2"),
+        ("zenohd@1", "zenohd@2"),
+        ("zenohd-1", "zenohd-2"),
+    ];
+    let mut out = text.to_string();
+    for (i, (a, b)) in pairs.iter().enumerate() {
+        out = out
+            .replace(a, &format!("\u{0}{i}a\u{0}"))
+            .replace(b, &format!("\u{0}{i}b\u{0}"));
+    }
+    for (i, (a, b)) in pairs.iter().enumerate() {
+        out = out
+            .replace(&format!("\u{0}{i}a\u{0}"), b)
+            .replace(&format!("\u{0}{i}b\u{0}"), a);
+    }
+    out
+}
+
+#[test]
+fn the_two_ha_routers_are_mirror_images_and_admit_every_ha_station() {
+    let read = |file: &str| {
+        std::fs::read_to_string(format!("{}/deploy/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+    };
+    let (one, two) = (read("zenohd-ha-1.json5"), read("zenohd-ha-2.json5"));
+    // exchanging the routers' names turns one file into the other, so they differ only in
+    // what names a router (its certificate, the router it connects to, the other's subject)
+    assert!(
+        other_router(&one) == two,
+        "deploy/zenohd-ha-2.json5 is not deploy/zenohd-ha-1.json5 with zenohd-1 and zenohd-2 \
+         exchanged"
+    );
+    for (n, text) in [(1, &one), (2, &two)] {
+        let other = 3 - n;
+        for needle in [
+            format!("endpoints: [\"tls/zenohd-{other}.example-clinic.org:7447\"]"),
+            format!("{{ id: \"other-router\", cert_common_names: [\"zenohd-{other}\"] }}"),
+            format!("listen_certificate: \"/etc/rehab-ilc/tls/zenohd-{n}.pem\""),
+            format!("connect_certificate: \"/etc/rehab-ilc/tls/zenohd-{n}.pem\""),
+            "{ rules: [\"other-router-all\"], subjects: [\"other-router\"] }".to_string(),
+        ] {
+            assert!(
+                text.contains(&needle),
+                "deploy/zenohd-ha-{n}.json5 lacks {needle}"
+            );
+        }
+    }
+    // every station of the HA instance config has its robot's subject and rules, and the
+    // instances list both routers
+    let cfg = ServeConfig::from_toml(&read("rehab-ilc-ha.toml")).unwrap();
+    assert!(!cfg.stations.is_empty());
+    for spec in &cfg.stations {
+        let id = &spec.id;
+        for needle in [
+            format!("cert_common_names: [\"robot-{id}\"]"),
+            format!("key_exprs: [\"rehab/{id}/**\"]"),
+        ] {
+            assert!(
+                one.contains(&needle),
+                "deploy/zenohd-ha-1.json5 lacks {needle}"
+            );
+        }
+    }
+    assert_eq!(
+        cfg.zenoh.connect,
+        [
+            "tls/zenohd-1.example-clinic.org:7447",
+            "tls/zenohd-2.example-clinic.org:7447"
+        ]
+    );
+    // the unit template runs router N's file
+    let unit = read("zenohd@.service");
+    assert!(
+        unit.contains("ExecStart=/usr/local/bin/zenohd -c /etc/rehab-ilc/zenohd-ha-%i.json5"),
+        "{unit}"
+    );
 }
