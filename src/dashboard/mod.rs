@@ -229,3 +229,41 @@ async fn security_headers(mut r: axum::response::Response) -> axum::response::Re
     }
     r
 }
+
+#[cfg(test)]
+mod tests {
+    use super::DashboardSettings;
+
+    fn at(listen: &str) -> DashboardSettings {
+        DashboardSettings {
+            listen: listen.into(),
+            ..DashboardSettings::default()
+        }
+    }
+
+    #[test]
+    fn the_advertised_address_is_one_other_instances_can_reach() {
+        assert_eq!(
+            at("127.0.0.1:8080").advertised().as_deref(),
+            Some("http://127.0.0.1:8080")
+        );
+        assert_eq!(
+            at("ward-1:8080").advertised().as_deref(),
+            Some("http://ward-1:8080")
+        );
+        // an unspecified address or an ephemeral port names nothing to reach
+        assert_eq!(at("0.0.0.0:8080").advertised(), None);
+        assert_eq!(at("[::]:8080").advertised(), None);
+        assert_eq!(at("127.0.0.1:0").advertised(), None);
+        let told = DashboardSettings {
+            advertise: Some("http://10.0.0.11:8080/".into()),
+            ..at("0.0.0.0:8080")
+        };
+        assert_eq!(told.advertised().as_deref(), Some("http://10.0.0.11:8080"));
+        let off = DashboardSettings {
+            enabled: false,
+            ..told
+        };
+        assert_eq!(off.advertised(), None);
+    }
+}
