@@ -324,6 +324,93 @@ fn service_config(dir: &Path, tls: &Path, port: u16) -> ServeConfig {
     cfg
 }
 
+/// The virtual robot of station 1 (its certificate, the router on `port`) runs two cycles
+/// there (token, fetch, submit), as a peer like `rehab-ilc robot` (whose settings override
+/// the file's client mode; no listener).
+async fn runs_two_cycles_on_station_1(dir: &Path, tls: &Path, port: u16, service: &App) {
+    let report = run_robot(&RobotOptions {
+        station: "station-1".into(),
+        knee: KneeType::Normal,
+        cycles: 2,
+        speedup: 0.0,
+        seed: 1,
+        prefix: "rehab".into(),
+        zenoh: ZenohSettings {
+            mode: "peer".into(),
+            ..robot_settings(dir, tls, port, "robot-station-1")
+        },
+        patience: Duration::from_secs(20),
+    })
+    .await
+    .expect("the virtual robot runs through the router");
+    assert_eq!(report.accepted, 2);
+    assert_eq!(
+        service
+            .station("station-1")
+            .unwrap()
+            .view()
+            .trajectory
+            .cycle,
+        3
+    );
+}
+
+/// With station 1's certificate, `robot` declares station 2's robot token, then station 1's
+/// own on the same session: the service sees station 1's robot online, never station 2's,
+/// and station 1's status (online) reaches the robot on `own_status`. Returns both tokens
+/// (forged, own), still declared.
+async fn tokens_of_station_1(
+    robot: &zenoh::Session,
+    service: &App,
+    own_status: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+) -> (
+    zenoh::liveliness::LivelinessToken,
+    zenoh::liveliness::LivelinessToken,
+) {
+    let forged = robot
+        .liveliness()
+        .declare_token(format!("rehab/station-2/robot/{}", robot.zid()))
+        .await
+        .unwrap();
+    let own = robot
+        .liveliness()
+        .declare_token(format!("rehab/station-1/robot/{}", robot.zid()))
+        .await
+        .unwrap();
+    assert!(
+        wait_online(service, "station-1", true).await,
+        "station 1's robot is seen online"
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        !online(service, "station-2"),
+        "a station-1 certificate made station 2's robot online"
+    );
+    assert!(
+        status_shows_online("station-1", own_status).await,
+        "station 1's status publication reaches its robot"
+    );
+    (forged, own)
+}
+
+/// A well-formed cycle for `station`'s pending trajectory, as JSON (what a robot of another
+/// station might try to submit).
+fn forged_cycle(service: &App, station: &str) -> String {
+    let other = service.station(station).unwrap().view();
+    let n = other.trajectory.alpha.len();
+    serde_json::to_string(&CycleMsg {
+        cycle: other.trajectory.cycle,
+        alpha: other.trajectory.alpha.clone(),
+        y: other.trajectory.y.clone(),
+        m: vec![1.0; n],
+        theta: vec![-40.0; n],
+        aborted: false,
+    })
+    .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_router_confines_each_robot_certificate_to_its_station() {
     let _ = tracing_subscriber::fmt()
@@ -358,33 +445,8 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     )
     .unwrap();
     assert_eq!(t.station, "station-1");
-    // ... and the virtual robot runs cycles there (token, fetch, submit), as a peer like
-    // `rehab-ilc robot` (whose settings override the file's client mode; no listener)
-    let report = run_robot(&RobotOptions {
-        station: "station-1".into(),
-        knee: KneeType::Normal,
-        cycles: 2,
-        speedup: 0.0,
-        seed: 1,
-        prefix: "rehab".into(),
-        zenoh: ZenohSettings {
-            mode: "peer".into(),
-            ..robot_settings(dir.path(), &tls, port, "robot-station-1")
-        },
-        patience: Duration::from_secs(20),
-    })
-    .await
-    .expect("the virtual robot runs through the router");
-    assert_eq!(report.accepted, 2);
-    assert_eq!(
-        service
-            .station("station-1")
-            .unwrap()
-            .view()
-            .trajectory
-            .cycle,
-        3
-    );
+    // ... and the virtual robot runs cycles there
+    runs_two_cycles_on_station_1(dir.path(), &tls, port, &service).await;
 
     // it cannot read station 2, nor both stations by a wildcard
     assert_eq!(ask(&robot, "rehab/station-2/trajectory", None).await, None);
@@ -394,16 +456,7 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
     assert_eq!(ask(&robot, "@/*/router", None).await, None);
     // nor submit a cycle to station 2: no answer, station 2 unchanged
     let other = service.station("station-2").unwrap().view();
-    let n = other.trajectory.alpha.len();
-    let forged = CycleMsg {
-        cycle: other.trajectory.cycle,
-        alpha: other.trajectory.alpha.clone(),
-        y: other.trajectory.y.clone(),
-        m: vec![1.0; n],
-        theta: vec![-40.0; n],
-        aborted: false,
-    };
-    let forged = serde_json::to_string(&forged).unwrap();
+    let forged = forged_cycle(&service, "station-2");
     assert_eq!(
         ask(&robot, "rehab/station-2/cycle", Some(forged.clone())).await,
         None
@@ -451,30 +504,8 @@ async fn the_router_confines_each_robot_certificate_to_its_station() {
         .unwrap();
 
     // station 2's robot token declared with station 1's certificate never reaches the
-    // service, while station 1's own token, declared after it on the same session, does
-    let forged_token = robot
-        .liveliness()
-        .declare_token(format!("rehab/station-2/robot/{}", robot.zid()))
-        .await
-        .unwrap();
-    let own_token = robot
-        .liveliness()
-        .declare_token(format!("rehab/station-1/robot/{}", robot.zid()))
-        .await
-        .unwrap();
-    assert!(
-        wait_online(&service, "station-1", true).await,
-        "station 1's robot is seen online"
-    );
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert!(
-        !online(&service, "station-2"),
-        "a station-1 certificate made station 2's robot online"
-    );
-    assert!(
-        status_shows_online("station-1", &own_status).await,
-        "station 1's status publication reaches its robot"
-    );
+    // service, while station 1's own token does
+    let (forged_token, own_token) = tokens_of_station_1(&robot, &service, &own_status).await;
     // the robot may see whether the service is up
     let service_tokens = robot
         .liveliness()
@@ -739,32 +770,8 @@ async fn two_linked_routers_carry_a_station_across_and_keep_its_access_control()
         "station 1 answers its robot across the two routers",
     );
     assert_eq!(t.station, "station-1");
-    // the virtual robot runs cycles there (token, fetch, submit), as in the single-router test
-    let report = run_robot(&RobotOptions {
-        station: "station-1".into(),
-        knee: KneeType::Normal,
-        cycles: 2,
-        speedup: 0.0,
-        seed: 1,
-        prefix: "rehab".into(),
-        zenoh: ZenohSettings {
-            mode: "peer".into(),
-            ..robot_settings(dir.path(), &tls, r1.port, "robot-station-1")
-        },
-        patience: Duration::from_secs(20),
-    })
-    .await
-    .expect("the virtual robot runs across the two routers");
-    assert_eq!(report.accepted, 2);
-    assert_eq!(
-        service
-            .station("station-1")
-            .unwrap()
-            .view()
-            .trajectory
-            .cycle,
-        3
-    );
+    // the virtual robot runs cycles there, as in the single-router test
+    runs_two_cycles_on_station_1(dir.path(), &tls, r1.port, &service).await;
 
     // station 2 is reachable from router 1 (its own robot, also on router 1, is answered) ...
     let robot2 = robot_session(dir.path(), &tls, r1.port, "robot-station-2")
@@ -779,16 +786,7 @@ async fn two_linked_routers_carry_a_station_across_and_keep_its_access_control()
     assert_eq!(ask(&robot, "rehab/station-2/trajectory", None).await, None);
     assert_eq!(ask(&robot, "rehab/*/trajectory", None).await, None);
     let other = service.station("station-2").unwrap().view();
-    let n = other.trajectory.alpha.len();
-    let forged = serde_json::to_string(&CycleMsg {
-        cycle: other.trajectory.cycle,
-        alpha: other.trajectory.alpha.clone(),
-        y: other.trajectory.y.clone(),
-        m: vec![1.0; n],
-        theta: vec![-40.0; n],
-        aborted: false,
-    })
-    .unwrap();
+    let forged = forged_cycle(&service, "station-2");
     assert_eq!(
         ask(&robot, "rehab/station-2/cycle", Some(forged.clone())).await,
         None
@@ -799,29 +797,7 @@ async fn two_linked_routers_carry_a_station_across_and_keep_its_access_control()
         .declare_subscriber("rehab/station-1/status")
         .await
         .unwrap();
-    let forged_token = robot
-        .liveliness()
-        .declare_token(format!("rehab/station-2/robot/{}", robot.zid()))
-        .await
-        .unwrap();
-    let own_token = robot
-        .liveliness()
-        .declare_token(format!("rehab/station-1/robot/{}", robot.zid()))
-        .await
-        .unwrap();
-    assert!(
-        wait_online(&service, "station-1", true).await,
-        "station 1's robot on router 1 is seen online by the service on router 2"
-    );
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert!(
-        !online(&service, "station-2"),
-        "a station-1 certificate made station 2's robot online across the link"
-    );
-    assert!(
-        status_shows_online("station-1", &own_status).await,
-        "station 1's status publication reaches its robot across the link"
-    );
+    let (forged_token, own_token) = tokens_of_station_1(&robot, &service, &own_status).await;
 
     // the instances see each other's tokens across the link (what the high availability
     // needs: rehab/service/<instance>), robots see them, and no robot can pose as one
