@@ -545,6 +545,7 @@ fn ids_of(list: &serde_json::Value, key: &str) -> Vec<String> {
 fn either_dashboard_shows_and_controls_every_station() {
     use common::dashboard::{get_json, http, log_in, send};
     use rehab_ilc::accounts::{self, Role};
+    use rehab_ilc::host::ownership::preferred;
     use rehab_ilc::storage::PgStore;
     const PASSWORD: &str = "correct horse battery";
 
@@ -558,23 +559,24 @@ fn either_dashboard_shows_and_controls_every_station() {
     let router = Router::start();
     let a = start_instance(dir.path(), "a", &router, &db);
     let b = start_instance(dir.path(), "b", &router, &db);
+    // until the stations have settled where rendezvous hashing puts them (no hand-over under
+    // way while the test runs)
+    let settled: BTreeMap<String, String> = STATIONS
+        .iter()
+        .map(|s| (s.to_string(), preferred(s, ["a", "b"]).unwrap().to_string()))
+        .collect();
     wait_until(
         Duration::from_secs(60),
-        "stations spread over a and b",
-        || {
-            let o = owners(&db);
-            o.len() == STATIONS.len()
-                && o.values().any(|o| o == "a")
-                && o.values().any(|o| o == "b")
-        },
+        "stations settled on a and b",
+        || owners(&db) == settled,
     );
     let mut store = PgStore::open(&db, None).unwrap();
     accounts::add_user(&mut store, "tess", Role::Therapist, PASSWORD, "test").unwrap();
-    let on_b = owners(&db)
-        .into_iter()
-        .find(|(_, o)| o == "b")
-        .map(|(s, _)| s)
-        .unwrap();
+    let on_b = settled
+        .iter()
+        .find(|(_, o)| *o == "b")
+        .map(|(s, _)| s.clone())
+        .expect("rendezvous hashing gives b a station of four");
     let (base_a, base_b) = (
         format!("http://127.0.0.1:{}", a.port),
         format!("http://127.0.0.1:{}", b.port),
