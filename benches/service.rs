@@ -1,6 +1,7 @@
 //! Submit-to-reply latency of the station service over TCP loopback, and sustained throughput
 //! (`cargo bench --bench service`). NOILC, N + 1 = 71, every cycle committed to SQLite
-//! (WAL, synchronous = FULL) before the reply. Prints median and p99 per station count.
+//! (WAL, synchronous = FULL) before the reply. Prints median and p99 per station count, and
+//! the same for a bare Zenoh query with the same payloads (the floor under the round trip).
 
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
@@ -28,31 +29,113 @@ async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Trajecto
     }
 }
 
-async fn station_loop(s: zenoh::Session, id: String, cycles: usize) -> Vec<f64> {
+/// One station's robot for `cycles` cycles: the latency of each submission [s], and the
+/// last cycle and trajectory sent and received (JSON).
+async fn station_loop(
+    s: zenoh::Session,
+    id: String,
+    cycles: usize,
+) -> (Vec<f64>, Option<(String, String)>) {
     let mut t = ask(&s, &format!("rehab/{id}/trajectory"), None).await;
     let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
     let mut lat = Vec::with_capacity(cycles);
+    let mut last = None;
     for _ in 0..cycles {
         let msg = run_cycle(&mut patient, &t);
         let payload = serde_json::to_string(&msg).unwrap();
         let start = Instant::now();
-        t = ask(&s, &format!("rehab/{id}/cycle"), Some(payload)).await;
+        t = ask(&s, &format!("rehab/{id}/cycle"), Some(payload.clone())).await;
         lat.push(start.elapsed().as_secs_f64());
+        last = Some((payload, serde_json::to_string(&t).unwrap()));
     }
-    lat
+    (lat, last)
+}
+
+fn loopback_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The floor under the station round trip: a bare Zenoh query over the same loopback TCP
+/// with the same payloads (`cycle` out, `trajectory` back) to a queryable that answers at
+/// once, nothing computed or stored.
+async fn bare_zenoh(queries: usize, cycle: String, trajectory: String) {
+    let port = loopback_port();
+    let server = zenoh::open(
+        ZenohSettings {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            ..ZenohSettings::default()
+        }
+        .to_zenoh()
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    let queryable = server
+        .declare_queryable("bare/cycle")
+        .complete(true)
+        .await
+        .unwrap();
+    let answering = tokio::spawn(async move {
+        while let Ok(q) = queryable.recv_async().await {
+            let _ = q.reply(q.key_expr().clone(), trajectory.clone()).await;
+        }
+    });
+    let client = zenoh::open(
+        ZenohSettings {
+            listen: Vec::new(),
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            ..ZenohSettings::default()
+        }
+        .to_zenoh()
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    let mut lat = Vec::with_capacity(queries);
+    for i in 0..queries + 20 {
+        let start = Instant::now();
+        let replies = loop {
+            let replies = client
+                .get("bare/cycle")
+                .payload(cycle.clone())
+                .timeout(Duration::from_secs(10))
+                .await
+                .unwrap();
+            if let Ok(r) = replies.recv_async().await {
+                break r;
+            }
+        };
+        assert!(replies.result().is_ok());
+        // the first 20 warm the connection up
+        if i >= 20 {
+            lat.push(start.elapsed().as_secs_f64());
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    println!(
+        "bare Zenoh query (same payloads, nothing computed): {} queries, latency median {:.3} ms, p99 {:.3} ms",
+        lat.len(),
+        percentile(&lat, 0.5) * 1e3,
+        percentile(&lat, 0.99) * 1e3,
+    );
+    client.close().await.unwrap();
+    answering.abort();
+    server.close().await.unwrap();
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
 }
 
-async fn run(stations: usize, cycles: usize) {
+/// `stations` robots for `cycles` cycles each; returns the last cycle and trajectory (JSON)
+/// of one of them.
+async fn run(stations: usize, cycles: usize) -> (String, String) {
     let dir = tempfile::tempdir().unwrap();
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = loopback_port();
     let mut cfg = ServeConfig {
         data_dir: dir.path().to_path_buf(),
         zenoh: ZenohSettings {
@@ -81,8 +164,11 @@ async fn run(stations: usize, cycles: usize) {
         .map(|i| tokio::spawn(station_loop(session.clone(), format!("s{i}"), cycles)))
         .collect();
     let mut all = Vec::new();
+    let mut payloads = None;
     for t in tasks {
-        all.extend(t.await.unwrap());
+        let (lat, last) = t.await.unwrap();
+        all.extend(lat);
+        payloads = payloads.or(last);
     }
     let wall = start.elapsed().as_secs_f64();
     all.sort_by(f64::total_cmp);
@@ -95,6 +181,7 @@ async fn run(stations: usize, cycles: usize) {
     );
     session.close().await.unwrap();
     service.close().await;
+    payloads.expect("at least one cycle")
 }
 
 fn main() {
@@ -106,10 +193,12 @@ fn main() {
         .unwrap();
     rt.block_on(async {
         if quick {
-            run(2, 3).await;
+            let (cycle, trajectory) = run(2, 3).await;
+            bare_zenoh(5, cycle, trajectory).await;
             return;
         }
-        run(1, 400).await;
+        let (cycle, trajectory) = run(1, 400).await;
+        bare_zenoh(400, cycle, trajectory).await;
         run(10, 100).await;
         run(100, 20).await;
     });
