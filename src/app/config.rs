@@ -62,6 +62,11 @@ pub struct StorageSettings {
     /// How often the owner renews its leases and the instances rebalance [ms] (default 250).
     #[serde(default = "default_renew_ms")]
     pub renew_ms: u64,
+    /// Connections the hosted stations write through on PostgreSQL (default 4, 1..=32): each
+    /// station always uses the same one (its commits stay in order), and the database
+    /// flushes concurrent commits of different stations together.
+    #[serde(default = "default_connections")]
+    pub connections: usize,
 }
 
 /// The environment variable of the PostgreSQL password.
@@ -73,6 +78,9 @@ fn default_lease_ms() -> u64 {
 fn default_renew_ms() -> u64 {
     250
 }
+fn default_connections() -> usize {
+    4
+}
 
 impl Default for StorageSettings {
     fn default() -> Self {
@@ -81,6 +89,7 @@ impl Default for StorageSettings {
             password_file: None,
             lease_ms: default_lease_ms(),
             renew_ms: default_renew_ms(),
+            connections: default_connections(),
         }
     }
 }
@@ -112,6 +121,12 @@ impl StorageSettings {
             return Err(format!(
                 "storage: renew_ms ({}) must be positive and at most half of lease_ms ({})",
                 self.renew_ms, self.lease_ms
+            ));
+        }
+        if !(1..=32).contains(&self.connections) {
+            return Err(format!(
+                "storage: connections ({}) must lie in 1..=32",
+                self.connections
             ));
         }
         Ok(Some(settings))

@@ -89,19 +89,24 @@ impl App {
         let fence = Fence::new(&config.instance);
         let layout =
             serde_json::json!({ "stations": config.stations, "device": config.device }).to_string();
+        let connections = config.storage.connections;
         let opened = {
             let fence = fence.clone();
             tokio::task::spawn_blocking(move || -> Result<_, StoreError> {
                 let store = PgStore::open(&pg, Some(fence.clone()))?;
-                let mut leases = PgLeases::open(&pg, fence)?;
+                let mut leases = PgLeases::open(&pg, fence.clone())?;
                 leases.claim_layout(&layout)?;
-                Ok((store, leases))
+                let writers = (0..connections)
+                    .map(|_| PgStore::open(&pg, Some(fence.clone())).map(SharedStore::new))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok((store, leases, writers))
             })
             .await
             .map_err(|e| StartError::Config(e.to_string()))??
         };
-        let (store, leases) = opened;
-        let host = StationHost::shared(&config.stations, &device, SharedStore::new(store))?;
+        let (store, leases, writers) = opened;
+        let host = StationHost::shared(&config.stations, &device, SharedStore::new(store))?
+            .with_writers(writers);
         let settings = LeaseSettings {
             lease: Duration::from_millis(config.storage.lease_ms),
             renew: Duration::from_millis(config.storage.renew_ms),

@@ -50,6 +50,8 @@ pub struct StationHost {
     /// database); past it the hosted stations are not reachable.
     deadline: Arc<Mutex<Option<Instant>>>,
     store: SharedStore,
+    /// What the stations write through: station `id` always through the same one.
+    writers: Arc<Vec<SharedStore>>,
 }
 
 impl StationHost {
@@ -92,8 +94,28 @@ impl StationHost {
             hosted: Arc::default(),
             hosted_ids: Arc::new(watch::channel(BTreeSet::new()).0),
             deadline: Arc::default(),
+            writers: Arc::new(vec![store.clone()]),
             store,
         })
+    }
+
+    /// The stations write through `writers` (connections to the same database) instead of
+    /// the shared store: station `id` always through the same one, so its commits stay in
+    /// order, while different stations commit side by side. Call before adopting any.
+    pub fn with_writers(mut self, writers: Vec<SharedStore>) -> Self {
+        if !writers.is_empty() {
+            self.writers = Arc::new(writers);
+        }
+        self
+    }
+
+    /// The writer of station `id`: by a hash of its id.
+    fn writer(&self, id: &str) -> SharedStore {
+        let digest = id.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+        let i = usize::try_from(digest % self.writers.len() as u64).unwrap_or(0);
+        self.writers[i].clone()
     }
 
     /// Opens station `id` from the store (its stored session, state and alarms) and hosts it.
@@ -103,7 +125,7 @@ impl StationHost {
             .configs
             .get(id)
             .ok_or_else(|| HostError::Config(format!("no station {id:?} is configured")))?;
-        let mut store = self.store.clone();
+        let mut store = self.writer(id);
         let station = Station::open(config.clone(), &self.device, &mut store)?;
         let handle = StationHandle::spawn(station, store);
         if let Ok(mut hosted) = self.hosted.write() {
