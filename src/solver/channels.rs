@@ -50,30 +50,58 @@ struct ChannelStep {
     du: Vec<f64>,
 }
 
-/// A form `sum coeff z[index]` over at most two neighbouring unknowns, minus a constant.
-type Term = (Vec<(usize, f64)>, f64);
+/// A form `sum coeff z[index] + c` over at most two neighbouring unknowns (on the stack: the
+/// fast path builds one per sample and call).
+#[derive(Debug, Clone, Copy)]
+struct Term {
+    terms: [(usize, f64); 2],
+    len: usize,
+    c: f64,
+}
+
+impl Term {
+    fn new(terms: &[(usize, f64)]) -> Self {
+        let mut t = Term {
+            terms: [(0, 0.0); 2],
+            len: terms.len(),
+            c: 0.0,
+        };
+        t.terms[..terms.len()].copy_from_slice(terms);
+        t
+    }
+
+    fn terms(&self) -> &[(usize, f64)] {
+        &self.terms[..self.len]
+    }
+
+    /// Its value at `z`.
+    fn at(&self, z: &[f64]) -> f64 {
+        self.c + self.terms().iter().map(|&(i, v)| v * z[i]).sum::<f64>()
+    }
+}
 
 impl Channel {
     /// `zhat(k)` as a form in the unknowns `z[i] = z(i + 1)`.
     fn output(&self, k: usize) -> Term {
         match k {
-            0 if self.at_rest => (vec![(0, 1.0)], 0.0),
-            0 => (Vec::new(), 0.0),
-            k => (vec![(k - 1, 1.0)], 0.0),
+            0 if self.at_rest => Term::new(&[(0, 1.0)]),
+            0 => Term::new(&[]),
+            k => Term::new(&[(k - 1, 1.0)]),
         }
     }
 
     /// `b du(k)` as a form plus constant, `k = 0..=n` with `n = N`.
     fn scaled_input(&self, k: usize, n: usize) -> Term {
         if k == n {
-            let (f, c) = self.scaled_input(n - 1, n);
-            return (f, c + self.b * self.hold);
+            let mut t = self.scaled_input(n - 1, n);
+            t.c += self.b * self.hold;
+            return t;
         }
         if k == 0 {
             let d0 = if self.at_rest { 1.0 - self.a } else { 1.0 };
-            return (vec![(0, d0)], 0.0);
+            return Term::new(&[(0, d0)]);
         }
-        (vec![(k, 1.0), (k - 1, -self.a)], 0.0)
+        Term::new(&[(k, 1.0), (k - 1, -self.a)])
     }
 
     /// Minimises `beta ||e - zhat||^2 + gamma_z ||zhat||^2 + gamma_u ||du||^2` over z(1..N).
@@ -83,10 +111,10 @@ impl Channel {
         let mut off = vec![0.0; n.saturating_sub(1)]; // (i, i + 1)
         let mut rhs = vec![0.0; n];
         // w (f . z + c - t)^2 adds w f f' to the matrix and w (t - c) f to the right-hand side
-        let mut add = |w: f64, (f, c): &Term, t: f64| {
-            for &(i, fi) in f {
-                rhs[i] += w * (t - c) * fi;
-                for &(j, fj) in f {
+        let mut add = |w: f64, form: &Term, t: f64| {
+            for &(i, fi) in form.terms() {
+                rhs[i] += w * (t - form.c) * fi;
+                for &(j, fj) in form.terms() {
                     if i == j {
                         diag[i] += w * fi * fj;
                     } else if j == i + 1 {
@@ -102,7 +130,7 @@ impl Channel {
             add(gamma_u / (self.b * self.b), &self.scaled_input(k, n), 0.0);
         }
         let z = thomas(&diag, &off, &rhs);
-        let eval = |(f, c): Term| c + f.iter().map(|&(i, v)| v * z[i]).sum::<f64>();
+        let eval = |form: Term| form.at(&z);
         ChannelStep {
             zhat: (0..=n).map(|k| eval(self.output(k))).collect(),
             du: (0..=n)
@@ -252,14 +280,14 @@ mod tests {
             DVector::zeros(n + 1),
         );
         for k in 0..=n {
-            for (i, v) in ch.output(k).0 {
+            for &(i, v) in ch.output(k).terms() {
                 zm[(k, i)] += v;
             }
-            let (f, c) = ch.scaled_input(k, n);
-            for (i, v) in f {
+            let input = ch.scaled_input(k, n);
+            for &(i, v) in input.terms() {
                 um[(k, i)] += v;
             }
-            u0[k] = c;
+            u0[k] = input.c;
         }
         (zm, u0, um)
     }
