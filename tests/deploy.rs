@@ -123,6 +123,22 @@ fn example_ha_instance_config_is_valid_and_holds_no_password() {
     assert!(!conninfo.contains("password"), "{conninfo}");
     assert!(cfg.storage.password_file.is_some());
     assert_eq!((cfg.storage.lease_ms, cfg.storage.renew_ms), (1500, 250));
+    assert_eq!(cfg.storage.connections, 4);
+    // out of range, or renewals too slow for the lease: refused, naming the setting
+    let dir = tempfile::tempdir().unwrap();
+    let password = dir.path().join("pg-password");
+    std::fs::write(&password, "secret\n").unwrap();
+    for (bad, named) in [
+        ("connections = 4", "connections = 0"),
+        ("connections = 4", "connections = 33"),
+        ("renew_ms = 250", "renew_ms = 1000"),
+    ] {
+        let mut cfg = ServeConfig::from_toml(&text.replace(bad, named)).unwrap();
+        cfg.storage.password_file = Some(password.clone());
+        let err = cfg.storage.postgres().unwrap_err();
+        let key = named.split(' ').next().unwrap();
+        assert!(err.contains(key), "{named}: {err}");
+    }
     // the unit hands the password over as a credential, at the config's path
     let unit = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
