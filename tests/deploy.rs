@@ -80,6 +80,21 @@ fn zenoh_configs_are_accepted_by_zenoh() {
     }
 }
 
+/// The router configuration `router` (file `name`) has a subject and rules for the robot of
+/// every station of `cfg`.
+fn admits_every_station(cfg: &ServeConfig, router: &str, name: &str) {
+    assert!(!cfg.stations.is_empty());
+    for spec in &cfg.stations {
+        let id = &spec.id;
+        for needle in [
+            format!("cert_common_names: [\"robot-{id}\"]"),
+            format!("key_exprs: [\"rehab/{id}/**\"]"),
+        ] {
+            assert!(router.contains(&needle), "{name} lacks {needle}");
+        }
+    }
+}
+
 #[test]
 fn the_router_admits_a_robot_for_every_example_station() {
     let text = std::fs::read_to_string(concat!(
@@ -91,19 +106,7 @@ fn the_router_admits_a_robot_for_every_example_station() {
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/zenohd.json5"))
             .unwrap();
     let cfg = ServeConfig::from_toml(&text).unwrap();
-    assert!(!cfg.stations.is_empty());
-    for spec in &cfg.stations {
-        let id = &spec.id;
-        for needle in [
-            format!("cert_common_names: [\"robot-{id}\"]"),
-            format!("key_exprs: [\"rehab/{id}/**\"]"),
-        ] {
-            assert!(
-                router.contains(&needle),
-                "deploy/zenohd.json5 lacks {needle}"
-            );
-        }
-    }
+    admits_every_station(&cfg, &router, "deploy/zenohd.json5");
 }
 
 #[test]
@@ -213,19 +216,7 @@ fn the_two_ha_routers_are_mirror_images_and_admit_every_ha_station() {
     // every station of the HA instance config has its robot's subject and rules, and the
     // instances list both routers
     let cfg = ServeConfig::from_toml(&read("rehab-ilc-ha.toml")).unwrap();
-    assert!(!cfg.stations.is_empty());
-    for spec in &cfg.stations {
-        let id = &spec.id;
-        for needle in [
-            format!("cert_common_names: [\"robot-{id}\"]"),
-            format!("key_exprs: [\"rehab/{id}/**\"]"),
-        ] {
-            assert!(
-                one.contains(&needle),
-                "deploy/zenohd-ha-1.json5 lacks {needle}"
-            );
-        }
-    }
+    admits_every_station(&cfg, &one, "deploy/zenohd-ha-1.json5");
     assert_eq!(
         cfg.zenoh.connect,
         [
