@@ -33,13 +33,13 @@ use crate::signal::{deinterleave, interleave};
 
 /// One decoupled channel of a step: its recursion, initial state and last-sample offset.
 #[derive(Debug, Clone, Copy)]
-struct Channel {
-    a: f64,
-    b: f64,
+pub(super) struct Channel {
+    pub a: f64,
+    pub b: f64,
     /// The cycle starts at rest at u(0).
-    at_rest: bool,
+    pub at_rest: bool,
     /// `h = u_j(N-1) - u_j(N)`: the last-sample rule `du(N) = du(N-1) + h`.
-    hold: f64,
+    pub hold: f64,
 }
 
 /// Solution of one channel's tridiagonal system.
@@ -53,10 +53,10 @@ struct ChannelStep {
 /// A form `sum coeff z[index] + c` over at most two neighbouring unknowns (on the stack: the
 /// fast path builds one per sample and call).
 #[derive(Debug, Clone, Copy)]
-struct Term {
+pub(super) struct Term {
     terms: [(usize, f64); 2],
     len: usize,
-    c: f64,
+    pub c: f64,
 }
 
 impl Term {
@@ -70,19 +70,19 @@ impl Term {
         t
     }
 
-    fn terms(&self) -> &[(usize, f64)] {
+    pub fn terms(&self) -> &[(usize, f64)] {
         &self.terms[..self.len]
     }
 
     /// Its value at `z`.
-    fn at(&self, z: &[f64]) -> f64 {
+    pub fn at(&self, z: &[f64]) -> f64 {
         self.c + self.terms().iter().map(|&(i, v)| v * z[i]).sum::<f64>()
     }
 }
 
 impl Channel {
     /// `zhat(k)` as a form in the unknowns `z[i] = z(i + 1)`.
-    fn output(&self, k: usize) -> Term {
+    pub fn output(&self, k: usize) -> Term {
         match k {
             0 if self.at_rest => Term::new(&[(0, 1.0)]),
             0 => Term::new(&[]),
@@ -91,7 +91,7 @@ impl Channel {
     }
 
     /// `b du(k)` as a form plus constant, `k = 0..=n` with `n = N`.
-    fn scaled_input(&self, k: usize, n: usize) -> Term {
+    pub fn scaled_input(&self, k: usize, n: usize) -> Term {
         if k == n {
             let mut t = self.scaled_input(n - 1, n);
             t.c += self.b * self.hold;
@@ -165,7 +165,7 @@ fn thomas(diag: &[f64], off: &[f64], rhs: &[f64]) -> Vec<f64> {
 }
 
 /// The channels of a step problem, or `None` when the model is not decoupled first-order.
-fn channels(problem: &NoilcProblem<'_>) -> Option<Vec<Channel>> {
+pub(super) fn channels(problem: &NoilcProblem<'_>) -> Option<Vec<Channel>> {
     let ab = problem.system.decoupled_channels()?;
     let (l, n) = (ab.len(), problem.system.samples() - 1);
     let at_rest = problem.system.acts_at_sample_zero();
@@ -265,6 +265,84 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
     }
     let mu = mu_of(0.5 * (lo + hi));
     Some((interleave(&evaluate(mu).1), Some(mu)))
+}
+
+/// The exact-tracking step of a one-channel robust problem, when it is the unconstrained
+/// optimum: the kink of the worst case `q (||e - zhat|| + ||W du||)^2 + q_delta ||du||^2` at
+/// `e_hat = 0` (where the multiplier sits at `mu = q` and [`robust`] gives up).
+///
+/// Exact tracking sets `zhat = e`, i.e. `z(k) = e(k)` for `k >= 1` (possible when `e(0) =
+/// e(1)` at rest, or `e(0) = 0` from a zero state). It is the global unconstrained optimum iff
+/// `0` lies in the subdifferential there: with `t = ||W du||`, some `v`, `||v|| <= 1`, solves
+/// `Z'v = g = grad t + grad(q_delta ||du||^2) / (2 q t)` (`Z` maps `z` to `zhat`). The
+/// least-norm `v` is `(g_1 / 2, g_1 / 2, g_2, ...)` at rest and `(0, g_1, g_2, ...)` from a zero
+/// state, so the test is `||v|| <= 1`. Returns `du`, or `None` when the conditions fail.
+pub(super) fn exact_tracking(problem: &RobustProblem<'_>) -> Option<DVector<f64>> {
+    let chans = channels(&problem.nominal)?;
+    let [ch] = chans.as_slice() else {
+        return None;
+    };
+    let e = problem.nominal.error.as_slice();
+    let (q, qd) = (
+        problem.nominal.weights.q_e[0],
+        problem.nominal.weights.q_delta[0],
+    );
+    let w = problem.weight.factors()[0];
+    let n = e.len() - 1;
+    let first_ok = if ch.at_rest {
+        e[0] == e[1]
+    } else {
+        e[0] == 0.0
+    };
+    if !first_ok || n < 2 || q.is_nan() || q <= 0.0 || w.is_nan() || w <= 0.0 {
+        return None;
+    }
+    let z = &e[1..];
+    let du: Vec<f64> = (0..=n)
+        .map(|k| ch.scaled_input(k, n).at(z) / ch.b)
+        .collect();
+    // d du(k) / d z as a form: grad of sum_k c_k du(k) is sum_k c_k (form of du(k))
+    let pull_back = |c: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        let mut g = vec![0.0; n];
+        for k in 0..=n {
+            let ck = c(k);
+            for &(i, v) in ch.scaled_input(k, n).terms() {
+                g[i] += ck * v / ch.b;
+            }
+        }
+        g
+    };
+    let du_norm = du.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let (t, grad_t) = match problem.weight {
+        UncertaintyWeight::ScaleModel(_) => {
+            let zhat_norm = e.iter().map(|v| v * v).sum::<f64>().sqrt();
+            // zhat = Z z: grad ||zhat|| = Z' zhat / ||zhat||
+            let mut g: Vec<f64> = z.iter().map(|v| w * v / zhat_norm).collect();
+            if ch.at_rest {
+                g[0] += w * e[0] / zhat_norm;
+            }
+            (w * zhat_norm, g)
+        }
+        UncertaintyWeight::ScaleIdentity(_) => {
+            let g = pull_back(&|k| w * du[k] / du_norm);
+            (w * du_norm, g)
+        }
+    };
+    if !t.is_finite() || t <= 0.0 {
+        return None;
+    }
+    let grad_pen = pull_back(&|k| 2.0 * qd * du[k]);
+    let g: Vec<f64> = grad_t
+        .iter()
+        .zip(&grad_pen)
+        .map(|(gt, gp)| gt + gp / (2.0 * q * t))
+        .collect();
+    let norm2 = if ch.at_rest {
+        g[0] * g[0] / 2.0 + g[1..].iter().map(|v| v * v).sum::<f64>()
+    } else {
+        g.iter().map(|v| v * v).sum::<f64>()
+    };
+    (norm2 <= 1.0 - 1e-9).then(|| DVector::from_vec(du))
 }
 
 #[cfg(test)]

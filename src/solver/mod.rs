@@ -1,19 +1,35 @@
-//! Convex programs of one learning step, solved with Clarabel.
+//! Convex programs of one learning step.
 //!
-//! The model enters as its recursion (sparse equality rows, banded KKT system) rather than as
-//! the dense lifted matrix, so the cost grows linearly with the number of samples.
+//! Three paths, tried in order, each checked before its answer is used:
+//!
+//! 1. [`SolvedBy::Direct`]: decoupled first-order channels with no active limit; the step is a
+//!    tridiagonal linear system per channel ([`channels`]).
+//! 2. [`SolvedBy::Interior`]: decoupled first-order channels with active limits; a primal-dual
+//!    interior-point method on the stage form of the program, O(N) per iteration
+//!    ([`stage`], [`interior`], [`banded`]).
+//! 3. [`SolvedBy::Clarabel`]: anything else, or when the interior-point method reports trouble
+//!    or its answer fails the checks; the model enters as its recursion (sparse equality rows,
+//!    banded KKT system), so the cost still grows linearly with the number of samples. It is
+//!    also the reference the other paths are tested against.
 
+mod banded;
 mod channels;
+mod interior;
 mod layout;
 mod noilc;
 mod program;
 mod projection;
 mod robust;
+mod stage;
 
-pub use noilc::{solve_norm_optimal, NoilcProblem, TrackingWeights};
-pub use projection::{project_onto_limits, project_onto_step_inputs};
+pub use noilc::{solve_norm_optimal, solve_norm_optimal_with, NoilcProblem, TrackingWeights};
+pub use projection::{
+    project_onto_limits, project_onto_limits_with, project_onto_step_inputs,
+    project_onto_step_inputs_with,
+};
 pub use robust::{
-    solve_robust, RobustProblem, RobustStep, UncertaintyStructure, UncertaintyWeight,
+    solve_robust, solve_robust_with, RobustProblem, RobustStep, UncertaintyStructure,
+    UncertaintyWeight,
 };
 
 use thiserror::Error;
@@ -40,4 +56,28 @@ pub struct QpStep {
     pub exact: bool,
     /// Interior-point iterations.
     pub iterations: u32,
+    /// Which path produced the step.
+    pub solved_by: SolvedBy,
+}
+
+/// The path that produced a step (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolvedBy {
+    /// The closed-form tridiagonal solution (no limit active).
+    Direct,
+    /// The stage-structured interior-point method.
+    Interior,
+    /// Clarabel.
+    Clarabel,
+}
+
+/// Which solvers a step may use: every path ([`Backend::Auto`], what the laws use) or Clarabel
+/// alone ([`Backend::Clarabel`], the reference).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// The direct and interior-point paths first, Clarabel as the fallback.
+    #[default]
+    Auto,
+    /// Clarabel only.
+    Clarabel,
 }

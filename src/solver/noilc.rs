@@ -4,7 +4,7 @@ use nalgebra::DVector;
 
 use super::layout::{with_limit_rows, StepLayout};
 use super::program::ConicProgram;
-use super::{QpStep, SolverError};
+use super::{Backend, QpStep, SolvedBy, SolverError};
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 
@@ -45,13 +45,22 @@ impl NoilcProblem<'_> {
     }
 }
 
-/// Solves the [`NoilcProblem`].
+/// Solves the [`NoilcProblem`] with [`Backend::Auto`].
 ///
 /// The returned `du` is the full minimiser; the NOILC law applies `eta * du`. Decoupled
 /// first-order channels first try the unconstrained tridiagonal solution of
-/// [`super::channels`], which is the constrained optimum whenever it respects every limit;
-/// otherwise Clarabel solves the QP.
+/// [`super::channels`], which is the constrained optimum whenever it respects every limit, then
+/// the interior-point method of [`super::stage`] (one QP per channel); any other model, or an
+/// interior-point answer that fails its checks, goes to Clarabel.
 pub fn solve_norm_optimal(problem: &NoilcProblem<'_>) -> Result<QpStep, SolverError> {
+    solve_norm_optimal_with(problem, Backend::Auto)
+}
+
+/// [`solve_norm_optimal`] on the given [`Backend`].
+pub fn solve_norm_optimal_with(
+    problem: &NoilcProblem<'_>,
+    backend: Backend,
+) -> Result<QpStep, SolverError> {
     let NoilcProblem {
         system,
         limits,
@@ -59,19 +68,34 @@ pub fn solve_norm_optimal(problem: &NoilcProblem<'_>) -> Result<QpStep, SolverEr
         error,
         weights,
     } = *problem;
+    let cost = |du: &DVector<f64>| {
+        weighted(&problem.predicted_error(du), &weights.q_e) + weighted(du, &weights.q_delta)
+    };
     // Unconstrained optimum of decoupled first-order channels: the answer itself when it
     // respects every limit, and the first guess of the active limit rows otherwise.
     let guess = super::channels::norm_optimal(problem);
-    if let Some(du) = &guess {
-        if limits.check_with(&(base + du), 0.0).is_ok() {
-            let e_hat = problem.predicted_error(du);
-            let objective = weighted(&e_hat, &weights.q_e) + weighted(du, &weights.q_delta);
-            return Ok(QpStep {
-                du: du.clone(),
-                objective,
-                exact: true,
-                iterations: 0,
-            });
+    if backend == Backend::Auto {
+        if let Some(du) = &guess {
+            if limits.check_with(&(base + du), 0.0).is_ok() {
+                return Ok(QpStep {
+                    du: du.clone(),
+                    objective: cost(du),
+                    exact: true,
+                    iterations: 0,
+                    solved_by: SolvedBy::Direct,
+                });
+            }
+        }
+        if let Some(Ok(answer)) = super::stage::norm_optimal(problem) {
+            if super::stage::admissible(limits, &(base + &answer.du)) {
+                return Ok(QpStep {
+                    objective: cost(&answer.du),
+                    du: answer.du,
+                    exact: true,
+                    iterations: answer.iterations,
+                    solved_by: SolvedBy::Interior,
+                });
+            }
         }
     }
     let layout = StepLayout::new(system, limits);
@@ -92,6 +116,7 @@ pub fn solve_norm_optimal(problem: &NoilcProblem<'_>) -> Result<QpStep, SolverEr
         objective: sol.objective,
         exact: sol.exact,
         iterations: sol.iterations,
+        solved_by: SolvedBy::Clarabel,
     })
 }
 

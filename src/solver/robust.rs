@@ -25,7 +25,7 @@ use nalgebra::DVector;
 use super::layout::{with_limit_rows, LimitRow, StepLayout};
 use super::noilc::weighted;
 use super::program::{Cone, ConicProgram, Row};
-use super::{NoilcProblem, QpStep, SolverError, TrackingWeights};
+use super::{Backend, NoilcProblem, QpStep, SolvedBy, SolverError, TrackingWeights};
 use crate::limits::InputLimits;
 use crate::model::{LiftedSystem, StateSpace};
 use crate::signal::{deinterleave, hold_last_sample, interleave};
@@ -191,12 +191,20 @@ const STALL_RELATIVE_TOLERANCE: f64 = 1e-9;
 /// single-block problem per output channel (model, limits, base, error, weights and `W`
 /// restricted to the channel), each solved the same way, and the answers are joined.
 pub fn solve_robust(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
+    solve_robust_with(problem, Backend::Auto)
+}
+
+/// [`solve_robust`] on the given [`Backend`].
+pub fn solve_robust_with(
+    problem: &RobustProblem<'_>,
+    backend: Backend,
+) -> Result<RobustStep, SolverError> {
     let Some(ab) = problem.channel_split() else {
-        return solve_block(problem);
+        return solve_block(problem, backend);
     };
     let steps = split_channels(problem, &ab)?
         .iter()
-        .map(|c| solve_block(&c.problem(UncertaintyStructure::SingleBlock)))
+        .map(|c| solve_block(&c.problem(UncertaintyStructure::SingleBlock), backend))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(join_channels(steps))
 }
@@ -205,8 +213,10 @@ pub fn solve_robust(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverErr
 ///
 /// Decoupled first-order channels first try the tridiagonal path of [`super::channels`]; its
 /// answer is used when it respects every limit and its multiplier certifies it (the dual cost
-/// at `(du, lambda)` equals the exact worst case at `du`). Otherwise Clarabel solves the SOCP.
-fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
+/// at `(du, lambda)` equals the exact worst case at `du`). Next the interior-point method of
+/// [`super::stage`], whose answer is used when it respects the limits and its `J_dual` equals
+/// the exact worst case. Otherwise Clarabel solves the SOCP.
+fn solve_block(problem: &RobustProblem<'_>, backend: Backend) -> Result<RobustStep, SolverError> {
     let NoilcProblem {
         system,
         limits,
@@ -214,7 +224,13 @@ fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
         ..
     } = problem.nominal;
     let unconstrained = super::channels::robust(problem);
-    let candidate = match fast_path(problem, &unconstrained) {
+    let fast = match backend {
+        Backend::Auto => fast_path(problem, &unconstrained)
+            .or_else(|| exact_tracking(problem, &unconstrained))
+            .or_else(|| interior(problem, &unconstrained)),
+        Backend::Clarabel => None,
+    };
+    let candidate = match fast {
         Some(c) => c,
         None => {
             let guess = unconstrained.map(|(du, _)| du);
@@ -249,6 +265,7 @@ fn solve_block(problem: &RobustProblem<'_>) -> Result<RobustStep, SolverError> {
             objective: candidate.objective,
             exact: candidate.exact,
             iterations: candidate.iterations,
+            solved_by: candidate.solved_by,
         },
         lambda,
         stalled,
@@ -334,6 +351,16 @@ fn join_channels(steps: Vec<RobustStep>) -> RobustStep {
             objective: steps.iter().map(|s| s.step.objective).sum(),
             exact: steps.iter().all(|s| s.step.exact),
             iterations: steps.iter().map(|s| s.step.iterations).sum(),
+            // the slowest path any channel needed
+            solved_by: steps
+                .iter()
+                .map(|s| s.step.solved_by)
+                .max_by_key(|b| match b {
+                    SolvedBy::Direct => 0,
+                    SolvedBy::Interior => 1,
+                    SolvedBy::Clarabel => 2,
+                })
+                .unwrap_or(SolvedBy::Direct),
         },
         lambda: if stalled { None } else { lambda },
         stalled,
@@ -348,6 +375,7 @@ struct Candidate {
     objective: f64,
     exact: bool,
     iterations: u32,
+    solved_by: SolvedBy,
 }
 
 /// Relative agreement of dual and exact worst-case cost that certifies a fast-path answer.
@@ -378,6 +406,68 @@ fn fast_path(
         objective,
         exact: true,
         iterations: 0,
+        solved_by: SolvedBy::Direct,
+    })
+}
+
+/// The exact-tracking step of a one-channel problem whose unconstrained optimum is the kink at
+/// `e_hat = 0` ([`super::channels::exact_tracking`]), if it respects every limit: then it is
+/// the constrained optimum too. Tried only when the tridiagonal path found the multiplier
+/// pressed against `mu = q`.
+fn exact_tracking(
+    problem: &RobustProblem<'_>,
+    unconstrained: &Option<(DVector<f64>, Option<f64>)>,
+) -> Option<Candidate> {
+    if unconstrained.is_some() {
+        return None;
+    }
+    let du = super::channels::exact_tracking(problem)?;
+    let NoilcProblem {
+        limits,
+        base,
+        weights,
+        ..
+    } = problem.nominal;
+    limits.check_with(&(base + &du), 0.0).ok()?;
+    Some(Candidate {
+        objective: problem.worst_case_cost(&du),
+        du,
+        lambda: Some(weights.q_e[0]),
+        exact: true,
+        iterations: 0,
+        solved_by: SolvedBy::Direct,
+    })
+}
+
+/// Relative agreement of the interior-point `J_dual` and the exact worst case that accepts an
+/// interior-point answer (the method stops at a relative complementarity of 1e-10).
+const INTERIOR_TOLERANCE: f64 = 1e-7;
+
+/// The interior-point answer, if it respects the limits and its `J_dual` equals the exact
+/// worst case at its `du` (`J_dual >= worst case` for every multiplier; equality certifies the
+/// multiplier as the S-lemma minimiser).
+fn interior(
+    problem: &RobustProblem<'_>,
+    unconstrained: &Option<(DVector<f64>, Option<f64>)>,
+) -> Option<Candidate> {
+    let start = unconstrained.as_ref().map(|(du, _)| du);
+    let answer = super::stage::robust(problem, start)?.ok()?;
+    let NoilcProblem { limits, base, .. } = problem.nominal;
+    if !super::stage::admissible(limits, &(base + &answer.du)) {
+        return None;
+    }
+    let exact = problem.worst_case_cost(&answer.du);
+    let objective = answer.objective?;
+    if (objective - exact).abs() > INTERIOR_TOLERANCE * exact.max(1e-300) {
+        return None;
+    }
+    Some(Candidate {
+        du: answer.du,
+        lambda: answer.mu,
+        objective,
+        exact: true,
+        iterations: answer.iterations,
+        solved_by: SolvedBy::Interior,
     })
 }
 
@@ -485,6 +575,7 @@ fn conic(
         objective: sol.objective,
         exact: sol.exact,
         iterations: sol.iterations,
+        solved_by: SolvedBy::Clarabel,
     })
 }
 
@@ -617,6 +708,7 @@ mod tests {
                 objective: 1.0,
                 exact: iterations == 0,
                 iterations,
+                solved_by: SolvedBy::Clarabel,
             },
             lambda,
             stalled: lambda.is_none(),
