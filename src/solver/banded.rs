@@ -138,9 +138,13 @@ impl Pentadiagonal {
             return;
         };
         let rhs = x.to_vec();
+        let size = rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         self.substitute(x);
         for _ in 0..REFINEMENT_STEPS {
             let mut r = Self::residual(a, x, &rhs);
+            if r.iter().all(|v| v.abs() <= 1e-15 * size) {
+                break;
+            }
             self.substitute(&mut r);
             for (xi, ri) in x.iter_mut().zip(&r) {
                 *xi += ri;

@@ -21,13 +21,15 @@
 //!   `gamma_u = q_delta + mu w^2` for `W = w I` (eq. 12). The worst-case optimum is
 //!   `min_mu phi(mu)`, `phi(mu) = min_du J_dual(du, mu)`; every stationary point of `phi` gives
 //!   a `du` at which the convex worst-case cost has zero gradient, so a sign change of
-//!   `phi'(mu)` (bisection on `ln(mu - max q)`) locates the global optimum.
+//!   `phi'(mu)` (regula falsi with the Illinois rule on `ln(mu - max q)`, safeguarded by
+//!   bisection) locates the global optimum.
 //!
 //! Callers accept the answer only if `u_j + du` satisfies every limit; otherwise they solve the
 //! constrained program with Clarabel.
 
 use nalgebra::DVector;
 
+use super::interior::Quadratic;
 use super::{NoilcProblem, RobustProblem, UncertaintyWeight};
 use crate::signal::{deinterleave, interleave};
 
@@ -40,14 +42,6 @@ pub(super) struct Channel {
     pub at_rest: bool,
     /// `h = u_j(N-1) - u_j(N)`: the last-sample rule `du(N) = du(N-1) + h`.
     pub hold: f64,
-}
-
-/// Solution of one channel's tridiagonal system.
-struct ChannelStep {
-    /// Predicted output changes zhat(0..N).
-    zhat: Vec<f64>,
-    /// du(0..N).
-    du: Vec<f64>,
 }
 
 /// A form `sum coeff z[index] + c` over at most two neighbouring unknowns (on the stack: the
@@ -104,40 +98,44 @@ impl Channel {
         Term::new(&[(k, 1.0), (k - 1, -self.a)])
     }
 
-    /// Minimises `beta ||e - zhat||^2 + gamma_z ||zhat||^2 + gamma_u ||du||^2` over z(1..N).
-    fn solve(&self, e: &[f64], beta: f64, gamma_z: f64, gamma_u: f64) -> ChannelStep {
-        let n = e.len() - 1; // unknowns z(1..N)
-        let mut diag = vec![0.0; n];
-        let mut off = vec![0.0; n.saturating_sub(1)]; // (i, i + 1)
-        let mut rhs = vec![0.0; n];
-        // w (f . z + c - t)^2 adds w f f' to the matrix and w (t - c) f to the right-hand side
-        let mut add = |w: f64, form: &Term, t: f64| {
-            for &(i, fi) in form.terms() {
-                rhs[i] += w * (t - form.c) * fi;
-                for &(j, fj) in form.terms() {
-                    if i == j {
-                        diag[i] += w * fi * fj;
-                    } else if j == i + 1 {
-                        off[i] += w * fi * fj;
-                    }
-                }
-            }
-        };
+    /// `||e - zhat||^2`, `||zhat||^2` and `||du||^2` as quadratics in z(1..N).
+    fn quadratics(&self, e: &[f64]) -> [Quadratic; 3] {
+        let n = e.len() - 1;
+        let (mut tracking, mut outputs, mut inputs) =
+            (Quadratic::new(n), Quadratic::new(n), Quadratic::new(n));
         for (k, &ek) in e.iter().enumerate() {
             let out = self.output(k);
-            add(beta, &out, ek);
-            add(gamma_z, &out, 0.0);
-            add(gamma_u / (self.b * self.b), &self.scaled_input(k, n), 0.0);
+            tracking.add_square(out.terms(), out.c - ek);
+            outputs.add_square(out.terms(), out.c);
+            let input = self.scaled_input(k, n);
+            let scaled: Vec<(usize, f64)> = input
+                .terms()
+                .iter()
+                .map(|&(i, v)| (i, v / self.b))
+                .collect();
+            inputs.add_square(&scaled, input.c / self.b);
         }
-        let z = thomas(&diag, &off, &rhs);
-        let eval = |form: Term| form.at(&z);
-        ChannelStep {
-            zhat: (0..=n).map(|k| eval(self.output(k))).collect(),
-            du: (0..=n)
-                .map(|k| eval(self.scaled_input(k, n)) / self.b)
-                .collect(),
-        }
+        [tracking, outputs, inputs]
     }
+
+    /// The input changes du(0..N) of the unknowns `z(1..N)`.
+    fn input_change(&self, z: &[f64]) -> Vec<f64> {
+        let n = z.len();
+        (0..=n)
+            .map(|k| self.scaled_input(k, n).at(z) / self.b)
+            .collect()
+    }
+}
+
+/// Minimises `beta ||e - zhat||^2 + gamma_z ||zhat||^2 + gamma_u ||du||^2` over z(1..N), given
+/// the three quadratics of [`Channel::quadratics`]: a tridiagonal linear system.
+fn minimise(parts: &[Quadratic; 3], beta: f64, gamma_z: f64, gamma_u: f64) -> Vec<f64> {
+    let n = parts[0].unknowns();
+    let (mut diag, mut off, mut rhs) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    for (k, part) in [beta, gamma_z, gamma_u].into_iter().zip(parts) {
+        part.accumulate(k, &mut diag, &mut off, &mut rhs);
+    }
+    thomas(&diag, &off, &rhs)
 }
 
 /// Solves the symmetric tridiagonal system `T z = rhs` (`diag` on, `off` beside the diagonal).
@@ -192,7 +190,10 @@ pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<DVector<f64>> {
         .iter()
         .zip(&errors)
         .enumerate()
-        .map(|(c, (ch, e))| ch.solve(e, weights.q_e[c], 0.0, weights.q_delta[c]).du)
+        .map(|(c, (ch, e))| {
+            let z = minimise(&ch.quadratics(e), weights.q_e[c], 0.0, weights.q_delta[c]);
+            ch.input_change(&z)
+        })
         .collect();
     Some(interleave(&du))
 }
@@ -211,11 +212,18 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
     let m = chans.len();
     let errors = deinterleave(error, m);
     let q_max = weights.q_e.iter().copied().fold(f64::MIN, f64::max);
+    // the three quadratics of every channel, once: ||e - zhat||^2, ||zhat||^2, ||du||^2
+    let parts: Vec<[Quadratic; 3]> = chans
+        .iter()
+        .zip(&errors)
+        .map(|(ch, e)| ch.quadratics(e))
+        .collect();
     // phi'(mu) by the envelope theorem, with the channel solutions at mu
-    let evaluate = |mu: f64| -> (f64, Vec<Vec<f64>>) {
+    let evaluate = |mu: f64, keep: bool| -> (f64, Vec<Vec<f64>>) {
         let mut slope = 0.0;
-        let mut dus = Vec::with_capacity(m);
-        for (c, ch) in chans.iter().enumerate() {
+        let mut zs = Vec::with_capacity(if keep { m } else { 0 });
+        for (c, part) in parts.iter().enumerate() {
+            let [tracking, outputs, inputs] = part;
             let q = weights.q_e[c];
             let beta = mu * q / (mu - q);
             let d_beta = -q * q / ((mu - q) * (mu - q));
@@ -228,43 +236,71 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
                     (0.0, weights.q_delta[c] + mu * wc * wc, 0.0, wc * wc)
                 }
             };
-            let e = &errors[c];
-            let step = ch.solve(e, beta, gz, gu);
-            let residual: f64 = step
-                .zhat
-                .iter()
-                .zip(e)
-                .map(|(z, e)| (e - z) * (e - z))
-                .sum();
-            let zz: f64 = step.zhat.iter().map(|z| z * z).sum();
-            let uu: f64 = step.du.iter().map(|u| u * u).sum();
-            slope += d_beta * residual + dgz * zz + dgu * uu;
-            dus.push(step.du);
+            let z = minimise(part, beta, gz, gu);
+            slope += d_beta * tracking.value(&z) + dgz * outputs.value(&z) + dgu * inputs.value(&z);
+            if keep {
+                zs.push(z);
+            }
         }
-        (slope, dus)
+        (slope, zs)
     };
     let (mut lo, mut hi) = (-30.0_f64, 40.0_f64);
     let mu_of = |s: f64| q_max + s.exp();
-    if evaluate(mu_of(hi)).0 < 0.0 {
+    let mut f_hi = evaluate(mu_of(hi), false).0;
+    if f_hi < 0.0 {
         // phi still falls at lambda = e^40: its minimum is at infinity (stall)
         return Some((DVector::zeros(system.input_len()), None));
     }
-    if evaluate(mu_of(lo)).0 > 0.0 {
+    let mut f_lo = evaluate(mu_of(lo), false).0;
+    if f_lo > 0.0 {
         return None; // minimum pressed against mu = max q: leave it to the conic solver
     }
-    for _ in 0..100 {
-        let mid = 0.5 * (lo + hi);
-        if evaluate(mu_of(mid)).0 < 0.0 {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-        if hi - lo < 1e-12 {
+    // the sign change of phi' by regula falsi with the Illinois rule (the end kept twice in a
+    // row has its value halved), and a bisection whenever a step fails to halve the bracket
+    let mut kept = 0_i8; // +1: lo kept last, -1: hi kept last
+    let mut widths = [f64::INFINITY; 2]; // the bracket one and two steps ago
+    for _ in 0..200 {
+        let width = hi - lo;
+        if width < 1e-12 || f_lo == 0.0 || f_hi == 0.0 {
             break;
         }
+        let falsi = hi - f_hi * width / (f_hi - f_lo);
+        let x = if width > 0.5 * widths[1] || falsi <= lo || falsi >= hi {
+            0.5 * (lo + hi)
+        } else {
+            falsi
+        };
+        widths = [width, widths[0]];
+        let f = evaluate(mu_of(x), false).0;
+        if f < 0.0 {
+            lo = x;
+            f_lo = f;
+            if kept == -1 {
+                f_hi *= 0.5;
+            }
+            kept = -1;
+        } else {
+            hi = x;
+            f_hi = f;
+            if kept == 1 {
+                f_lo *= 0.5;
+            }
+            kept = 1;
+        }
     }
-    let mu = mu_of(0.5 * (lo + hi));
-    Some((interleave(&evaluate(mu).1), Some(mu)))
+    let mu = mu_of(if f_lo == 0.0 {
+        lo
+    } else if f_hi == 0.0 {
+        hi
+    } else {
+        0.5 * (lo + hi)
+    });
+    let dus: Vec<Vec<f64>> = chans
+        .iter()
+        .zip(evaluate(mu, true).1)
+        .map(|(ch, z)| ch.input_change(&z))
+        .collect();
+    Some((interleave(&dus), Some(mu)))
 }
 
 /// The exact-tracking step of a one-channel robust problem, when it is the unconstrained
@@ -382,7 +418,9 @@ mod tests {
                 hold,
             };
             let (beta, gamma_z, gamma_u) = (2.0, 0.3, 0.7);
-            let step = ch.solve(&e, beta, gamma_z, gamma_u);
+            let z = super::minimise(&ch.quadratics(&e), beta, gamma_z, gamma_u);
+            let step_zhat: Vec<f64> = (0..=n).map(|k| ch.output(k).at(&z)).collect();
+            let step_du = ch.input_change(&z);
             let (zm, u0, um) = dense(&ch, n);
             let g = gamma_u / (ch.b * ch.b);
             // normal equations of beta |e - Z z|^2 + gamma_z |Z z|^2 + g |U z + u0|^2
@@ -393,17 +431,17 @@ mod tests {
             let zhat = &zm * &z;
             let du = (&um * &z + &u0) / ch.b;
             for k in 0..=n {
-                assert!((step.zhat[k] - zhat[k]).abs() < 1e-10, "{at_rest} zhat {k}");
-                assert!((step.du[k] - du[k]).abs() < 1e-10, "{at_rest} du {k}");
+                assert!((step_zhat[k] - zhat[k]).abs() < 1e-10, "{at_rest} zhat {k}");
+                assert!((step_du[k] - du[k]).abs() < 1e-10, "{at_rest} du {k}");
             }
             // the last-sample rule and the initial state
-            assert!((step.du[n] - step.du[n - 1] - hold).abs() < 1e-12);
+            assert!((step_du[n] - step_du[n - 1] - hold).abs() < 1e-12);
             if at_rest {
-                assert_eq!(step.zhat[0], step.zhat[1]);
-                assert!((step.zhat[1] - ch.b / (1.0 - ch.a) * step.du[0]).abs() < 1e-12);
+                assert_eq!(step_zhat[0], step_zhat[1]);
+                assert!((step_zhat[1] - ch.b / (1.0 - ch.a) * step_du[0]).abs() < 1e-12);
             } else {
-                assert_eq!(step.zhat[0], 0.0);
-                assert!((step.zhat[1] - ch.b * step.du[0]).abs() < 1e-12);
+                assert_eq!(step_zhat[0], 0.0);
+                assert!((step_zhat[1] - ch.b * step_du[0]).abs() < 1e-12);
             }
         }
     }

@@ -93,6 +93,11 @@ impl Quadratic {
         }
     }
 
+    /// Unknowns.
+    pub fn unknowns(&self) -> usize {
+        self.diag.len()
+    }
+
     /// Adds `(sum_j f_j x_(i_j) + c)^2`; the indices lie within one of each other.
     pub fn add_square(&mut self, form: &[(usize, f64)], c: f64) {
         let start = form.iter().map(|&(i, _)| i).min().unwrap_or(0);
@@ -130,8 +135,24 @@ impl Quadratic {
         value
     }
 
+    /// Adds `k M` to the tridiagonal `(diag, off)` and `-k F'c` to `rhs`: the normal equations
+    /// of `min k ||F x + c||^2` accumulate this way.
+    pub fn accumulate(&self, k: f64, diag: &mut [f64], off: &mut [f64], rhs: &mut [f64]) {
+        for (d, m) in diag.iter_mut().zip(&self.diag) {
+            *d += k * m;
+        }
+        for (o, m) in off.iter_mut().zip(&self.off) {
+            *o += k * m;
+        }
+        for &(start, coeffs, len, c) in &self.rows {
+            for j in 0..len {
+                rhs[start + j] -= k * coeffs[j] * c;
+            }
+        }
+    }
+
     /// `||F x + c||^2`.
-    fn value(&self, x: &[f64]) -> f64 {
+    pub fn value(&self, x: &[f64]) -> f64 {
         self.rows
             .iter()
             .map(|&(start, coeffs, len, c)| {
@@ -200,7 +221,11 @@ impl Row {
     }
 
     fn dot(&self, x: &[f64]) -> f64 {
-        self.terms().map(|(i, v)| v * x[i]).sum()
+        let mut v = 0.0;
+        for j in 0..self.len {
+            v += self.coeffs[j] * x[self.start + j];
+        }
+        v
     }
 }
 
@@ -441,9 +466,9 @@ impl<'a> Solver<'a> {
     /// Adds `A' v` to `(g, gs)`.
     fn add_transposed(&self, v: &[f64], g: &mut [f64], gs: &mut f64) {
         for (&(b, r), &vi) in self.rows.iter().zip(v) {
-            let o = self.offsets[b];
-            for (i, a) in r.terms() {
-                g[o + i] += a * vi;
+            let o = self.offsets[b] + r.start;
+            for j in 0..r.len {
+                g[o + j] += r.coeffs[j] * vi;
             }
         }
         if self.p.border {
