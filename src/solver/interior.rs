@@ -282,6 +282,12 @@ pub const GAP: f64 = 1e-9;
 /// Looser tolerances (as Clarabel's defaults) of an iterate kept in case round-off stops the
 /// method before it meets [`FEASIBILITY`] and [`GAP`].
 const ACCEPTABLE: f64 = 1e-8;
+/// The start: slacks at least `.0` (rows are in fractions of a channel's range) and
+/// multipliers `.1` (the objective is scaled so that the start costs 1), for programs without
+/// and with the border; chosen by the iteration counts on the paper's problems (NOILC at 71
+/// samples: 17 iterations with (1, 1), 13 with (0.01, 10); the robust step keeps (1, 1), with
+/// which it converges at every size from 71 to 1401).
+const START: [(f64, f64); 2] = [(0.01, 10.0), (1.0, 1.0)];
 /// Fraction of the way to the boundary that a step may go.
 const STEP_FRACTION: f64 = 0.99;
 /// The border variable stays within `[S_FLOOR, 1 - S_FLOOR]`.
@@ -592,7 +598,12 @@ impl<'a> Solver<'a> {
         let s0 = self.border_minimiser(&x0).clamp(1e-6, 1.0 - 1e-6);
         let mut ax = Vec::with_capacity(p);
         self.apply_rows(&x0, s0, &mut ax);
-        let mut w: Vec<f64> = ax.iter().zip(&b).map(|(a, b)| (b - a).max(1.0)).collect();
+        let (start_slack, start_multiplier) = START[usize::from(self.p.border)];
+        let mut w: Vec<f64> = ax
+            .iter()
+            .zip(&b)
+            .map(|(a, b)| (b - a).max(start_slack))
+            .collect();
         if self.p.border {
             // the bound rows of s start (and so stay) exactly feasible
             w[p - 2] = s0;
@@ -601,7 +612,7 @@ impl<'a> Solver<'a> {
         let mut it = Iterate {
             s: s0,
             x: x0,
-            y: vec![1.0; p],
+            y: vec![start_multiplier; p],
             w,
         };
         let mut gx = vec![0.0; self.n];

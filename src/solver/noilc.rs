@@ -86,7 +86,7 @@ pub fn solve_norm_optimal_with(
                 });
             }
         }
-        if let Some(Ok(answer)) = super::stage::norm_optimal(problem) {
+        if let Some(Ok(answer)) = super::stage::norm_optimal(problem, guess.as_ref()) {
             if super::stage::admissible(limits, &(base + &answer.du)) {
                 return Ok(QpStep {
                     objective: cost(&answer.du),

@@ -158,11 +158,16 @@ fn stages<'a>(problem: &NoilcProblem<'_>, errors: &'a [Vec<f64>]) -> Option<Vec<
     )
 }
 
-/// The NOILC step by the interior-point method: one program per channel (the QP separates).
-/// `None` when the model is not decoupled first-order channels.
-pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<Result<Answer, Trouble>> {
+/// The NOILC step by the interior-point method: one program per channel (the QP separates),
+/// starting from `start` (the unconstrained optimum) when known. `None` when the model is not
+/// decoupled first-order channels.
+pub(super) fn norm_optimal(
+    problem: &NoilcProblem<'_>,
+    start: Option<&DVector<f64>>,
+) -> Option<Result<Answer, Trouble>> {
     let errors = deinterleave(problem.error, problem.system.outputs());
     let stages = stages(problem, &errors)?;
+    let starts = start.map(|du| deinterleave(du, stages.len()));
     let w = problem.weights;
     let mut dus = Vec::with_capacity(stages.len());
     let mut iterations = 0;
@@ -177,7 +182,7 @@ pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<Result<Answer, 
                 rows: st.rows(),
             }],
             border: false,
-            start: None,
+            start: starts.as_ref().map(|du| vec![st.unknowns_of(&du[c])]),
         };
         let sol = match interior::solve(&program) {
             Ok(s) => s,
