@@ -14,9 +14,9 @@ use rehab_ilc::station::{
     KEEP_HISTORY,
 };
 use rehab_ilc::storage::{
-    AcceptedCycle, AccountStore, AlarmChange, AlarmEvent, AuditAction, AuditEntry, Effect,
-    LoginRecord, PatientRecord, PatientStore, PgStore, Role, SharedStore, SqliteStore, Store,
-    UserRecord,
+    AcceptedCycle, AccountStore, AlarmChange, AlarmEvent, AuditAction, AuditEntry, CycleCommit,
+    Effect, LoginRecord, PatientRecord, PatientStore, PgStore, Role, SharedStore, SqliteStore,
+    Store, UserRecord,
 };
 
 use common::postgres::PgCluster;
@@ -126,6 +126,97 @@ fn a_failed_commit_changes_nothing(open: Opener) -> Outcome {
     assert!(store.alarm_log("s1").unwrap().iter().all(|e| e.alarm != 99));
     let c2 = rehab_ilc::robot::run_cycle(&mut p, &next);
     vec![next, st.submit(&c2, &mut store).unwrap()]
+}
+
+/// Eight stations submit at once through clones of one store (the service's stations share
+/// it, and their cycles commit in groups): every acknowledged cycle is stored, each in its
+/// station's session and order, and a bad commit among them (a cycle stored twice) fails on
+/// its own.
+fn concurrent_cycles_commit_together(open: Opener) -> Outcome {
+    let store = open();
+    let runs: Vec<_> = (1..=8)
+        .map(|i| {
+            let mut store = store.clone();
+            std::thread::spawn(move || {
+                let id = format!("s{i}");
+                let mut st = open_station(spec(&id, Some("P-001")), &mut store);
+                let mut p = patient(i);
+                let mut issued = vec![st.trajectory()];
+                for cycle in 1..=5 {
+                    let c = rehab_ilc::robot::run_cycle(&mut p, issued.last().unwrap());
+                    issued.push(st.submit(&c, &mut store).unwrap());
+                    if i == 1 && cycle == 2 {
+                        // the same cycle again, straight to the store: refused alone
+                        let session = store.active_session(&id).unwrap().unwrap();
+                        let again = session.cycles[0].clone();
+                        let mut next = st.trajectory();
+                        next.cycle += 10;
+                        assert!(store
+                            .commit_cycle(session.id, &again, &next, &[], None)
+                            .is_err());
+                    }
+                }
+                issued
+            })
+        })
+        .collect();
+    let issued: Vec<Vec<TrajectoryMsg>> = runs.into_iter().map(|r| r.join().unwrap()).collect();
+    drop(store);
+    let mut reopened = open();
+    for (i, trajectories) in issued.iter().enumerate() {
+        let session = reopened
+            .active_session(&format!("s{}", i + 1))
+            .unwrap()
+            .unwrap();
+        let cycles: Vec<u64> = session.cycles.iter().map(|c| c.msg.cycle).collect();
+        assert_eq!(cycles, vec![1, 2, 3, 4, 5], "station s{}", i + 1);
+        assert_eq!(&session.trajectory, trajectories.last().unwrap());
+    }
+    issued.into_iter().flatten().collect()
+}
+
+/// A group commit: three cycles of two stations in one batch, the middle one stored before;
+/// it alone fails, the others are stored (and survive a reopen).
+fn a_batch_fails_only_its_bad_cycle(open: Opener) -> Outcome {
+    let mut store = open();
+    let mut first = Vec::new();
+    for id in ["s1", "s2"] {
+        let mut st = open_station(spec(id, Some("P-001")), &mut store);
+        let c = rehab_ilc::robot::run_cycle(&mut patient(5), &st.trajectory());
+        first.push(st.submit(&c, &mut store).unwrap());
+    }
+    let commit = |store: &mut SharedStore, id: &str, cycle: u64| {
+        let session = store.active_session(id).unwrap().unwrap();
+        let mut stored = session.cycles[0].clone();
+        stored.msg.cycle = cycle;
+        let mut next = session.trajectory.clone();
+        next.cycle = cycle + 1;
+        CycleCommit {
+            session: session.id,
+            cycle: stored,
+            next,
+            alarms: Vec::new(),
+        }
+    };
+    let batch = [
+        commit(&mut store, "s1", 2),
+        commit(&mut store, "s1", 1),
+        commit(&mut store, "s2", 2),
+    ];
+    let results = store.commit_cycles(&batch.iter().collect::<Vec<_>>());
+    assert!(
+        results[0].is_ok() && results[1].is_err() && results[2].is_ok(),
+        "{results:?}"
+    );
+    drop(store);
+    let mut reopened = open();
+    for id in ["s1", "s2"] {
+        let session = reopened.active_session(id).unwrap().unwrap();
+        let cycles: Vec<u64> = session.cycles.iter().map(|c| c.msg.cycle).collect();
+        assert_eq!(cycles, vec![1, 2], "{id}");
+        assert_eq!(session.trajectory.cycle, 3, "{id}");
+    }
+    first
 }
 
 /// Configuration, overrides, bindings and alarm events: the latest wins, the log keeps all.
@@ -300,6 +391,14 @@ const SUITE: &[(&str, Check)] = &[
         station_records_keep_their_order,
     ),
     ("accounts_round_trip", accounts_round_trip),
+    (
+        "concurrent_cycles_commit_together",
+        concurrent_cycles_commit_together,
+    ),
+    (
+        "a_batch_fails_only_its_bad_cycle",
+        a_batch_fails_only_its_bad_cycle,
+    ),
     (
         "a_patient_carries_learning_over",
         a_patient_carries_learning_over,

@@ -28,7 +28,7 @@ use crate::protocol::{
 };
 
 /// A storage failure; the operation that met it changed nothing.
-#[derive(Debug, Error)]
+#[derive(Debug, Clone, Error)]
 #[error("storage: {0}")]
 pub struct StoreError(pub String);
 
@@ -267,6 +267,30 @@ pub trait Store: Send {
         alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError>;
+    /// Commits several stations' cycles together, each all or nothing on its own, and
+    /// returns each one's result in order; every `Ok` is durable when this returns. The
+    /// default commits them one by one; a backend may share one durable commit among them
+    /// (a group commit: one log flush instead of one per cycle).
+    fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
+        batch
+            .iter()
+            .map(|c| self.commit_cycle(c.session, &c.cycle, &c.next, &c.alarms, None))
+            .collect()
+    }
+}
+
+/// One cycle to commit, owned: what [`Store::commit_cycle`] stores when no audited action
+/// comes with it, queued for a group commit ([`SharedStore`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CycleCommit {
+    /// Session id.
+    pub session: i64,
+    /// The accepted cycle.
+    pub cycle: AcceptedCycle,
+    /// The trajectory issued after it.
+    pub next: TrajectoryMsg,
+    /// The alarm events it caused.
+    pub alarms: Vec<AlarmEvent>,
 }
 
 /// A whole database: the stations' store and the accounts' store in one backend.
@@ -277,25 +301,74 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 /// One database shared by every station and the dashboard: each call takes the lock, so
 /// writers queue in order instead of colliding on the backend's own locks (SQLite's busy
 /// handler sleeps up to 100 ms). The backend is chosen by the composition root.
+///
+/// Cycle commits are grouped: a station's cycle joins a queue before it waits for the lock,
+/// and whoever holds the lock next commits every queued cycle with
+/// [`Store::commit_cycles`] (one durable commit for all of them) and hands each its own
+/// result. A caller returns only once the commit holding its cycle is durable, so "committed
+/// before the reply" holds for every station; while one commit is flushed, the next batch
+/// gathers.
 #[derive(Clone)]
-pub struct SharedStore(Arc<Mutex<dyn Database>>);
+pub struct SharedStore {
+    db: Arc<Mutex<dyn Database>>,
+    queue: Arc<Mutex<Vec<Arc<QueuedCycle>>>>,
+}
+
+/// A cycle waiting for a group commit, and its result once committed.
+struct QueuedCycle {
+    commit: CycleCommit,
+    result: std::sync::OnceLock<Result<(), StoreError>>,
+}
 
 impl SharedStore {
     /// Shares `store`.
     pub fn new(store: impl Database + 'static) -> Self {
-        Self(Arc::new(Mutex::new(store)))
+        Self {
+            db: Arc::new(Mutex::new(store)),
+            queue: Arc::new(Mutex::new(Vec::new())),
+        }
     }
 
     fn with<T>(
         &self,
         f: impl FnOnce(&mut dyn Database) -> Result<T, StoreError>,
     ) -> Result<T, StoreError> {
-        let mut guard = self
-            .0
-            .lock()
-            .map_err(|_| StoreError("store lock poisoned".into()))?;
+        let mut guard = self.db.lock().map_err(|_| poisoned())?;
         f(&mut *guard)
     }
+
+    /// Queues `commit`, then commits it with every other queued cycle unless the holder of
+    /// the lock before us already did (it set our result while it held the lock).
+    fn group_commit(&self, commit: CycleCommit) -> Result<(), StoreError> {
+        let mine = Arc::new(QueuedCycle {
+            commit,
+            result: std::sync::OnceLock::new(),
+        });
+        self.queue
+            .lock()
+            .map_err(|_| poisoned())?
+            .push(Arc::clone(&mine));
+        let mut db = self.db.lock().map_err(|_| poisoned())?;
+        if let Some(done) = mine.result.get() {
+            return done.clone();
+        }
+        let batch = std::mem::take(&mut *self.queue.lock().map_err(|_| poisoned())?);
+        let commits: Vec<&CycleCommit> = batch.iter().map(|q| &q.commit).collect();
+        let results = db.commit_cycles(&commits);
+        for (queued, result) in batch.iter().zip(results) {
+            // set once: each cycle is in exactly one batch
+            let _ = queued.result.set(result);
+        }
+        drop(db);
+        mine.result
+            .get()
+            .cloned()
+            .unwrap_or_else(|| Err(StoreError("group commit lost a cycle".into())))
+    }
+}
+
+fn poisoned() -> StoreError {
+    StoreError("store lock poisoned".into())
 }
 
 impl Store for SharedStore {
@@ -350,7 +423,24 @@ impl Store for SharedStore {
         alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
-        self.with(|s| s.commit_cycle(session, cycle, next, alarms, action))
+        match action {
+            // an audited action with the cycle is rare (a halt on a hazard): on its own
+            Some(action) => {
+                self.with(|s| s.commit_cycle(session, cycle, next, alarms, Some(action)))
+            }
+            None => self.group_commit(CycleCommit {
+                session,
+                cycle: cycle.clone(),
+                next: next.clone(),
+                alarms: alarms.to_vec(),
+            }),
+        }
+    }
+    fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
+        match self.db.lock() {
+            Ok(mut db) => db.commit_cycles(batch),
+            Err(_) => batch.iter().map(|_| Err(poisoned())).collect(),
+        }
     }
 }
 

@@ -11,7 +11,8 @@ mod migrate;
 mod patients;
 
 use super::{
-    AcceptedCycle, AlarmEvent, AuditEntry, Effect, NewSession, Store, StoreError, StoredSession,
+    AcceptedCycle, AlarmEvent, AuditEntry, CycleCommit, Effect, NewSession, Store, StoreError,
+    StoredSession,
 };
 use crate::protocol::{
     from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -136,6 +137,44 @@ fn insert_trajectory(tx: &Connection, session: i64, t: &TrajectoryMsg) -> Result
     )
     .map(|_| ())
     .map_err(err)
+}
+
+/// The rows of one accepted cycle: the cycle, the trajectory issued after it, its alarm events.
+fn insert_cycle(
+    tx: &Connection,
+    session: i64,
+    cycle: &AcceptedCycle,
+    next: &TrajectoryMsg,
+    alarms: &[AlarmEvent],
+) -> Result<(), StoreError> {
+    tx.execute(
+        "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        params![
+            session,
+            cycle.msg.cycle as i64,
+            now(),
+            serde_json::to_string(&cycle.msg).map_err(err)?,
+            cycle.learned,
+            cycle.flag,
+            serde_json::to_string(&cycle.metrics).map_err(err)?,
+        ],
+    )
+    .map_err(err)?;
+    tx.execute(
+        "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
+        params![
+            session,
+            next.cycle as i64,
+            now(),
+            serde_json::to_string(next).map_err(err)?
+        ],
+    )
+    .map_err(err)?;
+    for e in alarms {
+        insert_alarm(tx, e)?;
+    }
+    Ok(())
 }
 
 fn insert_alarm(tx: &Connection, e: &AlarmEvent) -> Result<(), StoreError> {
@@ -519,37 +558,33 @@ impl Store for SqliteStore {
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(err)?;
-        tx.execute(
-            "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-            params![
-                session,
-                cycle.msg.cycle as i64,
-                now(),
-                serde_json::to_string(&cycle.msg).map_err(err)?,
-                cycle.learned,
-                cycle.flag,
-                serde_json::to_string(&cycle.metrics).map_err(err)?,
-            ],
-        )
-        .map_err(err)?;
-        tx.execute(
-            "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-            params![
-                session,
-                next.cycle as i64,
-                now(),
-                serde_json::to_string(next).map_err(err)?
-            ],
-        )
-        .map_err(err)?;
-        for e in alarms {
-            insert_alarm(&tx, e)?;
-        }
+        insert_cycle(&tx, session, cycle, next, alarms)?;
         if let Some((audit, effects)) = action {
             apply_action(&tx, audit, effects)?;
         }
         tx.commit().map_err(err)
+    }
+
+    /// One transaction (one log flush) for the whole batch; each cycle in a savepoint of its
+    /// own, so that one that fails leaves the others in. If the transaction fails to commit,
+    /// every cycle fails.
+    fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
+        let mut tx = match self.conn.transaction() {
+            Ok(tx) => tx,
+            Err(e) => return batch.iter().map(|_| Err(err(&e))).collect(),
+        };
+        let mut results = Vec::with_capacity(batch.len());
+        for c in batch {
+            let result = tx.savepoint().map_err(err).and_then(|sp| {
+                insert_cycle(&sp, c.session, &c.cycle, &c.next, &c.alarms)?;
+                sp.commit().map_err(err)
+            });
+            results.push(result);
+        }
+        match tx.commit() {
+            Ok(()) => results,
+            Err(e) => batch.iter().map(|_| Err(err(&e))).collect(),
+        }
     }
 
     fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
