@@ -127,6 +127,16 @@ impl Stage<'_> {
         z
     }
 
+    /// `u_j + du` respects the channel's bounds and rate bound at every sample.
+    fn admits(&self, du: &[f64]) -> bool {
+        let ch = self.limits;
+        let u = |k: usize| self.base[k] + du[k];
+        (0..du.len()).all(|k| {
+            let v = u(k);
+            v >= ch.min && v <= ch.max && (k == 0 || (v - u(k - 1)).abs() <= ch.rate)
+        })
+    }
+
     /// `du(0..N)` from the solved `zeta`.
     fn input_change(&self, zeta: &[f64]) -> Vec<f64> {
         let z: Vec<f64> = zeta.iter().map(|v| v * self.scale).collect();
@@ -172,6 +182,14 @@ pub(super) fn norm_optimal(
     let mut dus = Vec::with_capacity(stages.len());
     let mut iterations = 0;
     for (c, st) in stages.iter().enumerate() {
+        // the QP separates: a channel whose unconstrained optimum respects its limits has it
+        // as its answer
+        if let Some(du) = starts.as_ref().map(|du| &du[c]) {
+            if st.admits(du) {
+                dus.push(du.clone());
+                continue;
+            }
+        }
         let program = Program {
             blocks: vec![Block {
                 unknowns: st.unknowns(),
