@@ -290,6 +290,9 @@ const ACCEPTABLE: f64 = 1e-8;
 const START: [(f64, f64); 2] = [(0.01, 10.0), (1.0, 1.0)];
 /// Fraction of the way to the boundary that a step may go.
 const STEP_FRACTION: f64 = 0.99;
+/// ... and at most this once `mu = w'y / p` is small (`fraction = 1 - mu` in between): one
+/// iteration less on most of the paper's problems; 0.9999 made one fall back to Clarabel.
+const LATE_STEP_FRACTION: f64 = 0.999;
 /// The border variable stays within `[S_FLOOR, 1 - S_FLOOR]`.
 const S_FLOOR: f64 = 1e-14;
 
@@ -683,7 +686,10 @@ impl<'a> Solver<'a> {
             let mut step = self.direction(&newton, &it, &residuals, |i| {
                 -it.w[i] * it.y[i] - affine.w[i] * affine.y[i] + sigma * mu
             });
-            let mut alpha = step_length(&it, &step, STEP_FRACTION);
+            // closer to the boundary as the iterates converge (the last steps then contract
+            // the residuals by more than 100)
+            let fraction = (1.0 - mu).clamp(STEP_FRACTION, LATE_STEP_FRACTION);
+            let mut alpha = step_length(&it, &step, fraction);
             if self.p.border && primal <= 1e-9 {
                 // globalisation for the nonlinear border: backtrack until the barrier merit
                 // f(x, s) - tau sum log w decreases (rows are feasible, so w = b - Ax); when
@@ -717,7 +723,7 @@ impl<'a> Solver<'a> {
                     let centred = self.direction(&newton, &it, &residuals, |i| {
                         -it.w[i] * it.y[i] + tau.max(0.1 * mu)
                     });
-                    let mut a = step_length(&it, &centred, STEP_FRACTION);
+                    let mut a = step_length(&it, &centred, fraction);
                     if descends(&centred, &mut a) {
                         step = centred;
                         alpha = a;
