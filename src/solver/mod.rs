@@ -60,8 +60,8 @@ pub struct QpStep {
     pub solved_by: SolvedBy,
 }
 
-/// The path that produced a step (see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The path that produced a step (see the module documentation), ordered from the cheapest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SolvedBy {
     /// The closed-form tridiagonal solution (no limit active).
     Direct,

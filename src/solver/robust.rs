@@ -355,11 +355,7 @@ fn join_channels(steps: Vec<RobustStep>) -> RobustStep {
             solved_by: steps
                 .iter()
                 .map(|s| s.step.solved_by)
-                .max_by_key(|b| match b {
-                    SolvedBy::Direct => 0,
-                    SolvedBy::Interior => 1,
-                    SolvedBy::Clarabel => 2,
-                })
+                .max()
                 .unwrap_or(SolvedBy::Direct),
         },
         lambda: if stalled { None } else { lambda },
