@@ -98,22 +98,24 @@ impl Channel {
         Term::new(&[(k, 1.0), (k - 1, -self.a)])
     }
 
-    /// `||e - zhat||^2`, `||zhat||^2` and `||du||^2` as quadratics in z(1..N).
-    fn quadratics(&self, e: &[f64]) -> [Quadratic; 3] {
+    /// `||e - zhat||^2`, `||zhat||^2` and `||du||^2` as quadratics in the unknowns
+    /// `z(1..N) / scale`.
+    pub fn quadratics(&self, e: &[f64], scale: f64) -> [Quadratic; 3] {
         let n = e.len() - 1;
         let (mut tracking, mut outputs, mut inputs) =
             (Quadratic::new(n), Quadratic::new(n), Quadratic::new(n));
+        let scaled = |f: Term, by: f64| -> Vec<(usize, f64)> {
+            f.terms()
+                .iter()
+                .map(|&(i, v)| (i, v * scale * by))
+                .collect()
+        };
         for (k, &ek) in e.iter().enumerate() {
             let out = self.output(k);
-            tracking.add_square(out.terms(), out.c - ek);
-            outputs.add_square(out.terms(), out.c);
+            tracking.add_square(&scaled(out, 1.0), out.c - ek);
+            outputs.add_square(&scaled(out, 1.0), out.c);
             let input = self.scaled_input(k, n);
-            let scaled: Vec<(usize, f64)> = input
-                .terms()
-                .iter()
-                .map(|&(i, v)| (i, v / self.b))
-                .collect();
-            inputs.add_square(&scaled, input.c / self.b);
+            inputs.add_square(&scaled(input, 1.0 / self.b), input.c / self.b);
         }
         [tracking, outputs, inputs]
     }
@@ -191,7 +193,12 @@ pub(super) fn norm_optimal(problem: &NoilcProblem<'_>) -> Option<DVector<f64>> {
         .zip(&errors)
         .enumerate()
         .map(|(c, (ch, e))| {
-            let z = minimise(&ch.quadratics(e), weights.q_e[c], 0.0, weights.q_delta[c]);
+            let z = minimise(
+                &ch.quadratics(e, 1.0),
+                weights.q_e[c],
+                0.0,
+                weights.q_delta[c],
+            );
             ch.input_change(&z)
         })
         .collect();
@@ -216,7 +223,7 @@ pub(super) fn robust(problem: &RobustProblem<'_>) -> Option<(DVector<f64>, Optio
     let parts: Vec<[Quadratic; 3]> = chans
         .iter()
         .zip(&errors)
-        .map(|(ch, e)| ch.quadratics(e))
+        .map(|(ch, e)| ch.quadratics(e, 1.0))
         .collect();
     // phi'(mu) by the envelope theorem, with the channel solutions at mu
     let evaluate = |mu: f64, keep: bool| -> (f64, Vec<Vec<f64>>) {
@@ -418,7 +425,7 @@ mod tests {
                 hold,
             };
             let (beta, gamma_z, gamma_u) = (2.0, 0.3, 0.7);
-            let z = super::minimise(&ch.quadratics(&e), beta, gamma_z, gamma_u);
+            let z = super::minimise(&ch.quadratics(&e, 1.0), beta, gamma_z, gamma_u);
             let step_zhat: Vec<f64> = (0..=n).map(|k| ch.output(k).at(&z)).collect();
             let step_du = ch.input_change(&z);
             let (zm, u0, um) = dense(&ch, n);

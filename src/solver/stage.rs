@@ -51,36 +51,9 @@ impl Stage<'_> {
         )
     }
 
-    /// `||e - zhat||^2`.
-    fn tracking(&self) -> Quadratic {
-        let mut q = Quadratic::new(self.unknowns());
-        for (k, &e) in self.error.iter().enumerate() {
-            let (form, c) = self.scaled(self.channel.output(k), 1.0);
-            q.add_square(&form, c - e);
-        }
-        q
-    }
-
-    /// `||zhat||^2`.
-    fn outputs(&self) -> Quadratic {
-        let mut q = Quadratic::new(self.unknowns());
-        for k in 0..self.base.len() {
-            let (form, c) = self.scaled(self.channel.output(k), 1.0);
-            q.add_square(&form, c);
-        }
-        q
-    }
-
-    /// `||du||^2`.
-    fn inputs(&self) -> Quadratic {
-        let n = self.unknowns();
-        let mut q = Quadratic::new(n);
-        let inv_b = 1.0 / self.channel.b;
-        for k in 0..=n {
-            let (form, c) = self.scaled(self.channel.scaled_input(k, n), inv_b);
-            q.add_square(&form, c);
-        }
-        q
+    /// `||e - zhat||^2`, `||zhat||^2` and `||du||^2` in the unknowns `zeta`.
+    fn quadratics(&self) -> [Quadratic; 3] {
+        self.channel.quadratics(self.error, self.scale)
     }
 
     /// `du(k)` as a form in `zeta` plus constant.
@@ -193,10 +166,13 @@ pub(super) fn norm_optimal(
         let program = Program {
             blocks: vec![Block {
                 unknowns: st.unknowns(),
-                terms: vec![
-                    term(Weight::Fixed(w.q_e[c]), st.tracking()),
-                    term(Weight::Fixed(w.q_delta[c]), st.inputs()),
-                ],
+                terms: {
+                    let [tracking, _, inputs] = st.quadratics();
+                    vec![
+                        term(Weight::Fixed(w.q_e[c]), tracking),
+                        term(Weight::Fixed(w.q_delta[c]), inputs),
+                    ]
+                },
                 rows: st.rows(),
             }],
             border: false,
@@ -238,16 +214,17 @@ pub(super) fn robust(
         .map(|(c, st)| {
             let q = w.q_e[c];
             let wc = problem.weight.factors()[c];
+            let [tracking, outputs, inputs] = st.quadratics();
             let uncertainty = match problem.weight {
-                UncertaintyWeight::ScaleModel(_) => st.outputs(),
-                UncertaintyWeight::ScaleIdentity(_) => st.inputs(),
+                UncertaintyWeight::ScaleModel(_) => outputs,
+                UncertaintyWeight::ScaleIdentity(_) => inputs.clone(),
             };
             Block {
                 unknowns: st.unknowns(),
                 terms: vec![
-                    term(Weight::Tracking { w: q, r: q / q_max }, st.tracking()),
+                    term(Weight::Tracking { w: q, r: q / q_max }, tracking),
                     term(Weight::Inverse(q_max * wc * wc), uncertainty),
-                    term(Weight::Fixed(w.q_delta[c]), st.inputs()),
+                    term(Weight::Fixed(w.q_delta[c]), inputs),
                 ],
                 rows: st.rows(),
             }
