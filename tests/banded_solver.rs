@@ -231,3 +231,72 @@ fn the_paper_problems_agree_at_every_size() {
         }
     }
 }
+
+/// A four-sample step whose optimum is a degenerate vertex of the y channel (box and rate rows
+/// active together): Mehrotra's corrector used to cycle there (the gap halving and doubling in
+/// turn) until the iteration limit, and the step fell back to Clarabel.
+#[test]
+fn a_degenerate_vertex_does_not_make_the_corrector_cycle() {
+    use nalgebra::DMatrix;
+    use rehab_ilc::model::StateSpace;
+    let model = StateSpace::new(
+        DMatrix::from_row_slice(
+            2,
+            2,
+            &[7.020142011950487e-4, 0.0, 0.0, 1.0762253513994144e-78],
+        ),
+        DMatrix::from_row_slice(2, 2, &[-9.629276465217467, 0.0, 0.0, -492.0370876693206]),
+        DMatrix::identity(2, 2),
+    )
+    .unwrap();
+    let limits = InputLimits::new(vec![
+        ChannelLimits {
+            min: -0.6751455982108082,
+            max: 0.16672681027236314,
+            rate: 0.021220384130272732,
+        },
+        ChannelLimits {
+            min: 0.7390455070559521,
+            max: 0.744952491096464,
+            rate: 0.00970037220987486,
+        },
+    ])
+    .unwrap();
+    let case = Case {
+        system: LiftedSystem::new(model, 4, 7.0 / 3.0).unwrap(),
+        limits,
+        base: DVector::from_vec(vec![
+            -0.47756869013738434,
+            0.7399113890995109,
+            -0.49878907426765706,
+            0.7391396101862963,
+            -0.5200094583979298,
+            0.7417025241058257,
+            -0.49878907426765706,
+            0.7404532178242593,
+        ]),
+        error: DVector::from_vec(vec![
+            7.769416043941957,
+            6.553194338946551,
+            -1.0818560645940696,
+            4.637013706087504,
+            2.522592406536722,
+            -1.282629749553,
+            10.595378552529022,
+            1.6255348585338445,
+        ]),
+        weights: TrackingWeights {
+            q_e: vec![1.0, 15.705042594802137],
+            q_delta: vec![0.027844374786878057, 0.04401711948536922],
+        },
+    };
+    let fast = solve_norm_optimal_with(&case.nominal(), Backend::Auto).unwrap();
+    let reference = solve_norm_optimal_with(&case.nominal(), Backend::Clarabel).unwrap();
+    assert_eq!(fast.solved_by, SolvedBy::Interior);
+    assert!(close(
+        fast.objective,
+        reference.objective,
+        1e-6,
+        case.scale()
+    ));
+}

@@ -29,7 +29,8 @@
 //! to cancellation.
 //!
 //! Termination (on the program as scaled by the builder, the start costing 1): primal residual
-//! below [`FEASIBILITY`], dual residual below it relative to the gradient's size, and
+//! below [`FEASIBILITY`], dual residual below it relative to the size of its terms (the
+//! gradient's and `A'y`'s, as OSQP and Clarabel measure it), and
 //! complementarity `w'y` below [`GAP`] relative to `max(|f|, 1e-3)`. Anything else (a
 //! non-finite value, a pivot that is not positive, no progress, the iteration limit) is
 //! reported as [`Trouble`], unless an earlier iterate met Clarabel's default tolerances
@@ -472,6 +473,25 @@ impl<'a> Solver<'a> {
         }
     }
 
+    /// The size of `A' y`'s terms: `max_j sum_i |a_ij y_i|` over the unknowns, and the same
+    /// for `s` (its bound rows).
+    fn transposed_size(&self, y: &[f64], scratch: &mut [f64]) -> (f64, f64) {
+        scratch.fill(0.0);
+        for (&(b, r), &yi) in self.rows.iter().zip(y) {
+            let o = self.offsets[b] + r.start;
+            for j in 0..r.len {
+                scratch[o + j] += (r.coeffs[j] * yi).abs();
+            }
+        }
+        let s = if self.p.border {
+            let p = self.rows.len();
+            y[p].abs() + y[p + 1].abs()
+        } else {
+            0.0
+        };
+        (inf_norm(scratch), s)
+    }
+
     /// Adds `A' v` to `(g, gs)`.
     fn add_transposed(&self, v: &[f64], g: &mut [f64], gs: &mut f64) {
         for (&(b, r), &vi) in self.rows.iter().zip(v) {
@@ -620,6 +640,7 @@ impl<'a> Solver<'a> {
         };
         let mut gx = vec![0.0; self.n];
         let (mut rd, mut rp) = (vec![0.0; self.n], vec![0.0; p]);
+        let mut size = vec![0.0; self.n];
         let mut stalls = 0;
         let mut acceptable: Option<(Vec<f64>, u32)> = None;
         let fallback = |acceptable: Option<(Vec<f64>, u32)>, trouble: Trouble| match acceptable {
@@ -645,10 +666,14 @@ impl<'a> Solver<'a> {
             if !(f.is_finite() && gap.is_finite()) {
                 return fallback(acceptable, Trouble::NonFinite);
             }
-            // the dual residual relative to the gradient's size; in s relative to the size of
-            // its terms, which near the pole of a tracking weight are large and cancel
+            // the dual residual relative to the size of its terms, the gradient and `A'y`
+            // (large multipliers cancel in `A'y`, and the Newton solves lose digits to them);
+            // in s relative to the size of its terms, which near the pole of a tracking
+            // weight are large and cancel
             let primal = inf_norm(&rp);
-            let dual = (inf_norm(&rd) / (1.0 + inf_norm(&gx))).max(rds.abs() / (1.0 + gs_size));
+            let (ay_size, ays_size) = self.transposed_size(&it.y, &mut size);
+            let dual = (inf_norm(&rd) / (1.0 + inf_norm(&gx).max(ay_size)))
+                .max(rds.abs() / (1.0 + gs_size.max(ays_size)));
             // relative to the optimum itself, down to a thousandth of the start's cost (the
             // objective is scaled so that the start costs 1)
             let scale = f.abs().max(1e-3);
@@ -690,6 +715,18 @@ impl<'a> Solver<'a> {
             // the residuals by more than 100)
             let fraction = (1.0 - mu).clamp(STEP_FRACTION, LATE_STEP_FRACTION);
             let mut alpha = step_length(&it, &step, fraction);
+            if p > 0 && primal <= 1e-6 {
+                // a nearly feasible iterate: no step beyond the minimiser of the gap along
+                // the direction, `w'y + a c1 + a^2 c2` (a QP's `c2 = dx' H dx >= 0`), which
+                // keeps Mehrotra's corrector from cycling on degenerate vertices
+                let (c1, c2) = gap_slopes(&it, &step);
+                if c2 > 0.0 && c1 < 0.0 {
+                    let best = -c1 / (2.0 * c2);
+                    if best < alpha {
+                        alpha = best;
+                    }
+                }
+            }
             if self.p.border && primal <= 1e-9 {
                 // globalisation for the nonlinear border: backtrack until the barrier merit
                 // f(x, s) - tau sum log w decreases (rows are feasible, so w = b - Ax); when
@@ -796,6 +833,16 @@ impl<'a> Solver<'a> {
             iterations,
         }
     }
+}
+
+/// `(c1, c2)` of the gap after a step, `(w + a dw)' (y + a dy) = w'y + a c1 + a^2 c2`.
+fn gap_slopes(it: &Iterate, d: &Direction) -> (f64, f64) {
+    it.w.iter()
+        .zip(&d.w)
+        .zip(it.y.iter().zip(&d.y))
+        .fold((0.0, 0.0), |(c1, c2), ((w, dw), (y, dy))| {
+            (c1 + w * dy + y * dw, c2 + dw * dy)
+        })
 }
 
 /// The largest `alpha <= 1` with `w + alpha dw >= (1 - fraction) w` and the same for `y`,
