@@ -6,7 +6,8 @@
 //!
 //! ```text
 //! minimize    f(x, s) = sum_b sum_t phi_bt(s) ||F_bt x_b - t_bt||^2
-//! subject to  a_i' x_b <= r_i    (rows over at most three neighbouring unknowns of one block)
+//! subject to  l_i <= a_i' x_b <= u_i    (rows over at most three neighbouring unknowns of
+//!                                       one block)
 //!             0 < s < 1          (when the program has the border)
 //! ```
 //!
@@ -182,19 +183,22 @@ pub struct Term {
     pub quadratic: Quadratic,
 }
 
-/// A row `a'x <= rhs` over at most three neighbouring unknowns of a block, divided by its
-/// largest coefficient.
+/// A two-sided row `lower <= a'x <= upper` over at most three neighbouring unknowns of a
+/// block, divided by its largest coefficient. Its two sides have a slack and a multiplier
+/// each (`a'x + w_u = upper`, `-a'x + w_l = -lower`), but `a'x` is formed once.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
     start: usize,
     coeffs: [f64; 3],
     len: usize,
-    rhs: f64,
+    lower: f64,
+    upper: f64,
 }
 
 impl Row {
-    /// `form . x <= rhs`, normalised; `None` for a form without a non-zero coefficient.
-    pub fn new(form: &[(usize, f64)], rhs: f64) -> Option<Self> {
+    /// `lower <= form . x <= upper`, normalised; `None` for a form without a non-zero
+    /// coefficient.
+    pub fn new(form: &[(usize, f64)], lower: f64, upper: f64) -> Option<Self> {
         let start = form.iter().map(|&(i, _)| i).min()?;
         let norm = form.iter().fold(0.0_f64, |m, &(_, v)| m.max(v.abs()));
         if norm == 0.0 {
@@ -210,7 +214,8 @@ impl Row {
             start,
             coeffs,
             len,
-            rhs: rhs / norm,
+            lower: lower / norm,
+            upper: upper / norm,
         })
     }
 
@@ -465,7 +470,9 @@ impl<'a> Solver<'a> {
     fn apply_rows(&self, x: &[f64], s: f64, out: &mut Vec<f64>) {
         out.clear();
         for &(b, r) in &self.rows {
-            out.push(r.dot(&x[self.offsets[b]..]));
+            let v = r.dot(&x[self.offsets[b]..]);
+            out.push(v);
+            out.push(-v);
         }
         if self.p.border {
             out.push(-s);
@@ -477,14 +484,15 @@ impl<'a> Solver<'a> {
     /// for `s` (its bound rows).
     fn transposed_size(&self, y: &[f64], scratch: &mut [f64]) -> (f64, f64) {
         scratch.fill(0.0);
-        for (&(b, r), &yi) in self.rows.iter().zip(y) {
+        for (&(b, r), y) in self.rows.iter().zip(y.chunks_exact(2)) {
             let o = self.offsets[b] + r.start;
+            let yi = y[0].abs() + y[1].abs();
             for j in 0..r.len {
-                scratch[o + j] += (r.coeffs[j] * yi).abs();
+                scratch[o + j] += r.coeffs[j].abs() * yi;
             }
         }
         let s = if self.p.border {
-            let p = self.rows.len();
+            let p = 2 * self.rows.len();
             y[p].abs() + y[p + 1].abs()
         } else {
             0.0
@@ -494,14 +502,15 @@ impl<'a> Solver<'a> {
 
     /// Adds `A' v` to `(g, gs)`.
     fn add_transposed(&self, v: &[f64], g: &mut [f64], gs: &mut f64) {
-        for (&(b, r), &vi) in self.rows.iter().zip(v) {
+        for (&(b, r), v) in self.rows.iter().zip(v.chunks_exact(2)) {
             let o = self.offsets[b] + r.start;
+            let vi = v[0] - v[1];
             for j in 0..r.len {
                 g[o + j] += r.coeffs[j] * vi;
             }
         }
         if self.p.border {
-            let p = self.rows.len();
+            let p = 2 * self.rows.len();
             *gs += v[p + 1] - v[p];
         }
     }
@@ -542,8 +551,9 @@ impl<'a> Solver<'a> {
             k.shift(delta);
             blocks.push(k);
         }
-        for (&(b, r), &di) in self.rows.iter().zip(d) {
+        for (&(b, r), d) in self.rows.iter().zip(d.chunks_exact(2)) {
             let k = &mut blocks[b];
+            let di = d[0] + d[1];
             for (i, ai) in r.terms() {
                 for (j, aj) in r.terms() {
                     if j <= i {
@@ -553,7 +563,7 @@ impl<'a> Solver<'a> {
             }
         }
         if self.p.border {
-            let p = self.rows.len();
+            let p = 2 * self.rows.len();
             hss += d[p] + d[p + 1];
         }
         Derivatives {
@@ -611,7 +621,11 @@ impl<'a> Solver<'a> {
     }
 
     fn run(&self) -> Result<Solution, Trouble> {
-        let mut b: Vec<f64> = self.rows.iter().map(|(_, r)| r.rhs).collect();
+        let mut b: Vec<f64> = self
+            .rows
+            .iter()
+            .flat_map(|(_, r)| [r.upper, -r.lower])
+            .collect();
         if self.p.border {
             b.extend([0.0, 1.0]);
         }
@@ -882,7 +896,7 @@ mod tests {
                     weight: Weight::Fixed(1.0),
                     quadratic: q,
                 }],
-                rows: vec![Row::new(&[(0, 2.0)], 2.0).expect("row")],
+                rows: vec![Row::new(&[(0, 2.0)], -10.0, 2.0).expect("row")],
             }],
             border: false,
             start: None,

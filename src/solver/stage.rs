@@ -66,20 +66,17 @@ impl Stage<'_> {
     fn rows(&self) -> Vec<Row> {
         let n = self.unknowns();
         let ch = self.limits;
-        let neg = |f: &[(usize, f64)]| f.iter().map(|&(i, v)| (i, -v)).collect::<Vec<_>>();
-        let mut rows = Vec::with_capacity(4 * n);
+        let mut rows = Vec::with_capacity(2 * n);
         for k in 0..n {
             let (du, c) = self.du(k);
             let u = self.base[k] + c;
-            rows.extend(Row::new(&du, ch.max - u));
-            rows.extend(Row::new(&neg(&du), u - ch.min));
+            rows.extend(Row::new(&du, ch.min - u, ch.max - u));
             if k >= 1 {
                 let (prev, cp) = self.du(k - 1);
                 let mut diff = du.clone();
-                diff.extend(neg(&prev));
+                diff.extend(prev.iter().map(|&(i, v)| (i, -v)));
                 let step = u - self.base[k - 1] - cp;
-                rows.extend(Row::new(&diff, ch.rate - step));
-                rows.extend(Row::new(&neg(&diff), ch.rate + step));
+                rows.extend(Row::new(&diff, -ch.rate - step, ch.rate - step));
             }
         }
         rows
@@ -304,14 +301,16 @@ pub(super) fn projection(
             let (i, c) = nu(k);
             q.add_square(&[(i, 1.0)], c);
         }
-        let mut rows = Vec::with_capacity(4 * n);
+        let mut rows = Vec::with_capacity(2 * n);
         for k in 0..n {
-            rows.extend(Row::new(&[(k, range)], ch.max - t[k]));
-            rows.extend(Row::new(&[(k, -range)], t[k] - ch.min));
+            rows.extend(Row::new(&[(k, range)], ch.min - t[k], ch.max - t[k]));
             if k >= 1 {
                 let step = t[k] - t[k - 1];
-                rows.extend(Row::new(&[(k, range), (k - 1, -range)], ch.rate - step));
-                rows.extend(Row::new(&[(k, -range), (k - 1, range)], ch.rate + step));
+                rows.extend(Row::new(
+                    &[(k, range), (k - 1, -range)],
+                    -ch.rate - step,
+                    ch.rate - step,
+                ));
             }
         }
         let program = Program {
