@@ -16,8 +16,10 @@ pub struct Pentadiagonal {
     e1: Vec<f64>,
     /// `A(i + 2, i)`, then `L(i + 2, i)`.
     e2: Vec<f64>,
-    /// The matrix itself, kept when a pivot was raised (for refinement).
-    original: Option<Box<[Vec<f64>; 3]>>,
+    /// The matrix itself, copied by [`Self::factor`] (for refinement after a raised pivot).
+    original: [Vec<f64>; 3],
+    /// A pivot was raised by the last factorisation.
+    raised: bool,
 }
 
 /// Relative size below which a pivot is raised (dynamic regularisation).
@@ -36,8 +38,17 @@ impl Pentadiagonal {
             d: vec![0.0; n],
             e1: vec![0.0; n],
             e2: vec![0.0; n],
-            original: None,
+            original: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
+            raised: false,
         }
+    }
+
+    /// Back to the zero matrix of the same order (its storage kept).
+    pub fn clear(&mut self) {
+        self.d.fill(0.0);
+        self.e1.fill(0.0);
+        self.e2.fill(0.0);
+        self.raised = false;
     }
 
     /// Order n.
@@ -71,9 +82,11 @@ impl Pentadiagonal {
     /// A(i+2,i) / L(i,i)`.
     pub fn factor(&mut self) -> Result<(), NotPositiveDefinite> {
         let n = self.len();
-        let copy = [self.d.clone(), self.e1.clone(), self.e2.clone()];
+        self.original[0].copy_from_slice(&self.d);
+        self.original[1].copy_from_slice(&self.e1);
+        self.original[2].copy_from_slice(&self.e2);
         let mut raised = false;
-        for (i, &diagonal) in copy[0].iter().enumerate() {
+        for (i, &diagonal) in self.original[0].iter().enumerate() {
             let mut pivot = self.d[i];
             if i >= 1 {
                 pivot -= self.e1[i - 1] * self.e1[i - 1];
@@ -102,11 +115,11 @@ impl Pentadiagonal {
                 self.e2[i] /= lii;
             }
         }
-        self.original = raised.then(|| Box::new(copy));
+        self.raised = raised;
         Ok(())
     }
 
-    /// `A x` with the original matrix (kept only after a raised pivot).
+    /// `rhs - A x` with the original matrix.
     fn residual(a: &[Vec<f64>; 3], x: &[f64], rhs: &[f64]) -> Vec<f64> {
         let n = x.len();
         let [d, e1, e2] = a;
@@ -133,10 +146,11 @@ impl Pentadiagonal {
     /// Solves `A x = rhs` in place with the factor from [`Self::factor`] (refined against the
     /// original matrix after a raised pivot).
     pub fn solve(&self, x: &mut [f64]) {
-        let Some(a) = &self.original else {
+        if !self.raised {
             self.substitute(x);
             return;
-        };
+        }
+        let a = &self.original;
         let rhs = x.to_vec();
         let size = rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         self.substitute(x);

@@ -344,13 +344,22 @@ struct Direction {
     y: Vec<f64>,
 }
 
-/// `f`, its gradient in `s` and the size `sum |d phi/ds q|` of that gradient's terms, and the
-/// Newton matrix.
+impl Direction {
+    fn zeros(n: usize, p: usize) -> Self {
+        Self {
+            x: vec![0.0; n],
+            s: 0.0,
+            w: vec![0.0; p],
+            y: vec![0.0; p],
+        }
+    }
+}
+
+/// `f`, its gradient in `s` and the size `sum |d phi/ds q|` of that gradient's terms.
 struct Derivatives {
     f: f64,
     gs: f64,
     gs_size: f64,
-    newton: Newton,
 }
 
 /// The dual (`rd`, `rds`) and primal (`rp`) residuals of an iterate.
@@ -515,23 +524,46 @@ impl<'a> Solver<'a> {
         }
     }
 
+    /// An unfactored Newton matrix of the program's shape.
+    fn newton(&self) -> Newton {
+        Newton {
+            blocks: self
+                .p
+                .blocks
+                .iter()
+                .map(|b| Pentadiagonal::zeros(b.unknowns))
+                .collect(),
+            coupling: vec![0.0; self.n],
+            coupled: vec![0.0; self.n],
+            hss: 0.0,
+        }
+    }
+
     /// `f`, its gradient (into `gx`, and `gs` returned) and the Newton matrix `H + A' D A`
-    /// at `(x, s)` (not yet factored).
-    fn derivatives(&self, it: &Iterate, d: &[f64], gx: &mut [f64]) -> Derivatives {
+    /// at `(x, s)` (into `newton`, not yet factored).
+    fn derivatives(
+        &self,
+        it: &Iterate,
+        d: &[f64],
+        gx: &mut [f64],
+        newton: &mut Newton,
+    ) -> Derivatives {
         let mut f = 0.0;
         let mut gs = 0.0;
         let mut gs_size = 0.0;
         gx.fill(0.0);
         let mut hss = 0.0;
-        let mut coupling = vec![0.0; self.n];
-        let mut blocks = Vec::with_capacity(self.terms.len());
+        let coupling = &mut newton.coupling;
+        coupling.fill(0.0);
+        let blocks = &mut newton.blocks;
         let mut r = Vec::new();
         for (b, terms) in self.terms.iter().enumerate() {
             let o = self.offsets[b];
             let xb = self.block(b, &it.x);
             let nb = xb.len();
             r.resize(nb, 0.0);
-            let mut k = Pentadiagonal::zeros(nb);
+            let k = &mut blocks[b];
+            k.clear();
             for t in terms {
                 let (phi, d1, d2) = t.weight.eval(it.s);
                 let q = t.quadratic.residual(xb, &mut r);
@@ -543,13 +575,12 @@ impl<'a> Solver<'a> {
                     gx[o + i] += 2.0 * phi * r[i];
                     coupling[o + i] += 2.0 * d1 * r[i];
                 }
-                t.quadratic.add_to(2.0 * phi, &mut k);
+                t.quadratic.add_to(2.0 * phi, k);
             }
             // a tiny static regularisation against round-off on flat directions, relative to
             // the objective's curvature (not to the rows' weights, which grow without bound)
             let delta = 1e-14 * k.max_diagonal().max(1e-300);
             k.shift(delta);
-            blocks.push(k);
         }
         for (&(b, r), d) in self.rows.iter().zip(d.chunks_exact(2)) {
             let k = &mut blocks[b];
@@ -566,17 +597,8 @@ impl<'a> Solver<'a> {
             let p = 2 * self.rows.len();
             hss += d[p] + d[p + 1];
         }
-        Derivatives {
-            f,
-            gs,
-            gs_size,
-            newton: Newton {
-                blocks,
-                coupling,
-                coupled: Vec::new(),
-                hss,
-            },
-        }
+        newton.hss = hss;
+        Derivatives { f, gs, gs_size }
     }
 
     fn factor(&self, newton: &mut Newton) -> Result<(), Trouble> {
@@ -584,13 +606,14 @@ impl<'a> Solver<'a> {
             k.factor().map_err(|_| Trouble::Pivot)?;
         }
         if self.p.border {
-            let mut v = newton.coupling.clone();
+            let v = &mut newton.coupled;
+            v.copy_from_slice(&newton.coupling);
             for (b, k) in newton.blocks.iter().enumerate() {
                 let o = self.offsets[b];
                 k.solve(&mut v[o..o + k.len()]);
             }
             // positive: the Hessian of f is semidefinite and the bound rows of s add to H_ss
-            let schur = newton.hss - dot(&newton.coupling, &v);
+            let schur = newton.hss - dot(&newton.coupling, v);
             if !schur.is_finite() {
                 return Err(Trouble::NonFinite);
             }
@@ -598,7 +621,6 @@ impl<'a> Solver<'a> {
                 return Err(Trouble::Pivot);
             }
             newton.hss = schur;
-            newton.coupled = v;
         }
         Ok(())
     }
@@ -661,14 +683,15 @@ impl<'a> Solver<'a> {
             Some((x, iterations)) => Ok(self.solution(&x, iterations)),
             None => Err(trouble),
         };
+        let mut newton = self.newton();
+        let mut d = vec![0.0; p];
+        let mut affine = Direction::zeros(self.n, p);
+        let mut step = Direction::zeros(self.n, p);
         for iteration in 0..MAX_ITERATIONS {
-            let d: Vec<f64> = it.y.iter().zip(&it.w).map(|(y, w)| y / w).collect();
-            let Derivatives {
-                f,
-                gs,
-                gs_size,
-                mut newton,
-            } = self.derivatives(&it, &d, &mut gx);
+            for (d, (y, w)) in d.iter_mut().zip(it.y.iter().zip(&it.w)) {
+                *d = y / w;
+            }
+            let Derivatives { f, gs, gs_size } = self.derivatives(&it, &d, &mut gx, &mut newton);
             rd.copy_from_slice(&gx);
             let mut rds = gs;
             self.add_transposed(&it.y, &mut rd, &mut rds);
@@ -707,7 +730,13 @@ impl<'a> Solver<'a> {
                 rp: &rp,
             };
             // predictor (affine) and corrector directions
-            let affine = self.direction(&newton, &it, &residuals, |i| -it.w[i] * it.y[i]);
+            self.direction(
+                &newton,
+                &it,
+                &residuals,
+                |i| -it.w[i] * it.y[i],
+                &mut affine,
+            );
             let a_aff = step_length(&it, &affine, 1.0);
             let mu_aff = if p > 0 {
                 (0..p)
@@ -722,9 +751,13 @@ impl<'a> Solver<'a> {
             } else {
                 0.0
             };
-            let mut step = self.direction(&newton, &it, &residuals, |i| {
-                -it.w[i] * it.y[i] - affine.w[i] * affine.y[i] + sigma * mu
-            });
+            self.direction(
+                &newton,
+                &it,
+                &residuals,
+                |i| -it.w[i] * it.y[i] - affine.w[i] * affine.y[i] + sigma * mu,
+                &mut step,
+            );
             // closer to the boundary as the iterates converge (the last steps then contract
             // the residuals by more than 100)
             let fraction = (1.0 - mu).clamp(STEP_FRACTION, LATE_STEP_FRACTION);
@@ -771,12 +804,18 @@ impl<'a> Solver<'a> {
                     false
                 };
                 if !descends(&step, &mut alpha) {
-                    let centred = self.direction(&newton, &it, &residuals, |i| {
-                        -it.w[i] * it.y[i] + tau.max(0.1 * mu)
-                    });
-                    let mut a = step_length(&it, &centred, fraction);
-                    if descends(&centred, &mut a) {
-                        step = centred;
+                    // (the affine direction's storage holds the centred one)
+                    let centred = &mut affine;
+                    self.direction(
+                        &newton,
+                        &it,
+                        &residuals,
+                        |i| -it.w[i] * it.y[i] + tau.max(0.1 * mu),
+                        centred,
+                    );
+                    let mut a = step_length(&it, centred, fraction);
+                    if descends(centred, &mut a) {
+                        std::mem::swap(&mut step, centred);
                         alpha = a;
                     } else {
                         alpha = 0.0;
@@ -801,7 +840,7 @@ impl<'a> Solver<'a> {
         fallback(acceptable, Trouble::IterationLimit)
     }
 
-    /// The Newton direction for the complementarity right-hand side `rc(i)`:
+    /// The Newton direction for the complementarity right-hand side `rc(i)`, into `out`:
     /// `(H + A'DA) dx = -rd - A' W^-1 (rc + Y rp)`, `dw = -rp - A dx`, `dy = (rc - Y dw) / W`.
     fn direction(
         &self,
@@ -809,27 +848,24 @@ impl<'a> Solver<'a> {
         it: &Iterate,
         r: &Residuals<'_>,
         rc: impl Fn(usize) -> f64,
-    ) -> Direction {
+        out: &mut Direction,
+    ) {
         let p = r.rp.len();
-        let rc: Vec<f64> = (0..p).map(rc).collect();
-        let v: Vec<f64> = (0..p)
-            .map(|i| -(rc[i] + it.y[i] * r.rp[i]) / it.w[i])
-            .collect();
-        let mut dx: Vec<f64> = r.rd.iter().map(|r| -r).collect();
+        // rc in dy's place until dy is formed, W^-1 (rc + Y rp) in dw's
+        out.y.clear();
+        out.y.extend((0..p).map(rc));
+        out.w.clear();
+        out.w
+            .extend((0..p).map(|i| -(out.y[i] + it.y[i] * r.rp[i]) / it.w[i]));
+        out.x.clear();
+        out.x.extend(r.rd.iter().map(|r| -r));
         let mut ds = -r.rds;
-        self.add_transposed(&v, &mut dx, &mut ds);
-        let ds = self.newton_solve(newton, &mut dx, ds);
-        let mut adx = Vec::with_capacity(p);
-        self.apply_rows(&dx, ds, &mut adx);
-        let dw: Vec<f64> = (0..p).map(|i| -r.rp[i] - adx[i]).collect();
-        let dy: Vec<f64> = (0..p)
-            .map(|i| (rc[i] - it.y[i] * dw[i]) / it.w[i])
-            .collect();
-        Direction {
-            x: dx,
-            s: ds,
-            w: dw,
-            y: dy,
+        self.add_transposed(&out.w, &mut out.x, &mut ds);
+        out.s = self.newton_solve(newton, &mut out.x, ds);
+        self.apply_rows(&out.x, out.s, &mut out.w);
+        for i in 0..p {
+            out.w[i] = -r.rp[i] - out.w[i];
+            out.y[i] = (out.y[i] - it.y[i] * out.w[i]) / it.w[i];
         }
     }
 
