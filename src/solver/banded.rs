@@ -16,6 +16,9 @@ pub struct Pentadiagonal {
     e1: Vec<f64>,
     /// `A(i + 2, i)`, then `L(i + 2, i)`.
     e2: Vec<f64>,
+    /// `1 / L(i, i)` after [`Self::factor`] (substitution multiplies: a division would sit
+    /// on the recurrence's critical path).
+    inverse: Vec<f64>,
     /// The matrix itself, copied by [`Self::factor`] (for refinement after a raised pivot).
     original: [Vec<f64>; 3],
     /// A pivot was raised by the last factorisation.
@@ -38,6 +41,7 @@ impl Pentadiagonal {
             d: vec![0.0; n],
             e1: vec![0.0; n],
             e2: vec![0.0; n],
+            inverse: vec![0.0; n],
             original: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
             raised: false,
         }
@@ -103,16 +107,18 @@ impl Pentadiagonal {
                 raised = true;
             }
             let lii = pivot.sqrt();
+            let inverse = 1.0 / lii;
             self.d[i] = lii;
+            self.inverse[i] = inverse;
             if i + 1 < n {
                 let mut v = self.e1[i];
                 if i >= 1 {
                     v -= self.e2[i - 1] * self.e1[i - 1];
                 }
-                self.e1[i] = v / lii;
+                self.e1[i] = v * inverse;
             }
             if i + 2 < n {
-                self.e2[i] /= lii;
+                self.e2[i] *= inverse;
             }
         }
         self.raised = raised;
@@ -178,7 +184,7 @@ impl Pentadiagonal {
             if i >= 2 {
                 v -= self.e2[i - 2] * x[i - 2];
             }
-            x[i] = v / self.d[i];
+            x[i] = v * self.inverse[i];
         }
         // L' x = y
         for i in (0..n).rev() {
@@ -189,7 +195,7 @@ impl Pentadiagonal {
             if i + 2 < n {
                 v -= self.e2[i] * x[i + 2];
             }
-            x[i] = v / self.d[i];
+            x[i] = v * self.inverse[i];
         }
     }
 }

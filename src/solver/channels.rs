@@ -149,8 +149,9 @@ fn thomas(diag: &[f64], off: &[f64], rhs: &[f64]) -> Vec<f64> {
         let lower = if i > 0 { off[i - 1] } else { 0.0 };
         let upper = if i + 1 < n { off[i] } else { 0.0 };
         let m = diag[i] - if i > 0 { lower * c_prime[i - 1] } else { 0.0 };
-        c_prime[i] = upper / m;
-        d_prime[i] = (rhs[i] - if i > 0 { lower * d_prime[i - 1] } else { 0.0 }) / m;
+        let inverse = 1.0 / m;
+        c_prime[i] = upper * inverse;
+        d_prime[i] = (rhs[i] - if i > 0 { lower * d_prime[i - 1] } else { 0.0 }) * inverse;
     }
     let mut z = vec![0.0; n];
     for i in (0..n).rev() {

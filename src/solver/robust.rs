@@ -243,7 +243,9 @@ fn solve_block(problem: &RobustProblem<'_>, backend: Backend) -> Result<RobustSt
             c
         }
     };
-    let solved_cost = problem.worst_case_cost(&candidate.du);
+    let solved_cost = candidate
+        .worst_case
+        .unwrap_or_else(|| problem.worst_case_cost(&candidate.du));
     // "No change" is always feasible (u_j respects the limits): du = 0 but for the last
     // sample, which the last-sample rule holds at u_j(N-1) (zero as well once u_j holds it).
     // The optimum is flat in some directions (the worst case depends on du only through e_hat
@@ -367,6 +369,9 @@ fn join_channels(steps: Vec<RobustStep>) -> RobustStep {
 /// A robust step before the stall decision.
 struct Candidate {
     du: DVector<f64>,
+    /// The exact worst case at `du` ([`RobustProblem::worst_case_cost`]), when the path
+    /// computed it already.
+    worst_case: Option<f64>,
     lambda: Option<f64>,
     objective: f64,
     exact: bool,
@@ -398,6 +403,7 @@ fn fast_path(
     };
     Some(Candidate {
         du,
+        worst_case: Some(exact),
         lambda: mu,
         objective,
         exact: true,
@@ -425,8 +431,10 @@ fn exact_tracking(
         ..
     } = problem.nominal;
     limits.check_with(&(base + &du), 0.0).ok()?;
+    let worst_case = problem.worst_case_cost(&du);
     Some(Candidate {
-        objective: problem.worst_case_cost(&du),
+        objective: worst_case,
+        worst_case: Some(worst_case),
         du,
         lambda: Some(weights.q_e[0]),
         exact: true,
@@ -459,6 +467,7 @@ fn interior(
     }
     Some(Candidate {
         du: answer.du,
+        worst_case: Some(exact),
         lambda: answer.mu,
         objective,
         exact: true,
@@ -567,6 +576,7 @@ fn conic(
     let (t_val, lam_val) = (sol.x[t], sol.x[lam]);
     Ok(Candidate {
         du: layout.input_change(&sol.x),
+        worst_case: None,
         lambda: (lam_val > 0.0).then(|| t_val / lam_val),
         objective: sol.objective,
         exact: sol.exact,
