@@ -167,18 +167,21 @@ impl std::fmt::Debug for LearningSupervisor {
     }
 }
 
-fn channel(v: &DVector<f64>, channels: usize, c: usize) -> impl Iterator<Item = f64> + '_ {
-    v.iter().skip(c).step_by(channels).copied()
+/// Channel `c` of an interleaved vector (every `channels`-th entry from `c`).
+fn channel(v: &[f64], channels: usize, c: usize) -> impl Iterator<Item = f64> + '_ {
+    v.chunks_exact(channels).map(move |sample| sample[c])
 }
 
+/// `sum_k a_c(k) b_c(k)` over the samples both cover.
 fn dot_c(a: &DVector<f64>, b: &DVector<f64>, channels: usize, c: usize) -> f64 {
-    channel(a, channels, c)
-        .zip(channel(b, channels, c))
+    channel(a.as_slice(), channels, c)
+        .zip(channel(b.as_slice(), channels, c))
         .map(|(x, y)| x * y)
         .sum()
 }
 
-fn max_abs_c(v: &DVector<f64>, channels: usize, c: usize) -> f64 {
+/// `max_k |v_c(k)|`.
+fn max_abs_c(v: &[f64], channels: usize, c: usize) -> f64 {
     channel(v, channels, c).fold(0.0, |a, x| a.max(x.abs()))
 }
 
@@ -218,15 +221,12 @@ impl LearningSupervisor {
         let mut alarm = false;
         let mut cause = ChangeCause::FirstCycle;
         let mut reversals = 0;
+        // every cycle's tracking error, once
+        let errors: Vec<DVector<f64>> = h.iter().map(|c| ctx.reference - &c.output).collect();
         // max |e_M| over the first `run` samples of cycle j
-        let peak_over = |j: usize, run: usize| {
-            max_abs_c(
-                &(ctx.reference - &h[j].output).rows(0, run * m).into_owned(),
-                m,
-                0,
-            )
-        };
-        let peak = |j: usize| peak_over(j, samples);
+        let peak_over = |j: usize, run: usize| max_abs_c(&errors[j].as_slice()[..run * m], m, 0);
+        let peaks: Vec<f64> = (0..h.len()).map(|j| peak_over(j, samples)).collect();
+        let peak = |j: usize| peaks[j];
         // an aborted cycle's peak covers fewer samples: it is never the best to return to
         let complete = |j: usize| h[j].samples_run.is_none();
         let mut best = 0;
@@ -270,8 +270,8 @@ impl LearningSupervisor {
             // of it the step explains.
             let (before, now) = (peak_over(j - 1, run), peak_over(j, run));
             let grew = g0.is_some_and(|g| {
-                let e_prev = prefix(ctx.reference - &h[j - 1].output);
-                let attributed = max_abs_c(&(&e_prev - &p * g), m, 0);
+                let e_prev = prefix(errors[j - 1].clone());
+                let attributed = max_abs_c((&e_prev - &p * g).as_slice(), m, 0);
                 now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before
             });
             // A disturbance says nothing about the gain: identify only from the other changes.

@@ -202,18 +202,25 @@ impl LiftedSystem {
     pub fn apply(&self, du: &DVector<f64>) -> DVector<f64> {
         let (m, l, n1) = (self.outputs(), self.inputs(), self.samples);
         assert_eq!(du.len(), l * n1, "lifted input has the wrong length");
-        let mut x = DVector::zeros(self.model.states());
+        let states = self.model.states();
+        // (no allocation per sample: the step runs once per history pair in the supervisor)
+        let mut x = DVector::zeros(states);
+        let mut next = DVector::zeros(states);
         let mut out = DVector::zeros(m * n1);
         for k in 1..n1 {
             let u_prev = du.rows((k - 1) * l, l);
-            x = if k == 1 {
-                &self.x1_of_u0 * (&self.model.b * u_prev)
+            if k == 1 {
+                let mut bu = DVector::zeros(states);
+                bu.gemv(1.0, &self.model.b, &u_prev, 0.0);
+                x.gemv(1.0, &self.x1_of_u0, &bu, 0.0);
             } else {
-                &self.model.a * &x + &self.model.b * u_prev
-            };
-            out.rows_mut(k * m, m).copy_from(&(&self.model.c * &x));
+                next.gemv(1.0, &self.model.a, &x, 0.0);
+                next.gemv(1.0, &self.model.b, &u_prev, 1.0);
+                std::mem::swap(&mut x, &mut next);
+            }
+            out.rows_mut(k * m, m).gemv(1.0, &self.model.c, &x, 0.0);
             if k == 1 && self.acts_at_sample_zero() {
-                out.rows_mut(0, m).copy_from(&(&self.model.c * &x));
+                out.rows_mut(0, m).gemv(1.0, &self.model.c, &x, 0.0);
             }
         }
         out
