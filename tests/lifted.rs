@@ -159,6 +159,30 @@ fn matrix(rows: usize, cols: usize, v: &[f64]) -> DMatrix<f64> {
 }
 
 proptest! {
+    /// Decoupled first-order channels take the per-channel recursion: it equals the dense G
+    /// too, from rest and from zero.
+    #[test]
+    fn the_per_channel_recursion_equals_dense_g(
+        gains in prop::collection::vec(-300.0f64..300.0, 1..4),
+        tau in 0.01f64..1.0, samples in 2usize..40,
+        du in prop::collection::vec(-1.0f64..1.0, 120),
+    ) {
+        let channels: Vec<FirstOrderChannel> = gains
+            .iter()
+            .enumerate()
+            .map(|(i, &gain)| FirstOrderChannel { gain, tau: tau * (1.0 + i as f64) })
+            .collect();
+        let l = channels.len();
+        let u = DVector::from_fn(l * samples, |i, _| du[i % du.len()]);
+        let sys = LiftedSystem::from_channels(&channels, samples, 0.1).unwrap();
+        for initial in [InitialState::AtRest, InitialState::Zero] {
+            let sys = sys.starting(initial).unwrap();
+            let expected = sys.dense() * &u;
+            let scale = expected.amax().max(1.0);
+            prop_assert!((expected - sys.apply(&u)).amax() < 1e-12 * scale);
+        }
+    }
+
     /// For any MIMO (A, B, C), any N: the recursion equals the dense G, and G's blocks are the
     /// Markov parameters C A^(k-1-i) B.
     #[test]

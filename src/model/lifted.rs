@@ -202,6 +202,9 @@ impl LiftedSystem {
     pub fn apply(&self, du: &DVector<f64>) -> DVector<f64> {
         let (m, l, n1) = (self.outputs(), self.inputs(), self.samples);
         assert_eq!(du.len(), l * n1, "lifted input has the wrong length");
+        if self.is_diagonal() {
+            return self.apply_per_channel(du);
+        }
         let states = self.model.states();
         // (no allocation per sample: the step runs once per history pair in the supervisor)
         let mut x = DVector::zeros(states);
@@ -221,6 +224,47 @@ impl LiftedSystem {
             out.rows_mut(k * m, m).gemv(1.0, &self.model.c, &x, 0.0);
             if k == 1 && self.acts_at_sample_zero() {
                 out.rows_mut(0, m).gemv(1.0, &self.model.c, &x, 0.0);
+            }
+        }
+        out
+    }
+
+    /// A, B and `X0` diagonal, C the identity: decoupled first-order channels.
+    fn is_diagonal(&self) -> bool {
+        let (a, b, c, x0) = (&self.model.a, &self.model.b, &self.model.c, &self.x1_of_u0);
+        let n = a.nrows();
+        let diagonal = |m: &DMatrix<f64>| {
+            m.nrows() == n
+                && m.ncols() == n
+                && (0..n).all(|i| (0..n).all(|j| i == j || m[(i, j)] == 0.0))
+        };
+        diagonal(a)
+            && diagonal(b)
+            && diagonal(x0)
+            && diagonal(c)
+            && (0..n).all(|i| c[(i, i)] == 1.0)
+    }
+
+    /// [`Self::apply`] for decoupled first-order channels, channel by channel: `z(1) = x0
+    /// (b du(0))`, `z(k+1) = a z(k) + b du(k)` (the same operations as the matrix form, so the
+    /// same result to the bit).
+    fn apply_per_channel(&self, du: &DVector<f64>) -> DVector<f64> {
+        let (n, n1) = (self.model.states(), self.samples);
+        let mut out = DVector::zeros(n * n1);
+        for c in 0..n {
+            let (a, b, x0) = (
+                self.model.a[(c, c)],
+                self.model.b[(c, c)],
+                self.x1_of_u0[(c, c)],
+            );
+            let mut z = x0 * (b * du[c]);
+            out[n + c] = z;
+            if self.acts_at_sample_zero() {
+                out[c] = z;
+            }
+            for k in 2..n1 {
+                z = a * z + b * du[(k - 1) * n + c];
+                out[k * n + c] = z;
             }
         }
         out
