@@ -116,6 +116,12 @@ pub struct DecodeError {
 /// error names the JSON path of the offending value where there is one.
 pub fn decode_strict<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
+    // the plain decoder first (the path tracking costs a third of the decoding time); it
+    // accepts exactly what the tracked one accepts, which runs again only to name the path
+    if let Ok(value) = T::deserialize(&mut de) {
+        return finish(de).map(|()| value);
+    }
+    let mut de = serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
         DecodeError {
@@ -123,6 +129,13 @@ pub fn decode_strict<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError
             message: e.into_inner().to_string(),
         }
     })?;
+    finish(de).map(|()| value)
+}
+
+/// Nothing but whitespace after the value.
+fn finish(
+    mut de: serde_json::Deserializer<serde_json::de::SliceRead<'_>>,
+) -> Result<(), DecodeError> {
     de.end().map_err(|e| DecodeError {
         path: String::new(),
         message: format!(
@@ -130,8 +143,7 @@ pub fn decode_strict<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError
             e.line(),
             e.column()
         ),
-    })?;
-    Ok(value)
+    })
 }
 
 /// Stable error codes of a refused request.

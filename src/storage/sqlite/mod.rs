@@ -115,6 +115,15 @@ fn err(e: impl std::fmt::Display) -> StoreError {
     StoreError(e.to_string())
 }
 
+/// `sql` with `params`, its statement prepared once per connection (the per-cycle inserts).
+fn execute_cached(
+    tx: &Connection,
+    sql: &str,
+    params: impl rusqlite::Params,
+) -> rusqlite::Result<usize> {
+    tx.prepare_cached(sql)?.execute(params)
+}
+
 /// Appends an audit entry inside `tx`.
 fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
     tx.execute(
@@ -126,7 +135,8 @@ fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
 }
 
 fn insert_trajectory(tx: &Connection, session: i64, t: &TrajectoryMsg) -> Result<(), StoreError> {
-    tx.execute(
+    execute_cached(
+        tx,
         "INSERT OR REPLACE INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
         params![
             session,
@@ -147,7 +157,8 @@ fn insert_cycle(
     next: &TrajectoryMsg,
     alarms: &[AlarmEvent],
 ) -> Result<(), StoreError> {
-    tx.execute(
+    execute_cached(
+        tx,
         "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics)
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
         params![
@@ -161,7 +172,8 @@ fn insert_cycle(
         ],
     )
     .map_err(err)?;
-    tx.execute(
+    execute_cached(
+        tx,
         "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
         params![
             session,
@@ -183,7 +195,8 @@ fn insert_alarm(tx: &Connection, e: &AlarmEvent) -> Result<(), StoreError> {
         super::AlarmChange::Ended { .. } => "ended",
         super::AlarmChange::Acknowledged { .. } => "acknowledged",
     };
-    tx.execute(
+    execute_cached(
+        tx,
         "INSERT INTO alarm_log (station, alarm, at, change, payload) VALUES (?1, ?2, ?3, ?4, ?5)",
         params![
             e.station,
