@@ -310,7 +310,8 @@ pub fn solve(program: &Program) -> Result<Solution, Trouble> {
 struct Solver<'a> {
     p: &'a Program,
     offsets: Vec<usize>,
-    /// `(block, row)` of every row, in slack order.
+    /// `(block, row)` of every row; row `i` owns slacks `2i` (its upper side) and `2i + 1`
+    /// (its lower side).
     rows: Vec<(usize, Row)>,
     n: usize,
     /// The objective's scale: terms are divided by it.
@@ -475,7 +476,8 @@ impl<'a> Solver<'a> {
         s
     }
 
-    /// `A (x, s)`: the block rows, then (with the border) the rows `-s <= 0` and `s <= 1`.
+    /// `A (x, s)`: `a'x` and `-a'x` of every block row (its upper and lower side), then (with
+    /// the border) the rows `-s <= 0` and `s <= 1`.
     fn apply_rows(&self, x: &[f64], s: f64, out: &mut Vec<f64>) {
         out.clear();
         for &(b, r) in &self.rows {
