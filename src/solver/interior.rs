@@ -281,7 +281,7 @@ pub enum Trouble {
 
 /// Iteration cap.
 pub const MAX_ITERATIONS: u32 = 60;
-/// Primal and dual residual tolerance (the dual one relative to `1 + |grad f|`).
+/// Primal and dual residual tolerance (the dual one relative to `1 + max(|grad f|, |A'||y|)`).
 pub const FEASIBILITY: f64 = 1e-9;
 /// Complementarity tolerance, relative to `max(|f|, 1e-3 f_start)`.
 pub const GAP: f64 = 1e-9;
