@@ -270,8 +270,8 @@ impl LearningSupervisor {
             // of it the step explains.
             let (before, now) = (peak_over(j - 1, run), peak_over(j, run));
             let grew = g0.is_some_and(|g| {
-                let e_prev = prefix(errors[j - 1].clone());
-                let attributed = max_abs_c((&e_prev - &p * g).as_slice(), m, 0);
+                let e_prev = errors[j - 1].rows(0, run * m);
+                let attributed = max_abs_c((e_prev - &p * g).as_slice(), m, 0);
                 now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before
             });
             // A disturbance says nothing about the gain: identify only from the other changes.

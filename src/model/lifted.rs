@@ -233,15 +233,9 @@ impl LiftedSystem {
     fn is_diagonal(&self) -> bool {
         let (a, b, c, x0) = (&self.model.a, &self.model.b, &self.model.c, &self.x1_of_u0);
         let n = a.nrows();
-        let diagonal = |m: &DMatrix<f64>| {
-            m.nrows() == n
-                && m.ncols() == n
-                && (0..n).all(|i| (0..n).all(|j| i == j || m[(i, j)] == 0.0))
-        };
-        diagonal(a)
-            && diagonal(b)
-            && diagonal(x0)
-            && diagonal(c)
+        [a, b, x0, c]
+            .into_iter()
+            .all(|m| is_diagonal_of_order(m, n))
             && (0..n).all(|i| c[(i, i)] == 1.0)
     }
 
@@ -278,12 +272,13 @@ impl LiftedSystem {
     pub fn decoupled_channels(&self) -> Option<Vec<(f64, f64)>> {
         let (a, b, c) = (&self.model.a, &self.model.b, &self.model.c);
         let n = a.nrows();
-        if b.ncols() != n || c.nrows() != n || c != &nalgebra::DMatrix::identity(n, n) {
+        if c.nrows() != n || c != &nalgebra::DMatrix::identity(n, n) {
             return None;
         }
-        let off_diagonal_zero =
-            |m: &nalgebra::DMatrix<f64>| (0..n).all(|i| (0..n).all(|j| i == j || m[(i, j)] == 0.0));
-        if !off_diagonal_zero(a) || !off_diagonal_zero(b) || (0..n).any(|i| b[(i, i)] == 0.0) {
+        if !is_diagonal_of_order(a, n)
+            || !is_diagonal_of_order(b, n)
+            || (0..n).any(|i| b[(i, i)] == 0.0)
+        {
             return None;
         }
         Some((0..n).map(|i| (a[(i, i)], b[(i, i)])).collect())
@@ -299,4 +294,9 @@ impl LiftedSystem {
             1.0
         }
     }
+}
+
+/// `m` is `n x n` and zero off its diagonal.
+fn is_diagonal_of_order(m: &DMatrix<f64>, n: usize) -> bool {
+    m.nrows() == n && m.ncols() == n && (0..n).all(|i| (0..n).all(|j| i == j || m[(i, j)] == 0.0))
 }
