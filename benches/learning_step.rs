@@ -9,10 +9,17 @@
 //! - `step_solver/<program>-<backend>/<N+1>`: the solver alone on the same first-cycle
 //!   problem with the paper's limits: NOILC (paper weights) and the robust step (W = 0.5 G, one
 //!   block), every path (`auto`) against Clarabel alone (`clarabel`, the reference).
+//! - `station_law/noilc-history/<cycles>`: the law as a station runs it (NOILC under the
+//!   learning supervisor, which re-derives its state from the whole history every step), N + 1
+//!   = 71, paper limits, after 1, 8, 16 and 32 learned cycles of the mismatched plant (a station
+//!   keeps 16 to 32).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DVector;
-use rehab_ilc::law::{CycleRecord, LawConfig, LawName, StepContext};
+use rehab_ilc::law::{
+    CycleRecord, LawConfig, LawName, LearningLaw, LearningSupervisor, StepContext,
+    SupervisorSettings,
+};
 use rehab_ilc::limits::{ChannelLimits, InputLimits};
 use rehab_ilc::model::{FirstOrderChannel, LiftedSystem};
 use rehab_ilc::plant::{nominal_first_input, LinearPlant, OperatingPoint};
@@ -121,6 +128,59 @@ fn laws(c: &mut Criterion) {
     group.finish();
 }
 
+/// The supervised NOILC's step after `cycles` cycles it learned itself on the mismatched plant.
+fn station_law(c: &mut Criterion) {
+    let mut group = c.benchmark_group("station_law");
+    group.sample_size(20);
+    group.warm_up_time(std::time::Duration::from_millis(500));
+    group.measurement_time(std::time::Duration::from_secs(2));
+    let samples = 71;
+    let ts = 7.0 / (samples - 1) as f64;
+    let mut case = case(samples, true);
+    case.history.truncate(1);
+    let plant = LinearPlant::mismatched(ts);
+    let supervised = || {
+        LearningSupervisor::new(
+            LawConfig::paper(LawName::Noilc).build(),
+            SupervisorSettings::default(),
+        )
+    };
+    let mut learner = supervised();
+    for cycles in 1..=32 {
+        if [1, 8, 16, 32].contains(&cycles) {
+            let mut law = supervised();
+            group.bench_with_input(
+                BenchmarkId::new("noilc-history", cycles),
+                &case,
+                |b, case| {
+                    b.iter(|| {
+                        let ctx = StepContext {
+                            system: &case.system,
+                            limits: &case.limits,
+                            reference: &case.reference,
+                            history: &case.history,
+                        };
+                        law.next_input(&ctx).unwrap()
+                    })
+                },
+            );
+        }
+        let ctx = StepContext {
+            system: &case.system,
+            limits: &case.limits,
+            reference: &case.reference,
+            history: &case.history,
+        };
+        let input = learner.next_input(&ctx).unwrap().input;
+        case.history.push(CycleRecord {
+            output: plant.run(&input),
+            input,
+            samples_run: None,
+        });
+    }
+    group.finish();
+}
+
 fn solvers(c: &mut Criterion) {
     let mut group = c.benchmark_group("step_solver");
     group.sample_size(20);
@@ -159,5 +219,5 @@ fn solvers(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, laws, solvers);
+criterion_group!(benches, laws, solvers, station_law);
 criterion_main!(benches);

@@ -127,6 +127,25 @@ async fn bare_zenoh(queries: usize, cycle: String, trajectory: String) {
     server.close().await.unwrap();
 }
 
+/// CPU time this process has used so far [s] (user + system, from `/proc/self/stat`; Linux),
+/// to tell a run bound by the 2 cores from one bound by waiting (the commit's fsync).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // the fields after the command name (which is in parentheses and may hold spaces)
+    let fields: Vec<&str> = stat
+        .rsplit_once(')')
+        .map(|(_, rest)| rest.split_whitespace().collect())
+        .unwrap_or_default();
+    // utime and stime are fields 14 and 15 of the whole line, in clock ticks (100 per second)
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
 }
@@ -160,6 +179,7 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
     // warm up the connection
     ask(&session, "rehab/s0/trajectory", None).await;
     let start = Instant::now();
+    let cpu_start = cpu_seconds();
     let tasks: Vec<_> = (0..stations)
         .map(|i| tokio::spawn(station_loop(session.clone(), format!("s{i}"), cycles)))
         .collect();
@@ -171,13 +191,17 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
         payloads = payloads.or(last);
     }
     let wall = start.elapsed().as_secs_f64();
+    let cpu = cpu_seconds() - cpu_start;
     all.sort_by(f64::total_cmp);
     println!(
-        "stations {stations:>3}: {} cycles, latency median {:.2} ms, p99 {:.2} ms, throughput {:.0} cycles/s",
+        "stations {stations:>3}: {} cycles, latency median {:.2} ms, p99 {:.2} ms, throughput {:.0} cycles/s, \
+         CPU {:.2} of the machine's cores busy ({:.2} ms of CPU per cycle, robots included)",
         all.len(),
         percentile(&all, 0.5) * 1e3,
         percentile(&all, 0.99) * 1e3,
-        all.len() as f64 / wall
+        all.len() as f64 / wall,
+        cpu / wall,
+        cpu / all.len() as f64 * 1e3,
     );
     session.close().await.unwrap();
     service.close().await;
@@ -187,6 +211,10 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
 fn main() {
     // `cargo test --benches` runs this with --bench absent: keep that quick
     let quick = !std::env::args().any(|a| a == "--bench");
+    // `cargo bench --bench service -- 100` runs only the 100-station case, `-- 1` the one-station
+    // case and its bare-Zenoh baseline; no number runs them all
+    let only: Vec<usize> = std::env::args().filter_map(|a| a.parse().ok()).collect();
+    let wanted = |n: usize| only.is_empty() || only.contains(&n);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -197,9 +225,15 @@ fn main() {
             bare_zenoh(5, cycle, trajectory).await;
             return;
         }
-        let (cycle, trajectory) = run(1, 400).await;
-        bare_zenoh(400, cycle, trajectory).await;
-        run(10, 100).await;
-        run(100, 20).await;
+        if wanted(1) {
+            let (cycle, trajectory) = run(1, 400).await;
+            bare_zenoh(400, cycle, trajectory).await;
+        }
+        if wanted(10) {
+            run(10, 100).await;
+        }
+        if wanted(100) {
+            run(100, 20).await;
+        }
     });
 }
