@@ -149,11 +149,7 @@ impl StepContext<'_> {
                     c.output.len()
                 )));
             }
-            if c.input
-                .iter()
-                .chain(c.output.iter())
-                .any(|v| !v.is_finite())
-            {
+            if !all_finite(c.input.as_slice()) || !all_finite(c.output.as_slice()) {
                 return Err(LawError::NotFinite(j));
             }
         }
@@ -161,6 +157,13 @@ impl StepContext<'_> {
             .check(&self.last()?.input)
             .map_err(LawError::BaseOutsideLimits)
     }
+}
+
+/// Whether every entry of `v` is finite; checked a block at a time without a branch per entry
+/// (this runs over the whole history at every step).
+fn all_finite(v: &[f64]) -> bool {
+    v.chunks(16)
+        .all(|block| block.iter().fold(true, |ok, x| ok & x.is_finite()))
 }
 
 /// How a step ended (stable snake_case names at interfaces).

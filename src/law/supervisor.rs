@@ -185,6 +185,51 @@ fn max_abs_c(v: &[f64], channels: usize, c: usize) -> f64 {
     channel(v, channels, c).fold(0.0, |a, x| a.max(x.abs()))
 }
 
+/// Channel 0's sums over the samples two consecutive cycles both ran: with the predicted
+/// change `p = G (u_j - u_(j-1))`, the measured change `dy = y_j - y_(j-1)` and the prediction
+/// error `r = dy - p`: `dy'dy`, `r'r` and `r'p` (each summed sample by sample, in order).
+struct Change {
+    dydy: f64,
+    rr: f64,
+    rp: f64,
+}
+
+impl Change {
+    /// One pass over the interleaved `p`, `y_(j-1)` and `y_j` (`channels` per sample); also
+    /// fills `sums[c]` with channel `c`'s `(p'p, dy'p)`.
+    fn between(
+        p: &[f64],
+        before: &[f64],
+        after: &[f64],
+        channels: usize,
+        sums: &mut [(f64, f64)],
+    ) -> Self {
+        sums.fill((0.0, 0.0));
+        let mut change = Change {
+            dydy: 0.0,
+            rr: 0.0,
+            rp: 0.0,
+        };
+        let samples = p
+            .chunks_exact(channels)
+            .zip(before.chunks_exact(channels))
+            .zip(after.chunks_exact(channels));
+        for ((p, before), after) in samples {
+            for (c, sum) in sums.iter_mut().enumerate() {
+                let dy = after[c] - before[c];
+                sum.0 += p[c] * p[c];
+                sum.1 += dy * p[c];
+            }
+            let dy = after[0] - before[0];
+            let r = dy - p[0];
+            change.dydy += dy * dy;
+            change.rr += r * r;
+            change.rp += r * p[0];
+        }
+        change
+    }
+}
+
 impl LearningSupervisor {
     /// Supervises `inner` with `settings`.
     pub fn new(inner: Box<dyn LearningLaw>, settings: SupervisorSettings) -> Self {
@@ -221,6 +266,9 @@ impl LearningSupervisor {
         let mut alarm = false;
         let mut cause = ChangeCause::FirstCycle;
         let mut reversals = 0;
+        // per pair: each channel's (p'p, dy'p), and the gain estimates (storage reused)
+        let mut sums = vec![(0.0, 0.0); m];
+        let mut raw: Vec<Option<f64>> = Vec::with_capacity(m);
         // every cycle's tracking error, once
         let errors: Vec<DVector<f64>> = h.iter().map(|c| ctx.reference - &c.output).collect();
         // max |e_M| over the first `run` samples of cycle j
@@ -236,32 +284,36 @@ impl LearningSupervisor {
             }
             // compare the pair on the samples both ran (all of them unless one was aborted)
             let run = CycleRecord::common_samples(&h[j - 1], &h[j], samples);
-            let prefix = |v: DVector<f64>| v.rows(0, run * m).into_owned();
             let du = &h[j].input - &h[j - 1].input;
-            let p = prefix(ctx.system.apply(&du));
-            let dy = prefix(&h[j].output - &h[j - 1].output);
+            let predicted = ctx.system.apply(&du);
+            let change = Change::between(
+                &predicted.as_slice()[..run * m],
+                &h[j - 1].output.as_slice()[..run * m],
+                &h[j].output.as_slice()[..run * m],
+                m,
+                &mut sums,
+            );
             let n = run as f64;
             let threshold = |c: usize| s.significance * self.noise(c) * n.sqrt();
             // Least-squares gain factor of each channel the change excited (unclamped).
-            let raw: Vec<Option<f64>> = (0..m)
-                .map(|c| {
-                    let pp = dot_c(&p, &p, m, c);
-                    (pp.sqrt() > threshold(c) && pp > 0.0).then(|| dot_c(&dy, &p, m, c) / pp)
-                })
-                .collect();
+            raw.clear();
+            raw.extend(
+                sums.iter().enumerate().map(|(c, &(pp, dyp))| {
+                    (pp.sqrt() > threshold(c) && pp > 0.0).then(|| dyp / pp)
+                }),
+            );
             let g0 = raw[0];
             // Cause of the change on channel 0.
-            let r = &dy - &p;
-            let (rr, pp) = (dot_c(&r, &r, m, 0), dot_c(&p, &p, m, 0));
+            let (rr, pp) = (change.rr, sums[0].0);
             cause = if g0.is_none() {
-                if dot_c(&dy, &dy, m, 0).sqrt() > threshold(0) * std::f64::consts::SQRT_2 {
+                if change.dydy.sqrt() > threshold(0) * std::f64::consts::SQRT_2 {
                     ChangeCause::Disturbance
                 } else {
                     ChangeCause::Quiet
                 }
             } else if rr.sqrt() <= threshold(0) * std::f64::consts::SQRT_2 {
                 ChangeCause::Consistent
-            } else if dot_c(&r, &p, m, 0).powi(2) >= 0.5 * rr * pp {
+            } else if change.rp.powi(2) >= 0.5 * rr * pp {
                 ChangeCause::Mismatch
             } else {
                 ChangeCause::Disturbance
@@ -270,8 +322,11 @@ impl LearningSupervisor {
             // of it the step explains.
             let (before, now) = (peak_over(j - 1, run), peak_over(j, run));
             let grew = g0.is_some_and(|g| {
-                let e_prev = errors[j - 1].rows(0, run * m);
-                let attributed = max_abs_c((e_prev - &p * g).as_slice(), m, 0);
+                let e_prev = &errors[j - 1].as_slice()[..run * m];
+                let attributed = e_prev
+                    .chunks_exact(m)
+                    .zip(predicted.as_slice()[..run * m].chunks_exact(m))
+                    .fold(0.0, |a: f64, (e, p)| a.max((e[0] - p[0] * g).abs()));
                 now > (1.0 + s.growth) * before && attributed > (1.0 + s.growth) * before
             });
             // A disturbance says nothing about the gain: identify only from the other changes.

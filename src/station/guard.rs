@@ -3,7 +3,7 @@
 //! laws are deterministic functions of it), so a law lost to a panic or a missed deadline is
 //! rebuilt from its configuration without losing anything.
 
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use nalgebra::DVector;
@@ -30,8 +30,9 @@ pub struct LawInput {
     pub limits: InputLimits,
     /// Lifted reference.
     pub reference: DVector<f64>,
-    /// Learned cycles, oldest first.
-    pub history: Vec<CycleRecord>,
+    /// Learned cycles, oldest first (shared with the station; the law's thread lets go of
+    /// them before it answers).
+    pub history: Arc<Vec<CycleRecord>>,
 }
 
 type Job = (Box<dyn LearningLaw>, LawInput);
@@ -61,6 +62,8 @@ fn spawn_worker() -> std::io::Result<(mpsc::Sender<Job>, mpsc::Receiver<Answer>)
                     history: &input.history,
                 };
                 let result = law.next_input(&ctx);
+                // before the answer: the station then changes its history in place
+                drop(input);
                 if answer_tx.send((law, result)).is_err() {
                     break; // abandoned after a missed deadline
                 }

@@ -1,6 +1,7 @@
 //! The learning state of a station's session: the nominal model and reference, the learned
 //! history, and the law that turns it into the next input (run by [`LawRunner`]).
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use nalgebra::DVector;
@@ -76,8 +77,10 @@ pub(super) struct Learner {
     law: Option<Box<dyn LearningLaw>>,
     /// The thread the law runs on.
     runner: LawRunner,
-    /// Learned cycles, oldest first (the last [`KEEP_HISTORY`] after trimming).
-    history: Vec<CycleRecord>,
+    /// Learned cycles, oldest first (the last [`KEEP_HISTORY`] after trimming); shared with the
+    /// law's thread for a step, not copied (the thread lets go of it before it answers, so the
+    /// next change is made in place; only a law abandoned mid-step leaves a copy behind).
+    history: Arc<Vec<CycleRecord>>,
 }
 
 impl Learner {
@@ -94,13 +97,13 @@ impl Learner {
             reference,
             law: Some(supervised(config)),
             runner: LawRunner::default(),
-            history,
+            history: Arc::new(history),
         }
     }
 
     /// Forgets the history and starts the law of `config` afresh (a new session).
     pub(super) fn reset(&mut self, config: &LawConfig) {
-        self.history.clear();
+        Arc::make_mut(&mut self.history).clear();
         self.law = Some(supervised(config));
     }
 
@@ -125,18 +128,18 @@ impl Learner {
         config: &LawConfig,
         deadline: Duration,
     ) -> Result<(StepOutcome, f64), LawFault> {
-        self.history.push(record);
+        Arc::make_mut(&mut self.history).push(record);
         let law = self.law.take().unwrap_or_else(|| supervised(config));
         let input = LawInput {
             system: self.system.clone(),
             limits: limits.clone(),
             reference: self.reference.clone(),
-            history: self.history.clone(),
+            history: Arc::clone(&self.history),
         };
         let (law, result, seconds) = self.runner.run(law, input, deadline);
         self.law = Some(law.unwrap_or_else(|| supervised(config)));
         if result.is_err() {
-            self.history.pop();
+            Arc::make_mut(&mut self.history).pop();
         }
         result.map(|out| (out, seconds))
     }
@@ -144,12 +147,12 @@ impl Learner {
     /// Takes back the record of the last successful [`Learner::learn`] (its step was not
     /// sent, or its commit failed).
     pub(super) fn forget_last(&mut self) {
-        self.history.pop();
+        Arc::make_mut(&mut self.history).pop();
     }
 
     /// Keeps the history bounded.
     pub(super) fn trim(&mut self) {
-        trim(&mut self.history, KEEP_HISTORY);
+        trim(Arc::make_mut(&mut self.history), KEEP_HISTORY);
     }
 
     /// A cycle whose applied input lies outside `limits` (the robot ran the trajectory a
