@@ -1,6 +1,7 @@
-//! One task per station: its submissions and controls are handled strictly in order, each
-//! on the blocking pool (the law itself runs on the station's own thread under its deadline),
-//! and stations never wait for each other.
+//! One thread per station: its submissions and controls are handled strictly in order, on
+//! that thread (the store blocks; the law itself runs on a thread of its own under its
+//! deadline), and stations never wait for each other. Callers on async threads await the
+//! answer; an adapter may instead have it delivered to a callback ([`StationHandle::submit_then`]).
 
 use std::sync::Arc;
 
@@ -64,12 +65,42 @@ pub enum ExportError {
 type Action = Box<dyn FnOnce(&mut Station, &mut dyn Store) -> Answer + Send>;
 type Answer = Box<dyn FnOnce() + Send>;
 
+/// A submission's answer: the next trajectory, or why the cycle was refused.
+pub type SubmitResult = Result<TrajectoryMsg, ErrorMsg>;
+
+/// Where a submission's answer goes: to an awaiting caller, or to a callback run on the
+/// station's thread once the cycle is committed and the view published (an adapter that
+/// replies at once, with no task of its own waiting). One that is dropped unanswered (the
+/// station stopped first) answers `internal` ("station task stopped").
+struct Reply(Option<ReplyTo>);
+
+enum ReplyTo {
+    Await(oneshot::Sender<SubmitResult>),
+    Call(Box<dyn FnOnce(SubmitResult) + Send>),
+}
+
+impl Reply {
+    fn send(mut self, result: SubmitResult) {
+        match self.0.take() {
+            Some(ReplyTo::Await(tx)) => {
+                let _ = tx.send(result);
+            }
+            Some(ReplyTo::Call(f)) => f(result),
+            None => {}
+        }
+    }
+}
+
+impl Drop for Reply {
+    fn drop(&mut self) {
+        if let Some(ReplyTo::Call(f)) = self.0.take() {
+            f(Err(internal("station task stopped")));
+        }
+    }
+}
+
 enum Command {
-    Submit(
-        CycleMsg,
-        Option<String>,
-        oneshot::Sender<Result<TrajectoryMsg, ErrorMsg>>,
-    ),
+    Submit(CycleMsg, Option<String>, Reply),
     Robot(String, bool),
     /// A therapist's action on the station and its store, answering through its own reply
     /// channel (dropped unanswered if it panics: the caller sees the task stopped).
@@ -79,7 +110,7 @@ enum Command {
     Stop(oneshot::Sender<()>),
 }
 
-/// Handle of a running station task.
+/// Handle of a running station (its thread).
 #[derive(Clone)]
 pub struct StationHandle {
     tx: mpsc::Sender<Command>,
@@ -95,113 +126,100 @@ fn internal(message: &str) -> ErrorMsg {
     }
 }
 
-/// Runs `f` on the station and its store off the async threads; `None` if it panicked (the
-/// station is then lost to this task).
-async fn off_runtime<S: Store + 'static, T: Send + 'static>(
-    station: Station,
-    store: S,
-    f: impl FnOnce(&mut Station, &mut S) -> T + Send + 'static,
-) -> Option<(Station, S, T)> {
-    tokio::task::spawn_blocking(move || {
-        let (mut station, mut store) = (station, store);
-        let r = f(&mut station, &mut store);
-        (station, store, r)
-    })
-    .await
-    .ok()
+/// Runs `f` on the station; `None` if it panicked (the station is then lost to its thread,
+/// as the laws' own panics are not: those are caught by the law's guard).
+fn guarded<T>(f: impl FnOnce() -> T) -> Option<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok()
+}
+
+/// The station's thread: takes its commands in order and runs each at once (the store
+/// blocks, the law waits on its own thread), publishing the view after each change. Ends
+/// after `Stop`, when every handle is gone, or when a command panicked.
+fn run_station<S: Store>(
+    mut station: Station,
+    mut store: S,
+    mut rx: mpsc::Receiver<Command>,
+    view_tx: &watch::Sender<View>,
+) {
+    while let Some(cmd) = rx.blocking_recv() {
+        match cmd {
+            Command::Stop(done) => {
+                drop((station, store));
+                let _ = done.send(());
+                return;
+            }
+            Command::Submit(msg, robot, reply) => {
+                let cycle = msg.cycle;
+                let before = station.accepted().last().map(|c| c.msg.cycle);
+                let Some(result) = guarded(|| {
+                    station
+                        .admit_robot(robot.as_deref())
+                        .and_then(|()| station.submit(&msg, &mut store))
+                }) else {
+                    reply.send(Err(internal("station task panicked")));
+                    return;
+                };
+                let new = station.accepted().last().map(|c| c.msg.cycle) != before;
+                log_submission(&station, cycle, new, &result);
+                let result = result.map_err(|r| ErrorMsg {
+                    code: r.code,
+                    message: r.message,
+                    expected_cycle: r.expected_cycle,
+                });
+                publish(view_tx, &station);
+                reply.send(result);
+            }
+            Command::Robot(robot, present) => {
+                tracing::info!(station = station.id(), robot = %robot, present, "robot presence");
+                let Some(stored) = guarded(|| station.robot_presence(&robot, present, &mut store))
+                else {
+                    return;
+                };
+                if let Err(e) = stored {
+                    tracing::error!(station = station.id(), error = %e, "robot presence alarm not stored");
+                }
+                publish(view_tx, &station);
+            }
+            Command::Act(action) => {
+                // a therapist's action; it answers through its own reply channel
+                let Some(answer) = guarded(|| action(&mut station, &mut store)) else {
+                    return;
+                };
+                publish(view_tx, &station);
+                answer();
+            }
+            Command::Export(reply) => {
+                // every cycle, from the store (memory holds only the latest)
+                let Some(session) = guarded(|| store.active_session(station.id())) else {
+                    return;
+                };
+                let _ = reply.send(match session {
+                    Ok(Some(s)) => Ok(SessionExport {
+                        session: s.id,
+                        patient: s.patient,
+                        cycles: s.cycles,
+                    }),
+                    Ok(None) => Err(ExportError::NoSession),
+                    Err(e) => Err(ExportError::Store(e)),
+                });
+            }
+        }
+    }
 }
 
 impl StationHandle {
-    /// Starts the task owning `station`, writing through `store`.
+    /// Starts the thread owning `station`, writing through `store`. If no thread can be
+    /// started, every command is answered as if the station had stopped.
     pub fn spawn<S: Store + 'static>(station: Station, store: S) -> Self {
-        let (tx, mut rx) = mpsc::channel::<Command>(256);
+        let (tx, rx) = mpsc::channel::<Command>(256);
         let (view_tx, view) = watch::channel(view_of(&station));
-        tokio::spawn(async move {
-            let mut slot = Some((station, store));
-            while let Some(cmd) = rx.recv().await {
-                let Some((mut station, mut store)) = slot.take() else {
-                    break;
-                };
-                match cmd {
-                    Command::Stop(done) => {
-                        drop((station, store));
-                        let _ = done.send(());
-                        break;
-                    }
-                    Command::Submit(msg, robot, reply) => {
-                        let cycle = msg.cycle;
-                        let before = station.accepted().last().map(|c| c.msg.cycle);
-                        let Some((st, sto, result)) =
-                            off_runtime(station, store, move |st, sto| {
-                                st.admit_robot(robot.as_deref())
-                                    .and_then(|()| st.submit(&msg, sto))
-                            })
-                            .await
-                        else {
-                            let _ = reply.send(Err(internal("station task panicked")));
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        let new = station.accepted().last().map(|c| c.msg.cycle) != before;
-                        log_submission(&station, cycle, new, &result);
-                        let result = result.map_err(|r| ErrorMsg {
-                            code: r.code,
-                            message: r.message,
-                            expected_cycle: r.expected_cycle,
-                        });
-                        publish(&view_tx, &station);
-                        let _ = reply.send(result);
-                    }
-                    Command::Robot(robot, present) => {
-                        tracing::info!(station = station.id(), robot = %robot, present, "robot presence");
-                        let Some((st, sto, stored)) =
-                            off_runtime(station, store, move |st, sto| {
-                                st.robot_presence(&robot, present, sto)
-                            })
-                            .await
-                        else {
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        if let Err(e) = stored {
-                            tracing::error!(station = station.id(), error = %e, "robot presence alarm not stored");
-                        }
-                        publish(&view_tx, &station);
-                    }
-                    Command::Act(action) => {
-                        // a therapist's action; it answers through its own reply channel
-                        let Some((st, sto, answer)) =
-                            off_runtime(station, store, move |st, sto| action(st, sto)).await
-                        else {
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        publish(&view_tx, &station);
-                        answer();
-                    }
-                    Command::Export(reply) => {
-                        // every cycle, from the store (memory holds only the latest)
-                        let Some((st, sto, session)) =
-                            off_runtime(station, store, |st, sto| sto.active_session(st.id()))
-                                .await
-                        else {
-                            break;
-                        };
-                        (station, store) = (st, sto);
-                        let _ = reply.send(match session {
-                            Ok(Some(s)) => Ok(SessionExport {
-                                session: s.id,
-                                patient: s.patient,
-                                cycles: s.cycles,
-                            }),
-                            Ok(None) => Err(ExportError::NoSession),
-                            Err(e) => Err(ExportError::Store(e)),
-                        });
-                    }
-                }
-                slot = Some((station, store));
-            }
-        });
+        let id = station.id().to_string();
+        let started = std::thread::Builder::new()
+            .name("station".into())
+            .spawn(move || run_station(station, store, rx, &view_tx));
+        if let Err(e) = started {
+            tracing::error!(station = %id, error = %e, "station thread not started");
+        }
         Self {
             tx,
             view,
@@ -218,10 +236,37 @@ impl StationHandle {
     ) -> Result<TrajectoryMsg, ErrorMsg> {
         let (tx, rx) = oneshot::channel();
         self.tx
-            .send(Command::Submit(msg, robot, tx))
+            .send(Command::Submit(msg, robot, Reply(Some(ReplyTo::Await(tx)))))
             .await
             .map_err(|_| internal("station task stopped"))?;
         rx.await.map_err(|_| internal("station task stopped"))?
+    }
+
+    /// Submits a finished cycle as [`StationHandle::submit`] does, without waiting: `done`
+    /// runs on the station's thread with the answer once the cycle is committed (or refused),
+    /// in order with the station's other commands. For adapters that answer from a callback
+    /// (never blocks: if the station's queue is full, the submission is handed to a task of
+    /// the current tokio runtime that waits for room, or refused `internal` outside one).
+    pub fn submit_then(
+        &self,
+        msg: CycleMsg,
+        robot: Option<String>,
+        done: impl FnOnce(SubmitResult) + Send + 'static,
+    ) {
+        let cmd = Command::Submit(msg, robot, Reply(Some(ReplyTo::Call(Box::new(done)))));
+        match self.tx.try_send(cmd) {
+            Ok(()) => {}
+            // dropping the command answers its reply: the station has stopped
+            Err(mpsc::error::TrySendError::Closed(_)) => {}
+            Err(mpsc::error::TrySendError::Full(cmd)) => {
+                let tx = self.tx.clone();
+                if let Ok(rt) = tokio::runtime::Handle::try_current() {
+                    rt.spawn(async move {
+                        let _ = tx.send(cmd).await;
+                    });
+                }
+            }
+        }
     }
 
     /// Ends the station's task once the commands queued before are done; later commands

@@ -1,5 +1,7 @@
 //! The station service over Zenoh. A thin adapter over [`crate::host`]: queries are parsed,
-//! routed to the station's task and answered; all rules live in [`crate::station`].
+//! routed to the station's thread and answered; all rules live in [`crate::station`]. A
+//! hosted station's queries are answered from Zenoh's callback and the station's thread
+//! (no task in between); the catch-all queryable for stations not hosted here uses tasks.
 //!
 //! Key expressions (see `proto/README.md`): `<prefix>/<station>/trajectory` and
 //! `<prefix>/<station>/cycle` (queryables), `<prefix>/<station>/status` (queryable and
@@ -18,9 +20,10 @@ use thiserror::Error;
 use tokio::task::JoinHandle;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
+use zenoh::Wait;
 
 use crate::host::ownership::Ownership;
-use crate::host::StationHost;
+use crate::host::{StationHandle, StationHost};
 use crate::protocol::{decode_strict, CycleMsg, ErrorCode, ErrorMsg, LiveMsg, MAX_CYCLE_BYTES};
 
 /// Why the service cannot start.
@@ -232,18 +235,25 @@ async fn declare_station(
         return Ok(Vec::new());
     };
     let mut tasks = Vec::new();
+    let shared_prefix: Arc<str> = Arc::from(prefix);
+    let runtime = tokio::runtime::Handle::current();
     for (suffix, kind) in KINDS {
+        let (prefix, stations, runtime) = (
+            Arc::clone(&shared_prefix),
+            stations.clone(),
+            runtime.clone(),
+        );
         let queryable = session
             .declare_queryable(format!("{prefix}/{id}/{suffix}"))
             .complete(true)
+            .callback(move |query| answer_in_place(query, kind, &prefix, &stations, &runtime))
             .await
             .map_err(zerr)?;
-        tasks.push(tokio::spawn(serve(
-            queryable,
-            kind,
-            prefix.to_string(),
-            stations.clone(),
-        )));
+        // declared while the task lives: aborting it (the station left) undeclares it
+        tasks.push(tokio::spawn(async move {
+            let _declared = queryable;
+            std::future::pending::<()>().await
+        }));
     }
     // the robots present now (a station taken over from another instance learns them here)
     let present = session
@@ -306,58 +316,105 @@ fn robot_named(query: &Query) -> Option<String> {
         .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok())
 }
 
-async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
-    let key = query.key_expr().clone();
-    let id = station_of(key.as_str(), prefix)
-        .unwrap_or_default()
-        .to_string();
-    let result: Result<String, ErrorMsg> = match stations.station(&id) {
-        // configured, hosted by no instance right now (or by another one): stay silent, the
-        // robot retries and reaches the owner
-        None if stations.is_configured(&id) => return,
-        None => Err(ErrorMsg {
+/// What a query asks for, decided without waiting.
+enum Asked {
+    /// No answer: the station is configured but hosted by no instance right now (or by
+    /// another one); the robot retries and reaches the owner.
+    Silence,
+    /// Answered at once (a read, or a refusal before the station sees anything).
+    Now(Result<String, ErrorMsg>),
+    /// A decoded cycle for the station.
+    Submit(StationHandle, CycleMsg, Option<String>),
+}
+
+fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked {
+    let id = station_of(query.key_expr().as_str(), prefix).unwrap_or_default();
+    let Some(h) = stations.station(id) else {
+        if stations.is_configured(id) {
+            return Asked::Silence;
+        }
+        return Asked::Now(Err(ErrorMsg {
             code: ErrorCode::UnknownStation,
             message: format!("no station {id:?} is hosted here"),
             expected_cycle: None,
-        }),
-        Some(h) => match kind {
-            Kind::Trajectory => h
-                .trajectory_for(robot_named(&query).as_deref())
-                .and_then(|t| json(&t)),
-            Kind::Status => json(&h.view().status),
-            Kind::Cycle => {
-                let size = query.payload().map_or(0, |p| p.len());
-                let bytes = if size > MAX_CYCLE_BYTES {
-                    Vec::new()
-                } else {
-                    query
-                        .payload()
-                        .map(|p| p.to_bytes().into_owned())
-                        .unwrap_or_default()
-                };
-                match decode_strict::<CycleMsg>(&bytes) {
-                    _ if size > MAX_CYCLE_BYTES => Err(ErrorMsg {
-                        code: ErrorCode::TooLarge,
-                        message: format!(
-                            "{size} bytes exceed the limit of {MAX_CYCLE_BYTES}; nothing was parsed"
-                        ),
-                        expected_cycle: Some(h.view().trajectory.cycle),
-                    }),
-                    Err(e) => Err(ErrorMsg {
-                        code: ErrorCode::Malformed,
-                        message: format!("not a cycle message: {e}"),
-                        expected_cycle: Some(h.view().trajectory.cycle),
-                    }),
-                    Ok(msg) => match h.submit(msg, robot_named(&query)).await {
-                        Ok(t) => json(&t),
-                        Err(e) => Err(e),
-                    },
-                }
-            }
-        },
+        }));
     };
+    match kind {
+        Kind::Trajectory => Asked::Now(
+            h.trajectory_for(robot_named(query).as_deref())
+                .and_then(|t| json(&t)),
+        ),
+        Kind::Status => Asked::Now(json(&h.view().status)),
+        Kind::Cycle => {
+            let size = query.payload().map_or(0, |p| p.len());
+            if size > MAX_CYCLE_BYTES {
+                return Asked::Now(Err(ErrorMsg {
+                    code: ErrorCode::TooLarge,
+                    message: format!(
+                        "{size} bytes exceed the limit of {MAX_CYCLE_BYTES}; nothing was parsed"
+                    ),
+                    expected_cycle: Some(h.view().trajectory.cycle),
+                }));
+            }
+            let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+            match decode_strict::<CycleMsg>(&bytes) {
+                Err(e) => Asked::Now(Err(ErrorMsg {
+                    code: ErrorCode::Malformed,
+                    message: format!("not a cycle message: {e}"),
+                    expected_cycle: Some(h.view().trajectory.cycle),
+                })),
+                Ok(msg) => Asked::Submit(h, msg, robot_named(query)),
+            }
+        }
+    }
+}
+
+/// Answers `query` on a task of its own (the queryable every instance declares for stations
+/// it does not host, and cycles too large to decode on Zenoh's thread).
+async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
+    match ask(&query, kind, prefix, stations) {
+        Asked::Silence => {}
+        Asked::Now(result) => reply(&query, result),
+        Asked::Submit(h, msg, robot) => {
+            let result = h.submit(msg, robot).await.and_then(|t| json(&t));
+            reply(&query, result);
+        }
+    }
+}
+
+/// Cycles up to this size [bytes] are decoded on Zenoh's receiving thread (a 71-sample
+/// cycle is about 6 kB; decoding it takes tens of microseconds); larger ones on a task.
+const DECODE_IN_PLACE_BYTES: usize = 64 << 10;
+
+/// Answers `query` from the callback of a hosted station's queryable, with no task: a read
+/// at once, a cycle from the station's thread once it is committed (one thread hand-over
+/// each way instead of three).
+fn answer_in_place(
+    query: Query,
+    kind: Kind,
+    prefix: &Arc<str>,
+    stations: &StationHost,
+    runtime: &tokio::runtime::Handle,
+) {
+    if query.payload().map_or(0, |p| p.len()) > DECODE_IN_PLACE_BYTES {
+        let (prefix, stations) = (Arc::clone(prefix), stations.clone());
+        runtime.spawn(async move { answer(query, kind, &prefix, &stations).await });
+        return;
+    }
+    match ask(&query, kind, prefix, stations) {
+        Asked::Silence => {}
+        Asked::Now(result) => reply(&query, result),
+        Asked::Submit(h, msg, robot) => h.submit_then(msg, robot, move |result| {
+            reply(&query, result.and_then(|t| json(&t)));
+        }),
+    }
+}
+
+/// Sends the answer (replies are queued for sending: this does not block).
+fn reply(query: &Query, result: Result<String, ErrorMsg>) {
+    let key = query.key_expr();
     let sent = match result {
-        Ok(payload) => query.reply(key.clone(), payload).await,
+        Ok(payload) => query.reply(key.clone(), payload).wait(),
         Err(e) => {
             if matches!(
                 e.code,
@@ -368,7 +425,7 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
             }
             query
                 .reply_err(serde_json::to_string(&e).unwrap_or_default())
-                .await
+                .wait()
         }
     };
     if let Err(e) = sent {
