@@ -1,0 +1,85 @@
+//! A station's thread and the answers it delivers (`host::StationHandle`): a callback
+//! submission is answered in order with the station's other commands, exactly as an awaited
+//! one, and a submission the station can no longer take is still answered (`internal`), so a
+//! robot's query never waits for a reply that cannot come.
+
+mod common;
+
+use std::sync::mpsc;
+use std::time::Duration;
+
+use rehab_ilc::host::StationHandle;
+use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
+use rehab_ilc::protocol::{CycleMsg, ErrorCode, ErrorMsg, TrajectoryMsg};
+use rehab_ilc::robot::run_cycle;
+
+type Answer = Result<TrajectoryMsg, ErrorMsg>;
+
+fn handle(dir: &std::path::Path) -> StationHandle {
+    let (station, store) =
+        common::station::open(common::station::spec("s1", "P-001"), &dir.join("db.sqlite"));
+    StationHandle::spawn(station, store)
+}
+
+/// Submits `msg` through the callback path; the answer arrives on the returned channel.
+fn submit_then(h: &StationHandle, msg: CycleMsg) -> mpsc::Receiver<Answer> {
+    let (tx, rx) = mpsc::channel();
+    h.submit_then(msg, None, move |answer| {
+        let _ = tx.send(answer);
+    });
+    rx
+}
+
+fn answer(rx: &mpsc::Receiver<Answer>) -> Answer {
+    rx.recv_timeout(Duration::from_secs(20))
+        .expect("every submission is answered")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn callback_submissions_are_answered_in_order_as_awaited_ones_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = handle(dir.path());
+    let first = h.view().trajectory;
+    let mut patient =
+        LegPressPatient::new(KneeType::Normal, first.ts, SimulationOptions::default());
+    let cycle1 = run_cycle(&mut patient, &first);
+    // queued back to back: the accepted cycle, its retry, a cycle from the future
+    let mut future = cycle1.clone();
+    future.cycle += 5;
+    let answers = [
+        submit_then(&h, cycle1.clone()),
+        submit_then(&h, cycle1.clone()),
+        submit_then(&h, future),
+    ];
+    let next = answer(&answers[0]).expect("a valid first cycle is accepted");
+    assert_eq!(next.cycle, cycle1.cycle + 1);
+    assert_eq!(
+        answer(&answers[1]).expect("a resent cycle gets the same answer"),
+        next
+    );
+    let refused = answer(&answers[2]).expect_err("a cycle out of order is refused");
+    assert_eq!(refused.code, ErrorCode::WrongCycle);
+    assert_eq!(refused.expected_cycle, Some(next.cycle));
+    // the view the callback's answer reports is already published
+    assert_eq!(h.view().trajectory, next);
+    // an awaited submission of the retry sees the same
+    assert_eq!(h.submit(cycle1, None).await.unwrap(), next);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_submission_to_a_stopped_station_is_answered_internal() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = handle(dir.path());
+    let first = h.view().trajectory;
+    let mut patient =
+        LegPressPatient::new(KneeType::Normal, first.ts, SimulationOptions::default());
+    let cycle1 = run_cycle(&mut patient, &first);
+    h.stop().await;
+    let refused = answer(&submit_then(&h, cycle1.clone())).expect_err("the station is gone");
+    assert_eq!(refused.code, ErrorCode::Internal);
+    let awaited = h
+        .submit(cycle1, None)
+        .await
+        .expect_err("the station is gone");
+    assert_eq!(awaited.code, ErrorCode::Internal);
+}
