@@ -384,3 +384,48 @@ async fn an_implausible_or_non_finite_measurement_over_zenoh_halts_the_station_w
     s.close().await.unwrap();
     service.close().await;
 }
+
+/// All replies to one query, until the querier's timeout ends it (none merged: Zenoh's
+/// default consolidation would show two replies on one key as one).
+async fn replies(s: &zenoh::Session, key: &str, payload: Option<String>) -> Vec<String> {
+    let mut g = s
+        .get(key)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(Duration::from_secs(2));
+    if let Some(p) = payload {
+        g = g.payload(p);
+    }
+    let replies = g.await.unwrap();
+    let mut all = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        all.push(match reply.result() {
+            Ok(sample) => String::from_utf8(sample.payload().to_bytes().into_owned()).unwrap(),
+            Err(e) => String::from_utf8(e.payload().to_bytes().into_owned()).unwrap(),
+        });
+    }
+    all
+}
+
+/// Zenoh hands a query to every matching queryable of the service's session: the station's
+/// own and the catch-all one. Only one of them answers, so a cycle is taken once, not twice.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_query_is_answered_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (service, port) = start(|port| config(dir.path(), port, &["s1"])).await;
+    let s = session(port).await;
+    let t: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/s1/trajectory", None).await.unwrap()).unwrap();
+    assert_eq!(replies(&s, "rehab/s1/trajectory", None).await.len(), 1);
+    assert_eq!(replies(&s, "rehab/s1/status", None).await.len(), 1);
+    let cycle = serde_json::to_string(&cycle_msg(&t)).unwrap();
+    let answers = replies(&s, "rehab/s1/cycle", Some(cycle)).await;
+    assert_eq!(answers.len(), 1, "{answers:?}");
+    let next: TrajectoryMsg = serde_json::from_str(&answers[0]).unwrap();
+    assert_eq!(next.cycle, t.cycle + 1);
+    let unknown = replies(&s, "rehab/nowhere/trajectory", None).await;
+    assert_eq!(unknown.len(), 1, "{unknown:?}");
+    let e: ErrorMsg = serde_json::from_str(&unknown[0]).unwrap();
+    assert_eq!(e.code, ErrorCode::UnknownStation);
+    s.close().await.unwrap();
+    service.close().await;
+}

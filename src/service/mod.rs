@@ -13,7 +13,7 @@ mod config;
 
 pub use config::ZenohSettings;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 use thiserror::Error;
@@ -66,7 +66,10 @@ impl Service {
         let mut tasks = Vec::new();
 
         // every instance answers for stations nobody hosts: `unknown_station` for an id that
-        // is not configured; silence for one between owners (the robot retries)
+        // is not configured; silence for one between owners (the robot retries). Zenoh hands
+        // a query to every matching queryable of a session, so this one stays silent for the
+        // stations whose own queryables are declared here (they answer).
+        let declared = Declared::default();
         for (suffix, kind) in KINDS {
             let queryable = session
                 .declare_queryable(format!("{prefix}/*/{suffix}"))
@@ -77,12 +80,14 @@ impl Service {
                 kind,
                 prefix.clone(),
                 stations.clone(),
+                declared.clone(),
             )));
         }
         tasks.push(tokio::spawn(follow_hosted(
             session.clone(),
             prefix.clone(),
             stations.clone(),
+            declared,
         )));
 
         let robots = session
@@ -179,14 +184,23 @@ const KINDS: [(&str, Kind); 3] = [
     ("status", Kind::Status),
 ];
 
-/// Answers the queries of `queryable`, each on its own task.
+/// The stations whose own queryables this session has declared.
+type Declared = Arc<std::sync::RwLock<BTreeSet<String>>>;
+
+/// Answers the queries of the catch-all `queryable`, each on its own task, except those for a
+/// station in `declared` (its own queryable has the same query and answers it).
 async fn serve(
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
     kind: Kind,
     prefix: String,
     stations: StationHost,
+    declared: Declared,
 ) {
     while let Ok(query) = queryable.recv_async().await {
+        let id = station_of(query.key_expr().as_str(), &prefix).unwrap_or_default();
+        if declared.read().is_ok_and(|d| d.contains(id)) {
+            continue;
+        }
         let stations = stations.clone();
         let prefix = prefix.clone();
         tokio::spawn(async move { answer(query, kind, &prefix, &stations).await });
@@ -196,7 +210,12 @@ async fn serve(
 /// Declares the queryables of every station hosted here, `complete` so that Zenoh routes a
 /// station's queries to its one owner, and publishes its status on every change; undeclares
 /// them when the station leaves.
-async fn follow_hosted(session: zenoh::Session, prefix: String, stations: StationHost) {
+async fn follow_hosted(
+    session: zenoh::Session,
+    prefix: String,
+    stations: StationHost,
+    answered: Declared,
+) {
     let mut hosted = stations.watch_hosted();
     let mut declared: BTreeMap<String, Vec<JoinHandle<()>>> = BTreeMap::new();
     loop {
@@ -204,6 +223,10 @@ async fn follow_hosted(session: zenoh::Session, prefix: String, stations: Statio
         declared.retain(|id, tasks| {
             let keep = now.contains(id);
             if !keep {
+                // the catch-all answers again first (two answers are harmless, none is not)
+                if let Ok(mut a) = answered.write() {
+                    a.remove(id);
+                }
                 tasks.iter().for_each(JoinHandle::abort);
             }
             keep
@@ -212,11 +235,16 @@ async fn follow_hosted(session: zenoh::Session, prefix: String, stations: Statio
             if declared.contains_key(&id) {
                 continue;
             }
-            match declare_station(&session, &prefix, &id, &stations).await {
+            match declare_station(&session, &prefix, &id, &stations, &answered).await {
                 Ok(tasks) => {
                     declared.insert(id, tasks);
                 }
-                Err(e) => tracing::error!(station = %id, error = %e, "queryables not declared"),
+                Err(e) => {
+                    if let Ok(mut a) = answered.write() {
+                        a.remove(&id);
+                    }
+                    tracing::error!(station = %id, error = %e, "queryables not declared");
+                }
             }
         }
         if hosted.changed().await.is_err() {
@@ -230,6 +258,7 @@ async fn declare_station(
     prefix: &str,
     id: &str,
     stations: &StationHost,
+    answered: &Declared,
 ) -> Result<Vec<JoinHandle<()>>, ServiceError> {
     let Some(handle) = stations.hosted(id) else {
         return Ok(Vec::new());
@@ -254,6 +283,9 @@ async fn declare_station(
             let _declared = queryable;
             std::future::pending::<()>().await
         }));
+    }
+    if let Ok(mut a) = answered.write() {
+        a.insert(id.to_string());
     }
     // the robots present now (a station taken over from another instance learns them here)
     let present = session
