@@ -40,15 +40,17 @@ async fn station_loop(
     let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
     let mut lat = Vec::with_capacity(cycles);
     let mut last = None;
+    let key = format!("rehab/{id}/cycle");
     for _ in 0..cycles {
         let msg = run_cycle(&mut patient, &t);
         let payload = serde_json::to_string(&msg).unwrap();
         let start = Instant::now();
-        t = ask(&s, &format!("rehab/{id}/cycle"), Some(payload.clone())).await;
+        t = ask(&s, &key, Some(payload.clone())).await;
         lat.push(start.elapsed().as_secs_f64());
-        last = Some((payload, serde_json::to_string(&t).unwrap()));
+        last = Some(payload);
     }
-    (lat, last)
+    // the last exchange's payloads, for the bare-Zenoh baseline (encoded once, not per cycle)
+    (lat, last.map(|p| (p, serde_json::to_string(&t).unwrap())))
 }
 
 fn loopback_port() -> u16 {

@@ -208,6 +208,12 @@ fn a_batch_fails_only_its_bad_cycle(open: Opener) -> Outcome {
         results[0].is_ok() && results[1].is_err() && results[2].is_ok(),
         "{results:?}"
     );
+    // alone in its batch: s2's cycle 3 whose next trajectory (for cycle 3) is already stored
+    // fails after its cycle row was written, and leaves nothing behind
+    let mut lone = commit(&mut store, "s2", 3);
+    lone.next.cycle = 3;
+    let results = store.commit_cycles(&[&lone]);
+    assert!(results.len() == 1 && results[0].is_err(), "{results:?}");
     drop(store);
     let mut reopened = open();
     for id in ["s1", "s2"] {

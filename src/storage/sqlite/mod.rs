@@ -124,6 +124,25 @@ fn execute_cached(
     tx.prepare_cached(sql)?.execute(params)
 }
 
+/// Runs `f` inside a savepoint of `tx`: its writes stay if it succeeds and are undone if it
+/// fails (the statements are prepared once per connection, as the cycle inserts are).
+fn in_savepoint(
+    tx: &Connection,
+    f: impl FnOnce(&Connection) -> Result<(), StoreError>,
+) -> Result<(), StoreError> {
+    execute_cached(tx, "SAVEPOINT cycle", []).map_err(err)?;
+    match f(tx) {
+        Ok(()) => execute_cached(tx, "RELEASE cycle", [])
+            .map(|_| ())
+            .map_err(err),
+        Err(e) => {
+            let _ = execute_cached(tx, "ROLLBACK TO cycle", []);
+            let _ = execute_cached(tx, "RELEASE cycle", []);
+            Err(e)
+        }
+    }
+}
+
 /// Appends an audit entry inside `tx`.
 fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
     tx.execute(
@@ -582,17 +601,25 @@ impl Store for SqliteStore {
     /// own, so that one that fails leaves the others in. If the transaction fails to commit,
     /// every cycle fails.
     fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
-        let mut tx = match self.conn.transaction() {
+        let tx = match self.conn.transaction() {
             Ok(tx) => tx,
             Err(e) => return batch.iter().map(|_| Err(err(&e))).collect(),
         };
-        let mut results = Vec::with_capacity(batch.len());
-        for c in batch {
-            let result = tx.savepoint().map_err(err).and_then(|sp| {
-                insert_cycle(&sp, c.session, &c.cycle, &c.next, &c.alarms)?;
-                sp.commit().map_err(err)
-            });
-            results.push(result);
+        let results: Vec<_> = match batch {
+            // alone in its transaction: it fails with it
+            [c] => vec![insert_cycle(&tx, c.session, &c.cycle, &c.next, &c.alarms)],
+            _ => batch
+                .iter()
+                .map(|c| {
+                    in_savepoint(&tx, |sp| {
+                        insert_cycle(sp, c.session, &c.cycle, &c.next, &c.alarms)
+                    })
+                })
+                .collect(),
+        };
+        if results.iter().all(Result::is_err) {
+            // nothing to keep (a lone cycle that failed may have written part of its rows)
+            return results;
         }
         match tx.commit() {
             Ok(()) => results,
