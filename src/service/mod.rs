@@ -1,7 +1,7 @@
 //! The station service over Zenoh. A thin adapter over [`crate::host`]: queries are parsed,
 //! routed to the station's thread and answered; all rules live in [`crate::station`]. A
-//! hosted station's queries are answered from Zenoh's callback and the station's thread
-//! (no task in between); the catch-all queryable for stations not hosted here uses tasks.
+//! query is answered from Zenoh's callback and, for a cycle, the station's thread (no task
+//! in between).
 //!
 //! Key expressions (see `proto/README.md`): `<prefix>/<station>/trajectory` and
 //! `<prefix>/<station>/cycle` (queryables), `<prefix>/<station>/status` (queryable and
@@ -70,18 +70,24 @@ impl Service {
         // a query to every matching queryable of a session, so this one stays silent for the
         // stations whose own queryables are declared here (they answer).
         let declared = Declared::default();
+        let runtime = tokio::runtime::Handle::current();
+        let shared_prefix: Arc<str> = Arc::from(prefix.as_str());
         for (suffix, kind) in KINDS {
-            let queryable = session
-                .declare_queryable(format!("{prefix}/*/{suffix}"))
-                .await
-                .map_err(zerr)?;
-            tasks.push(tokio::spawn(serve(
-                queryable,
-                kind,
-                prefix.clone(),
+            let (p, st, d, rt) = (
+                Arc::clone(&shared_prefix),
                 stations.clone(),
                 declared.clone(),
-            )));
+                runtime.clone(),
+            );
+            let queryable = session
+                .declare_queryable(format!("{prefix}/*/{suffix}"))
+                .callback(move |query| catch_all(query, kind, &p, &st, &d, &rt))
+                .await
+                .map_err(zerr)?;
+            tasks.push(tokio::spawn(async move {
+                let _declared = queryable;
+                std::future::pending::<()>().await
+            }));
         }
         tasks.push(tokio::spawn(follow_hosted(
             session.clone(),
@@ -187,24 +193,22 @@ const KINDS: [(&str, Kind); 3] = [
 /// The stations whose own queryables this session has declared.
 type Declared = Arc<std::sync::RwLock<BTreeSet<String>>>;
 
-/// Answers the queries of the catch-all `queryable`, each on its own task, except those for a
-/// station in `declared` (its own queryable has the same query and answers it).
-async fn serve(
-    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
+/// Answers a query of the catch-all queryable, from Zenoh's callback as a station's own
+/// queryable does, unless it is for a station in `declared` (its own queryable has the same
+/// query and answers it).
+fn catch_all(
+    query: Query,
     kind: Kind,
-    prefix: String,
-    stations: StationHost,
-    declared: Declared,
+    prefix: &Arc<str>,
+    stations: &StationHost,
+    declared: &Declared,
+    runtime: &tokio::runtime::Handle,
 ) {
-    while let Ok(query) = queryable.recv_async().await {
-        let id = station_of(query.key_expr().as_str(), &prefix).unwrap_or_default();
-        if declared.read().is_ok_and(|d| d.contains(id)) {
-            continue;
-        }
-        let stations = stations.clone();
-        let prefix = prefix.clone();
-        tokio::spawn(async move { answer(query, kind, &prefix, &stations).await });
+    let id = station_of(query.key_expr().as_str(), prefix).unwrap_or_default();
+    if declared.read().is_ok_and(|d| d.contains(id)) {
+        return;
     }
+    answer_in_place(query, kind, prefix, stations, runtime);
 }
 
 /// Declares the queryables of every station hosted here, `complete` so that Zenoh routes a
@@ -401,8 +405,7 @@ fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked
     }
 }
 
-/// Answers `query` on a task of its own (the queryable every instance declares for stations
-/// it does not host, and cycles too large to decode on Zenoh's thread).
+/// Answers `query` on a task of its own (cycles too large to decode on Zenoh's thread).
 async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
     match ask(&query, kind, prefix, stations) {
         Asked::Silence => {}
@@ -418,7 +421,7 @@ async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) 
 /// cycle is about 6 kB; decoding it takes tens of microseconds); larger ones on a task.
 const DECODE_IN_PLACE_BYTES: usize = 64 << 10;
 
-/// Answers `query` from the callback of a hosted station's queryable, with no task: a read
+/// Answers `query` from a queryable's callback, with no task: a read
 /// at once, a cycle from the station's thread once it is committed (one thread hand-over
 /// each way instead of three).
 fn answer_in_place(
