@@ -17,7 +17,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DVector;
 use rehab_ilc::law::{
-    CycleRecord, LawConfig, LawName, LearningLaw, LearningSupervisor, StepContext,
+    CycleRecord, LawConfig, LawName, LearningLaw, LearningSupervisor, StepContext, StepOutcome,
     SupervisorSettings,
 };
 use rehab_ilc::limits::{ChannelLimits, InputLimits};
@@ -91,6 +91,17 @@ fn case(samples: usize, active: bool) -> Case {
 
 const SAMPLES: [usize; 5] = [71, 141, 351, 701, 1401];
 
+/// One step of `law` on `case`.
+fn step(law: &mut dyn LearningLaw, case: &Case) -> StepOutcome {
+    let ctx = StepContext {
+        system: &case.system,
+        limits: &case.limits,
+        reference: &case.reference,
+        history: &case.history,
+    };
+    law.next_input(&ctx).unwrap()
+}
+
 fn laws(c: &mut Criterion) {
     let mut group = c.benchmark_group("learning_step");
     group.sample_size(20);
@@ -110,17 +121,7 @@ fn laws(c: &mut Criterion) {
                 group.bench_with_input(
                     BenchmarkId::new(format!("{}-{limits}", kind.as_str()), samples),
                     &case,
-                    |b, case| {
-                        b.iter(|| {
-                            let ctx = StepContext {
-                                system: &case.system,
-                                limits: &case.limits,
-                                reference: &case.reference,
-                                history: &case.history,
-                            };
-                            law.next_input(&ctx).unwrap()
-                        })
-                    },
+                    |b, case| b.iter(|| step(law.as_mut(), case)),
                 );
             }
         }
@@ -152,26 +153,10 @@ fn station_law(c: &mut Criterion) {
             group.bench_with_input(
                 BenchmarkId::new("noilc-history", cycles),
                 &case,
-                |b, case| {
-                    b.iter(|| {
-                        let ctx = StepContext {
-                            system: &case.system,
-                            limits: &case.limits,
-                            reference: &case.reference,
-                            history: &case.history,
-                        };
-                        law.next_input(&ctx).unwrap()
-                    })
-                },
+                |b, case| b.iter(|| step(&mut law, case)),
             );
         }
-        let ctx = StepContext {
-            system: &case.system,
-            limits: &case.limits,
-            reference: &case.reference,
-            history: &case.history,
-        };
-        let input = learner.next_input(&ctx).unwrap().input;
+        let input = step(&mut learner, &case).input;
         case.history.push(CycleRecord {
             output: plant.run(&input),
             input,

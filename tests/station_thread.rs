@@ -21,6 +21,14 @@ fn handle(dir: &std::path::Path) -> StationHandle {
     StationHandle::spawn(station, store)
 }
 
+/// What a normal knee gives on the station's first trajectory.
+fn first_cycle(h: &StationHandle) -> CycleMsg {
+    let first = h.view().trajectory;
+    let mut patient =
+        LegPressPatient::new(KneeType::Normal, first.ts, SimulationOptions::default());
+    run_cycle(&mut patient, &first)
+}
+
 /// Submits `msg` through the callback path; the answer arrives on the returned channel.
 fn submit_then(h: &StationHandle, msg: CycleMsg) -> mpsc::Receiver<Answer> {
     let (tx, rx) = mpsc::channel();
@@ -39,10 +47,7 @@ fn answer(rx: &mpsc::Receiver<Answer>) -> Answer {
 async fn callback_submissions_are_answered_in_order_as_awaited_ones_are() {
     let dir = tempfile::tempdir().unwrap();
     let h = handle(dir.path());
-    let first = h.view().trajectory;
-    let mut patient =
-        LegPressPatient::new(KneeType::Normal, first.ts, SimulationOptions::default());
-    let cycle1 = run_cycle(&mut patient, &first);
+    let cycle1 = first_cycle(&h);
     // queued back to back: the accepted cycle, its retry, a cycle from the future
     let mut future = cycle1.clone();
     future.cycle += 5;
@@ -70,10 +75,7 @@ async fn callback_submissions_are_answered_in_order_as_awaited_ones_are() {
 async fn a_submission_to_a_stopped_station_is_answered_internal() {
     let dir = tempfile::tempdir().unwrap();
     let h = handle(dir.path());
-    let first = h.view().trajectory;
-    let mut patient =
-        LegPressPatient::new(KneeType::Normal, first.ts, SimulationOptions::default());
-    let cycle1 = run_cycle(&mut patient, &first);
+    let cycle1 = first_cycle(&h);
     h.stop().await;
     let refused = answer(&submit_then(&h, cycle1.clone())).expect_err("the station is gone");
     assert_eq!(refused.code, ErrorCode::Internal);
