@@ -84,10 +84,7 @@ impl Service {
                 .callback(move |query| catch_all(query, kind, &p, &st, &d, &rt))
                 .await
                 .map_err(zerr)?;
-            tasks.push(tokio::spawn(async move {
-                let _declared = queryable;
-                std::future::pending::<()>().await
-            }));
+            tasks.push(hold(queryable));
         }
         tasks.push(tokio::spawn(follow_hosted(
             session.clone(),
@@ -190,6 +187,15 @@ const KINDS: [(&str, Kind); 3] = [
     ("status", Kind::Status),
 ];
 
+/// Keeps a callback queryable declared while the returned task lives: aborting the task (the
+/// service closes, or the station left) undeclares it.
+fn hold(queryable: zenoh::query::Queryable<()>) -> JoinHandle<()> {
+    tokio::spawn(async move {
+        let _declared = queryable;
+        std::future::pending::<()>().await
+    })
+}
+
 /// The stations whose own queryables this session has declared.
 type Declared = Arc<std::sync::RwLock<BTreeSet<String>>>;
 
@@ -282,11 +288,7 @@ async fn declare_station(
             .callback(move |query| answer_in_place(query, kind, &prefix, &stations, &runtime))
             .await
             .map_err(zerr)?;
-        // declared while the task lives: aborting it (the station left) undeclares it
-        tasks.push(tokio::spawn(async move {
-            let _declared = queryable;
-            std::future::pending::<()>().await
-        }));
+        tasks.push(hold(queryable));
     }
     if let Ok(mut a) = answered.write() {
         a.insert(id.to_string());
