@@ -429,3 +429,29 @@ async fn every_query_is_answered_once() {
     s.close().await.unwrap();
     service.close().await;
 }
+
+/// A cycle too large to decode on Zenoh's own thread (2801 samples, about 90 kB) is decoded
+/// on the blocking pool and answered like any other.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_large_cycle_is_answered_like_a_small_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (service, port) = start(|port| {
+        let mut c = config(dir.path(), port, &["fine"]);
+        c.stations[0].samples = 2801;
+        c.stations[0].ts = 0.0025;
+        c
+    })
+    .await;
+    let s = session(port).await;
+    let t: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/fine/trajectory", None).await.unwrap()).unwrap();
+    assert_eq!(t.alpha.len(), 2801);
+    let cycle = serde_json::to_string(&cycle_msg(&t)).unwrap();
+    assert!(cycle.len() > 64 << 10, "{} bytes", cycle.len());
+    let answers = replies(&s, "rehab/fine/cycle", Some(cycle)).await;
+    assert_eq!(answers.len(), 1, "{answers:?}");
+    let next: TrajectoryMsg = serde_json::from_str(&answers[0]).unwrap();
+    assert_eq!(next.cycle, t.cycle + 1);
+    s.close().await.unwrap();
+    service.close().await;
+}

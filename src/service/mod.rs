@@ -407,25 +407,13 @@ fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked
     }
 }
 
-/// Answers `query` on a task of its own (cycles too large to decode on Zenoh's thread).
-async fn answer(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
-    match ask(&query, kind, prefix, stations) {
-        Asked::Silence => {}
-        Asked::Now(result) => reply(&query, result),
-        Asked::Submit(h, msg, robot) => {
-            let result = h.submit(msg, robot).await.and_then(|t| json(&t));
-            reply(&query, result);
-        }
-    }
-}
-
 /// Cycles up to this size [bytes] are decoded on Zenoh's receiving thread (a 71-sample
-/// cycle is about 6 kB; decoding it takes tens of microseconds); larger ones on a task.
+/// cycle is about 6 kB; decoding it takes tens of microseconds); larger ones on the blocking
+/// pool, so that one large cycle does not hold up every other query.
 const DECODE_IN_PLACE_BYTES: usize = 64 << 10;
 
-/// Answers `query` from a queryable's callback, with no task: a read
-/// at once, a cycle from the station's thread once it is committed (one thread hand-over
-/// each way instead of three).
+/// Answers `query` from a queryable's callback, with no task: a read at once, a cycle from
+/// the station's thread once it is committed (one thread hand-over each way instead of three).
 fn answer_in_place(
     query: Query,
     kind: Kind,
@@ -435,9 +423,14 @@ fn answer_in_place(
 ) {
     if query.payload().map_or(0, |p| p.len()) > DECODE_IN_PLACE_BYTES {
         let (prefix, stations) = (Arc::clone(prefix), stations.clone());
-        runtime.spawn(async move { answer(query, kind, &prefix, &stations).await });
+        runtime.spawn_blocking(move || respond(query, kind, &prefix, &stations));
         return;
     }
+    respond(query, kind, prefix, stations);
+}
+
+/// Decides what `query` asks for and answers it: at once, or once the station has taken it.
+fn respond(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
     match ask(&query, kind, prefix, stations) {
         Asked::Silence => {}
         Asked::Now(result) => reply(&query, result),
@@ -447,7 +440,7 @@ fn answer_in_place(
     }
 }
 
-/// Sends the answer (replies are queued for sending: this does not block).
+/// Sends the answer (queued for Zenoh's sender; waits only while that queue is full).
 fn reply(query: &Query, result: Result<String, ErrorMsg>) {
     let key = query.key_expr();
     let sent = match result {
