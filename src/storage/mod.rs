@@ -8,6 +8,7 @@
 //! before the service replies.
 
 mod accounts;
+mod commit_queue;
 mod lease;
 mod patients;
 mod postgres;
@@ -22,6 +23,8 @@ pub use sqlite::SqliteStore;
 use std::sync::{Arc, Mutex};
 
 use thiserror::Error;
+
+use commit_queue::CommitQueue;
 
 use crate::protocol::{
     AlarmCode, AlarmPriority, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -280,7 +283,9 @@ pub trait Store: Send {
 }
 
 /// One cycle to commit, owned: what [`Store::commit_cycle`] stores when no audited action
-/// comes with it, queued for a group commit ([`SharedStore`]).
+/// comes with it, queued for a group commit ([`SharedStore`]). Its rows' JSON is encoded when
+/// it is made, by the station's own thread, so that the commit every station waits for only
+/// writes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CycleCommit {
     /// Session id.
@@ -291,6 +296,57 @@ pub struct CycleCommit {
     pub next: TrajectoryMsg,
     /// The alarm events it caused.
     pub alarms: Vec<AlarmEvent>,
+    /// The JSON of `cycle` and `next` (made by [`CycleCommit::new`], so never out of step).
+    json: CycleJson,
+}
+
+impl CycleCommit {
+    /// The commit of `cycle` in `session`, with the trajectory issued after it and the alarm
+    /// events it caused.
+    pub fn new(
+        session: i64,
+        cycle: AcceptedCycle,
+        next: TrajectoryMsg,
+        alarms: Vec<AlarmEvent>,
+    ) -> Result<Self, StoreError> {
+        let json = CycleJson::encode(&cycle, &next)?;
+        Ok(Self {
+            session,
+            cycle,
+            next,
+            alarms,
+            json,
+        })
+    }
+
+    /// The JSON its rows hold.
+    pub(crate) fn json(&self) -> &CycleJson {
+        &self.json
+    }
+}
+
+/// The JSON texts of a cycle's rows: the cycle as received, its metrics, and the trajectory
+/// issued after it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct CycleJson {
+    /// The [`CycleMsg`].
+    pub(crate) cycle: String,
+    /// The [`CycleMetrics`].
+    pub(crate) metrics: String,
+    /// The [`TrajectoryMsg`] issued after it.
+    pub(crate) next: String,
+}
+
+impl CycleJson {
+    /// Encodes the rows of `cycle` and of `next`.
+    pub(crate) fn encode(cycle: &AcceptedCycle, next: &TrajectoryMsg) -> Result<Self, StoreError> {
+        let json = |e: serde_json::Result<String>| e.map_err(|e| StoreError(e.to_string()));
+        Ok(Self {
+            cycle: json(serde_json::to_string(&cycle.msg))?,
+            metrics: json(serde_json::to_string(&cycle.metrics))?,
+            next: json(serde_json::to_string(next))?,
+        })
+    }
 }
 
 /// A whole database: the stations' store and the accounts' store in one backend.
@@ -302,8 +358,8 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 /// writers queue in order instead of colliding on the backend's own locks (SQLite's busy
 /// handler sleeps up to 100 ms). The backend is chosen by the composition root.
 ///
-/// Cycle commits are grouped: a station's cycle joins a queue before it waits for the lock,
-/// and whoever holds the lock next commits every queued cycle with
+/// Cycle commits are grouped (`commit_queue.rs`): a station's cycle joins a queue, and the
+/// first queued station whose turn comes commits every queued cycle with
 /// [`Store::commit_cycles`] (one durable commit for all of them) and hands each its own
 /// result. A caller returns only once the commit holding its cycle is durable, so "committed
 /// before the reply" holds for every station; while one commit is flushed, the next batch
@@ -311,13 +367,7 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 #[derive(Clone)]
 pub struct SharedStore {
     db: Arc<Mutex<dyn Database>>,
-    queue: Arc<Mutex<Vec<Arc<QueuedCycle>>>>,
-}
-
-/// A cycle waiting for a group commit, and its result once committed.
-struct QueuedCycle {
-    commit: CycleCommit,
-    result: std::sync::OnceLock<Result<(), StoreError>>,
+    queue: Arc<CommitQueue<CycleCommit>>,
 }
 
 impl SharedStore {
@@ -325,7 +375,7 @@ impl SharedStore {
     pub fn new(store: impl Database + 'static) -> Self {
         Self {
             db: Arc::new(Mutex::new(store)),
-            queue: Arc::new(Mutex::new(Vec::new())),
+            queue: Arc::new(CommitQueue::default()),
         }
     }
 
@@ -337,33 +387,12 @@ impl SharedStore {
         f(&mut *guard)
     }
 
-    /// Queues `commit`, then commits it with every other queued cycle unless the holder of
-    /// the lock before us already did (it set our result while it held the lock).
+    /// Commits `commit` with every other station's cycle queued by the time its turn comes.
     fn group_commit(&self, commit: CycleCommit) -> Result<(), StoreError> {
-        let mine = Arc::new(QueuedCycle {
-            commit,
-            result: std::sync::OnceLock::new(),
-        });
-        self.queue
-            .lock()
-            .map_err(|_| poisoned())?
-            .push(Arc::clone(&mine));
-        let mut db = self.db.lock().map_err(|_| poisoned())?;
-        if let Some(done) = mine.result.get() {
-            return done.clone();
-        }
-        let batch = std::mem::take(&mut *self.queue.lock().map_err(|_| poisoned())?);
-        let commits: Vec<&CycleCommit> = batch.iter().map(|q| &q.commit).collect();
-        let results = db.commit_cycles(&commits);
-        for (queued, result) in batch.iter().zip(results) {
-            // set once: each cycle is in exactly one batch
-            let _ = queued.result.set(result);
-        }
-        drop(db);
-        mine.result
-            .get()
-            .cloned()
-            .unwrap_or_else(|| Err(StoreError("group commit lost a cycle".into())))
+        self.queue.commit(commit, |batch| match self.db.lock() {
+            Ok(mut db) => db.commit_cycles(batch),
+            Err(_) => batch.iter().map(|_| Err(poisoned())).collect(),
+        })
     }
 }
 
@@ -428,12 +457,12 @@ impl Store for SharedStore {
             Some(action) => {
                 self.with(|s| s.commit_cycle(session, cycle, next, alarms, Some(action)))
             }
-            None => self.group_commit(CycleCommit {
+            None => self.group_commit(CycleCommit::new(
                 session,
-                cycle: cycle.clone(),
-                next: next.clone(),
-                alarms: alarms.to_vec(),
-            }),
+                cycle.clone(),
+                next.clone(),
+                alarms.to_vec(),
+            )?),
         }
     }
     fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
