@@ -191,12 +191,7 @@ fn a_batch_fails_only_its_bad_cycle(open: Opener) -> Outcome {
         stored.msg.cycle = cycle;
         let mut next = session.trajectory.clone();
         next.cycle = cycle + 1;
-        CycleCommit {
-            session: session.id,
-            cycle: stored,
-            next,
-            alarms: Vec::new(),
-        }
+        CycleCommit::new(session.id, stored, next, Vec::new()).unwrap()
     };
     let batch = [
         commit(&mut store, "s1", 2),

@@ -22,8 +22,8 @@ use postgres::types::FromSql;
 use postgres::{Client, GenericClient, NoTls, Row};
 
 use super::{
-    AcceptedCycle, AlarmChange, AlarmEvent, AuditEntry, Effect, Fence, NewSession, Store,
-    StoreError, StoredSession,
+    AcceptedCycle, AlarmChange, AlarmEvent, AuditEntry, CycleJson, Effect, Fence, NewSession,
+    Store, StoreError, StoredSession,
 };
 use crate::protocol::{
     from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -633,6 +633,7 @@ impl Store for PgStore {
         alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
+        let json = CycleJson::encode(cycle, next)?;
         self.transaction(|tx, fence| {
             let epoch = check_session_lease(tx, fence, session)?;
             tx.execute(
@@ -643,10 +644,10 @@ impl Store for PgStore {
                     &session,
                     &(cycle.msg.cycle as i64),
                     &now(),
-                    &json(&cycle.msg)?,
+                    &json.cycle,
                     &cycle.learned,
                     &cycle.flag,
-                    &json(&cycle.metrics)?,
+                    &json.metrics,
                     &fence.map(Fence::instance),
                     &epoch,
                 ],
@@ -654,7 +655,7 @@ impl Store for PgStore {
             .map_err(err)?;
             tx.execute(
                 "INSERT INTO trajectories (session, cycle, at, payload) VALUES ($1, $2, $3, $4)",
-                &[&session, &(next.cycle as i64), &now(), &json(next)?],
+                &[&session, &(next.cycle as i64), &now(), &json.next],
             )
             .map_err(err)?;
             for e in alarms {

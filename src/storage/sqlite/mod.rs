@@ -11,8 +11,8 @@ mod migrate;
 mod patients;
 
 use super::{
-    AcceptedCycle, AlarmEvent, AuditEntry, CycleCommit, Effect, NewSession, Store, StoreError,
-    StoredSession,
+    AcceptedCycle, AlarmEvent, AuditEntry, CycleCommit, CycleJson, Effect, NewSession, Store,
+    StoreError, StoredSession,
 };
 use crate::protocol::{
     from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -175,6 +175,7 @@ fn insert_cycle(
     cycle: &AcceptedCycle,
     next: &TrajectoryMsg,
     alarms: &[AlarmEvent],
+    json: &CycleJson,
 ) -> Result<(), StoreError> {
     execute_cached(
         tx,
@@ -184,22 +185,17 @@ fn insert_cycle(
             session,
             cycle.msg.cycle as i64,
             now(),
-            serde_json::to_string(&cycle.msg).map_err(err)?,
+            json.cycle,
             cycle.learned,
             cycle.flag,
-            serde_json::to_string(&cycle.metrics).map_err(err)?,
+            json.metrics,
         ],
     )
     .map_err(err)?;
     execute_cached(
         tx,
         "INSERT INTO trajectories (session, cycle, at, payload) VALUES (?1, ?2, ?3, ?4)",
-        params![
-            session,
-            next.cycle as i64,
-            now(),
-            serde_json::to_string(next).map_err(err)?
-        ],
+        params![session, next.cycle as i64, now(), json.next],
     )
     .map_err(err)?;
     for e in alarms {
@@ -589,8 +585,9 @@ impl Store for SqliteStore {
         alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
+        let json = CycleJson::encode(cycle, next)?;
         let tx = self.conn.transaction().map_err(err)?;
-        insert_cycle(&tx, session, cycle, next, alarms)?;
+        insert_cycle(&tx, session, cycle, next, alarms, &json)?;
         if let Some((audit, effects)) = action {
             apply_action(&tx, audit, effects)?;
         }
@@ -607,12 +604,19 @@ impl Store for SqliteStore {
         };
         let results: Vec<_> = match batch {
             // alone in its transaction: it fails with it
-            [c] => vec![insert_cycle(&tx, c.session, &c.cycle, &c.next, &c.alarms)],
+            [c] => vec![insert_cycle(
+                &tx,
+                c.session,
+                &c.cycle,
+                &c.next,
+                &c.alarms,
+                c.json(),
+            )],
             _ => batch
                 .iter()
                 .map(|c| {
                     in_savepoint(&tx, |sp| {
-                        insert_cycle(sp, c.session, &c.cycle, &c.next, &c.alarms)
+                        insert_cycle(sp, c.session, &c.cycle, &c.next, &c.alarms, c.json())
                     })
                 })
                 .collect(),
