@@ -228,14 +228,14 @@ fn main() {
             return;
         }
         if wanted(1) {
-            let (cycle, trajectory) = run(1, 400).await;
-            bare_zenoh(400, cycle, trajectory).await;
+            let (cycle, trajectory) = run(1, 1000).await;
+            bare_zenoh(1000, cycle, trajectory).await;
         }
         if wanted(10) {
             run(10, 100).await;
         }
         if wanted(100) {
-            run(100, 20).await;
+            run(100, 60).await;
         }
     });
 }
