@@ -1,18 +1,21 @@
 //! Submit-to-reply latency of the station service over TCP loopback, and sustained throughput
 //! (`cargo bench --bench service`). NOILC, N + 1 = 71, every cycle committed to SQLite
 //! (WAL, synchronous = FULL) before the reply. Prints median and p99 per station count, and
-//! the same for a bare Zenoh query with the same payloads (the floor under the round trip).
+//! the same for a bare Zenoh query with the same payloads and for a bare commit of the same
+//! rows (the two floors under the round trip).
 
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
 
 use rehab_ilc::app::{App, ServeConfig};
+use rehab_ilc::limits::InputLimits;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{LawName, LawSpec};
 use rehab_ilc::protocol::TrajectoryMsg;
 use rehab_ilc::robot::run_cycle;
 use rehab_ilc::service::ZenohSettings;
-use rehab_ilc::station::{StationId, StationSpec};
+use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
+use rehab_ilc::storage::{SharedStore, SqliteStore, Store};
 
 async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> TrajectoryMsg {
     loop {
@@ -129,6 +132,51 @@ async fn bare_zenoh(queries: usize, cycle: String, trajectory: String) {
     server.close().await.unwrap();
 }
 
+/// The other floor under the station round trip: committing the same rows (one robot's
+/// cycle and the trajectory after it) through the store the stations use, one cycle per
+/// commit, nothing else done (SQLite, WAL, `synchronous = FULL`).
+fn bare_commit(commits: usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = SharedStore::new(SqliteStore::open(&dir.path().join("bare.db")).unwrap());
+    let device = InputLimits::paper();
+    let mut spec = StationSpec::new(StationId::parse("s0").unwrap(), "P-001");
+    spec.law = LawSpec::paper(LawName::Noilc);
+    let mut station = Station::open(
+        StationConfig::new(spec, &device).unwrap(),
+        &device,
+        &mut store,
+    )
+    .unwrap();
+    // one real cycle, stored by the station, is the template
+    let t = station.trajectory();
+    let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
+    station
+        .submit(&run_cycle(&mut patient, &t), &mut store)
+        .unwrap();
+    let session = store.active_session("s0").unwrap().unwrap();
+    let (mut cycle, mut next) = (session.cycles[0].clone(), session.trajectory);
+    let mut lat = Vec::with_capacity(commits);
+    for i in 0..commits + 20 {
+        cycle.msg.cycle += 1;
+        next.cycle += 1;
+        let start = Instant::now();
+        store
+            .commit_cycle(session.id, &cycle, &next, &[], None)
+            .unwrap();
+        // the first 20 warm the database up
+        if i >= 20 {
+            lat.push(start.elapsed().as_secs_f64());
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    println!(
+        "bare commit of the same rows (SQLite, synchronous = FULL): {} commits, latency median {:.3} ms, p99 {:.3} ms",
+        lat.len(),
+        percentile(&lat, 0.5) * 1e3,
+        percentile(&lat, 0.99) * 1e3,
+    );
+}
+
 /// CPU time this process has used so far [s] (user + system, from `/proc/self/stat`; Linux),
 /// to tell a run bound by the 2 cores from one bound by waiting (the commit's fsync).
 fn cpu_seconds() -> f64 {
@@ -214,7 +262,7 @@ fn main() {
     // `cargo test --benches` runs this with --bench absent: keep that quick
     let quick = !std::env::args().any(|a| a == "--bench");
     // `cargo bench --bench service -- 100` runs only the 100-station case, `-- 1` the one-station
-    // case and its bare-Zenoh baseline; no number runs them all
+    // case and its two baselines; no number runs them all
     let only: Vec<usize> = std::env::args().filter_map(|a| a.parse().ok()).collect();
     let wanted = |n: usize| only.is_empty() || only.contains(&n);
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -225,11 +273,13 @@ fn main() {
         if quick {
             let (cycle, trajectory) = run(2, 3).await;
             bare_zenoh(5, cycle, trajectory).await;
+            bare_commit(5);
             return;
         }
         if wanted(1) {
             let (cycle, trajectory) = run(1, 1000).await;
             bare_zenoh(1000, cycle, trajectory).await;
+            bare_commit(1000);
         }
         if wanted(10) {
             run(10, 100).await;
