@@ -185,18 +185,19 @@ fn a_batch_fails_only_its_bad_cycle(open: Opener) -> Outcome {
         let c = rehab_ilc::robot::run_cycle(&mut patient(5), &st.trajectory());
         first.push(st.submit(&c, &mut store).unwrap());
     }
-    let commit = |store: &mut SharedStore, id: &str, cycle: u64| {
+    // cycle `cycle` of station `id`, with the trajectory for cycle `next`
+    let commit = |store: &mut SharedStore, id: &str, cycle: u64, next_cycle: u64| {
         let session = store.active_session(id).unwrap().unwrap();
         let mut stored = session.cycles[0].clone();
         stored.msg.cycle = cycle;
         let mut next = session.trajectory.clone();
-        next.cycle = cycle + 1;
+        next.cycle = next_cycle;
         CycleCommit::new(session.id, stored, next, Vec::new()).unwrap()
     };
     let batch = [
-        commit(&mut store, "s1", 2),
-        commit(&mut store, "s1", 1),
-        commit(&mut store, "s2", 2),
+        commit(&mut store, "s1", 2, 3),
+        commit(&mut store, "s1", 1, 2),
+        commit(&mut store, "s2", 2, 3),
     ];
     let results = store.commit_cycles(&batch.iter().collect::<Vec<_>>());
     assert!(
@@ -205,8 +206,7 @@ fn a_batch_fails_only_its_bad_cycle(open: Opener) -> Outcome {
     );
     // alone in its batch: s2's cycle 3 whose next trajectory (for cycle 3) is already stored
     // fails after its cycle row was written, and leaves nothing behind
-    let mut lone = commit(&mut store, "s2", 3);
-    lone.next.cycle = 3;
+    let lone = commit(&mut store, "s2", 3, 3);
     let results = store.commit_cycles(&[&lone]);
     assert!(results.len() == 1 && results[0].is_err(), "{results:?}");
     drop(store);

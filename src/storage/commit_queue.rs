@@ -25,7 +25,8 @@ struct QueueState<T> {
 /// made at a time.
 pub(super) struct CommitQueue<T> {
     state: Mutex<QueueState<T>>,
-    /// Signalled when a commit is done: its cycles have their results, and the turn is free.
+    /// Signalled when a commit is done: its cycles have their results (unless it panicked:
+    /// then they get an error), and the turn is free.
     done: Condvar,
 }
 
@@ -34,9 +35,14 @@ struct Turn<'a, T>(&'a CommitQueue<T>);
 
 impl<T> Drop for Turn<'_, T> {
     fn drop(&mut self) {
-        if let Ok(mut s) = self.0.state.lock() {
-            s.committing = false;
-        }
+        // the flag is all this guards: free the turn even if the lock is poisoned
+        let mut s = self
+            .0
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        s.committing = false;
+        drop(s);
         self.0.done.notify_all();
     }
 }
@@ -73,13 +79,19 @@ impl<T> CommitQueue<T> {
         });
         let mut state = self.lock()?;
         state.pending.push(Arc::clone(&mine));
-        // unset and not committing: `mine` is still pending (a batch leaves `pending` only
-        // with the turn, and the turn is given back only after its results are set)
         while mine.result.get().is_none() && state.committing {
             state = self.done.wait(state).map_err(|_| super::poisoned())?;
         }
         if let Some(done) = mine.result.get() {
             return done.clone();
+        }
+        // unset and not committing: `mine` is still pending (a batch leaves `pending` only
+        // with the turn, and the turn is given back only after its results are set), unless
+        // the commit that took it panicked before it could set them
+        if !state.pending.iter().any(|q| Arc::ptr_eq(q, &mine)) {
+            return Err(StoreError(
+                "the commit holding this cycle failed (it panicked)".into(),
+            ));
         }
         state.committing = true;
         let batch = std::mem::take(&mut state.pending);
@@ -106,18 +118,33 @@ impl<T> CommitQueue<T> {
 mod tests {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     use std::sync::mpsc;
-    use std::time::Duration;
+    use std::time::{Duration, Instant};
 
     use super::*;
 
+    const PATIENCE: Duration = Duration::from_secs(10);
+
+    /// Waits until `queue` holds `n` pending items (fails after [`PATIENCE`]).
+    fn until_pending<T>(queue: &CommitQueue<T>, n: usize) {
+        let start = Instant::now();
+        while queue.lock().unwrap().pending.len() < n {
+            assert!(start.elapsed() < PATIENCE, "{n} items never queued");
+            std::thread::yield_now();
+        }
+    }
+
     /// Many threads at once: every item is committed exactly once, commits never overlap,
-    /// and each caller gets the result its own item was given (odd items fail here).
+    /// and each caller gets the result its own item was given (each failure names its item).
     #[test]
     fn every_item_is_committed_once_and_gets_its_own_result() {
         let queue = CommitQueue::<usize>::default();
         let committed = Mutex::new(Vec::new());
         let inside = AtomicBool::new(false);
         let batches = AtomicUsize::new(0);
+        let result_of = |i: usize| match i % 3 {
+            0 => Ok(()),
+            _ => Err(format!("item {i}")),
+        };
         std::thread::scope(|s| {
             for t in 0..16 {
                 let (queue, committed, inside, batches) = (&queue, &committed, &inside, &batches);
@@ -132,16 +159,10 @@ mod tests {
                             inside.store(false, Ordering::SeqCst);
                             batch
                                 .iter()
-                                .map(|i| match *i % 2 {
-                                    0 => Ok(()),
-                                    _ => Err(StoreError(format!("odd {i}"))),
-                                })
+                                .map(|i| result_of(**i).map_err(StoreError))
                                 .collect()
                         });
-                        match item % 2 {
-                            0 => assert!(result.is_ok()),
-                            _ => assert_eq!(result.map_err(|e| e.0), Err(format!("odd {item}"))),
-                        }
+                        assert_eq!(result.map_err(|e| e.0), result_of(item));
                     }
                 });
             }
@@ -171,13 +192,13 @@ mod tests {
         // a commit that says it is open (and how many it holds), then waits to be let go
         let held = |batch: &[&&str]| {
             open_tx.send(batch.len()).unwrap();
-            go.lock().unwrap().recv().unwrap();
+            go.lock().unwrap().recv_timeout(PATIENCE).unwrap();
             vec![Ok(()); batch.len()]
         };
         std::thread::scope(|s| {
             let queue = &queue;
             let first = s.spawn(|| queue.commit("first", held));
-            assert_eq!(open.recv().unwrap(), 1);
+            assert_eq!(open.recv_timeout(PATIENCE), Ok(1));
             // queued while "first" commits: the next commit takes both
             let a = s.spawn(|| queue.commit("a", held));
             let f = s.spawn(|| {
@@ -185,25 +206,18 @@ mod tests {
                 released_tx.send("f").unwrap();
                 r
             });
-            while queue.lock().unwrap().pending.len() < 2 {
-                std::thread::yield_now();
-            }
+            until_pending(queue, 2);
             go_tx.send(()).unwrap();
             assert!(first.join().unwrap().is_ok());
-            assert_eq!(open.recv().unwrap(), 2, "a and f in one commit");
+            assert_eq!(open.recv_timeout(PATIENCE), Ok(2), "a and f in one commit");
             // queued while that commit is made: its commit needs f released first
             let b = s.spawn(|| {
                 queue.commit("b", |batch| {
-                    let seen = released
-                        .lock()
-                        .unwrap()
-                        .recv_timeout(Duration::from_secs(10));
+                    let seen = released.lock().unwrap().recv_timeout(PATIENCE);
                     vec![seen.map(|_| ()).map_err(|e| StoreError(e.to_string())); batch.len()]
                 })
             });
-            while queue.lock().unwrap().pending.is_empty() {
-                std::thread::yield_now();
-            }
+            until_pending(queue, 1);
             go_tx.send(()).unwrap();
             assert!(a.join().unwrap().is_ok());
             assert!(f.join().unwrap().is_ok());
@@ -214,29 +228,55 @@ mod tests {
         });
     }
 
-    /// A commit that panics gives the turn back: the cycles queued behind it are committed,
-    /// no one waits for ever.
+    /// A commit that panics gives the turn back: the other cycle it held gets an error (not
+    /// a hang), the cycle queued behind it is committed, and the queue stays usable.
     #[test]
     fn a_panicking_commit_hands_the_turn_on() {
         let queue = CommitQueue::<u8>::default();
         let (open_tx, open) = mpsc::channel::<()>();
         let (go_tx, go) = mpsc::channel::<()>();
+        let go = Mutex::new(go);
+        let (panic_open_tx, panic_open) = mpsc::channel::<usize>();
+        let (panic_go_tx, panic_go) = mpsc::channel::<()>();
+        let panic_go = Mutex::new(panic_go);
+        let panicking = |batch: &[&u8]| -> Vec<Result<(), StoreError>> {
+            panic_open_tx.send(batch.len()).unwrap();
+            panic_go.lock().unwrap().recv_timeout(PATIENCE).unwrap();
+            panic!("backend panicked");
+        };
         std::thread::scope(|s| {
             let queue = &queue;
-            let panicking = s.spawn(move || {
-                queue.commit(1, |_| {
+            let first = s.spawn(|| {
+                queue.commit(0, |b| {
                     open_tx.send(()).unwrap();
-                    go.recv().unwrap();
-                    panic!("backend panicked");
+                    go.lock().unwrap().recv_timeout(PATIENCE).unwrap();
+                    vec![Ok(()); b.len()]
                 })
             });
-            open.recv().unwrap();
-            let behind = s.spawn(move || queue.commit(2, |b| vec![Ok(()); b.len()]));
-            std::thread::sleep(Duration::from_millis(50));
+            open.recv_timeout(PATIENCE).unwrap();
+            // 1 and 2 are committed together by whichever takes the turn; that commit panics
+            let one = s.spawn(|| queue.commit(1, panicking));
+            let two = s.spawn(|| queue.commit(2, panicking));
+            until_pending(queue, 2);
             go_tx.send(()).unwrap();
-            assert!(panicking.join().is_err(), "the panic reaches its caller");
+            assert!(first.join().unwrap().is_ok());
+            assert_eq!(panic_open.recv_timeout(PATIENCE), Ok(2));
+            let behind = s.spawn(|| queue.commit(3, |b| vec![Ok(()); b.len()]));
+            until_pending(queue, 1);
+            panic_go_tx.send(()).unwrap();
+            let (one, two) = (one.join(), two.join());
+            let panicked = [&one, &two].iter().filter(|r| r.is_err()).count();
+            assert_eq!(
+                panicked, 1,
+                "the panic reaches the caller that made the commit"
+            );
+            let other = [one, two].into_iter().find_map(Result::ok).unwrap();
+            assert!(
+                other.is_err(),
+                "the other cycle of that commit gets an error"
+            );
             assert!(behind.join().unwrap().is_ok());
         });
-        assert!(queue.commit(3, |b| vec![Ok(()); b.len()]).is_ok());
+        assert!(queue.commit(4, |b| vec![Ok(()); b.len()]).is_ok());
     }
 }

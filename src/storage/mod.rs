@@ -285,18 +285,13 @@ pub trait Store: Send {
 /// One cycle to commit, owned: what [`Store::commit_cycle`] stores when no audited action
 /// comes with it, queued for a group commit ([`SharedStore`]). Its rows' JSON is encoded when
 /// it is made, by the station's own thread, so that the commit every station waits for only
-/// writes.
+/// writes. Read-only once made (the JSON cannot fall out of step with the fields).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CycleCommit {
-    /// Session id.
-    pub session: i64,
-    /// The accepted cycle.
-    pub cycle: AcceptedCycle,
-    /// The trajectory issued after it.
-    pub next: TrajectoryMsg,
-    /// The alarm events it caused.
-    pub alarms: Vec<AlarmEvent>,
-    /// The JSON of `cycle` and `next` (made by [`CycleCommit::new`], so never out of step).
+    session: i64,
+    cycle: AcceptedCycle,
+    next: TrajectoryMsg,
+    alarms: Vec<AlarmEvent>,
     json: CycleJson,
 }
 
@@ -317,6 +312,26 @@ impl CycleCommit {
             alarms,
             json,
         })
+    }
+
+    /// Session id.
+    pub fn session(&self) -> i64 {
+        self.session
+    }
+
+    /// The accepted cycle.
+    pub fn cycle(&self) -> &AcceptedCycle {
+        &self.cycle
+    }
+
+    /// The trajectory issued after it.
+    pub fn next(&self) -> &TrajectoryMsg {
+        &self.next
+    }
+
+    /// The alarm events it caused.
+    pub fn alarms(&self) -> &[AlarmEvent] {
+        &self.alarms
     }
 
     /// The JSON its rows hold.
@@ -358,8 +373,8 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 /// writers queue in order instead of colliding on the backend's own locks (SQLite's busy
 /// handler sleeps up to 100 ms). The backend is chosen by the composition root.
 ///
-/// Cycle commits are grouped (`commit_queue.rs`): a station's cycle joins a queue, and the
-/// first queued station whose turn comes commits every queued cycle with
+/// Cycle commits are grouped (`commit_queue.rs`): a station's cycle joins a queue, and a
+/// station that finds no commit being made commits every queued cycle with
 /// [`Store::commit_cycles`] (one durable commit for all of them) and hands each its own
 /// result. A caller returns only once the commit holding its cycle is durable, so "committed
 /// before the reply" holds for every station; while one commit is flushed, the next batch

@@ -22,8 +22,8 @@ use postgres::types::FromSql;
 use postgres::{Client, GenericClient, NoTls, Row};
 
 use super::{
-    AcceptedCycle, AlarmChange, AlarmEvent, AuditEntry, CycleJson, Effect, Fence, NewSession,
-    Store, StoreError, StoredSession,
+    AcceptedCycle, AlarmChange, AlarmEvent, AuditEntry, CycleCommit, CycleJson, Effect, Fence,
+    NewSession, Store, StoreError, StoredSession,
 };
 use crate::protocol::{
     from_wire_name, wire_name, CycleMetrics, CycleMsg, LearningState, TrajectoryMsg,
@@ -240,6 +240,46 @@ fn insert_trajectory(
     )
     .map(|_| ())
     .map_err(err)
+}
+
+/// The rows of an accepted cycle, the trajectory issued after it and its alarm events, under
+/// the session's lease.
+fn insert_cycle(
+    tx: &mut impl GenericClient,
+    fence: Option<&Fence>,
+    session: i64,
+    cycle: &AcceptedCycle,
+    next: &TrajectoryMsg,
+    alarms: &[AlarmEvent],
+    json: &CycleJson,
+) -> Result<(), StoreError> {
+    let epoch = check_session_lease(tx, fence, session)?;
+    tx.execute(
+        "INSERT INTO cycles
+         (session, cycle, at, payload, learned, flag, metrics, instance, epoch)
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+        &[
+            &session,
+            &(cycle.msg.cycle as i64),
+            &now(),
+            &json.cycle,
+            &cycle.learned,
+            &cycle.flag,
+            &json.metrics,
+            &fence.map(Fence::instance),
+            &epoch,
+        ],
+    )
+    .map_err(err)?;
+    tx.execute(
+        "INSERT INTO trajectories (session, cycle, at, payload) VALUES ($1, $2, $3, $4)",
+        &[&session, &(next.cycle as i64), &now(), &json.next],
+    )
+    .map_err(err)?;
+    for e in alarms {
+        insert_alarm(tx, e)?;
+    }
+    Ok(())
 }
 
 fn insert_alarm(tx: &mut impl GenericClient, e: &AlarmEvent) -> Result<(), StoreError> {
@@ -635,36 +675,32 @@ impl Store for PgStore {
     ) -> Result<(), StoreError> {
         let json = CycleJson::encode(cycle, next)?;
         self.transaction(|tx, fence| {
-            let epoch = check_session_lease(tx, fence, session)?;
-            tx.execute(
-                "INSERT INTO cycles
-                 (session, cycle, at, payload, learned, flag, metrics, instance, epoch)
-                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
-                &[
-                    &session,
-                    &(cycle.msg.cycle as i64),
-                    &now(),
-                    &json.cycle,
-                    &cycle.learned,
-                    &cycle.flag,
-                    &json.metrics,
-                    &fence.map(Fence::instance),
-                    &epoch,
-                ],
-            )
-            .map_err(err)?;
-            tx.execute(
-                "INSERT INTO trajectories (session, cycle, at, payload) VALUES ($1, $2, $3, $4)",
-                &[&session, &(next.cycle as i64), &now(), &json.next],
-            )
-            .map_err(err)?;
-            for e in alarms {
-                insert_alarm(tx, e)?;
-            }
+            insert_cycle(tx, fence, session, cycle, next, alarms, &json)?;
             if let Some((audit, effects)) = action {
                 apply_action(tx, fence, audit, effects)?;
             }
             Ok(())
         })
+    }
+
+    /// One transaction per cycle (no group commit here), with the JSON encoded when the
+    /// cycle was queued.
+    fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
+        batch
+            .iter()
+            .map(|c| {
+                self.transaction(|tx, fence| {
+                    insert_cycle(
+                        tx,
+                        fence,
+                        c.session(),
+                        c.cycle(),
+                        c.next(),
+                        c.alarms(),
+                        c.json(),
+                    )
+                })
+            })
+            .collect()
     }
 }

@@ -606,17 +606,17 @@ impl Store for SqliteStore {
             // alone in its transaction: it fails with it
             [c] => vec![insert_cycle(
                 &tx,
-                c.session,
-                &c.cycle,
-                &c.next,
-                &c.alarms,
+                c.session(),
+                c.cycle(),
+                c.next(),
+                c.alarms(),
                 c.json(),
             )],
             _ => batch
                 .iter()
                 .map(|c| {
                     in_savepoint(&tx, |sp| {
-                        insert_cycle(sp, c.session, &c.cycle, &c.next, &c.alarms, c.json())
+                        insert_cycle(sp, c.session(), c.cycle(), c.next(), c.alarms(), c.json())
                     })
                 })
                 .collect(),
