@@ -120,12 +120,10 @@ async fn bare_zenoh(queries: usize, cycle: String, trajectory: String) {
             lat.push(start.elapsed().as_secs_f64());
         }
     }
-    lat.sort_by(f64::total_cmp);
-    println!(
-        "bare Zenoh query (same payloads, nothing computed): {} queries, latency median {:.3} ms, p99 {:.3} ms",
-        lat.len(),
-        percentile(&lat, 0.5) * 1e3,
-        percentile(&lat, 0.99) * 1e3,
+    print_floor(
+        "bare Zenoh query (same payloads, nothing computed)",
+        "queries",
+        lat,
     );
     client.close().await.unwrap();
     answering.abort();
@@ -168,9 +166,18 @@ fn bare_commit(commits: usize) {
             lat.push(start.elapsed().as_secs_f64());
         }
     }
+    print_floor(
+        "bare commit of the same rows (SQLite, synchronous = FULL)",
+        "commits",
+        lat,
+    );
+}
+
+/// Prints a floor's latencies [s]: `<what>: <n> <unit>, latency median .. ms, p99 .. ms`.
+fn print_floor(what: &str, unit: &str, mut lat: Vec<f64>) {
     lat.sort_by(f64::total_cmp);
     println!(
-        "bare commit of the same rows (SQLite, synchronous = FULL): {} commits, latency median {:.3} ms, p99 {:.3} ms",
+        "{what}: {} {unit}, latency median {:.3} ms, p99 {:.3} ms",
         lat.len(),
         percentile(&lat, 0.5) * 1e3,
         percentile(&lat, 0.99) * 1e3,
