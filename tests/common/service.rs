@@ -10,7 +10,7 @@ use rehab_ilc::accounts::{self, Role};
 use rehab_ilc::app::{App, ServeConfig, DATABASE};
 use rehab_ilc::dashboard::DashboardSettings;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{ErrorMsg, TrajectoryMsg};
+use rehab_ilc::protocol::{ErrorCode, ErrorMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_cycle, RobotOptions};
 use rehab_ilc::service::ZenohSettings;
 
@@ -104,14 +104,21 @@ pub async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Opti
 }
 
 /// The trajectory a robot fetches now over Zenoh (a query naming no robot: served while the
-/// station is bound to none).
+/// station is bound to none). A robot that has just finished is still bound until its
+/// liveliness token's removal reaches the service, so `station_busy` is asked again for up
+/// to 10 s; any other refusal panics at once.
 pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
-    serde_json::from_str(
-        &get(s, &format!("rehab/{station}/trajectory"), None)
-            .await
-            .unwrap(),
-    )
-    .unwrap()
+    let key = format!("rehab/{station}/trajectory");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        match get(s, &key, None).await {
+            Ok(payload) => return serde_json::from_str(&payload).unwrap(),
+            Err(e) if e.code == ErrorCode::StationBusy && Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            Err(e) => panic!("{key} refused: {e:?}"),
+        }
+    }
 }
 
 /// The trajectory the robot `robot` (as it names itself) fetches now over Zenoh.
