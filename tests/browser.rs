@@ -10,7 +10,9 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::service::{add_account, config, get, robot, session, trajectory_as, Running};
+use common::service::{
+    add_account, config, get, robot, session, trajectory_as, until_unbound, Running,
+};
 use fantoccini::{Client, ClientBuilder, Locator};
 use rehab_ilc::accounts::Role;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
@@ -339,6 +341,8 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     // a reading above the moment threshold: halted by the system, a red alarm with an
     // Acknowledge button; the therapist acknowledges it, attributably
     robot_task.abort();
+    // its token gone while the station is halted: no `robot_offline` alarm after the resume
+    until_unbound(&run.service, "station-1").await;
     click(&c, "btn-resume").await;
     wait_text(&c, "#state", "resumed", |t| t != "halted").await;
     let mut reading = None;

@@ -38,11 +38,11 @@ async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped
         .await
         .unwrap();
     // the robot's session ended mid-session (3 cycles done): offline, with an alarm
-    let st = status_until(&s, "offline", |st| !st.robot_online).await;
-    assert!(
-        st.alarms.iter().any(|a| a.code == AlarmCode::RobotOffline),
-        "{st:?}"
-    );
+    // (offline alone is also what a station shows before the robot's token has reached it)
+    let st = status_until(&s, "offline with an alarm", |st| {
+        !st.robot_online && st.alarms.iter().any(|a| a.code == AlarmCode::RobotOffline)
+    })
+    .await;
     assert_eq!(st.cycle, 4);
     // it reconnects and continues at cycle 4; the alarm clears
     let before = trajectory(&s, "s1").await;
@@ -54,6 +54,8 @@ async fn a_robot_lost_mid_session_raises_an_alarm_and_continues_where_it_stopped
         "continues from the pending trajectory"
     );
     assert_eq!(report.trajectories.last().unwrap().cycle, 6);
+    // the next robot is admitted once this one's token is gone and the station is unbound
+    status_until(&s, "unbound", |st| st.robot.is_none()).await;
     let online = async {
         // while a robot is connected, the alarm is gone
         let mut opts = robot("s1", KneeType::Normal, 1, 5, port);

@@ -92,8 +92,12 @@ impl Robot {
     }
 }
 
+/// The station's status once it satisfies `ok`, waiting up to 15 s: a robot that opened its
+/// session while the service was down reconnects on Zenoh's back-off (gaps growing to 4 s)
+/// before its token can reach the station.
 async fn status_until(run: &Running, what: &str, ok: impl Fn(&StatusMsg) -> bool) -> StatusMsg {
-    for _ in 0..250 {
+    let deadline = std::time::Instant::now() + Duration::from_secs(15);
+    while std::time::Instant::now() < deadline {
         let st = run.service.station("s1").unwrap().view().status;
         if ok(&st) {
             return st;

@@ -5,7 +5,7 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
-use common::service::{config, get, offline, restart, robot, session, start};
+use common::service::{config, get, offline, restart, robot, session, start, until_unbound};
 
 use rehab_ilc::plant::KneeType;
 use rehab_ilc::protocol::{AlarmCode, CycleMsg, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg};
@@ -18,6 +18,19 @@ async fn status(s: &zenoh::Session, station: &str) -> StatusMsg {
             .unwrap(),
     )
     .unwrap()
+}
+
+/// Whether `station`'s status over Zenoh satisfies `ok` within 10 s (a liveliness token's
+/// appearance or removal reaches the station some time after it is declared).
+async fn status_within(s: &zenoh::Session, station: &str, ok: impl Fn(&StatusMsg) -> bool) -> bool {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while std::time::Instant::now() < deadline {
+        if ok(&status(s, station).await) {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    false
 }
 
 fn cycles_in_db(dir: &Path) -> i64 {
@@ -157,15 +170,10 @@ async fn robot_presence_follows_its_liveliness_token() {
         .declare_token(format!("rehab/s1/robot/{}", robot.zid()))
         .await
         .unwrap();
-    let mut online = false;
-    for _ in 0..100 {
-        online = status(&s, "s1").await.robot_online;
-        if online {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(online, "robot never appeared");
+    assert!(
+        status_within(&s, "s1", |st| st.robot_online).await,
+        "robot never appeared"
+    );
     // the service's own token is visible too
     let replies = s.liveliness().get("rehab/service/*").await.unwrap();
     let found = replies.recv_async().await.unwrap();
@@ -174,15 +182,10 @@ async fn robot_presence_follows_its_liveliness_token() {
         "rehab/service/main"
     );
     token.undeclare().await.unwrap();
-    let mut offline_again = false;
-    for _ in 0..100 {
-        if !status(&s, "s1").await.robot_online {
-            offline_again = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(offline_again, "robot never disappeared");
+    assert!(
+        status_within(&s, "s1", |st| !st.robot_online).await,
+        "robot never disappeared"
+    );
     robot.close().await.unwrap();
     s.close().await.unwrap();
     service.close().await;
@@ -246,6 +249,9 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
     run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
         .await
         .unwrap();
+    // closed before the robot's token is seen gone, the service would keep it bound (stored)
+    // across the restart, and refuse the next robot `station_busy` until a therapist releases it
+    until_unbound(&service, "tight").await;
     let before = service.station("tight").unwrap().view().trajectory;
     let peak = before.alpha.iter().fold(0.0_f64, |m, a| m.max(a.abs()));
     assert!(
@@ -273,21 +279,10 @@ async fn tightened_limits_after_a_restart_reissue_the_pending_trajectory_within_
         .alarms
         .iter()
         .any(|a| a.code == AlarmCode::TrajectoryReissued));
-    // and the robot keeps going within the new limits (a new robot session right after the
-    // restart can be refused `station_busy` until the station has seen the old robot is gone
-    // and the new one present: a known race of the binding, asked again here)
-    let mut attempts = 0;
-    let report = loop {
-        match run_robot(&robot("tight", KneeType::Varus, 2, 1, port)).await {
-            Err(rehab_ilc::robot::RobotError::Refused(e))
-                if e.code == rehab_ilc::protocol::ErrorCode::StationBusy && attempts < 20 =>
-            {
-                attempts += 1;
-                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-            }
-            other => break other.unwrap(),
-        }
-    };
+    // and the robot keeps going within the new limits
+    let report = run_robot(&robot("tight", KneeType::Varus, 2, 1, port))
+        .await
+        .unwrap();
     for t in &report.trajectories {
         assert!(
             t.alpha.iter().all(|a| a.abs() <= 0.5 + 1e-9),

@@ -86,12 +86,17 @@ impl Service {
                 .map_err(zerr)?;
             tasks.push(hold(queryable));
         }
+        // the stations hosted at the start have their own queryables before `start` returns,
+        // so that no query of a client opened after it is answered by both queryables
+        let (declared_first, first_pass) = tokio::sync::oneshot::channel();
         tasks.push(tokio::spawn(follow_hosted(
             session.clone(),
             prefix.clone(),
             stations.clone(),
             declared,
+            declared_first,
         )));
+        let _ = first_pass.await;
 
         let robots = session
             .liveliness()
@@ -219,13 +224,16 @@ fn catch_all(
 
 /// Declares the queryables of every station hosted here, `complete` so that Zenoh routes a
 /// station's queries to its one owner, and publishes its status on every change; undeclares
-/// them when the station leaves.
+/// them when the station leaves. Sends `first_pass` once the stations hosted when it starts
+/// are declared.
 async fn follow_hosted(
     session: zenoh::Session,
     prefix: String,
     stations: StationHost,
     answered: Declared,
+    first_pass: tokio::sync::oneshot::Sender<()>,
 ) {
+    let mut first_pass = Some(first_pass);
     let mut hosted = stations.watch_hosted();
     let mut declared: BTreeMap<String, Vec<JoinHandle<()>>> = BTreeMap::new();
     loop {
@@ -256,6 +264,9 @@ async fn follow_hosted(
                     tracing::error!(station = %id, error = %e, "queryables not declared");
                 }
             }
+        }
+        if let Some(done) = first_pass.take() {
+            let _ = done.send(());
         }
         if hosted.changed().await.is_err() {
             return;

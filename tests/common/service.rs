@@ -121,6 +121,28 @@ pub async fn trajectory(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
     }
 }
 
+/// Waits (up to 10 s) until `station` of `app` is bound to no robot: a robot that has just
+/// finished stays bound until its liveliness token's removal reaches the station, and a
+/// service closed before that keeps the binding (stored) across its restart.
+pub async fn until_unbound(app: &App, station: &str) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let status = app
+            .station(station)
+            .expect("a hosted station")
+            .view()
+            .status;
+        if status.robot.is_none() {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{station} stays bound: {status:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// The trajectory the robot `robot` (as it names itself) fetches now over Zenoh.
 pub async fn trajectory_as(s: &zenoh::Session, station: &str, robot: &str) -> TrajectoryMsg {
     let replies = s
