@@ -588,6 +588,83 @@ async fn failed_logins_are_rate_limited_and_cli_accounts_log_in() {
     run.stop().await;
 }
 
+/// `n` logins sent at once (`attempts[i]` = (account, password)), from one address; the
+/// status of each.
+async fn concurrent_logins(base: &str, attempts: &[(&str, &str)]) -> Vec<StatusCode> {
+    let client = http();
+    let sends = attempts.iter().map(|(name, password)| {
+        client
+            .post(format!("{base}/login"))
+            .form(&[("name", *name), ("password", *password)])
+            .send()
+    });
+    futures_util::future::join_all(sends)
+        .await
+        .into_iter()
+        .map(|r| r.unwrap().status())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_logins_check_no_more_passwords_than_the_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "ada", Role::Admin, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let base = run.base.clone();
+
+    // 40 at once for one account from one address, the right password the 31st
+    let attempts: Vec<(&str, &str)> = (0..40)
+        .map(|i| ("ada", if i == 30 { PASSWORD } else { "wrong password" }))
+        .collect();
+    let answers = concurrent_logins(&base, &attempts).await;
+    // a checked password answers 401 (wrong) or 303 (logged in); the rest were locked out
+    // before any hash: 429
+    let checked = answers
+        .iter()
+        .filter(|s| matches!(**s, StatusCode::UNAUTHORIZED | StatusCode::SEE_OTHER))
+        .count();
+    let locked = answers
+        .iter()
+        .filter(|s| **s == StatusCode::TOO_MANY_REQUESTS)
+        .count();
+    assert!(
+        checked <= MAX_FAILURES,
+        "{checked} passwords checked: {answers:?}"
+    );
+    assert_eq!(checked + locked, 40, "{answers:?}");
+    if answers[30] != StatusCode::SEE_OTHER {
+        // no session was won by the burst: the account is locked now
+        assert!(!answers.contains(&StatusCode::SEE_OTHER), "{answers:?}");
+        assert_eq!(
+            log_in(&base, "ada", PASSWORD).await.err(),
+            Some(StatusCode::TOO_MANY_REQUESTS)
+        );
+    }
+    run.stop().await;
+
+    // 25 at once from one address across 5 accounts: the address's limit bounds them all
+    let dir = tempfile::tempdir().unwrap();
+    let names = ["a1", "a2", "a3", "a4", "a5"];
+    for n in names {
+        add_account(dir.path(), n, Role::Viewer, PASSWORD);
+    }
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let attempts: Vec<(&str, &str)> = (0..25).map(|i| (names[i % 5], "wrong password")).collect();
+    let answers = concurrent_logins(&run.base, &attempts).await;
+    let checked = answers
+        .iter()
+        .filter(|s| **s == StatusCode::UNAUTHORIZED)
+        .count();
+    assert!(
+        checked <= MAX_FAILURES,
+        "{checked} passwords checked: {answers:?}"
+    );
+    assert!(answers
+        .iter()
+        .all(|s| matches!(*s, StatusCode::UNAUTHORIZED | StatusCode::TOO_MANY_REQUESTS)));
+    run.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn admins_manage_accounts_and_a_deleted_account_is_logged_out() {
     let dir = tempfile::tempdir().unwrap();

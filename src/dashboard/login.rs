@@ -2,7 +2,8 @@
 //! session cookie; logout ends the login and clears it.
 
 use std::net::SocketAddr;
-use std::time::Instant;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use axum::extract::{ConnectInfo, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
@@ -13,7 +14,7 @@ use serde::Deserialize;
 use super::auth::{blocking, cookie_token, csrf_ok, ApiError, Caller, COOKIE};
 use super::pages;
 use super::Dashboard;
-use crate::accounts::{self, AccountError, LOGIN_SECONDS, WINDOW};
+use crate::accounts::{self, AccountError, LoginLimiter, LOGIN_SECONDS, WINDOW};
 use crate::storage::AccountStore;
 
 /// The login form (any other field is refused, 422).
@@ -52,23 +53,24 @@ pub async fn login(
         _ => peer.ip().to_string(),
     };
     let name = form.name.trim().to_string();
-    let keys = |name: &str| [format!("user:{name}"), format!("ip:{ip}")];
-    let checked = {
-        let k = keys(&name);
-        match state.limiter.lock() {
-            Ok(mut l) => l.check(&[&k[0], &k[1]], Instant::now()),
-            Err(_) => Ok(()),
-        }
+    // counted before anything is hashed, under the limiter's lock (see `accounts::limiter`)
+    let attempt =
+        match Attempting::begin(&state.limiter, [format!("user:{name}"), format!("ip:{ip}")]) {
+            Ok(a) => a,
+            Err(wait) => {
+                tracing::warn!(user = %name, client = %ip, wait_s = wait.as_secs(), "login locked");
+                let mut r = pages::login_html(Some(&locked_message(wait))).into_response();
+                *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
+                if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
+                    r.headers_mut().insert(header::RETRY_AFTER, v);
+                }
+                return r;
+            }
+        };
+    // each check is an Argon2 hash of about 19 MiB: a bounded number run at once
+    let Ok(_permit) = state.hashing.acquire().await else {
+        return ApiError::Internal("login checks closed".into()).into_response();
     };
-    if let Err(wait) = checked {
-        tracing::warn!(user = %name, client = %ip, wait_s = wait.as_secs(), "login locked");
-        let mut r = pages::login_html(Some(&locked_message(wait))).into_response();
-        *r.status_mut() = StatusCode::TOO_MANY_REQUESTS;
-        if let Ok(v) = HeaderValue::from_str(&wait.as_secs().max(1).to_string()) {
-            r.headers_mut().insert(header::RETRY_AFTER, v);
-        }
-        return r;
-    }
     let mut store = state.store.clone();
     let (n, p) = (name.clone(), form.password);
     let result = blocking(move || match accounts::log_in(&mut store, &n, &p) {
@@ -92,10 +94,8 @@ pub async fn login(
             r
         }
         Ok(Attempt::Wrong) => {
-            let k = keys(&name);
-            if let Ok(mut l) = state.limiter.lock() {
-                l.fail(&[&k[0], &k[1]], Instant::now());
-            }
+            let k = attempt.keys.clone();
+            attempt.end(true);
             // stored before the reply, so that a restart does not reset the count
             let mut store = state.store.clone();
             let stored = blocking(move || {
@@ -119,6 +119,44 @@ pub async fn login(
             r
         }
         Err(e) => e.into_response(),
+    }
+}
+
+/// A login attempt the limiter admitted: counted against its keys until it ends, as a
+/// failure ([`Attempting::end`] with `true`) or not (success, refusal, error, or dropped).
+struct Attempting {
+    limiter: Arc<Mutex<LoginLimiter>>,
+    keys: [String; 2],
+    ended: bool,
+}
+
+impl Attempting {
+    fn begin(limiter: &Arc<Mutex<LoginLimiter>>, keys: [String; 2]) -> Result<Self, Duration> {
+        let mut l = limiter.lock().unwrap_or_else(PoisonError::into_inner);
+        l.begin(&[&keys[0], &keys[1]], Instant::now())?;
+        Ok(Self {
+            limiter: limiter.clone(),
+            keys,
+            ended: false,
+        })
+    }
+
+    fn end(mut self, failed: bool) {
+        self.finish(failed);
+    }
+
+    fn finish(&mut self, failed: bool) {
+        if std::mem::replace(&mut self.ended, true) {
+            return;
+        }
+        let mut l = self.limiter.lock().unwrap_or_else(PoisonError::into_inner);
+        l.end(&[&self.keys[0], &self.keys[1]], failed, Instant::now());
+    }
+}
+
+impl Drop for Attempting {
+    fn drop(&mut self) {
+        self.finish(false);
     }
 }
 

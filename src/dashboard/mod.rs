@@ -80,12 +80,18 @@ impl DashboardSettings {
 /// Largest request body [bytes]: every valid request is far smaller.
 pub const MAX_BODY_BYTES: usize = 64 << 10;
 
+/// Most password checks (Argon2id, about 19 MiB and tens of milliseconds each) run at once;
+/// further logins wait for a place, counted already by the limiter.
+pub const MAX_HASHING: usize = 4;
+
 /// What the handlers share.
 #[derive(Clone)]
 pub struct Dashboard {
     stations: StationHost,
     store: SharedStore,
     limiter: Arc<Mutex<LoginLimiter>>,
+    /// Password checks (Argon2, about 19 MiB each) running at once.
+    hashing: Arc<tokio::sync::Semaphore>,
     secure_cookie: bool,
     trust_forwarded_for: bool,
     peers: Option<forward::Peers>,
@@ -121,6 +127,7 @@ impl Dashboard {
             store,
             stations,
             limiter: Arc::new(Mutex::new(limiter)),
+            hashing: Arc::new(tokio::sync::Semaphore::new(MAX_HASHING)),
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
             peers: None,
