@@ -16,6 +16,13 @@ use crate::signal::{deinterleave, interleave};
 pub struct RobotOptions {
     /// Station id.
     pub station: String,
+    /// The robot's id: its liveliness token's last chunk and the attachment of every query.
+    /// Stable across the robot's restarts, so that the station it is bound to serves it again
+    /// (`proto/README.md`, "Robot ids"); [`default_robot_id`] by default.
+    pub robot_id: String,
+    /// While the station serves another robot (`station_busy`), keep asking with a back-off
+    /// (one log line per wait) instead of giving up.
+    pub wait_while_busy: bool,
     /// Simulated patient.
     pub knee: KneeType,
     /// Cycles to run (accepted submissions) before exiting.
@@ -30,6 +37,19 @@ pub struct RobotOptions {
     pub zenoh: ZenohSettings,
     /// How long to keep retrying while the service does not answer.
     pub patience: Duration,
+    /// Called with every trajectory as it is received (the first from `trajectory`, then
+    /// the answer to each accepted cycle): what the service has acknowledged so far.
+    pub on_trajectory: Option<TrajectoryObserver>,
+}
+
+/// A callback for every trajectory a robot receives ([`RobotOptions::on_trajectory`]).
+#[derive(Clone)]
+pub struct TrajectoryObserver(pub std::sync::Arc<dyn Fn(&TrajectoryMsg) + Send + Sync>);
+
+impl std::fmt::Debug for TrajectoryObserver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TrajectoryObserver")
+    }
 }
 
 /// What a robot run did.
@@ -61,6 +81,9 @@ pub enum RobotError {
     /// An answer that is not a trajectory.
     #[error("bad answer: {0}")]
     BadAnswer(String),
+    /// The options cannot be used (a robot id outside the pattern, say).
+    #[error("options: {0}")]
+    Options(String),
 }
 
 /// Samples per live message of the running cycle (0.5 s at 0.1 s).
@@ -77,14 +100,12 @@ enum Answer {
 
 async fn request(
     session: &zenoh::Session,
+    robot: &str,
     key: &str,
     payload: Option<String>,
 ) -> Result<Answer, RobotError> {
-    // the robot names itself (its session id, as in its liveliness token) on every query
-    let mut get = session
-        .get(key)
-        .attachment(robot_id(session))
-        .timeout(REQUEST_TIMEOUT);
+    // the robot names itself (its id, as in its liveliness token) on every query
+    let mut get = session.get(key).attachment(robot).timeout(REQUEST_TIMEOUT);
     if let Some(p) = payload {
         get = get.payload(p);
     }
@@ -111,6 +132,7 @@ async fn request(
 /// Asks until an answer comes or the patience runs out; counts the retries.
 async fn request_patiently(
     session: &zenoh::Session,
+    robot: &str,
     key: &str,
     payload: Option<String>,
     patience: Duration,
@@ -118,7 +140,7 @@ async fn request_patiently(
 ) -> Result<TrajectoryMsg, RobotError> {
     let start = Instant::now();
     loop {
-        match request(session, key, payload.clone()).await? {
+        match request(session, robot, key, payload.clone()).await? {
             Answer::Trajectory(t) => return Ok(t),
             // a fault of the service, not of the cycle (`proto/README.md`): send it again
             Answer::Refused(e) if matches!(e.code, ErrorCode::Storage | ErrorCode::Internal) => {
@@ -143,18 +165,67 @@ async fn request_patiently(
 /// Runs the robot: declare presence, fetch the trajectory, then per cycle run it on the
 /// simulated patient and submit what was applied and measured; the reply is the next one.
 pub async fn run_robot(opts: &RobotOptions) -> Result<RobotReport, RobotError> {
+    crate::station::check_robot_id(&opts.robot_id)
+        .map_err(|e| RobotError::Options(format!("robot id: {e}")))?;
     let cfg = opts.zenoh.to_zenoh().map_err(RobotError::Zenoh)?;
     let session = zenoh::open(cfg)
         .await
         .map_err(|e| RobotError::Zenoh(e.to_string()))?;
-    let result = drive(&session, opts).await;
+    let mut wait = BUSY_WAIT_FIRST;
+    let mut waiting = false;
+    let result = loop {
+        match drive(&session, opts).await {
+            Err(RobotError::Refused(e))
+                if opts.wait_while_busy && e.code == ErrorCode::StationBusy =>
+            {
+                if !waiting {
+                    tracing::warn!(
+                        station = %opts.station,
+                        robot = %opts.robot_id,
+                        "the station serves another robot ({}); asking again with a back-off \
+                         up to {} s until it is free or a therapist releases it",
+                        e.message,
+                        BUSY_WAIT_MAX.as_secs()
+                    );
+                    waiting = true;
+                }
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(BUSY_WAIT_MAX);
+            }
+            other => break other,
+        }
+    };
     let _ = session.close().await;
     result
 }
 
-/// The id a robot names itself by: its Zenoh session id.
-pub fn robot_id(session: &zenoh::Session) -> String {
-    session.zid().to_string()
+/// The first wait of a robot the station refused as busy; doubled up to [`BUSY_WAIT_MAX`].
+const BUSY_WAIT_FIRST: Duration = Duration::from_millis(500);
+/// The longest wait between two tries of a busy station.
+const BUSY_WAIT_MAX: Duration = Duration::from_secs(10);
+
+/// A robot's default id: `<station>@<host name>`, stable across the robot's restarts on one
+/// host (characters outside [`crate::station::check_robot_id`]'s set become `-`, the whole
+/// cut to [`crate::station::MAX_ROBOT_ID`]).
+pub fn default_robot_id(station: &str) -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .map(|h| h.trim().to_string())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into());
+    let id: String = format!("{station}@{host}")
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._@-".contains(c) {
+                c
+            } else {
+                '-'
+            }
+        })
+        .take(crate::station::MAX_ROBOT_ID)
+        .collect();
+    id
 }
 
 /// Runs one cycle of `trajectory` on a simulated patient, the robot applying the trajectory
@@ -176,13 +247,26 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
     let base = format!("{}/{}", opts.prefix, opts.station);
     let _token = session
         .liveliness()
-        .declare_token(format!("{base}/robot/{}", robot_id(session)))
+        .declare_token(format!("{base}/robot/{}", opts.robot_id))
         .await
         .map_err(|e| RobotError::Zenoh(e.to_string()))?;
     let mut retries = 0;
     let trajectory_key = format!("{base}/trajectory");
-    let mut trajectory =
-        request_patiently(session, &trajectory_key, None, opts.patience, &mut retries).await?;
+    let observe = |t: &TrajectoryMsg| {
+        if let Some(o) = &opts.on_trajectory {
+            (o.0)(t);
+        }
+    };
+    let mut trajectory = request_patiently(
+        session,
+        &opts.robot_id,
+        &trajectory_key,
+        None,
+        opts.patience,
+        &mut retries,
+    )
+    .await?;
+    observe(&trajectory);
     let mut patient = LegPressPatient::new(
         opts.knee,
         trajectory.ts,
@@ -204,9 +288,16 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
                 return Err(RobotError::Halted);
             }
             tokio::time::sleep(Duration::from_millis(200)).await;
-            trajectory =
-                request_patiently(session, &trajectory_key, None, opts.patience, &mut retries)
-                    .await?;
+            trajectory = request_patiently(
+                session,
+                &opts.robot_id,
+                &trajectory_key,
+                None,
+                opts.patience,
+                &mut retries,
+            )
+            .await?;
+            observe(&trajectory);
             continue;
         }
         halted_since = None;
@@ -233,6 +324,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             serde_json::to_string(&msg).map_err(|e| RobotError::BadAnswer(e.to_string()))?;
         match request_patiently(
             session,
+            &opts.robot_id,
             &format!("{base}/cycle"),
             Some(payload),
             opts.patience,
@@ -242,6 +334,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         {
             Ok(next) => {
                 trajectory = next;
+                observe(&trajectory);
                 report.accepted += 1;
                 report.trajectories.push(trajectory.clone());
             }
@@ -250,9 +343,16 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             Err(RobotError::Refused(e))
                 if matches!(e.code, ErrorCode::Halted | ErrorCode::WrongCycle) =>
             {
-                trajectory =
-                    request_patiently(session, &trajectory_key, None, opts.patience, &mut retries)
-                        .await?;
+                trajectory = request_patiently(
+                    session,
+                    &opts.robot_id,
+                    &trajectory_key,
+                    None,
+                    opts.patience,
+                    &mut retries,
+                )
+                .await?;
+                observe(&trajectory);
             }
             Err(e) => return Err(e),
         }

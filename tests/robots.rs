@@ -7,36 +7,55 @@ mod common;
 
 use std::time::Duration;
 
-use common::service::{config, session, Running};
+use common::dashboard::{log_in, send};
+use common::service::{add_account, config, session, Running};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{
     AlarmCode, AlarmPriority, ErrorCode, ErrorMsg, StatusMsg, TrajectoryMsg,
 };
-use rehab_ilc::robot::{robot_id, run_cycle};
+use rehab_ilc::robot::run_cycle;
 use rehab_ilc::station::Control;
 
 /// A robot controller: a Zenoh session with its liveliness token, naming itself on queries.
 struct Robot {
     session: zenoh::Session,
     token: Option<zenoh::liveliness::LivelinessToken>,
+    id: String,
 }
 
 impl Robot {
+    /// A robot named by its Zenoh session id (new at every start).
     async fn announce(port: u16, station: &str) -> Self {
         let session = session(port).await;
+        let id = session.zid().to_string();
+        Self::declare(session, station, id).await
+    }
+
+    /// A robot with a stable id, as `rehab-ilc robot --robot-id` runs.
+    async fn announce_as(port: u16, station: &str, id: &str) -> Self {
+        Self::declare(session(port).await, station, id.to_string()).await
+    }
+
+    async fn declare(session: zenoh::Session, station: &str, id: String) -> Self {
         let token = session
             .liveliness()
-            .declare_token(format!("rehab/{station}/robot/{}", robot_id(&session)))
+            .declare_token(format!("rehab/{station}/robot/{id}"))
             .await
             .unwrap();
         Self {
             session,
             token: Some(token),
+            id,
         }
     }
 
     fn id(&self) -> String {
-        robot_id(&self.session)
+        self.id.clone()
+    }
+
+    /// Gone without undeclaring its token (killed): the session closes.
+    async fn vanish(self) {
+        self.session.close().await.unwrap();
     }
 
     /// A query naming this robot (or nobody): `Ok(payload)` or the refusal.
@@ -237,5 +256,116 @@ async fn the_only_robot_present_cannot_be_released() {
     only.leave().await;
     let st = status_until(&run, "unbound", |s| s.robot.is_none()).await;
     assert!(!st.robot_online);
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_restarted_with_its_stable_id_is_served_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = Running::start(|port| config(dir.path(), port, &["s1"])).await;
+    let port = run.zenoh_port;
+    let old = Robot::announce_as(port, "s1", "arm-7").await;
+    status_until(&run, "bound", |s| s.robot_online).await;
+    let t2 = old.submit(&old.trajectory().await.unwrap()).await.unwrap();
+    // the controller restarts: its new session announces the same id before the old one's
+    // token is gone
+    let new = Robot::announce_as(port, "s1", "arm-7").await;
+    old.vanish().await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let st = status_until(&run, "still served", |s| s.robot_online).await;
+    assert_eq!(st.robot.as_deref(), Some("arm-7"));
+    assert!(
+        !st.alarms.iter().any(|a| a.code == AlarmCode::RobotOffline),
+        "{:?}",
+        st.alarms
+    );
+    assert_eq!(new.submit(&t2).await.unwrap().cycle, 3);
+    new.leave().await;
+    run.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_station_that_expects_a_robot_serves_it_alone_and_admins_change_it() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(
+        dir.path(),
+        "ada",
+        rehab_ilc::accounts::Role::Admin,
+        "correct horse battery",
+    );
+    add_account(
+        dir.path(),
+        "tom",
+        rehab_ilc::accounts::Role::Therapist,
+        "correct horse battery",
+    );
+    let run = Running::start(|port| {
+        let mut cfg = config(dir.path(), port, &["s1"]);
+        cfg.stations[0].robot = Some("arm-1".into());
+        cfg
+    })
+    .await;
+    let port = run.zenoh_port;
+    // another robot announces itself first: never bound, refused, alarmed
+    let other = Robot::announce_as(port, "s1", "arm-2").await;
+    let st = status_until(&run, "busy", busy).await;
+    assert_eq!(st.robot.as_deref(), Some("arm-1"));
+    assert!(!st.robot_online);
+    assert_eq!(
+        other.trajectory().await.unwrap_err().code,
+        ErrorCode::StationBusy
+    );
+    let expected = Robot::announce_as(port, "s1", "arm-1").await;
+    status_until(&run, "expected online", |s| s.robot_online).await;
+    let t2 = expected
+        .submit(&expected.trajectory().await.unwrap())
+        .await
+        .unwrap();
+    // a release does not hand the station to the other robot
+    let h = run.service.station("s1").unwrap();
+    assert!(h.control(Control::Release, "tom").await.is_err());
+
+    // only an admin names another robot (audited); a therapist gets 403
+    let base = run.base.clone();
+    let tom = log_in(&base, "tom", "correct horse battery").await.unwrap();
+    let body = r#"{"action": "robot", "robot": "arm-2"}"#;
+    let path = "/api/stations/s1/control";
+    let (code, _) = send(reqwest::Method::POST, &base, Some(&tom), path, body).await;
+    assert_eq!(code, reqwest::StatusCode::FORBIDDEN);
+    let bad = r#"{"action": "robot", "robot": "=HYPERLINK(1)"}"#;
+    let ada = log_in(&base, "ada", "correct horse battery").await.unwrap();
+    let (code, _) = send(reqwest::Method::POST, &base, Some(&ada), path, bad).await;
+    assert_eq!(code, reqwest::StatusCode::UNPROCESSABLE_ENTITY);
+    let (code, answer) = send(reqwest::Method::POST, &base, Some(&ada), path, body).await;
+    assert_eq!(code, reqwest::StatusCode::OK, "{answer}");
+    assert_eq!(answer["status"]["robot"], "arm-2");
+    assert_eq!(
+        expected.submit(&t2).await.unwrap_err().code,
+        ErrorCode::StationBusy
+    );
+    assert_eq!(other.submit(&t2).await.unwrap().cycle, 3);
+    let audit = rehab_ilc::storage::Store::audit_trail(
+        &mut common::station::store(&dir.path().join(rehab_ilc::app::DATABASE)),
+        Some("s1"),
+    )
+    .unwrap();
+    let e = audit.last().unwrap();
+    assert_eq!(
+        (e.user.as_str(), e.action.as_str().as_str()),
+        ("ada", "robot")
+    );
+    assert_eq!(
+        (e.old.as_str(), e.new.as_str()),
+        ("robot arm-1", "robot arm-2")
+    );
+
+    // the admin's choice survives a restart
+    let cfg = run.config.clone();
+    run.stop().await;
+    let run = Running::restart(&cfg).await;
+    let st = status_until(&run, "restored", |s| s.robot_online).await;
+    assert_eq!(st.robot.as_deref(), Some("arm-2"));
+    other.leave().await;
+    expected.leave().await;
     run.stop().await;
 }

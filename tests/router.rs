@@ -330,6 +330,10 @@ fn service_config(dir: &Path, tls: &Path, port: u16) -> ServeConfig {
 async fn runs_two_cycles_on_station_1(dir: &Path, tls: &Path, port: u16, service: &App) {
     let report = run_robot(&RobotOptions {
         station: "station-1".into(),
+        // under mutual TLS a robot's id is its certificate's common name (proto/README.md)
+        robot_id: "robot-station-1".into(),
+        wait_while_busy: false,
+        on_trajectory: None,
         knee: KneeType::Normal,
         cycles: 2,
         speedup: 0.0,

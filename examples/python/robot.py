@@ -22,6 +22,8 @@ cycle was acknowledged, 1 on a refusal or when the service stays silent.
 import argparse
 import json
 import math
+import re
+import socket
 import sys
 import time
 
@@ -67,11 +69,21 @@ def ask(session, robot, key, payload=None, patience=30.0):
     return None
 
 
+def default_robot_id(station):
+    """`<station>@<host name>` in the characters a robot id may hold (proto/README.md)."""
+    return re.sub(r"[^A-Za-z0-9._@-]", "-", f"{station}@{socket.gethostname()}")[:64]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--connect", required=True, help="the service's Zenoh endpoint")
     p.add_argument("--station", required=True)
     p.add_argument("--prefix", default="rehab")
+    p.add_argument(
+        "--robot-id",
+        help="this robot's id, stable across its restarts ([A-Za-z0-9._@-], at most 64; "
+        "default <station>@<host name>; under mutual TLS the certificate's common name)",
+    )
     p.add_argument("--cycles", type=int, default=5)
     p.add_argument("--abort-cycle", type=int, default=0, help="break this cycle off (0: none)")
     p.add_argument("--abort-after", type=int, default=30, help="samples it runs")
@@ -81,8 +93,11 @@ def main():
     conf.insert_json5("mode", json.dumps("peer"))
     conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    robot = args.robot_id or default_robot_id(args.station)
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._@-]{0,63}", robot):
+        print(json.dumps({"error": f"bad robot id {robot!r}"}), flush=True)
+        return 1
     session = zenoh.open(conf)
-    robot = str(session.info.zid())
     base = f"{args.prefix}/{args.station}"
     token = session.liveliness().declare_token(f"{base}/robot/{robot}")
     try:

@@ -5,7 +5,8 @@ use std::time::Duration;
 
 use clap::Args;
 use rehab_ilc::plant::KneeType;
-use rehab_ilc::robot::{run_robot, RobotError, RobotOptions};
+use rehab_ilc::protocol::TrajectoryMsg;
+use rehab_ilc::robot::{default_robot_id, run_robot, RobotError, RobotOptions, TrajectoryObserver};
 use rehab_ilc::service::ZenohSettings;
 
 /// Arguments of `rehab-ilc robot`.
@@ -14,6 +15,15 @@ pub struct RobotArgs {
     /// Station id.
     #[arg(long)]
     pub station: String,
+    /// This robot's id, stable across its restarts: `[A-Za-z0-9._@-]{1,64}`. Default
+    /// `<station>@<host name>`; under mutual TLS use the certificate's common name (e.g.
+    /// `robot-station-1`). See proto/README.md, "Robot ids".
+    #[arg(long)]
+    pub robot_id: Option<String>,
+    /// While the station serves another robot (`station_busy`), keep asking with a back-off
+    /// instead of exiting.
+    #[arg(long)]
+    pub wait_while_busy: bool,
     /// Simulated patient: varus, normal or valgus.
     #[arg(long, default_value = "normal")]
     pub patient: String,
@@ -39,7 +49,7 @@ pub struct RobotArgs {
     /// Seconds to keep retrying while the service does not answer.
     #[arg(long, default_value_t = 30.0)]
     pub patience: f64,
-    /// Print every received trajectory as one JSON line.
+    /// Print every received trajectory as one JSON line, as it arrives.
     #[arg(long)]
     pub json: bool,
 }
@@ -51,8 +61,23 @@ pub fn run(args: &RobotArgs) -> ExitCode {
         eprintln!("error: --patient must be varus, normal or valgus");
         return ExitCode::from(1);
     };
+    let observer = args.json.then(|| {
+        TrajectoryObserver(std::sync::Arc::new(|t: &TrajectoryMsg| {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
+            // one line per trajectory, flushed: a reader sees what was acknowledged so far
+            let _ = writeln!(out, "{}", serde_json::to_string(t).unwrap_or_default());
+            let _ = out.flush();
+        }))
+    });
     let opts = RobotOptions {
         station: args.station.clone(),
+        robot_id: args
+            .robot_id
+            .clone()
+            .unwrap_or_else(|| default_robot_id(&args.station)),
+        wait_while_busy: args.wait_while_busy,
+        on_trajectory: observer,
         knee,
         cycles: args.cycles,
         speedup: args.speedup,
@@ -75,11 +100,6 @@ pub fn run(args: &RobotArgs) -> ExitCode {
     };
     match runtime.block_on(run_robot(&opts)) {
         Ok(report) => {
-            if args.json {
-                for t in &report.trajectories {
-                    println!("{}", serde_json::to_string(t).unwrap_or_default());
-                }
-            }
             eprintln!(
                 "robot {}: {} cycles accepted, {} retries",
                 args.station, report.accepted, report.retries

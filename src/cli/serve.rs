@@ -133,6 +133,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             println!("dashboard on http://{addr}/");
             if args.demo {
                 demo_welcome(&config, &addr);
+                demo_patients(&config);
             }
             let dashboard = service.dashboard(&config.dashboard).await;
             tokio::spawn(async move {
@@ -209,6 +210,19 @@ fn demo_welcome(config: &ServeConfig, addr: &str) {
     }
 }
 
+/// Demo only: registers the patients of the stations (P-001..P-003 by default) with their
+/// station's prescription, so that their pages and the patient list show them.
+fn demo_patients(config: &ServeConfig) {
+    let Ok(mut store) = open_store(config) else {
+        return;
+    };
+    for spec in &config.stations {
+        if let Err(e) = rehab_ilc::station::register_configured(&mut store, spec, "serve --demo") {
+            eprintln!("demo patient of {}: {e}", spec.id);
+        }
+    }
+}
+
 /// How long a demo robot waits for a halted station (or a silent service): the session.
 const DEMO_PATIENCE: Duration = Duration::from_secs(365 * 24 * 3600);
 
@@ -223,6 +237,14 @@ fn start_demo_robots(config: &ServeConfig, speedup: f64) {
         let knee = [KneeType::Varus, KneeType::Normal, KneeType::Valgus][i % 3];
         let opts = RobotOptions {
             station: spec.id.to_string(),
+            // stable across restarts: after a restart of the service and its robots together
+            // each station serves its robot again by itself
+            robot_id: spec
+                .robot
+                .clone()
+                .unwrap_or_else(|| format!("demo-{}", spec.id)),
+            wait_while_busy: true,
+            on_trajectory: None,
             knee,
             cycles: u64::MAX,
             speedup,

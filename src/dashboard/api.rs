@@ -259,6 +259,11 @@ pub async fn control(
     let h = handle(&state, &id)?;
     may_act(&login, &headers)?;
     let command: Control = parse(&body)?;
+    if matches!(command, Control::Robot { .. }) && login.role != Role::Admin {
+        return Err(ApiError::Forbidden(
+            "only admins name the robot a station serves".into(),
+        ));
+    }
     let changed = h
         .control(command, &login.user)
         .await

@@ -191,6 +191,16 @@ pub async fn patient_page(
         return Redirect::to("/login").into_response();
     };
     let p = escape(&pseudonym);
+    let mut store = state.store.clone();
+    let lookup = pseudonym.clone();
+    let registered = super::auth::blocking(move || {
+        use crate::storage::PatientStore;
+        Ok(store.patient(&lookup)?.is_some())
+    })
+    .await;
+    if let Ok(false) = registered {
+        return unregistered_page(&p, &login).into_response();
+    }
     let disabled = if login.role.can_act() {
         ""
     } else {
@@ -227,6 +237,28 @@ pub async fn patient_page(
         ),
     )
     .into_response()
+}
+
+/// The page of a pseudonym that is not registered: says so, and offers to register it (with
+/// the default prescription, to be adjusted on its page) to those who may.
+fn unregistered_page(p: &str, login: &crate::accounts::Login) -> Html<String> {
+    let register = if login.role.can_act() {
+        format!(
+            r#"<p><button type="button" id="btn-register" data-patient="{p}">Register {p}</button> <span class="hint">with the default prescription (flexion 20-70 deg, 7 s cycles, 3 x 10); adjust it on the patient's page afterwards.</span></p>"#
+        )
+    } else {
+        r#"<p class="hint">A therapist or an admin can register it.</p>"#.to_string()
+    };
+    page(
+        &format!("Patient {p}"),
+        &format!(r#"data-page="unregistered" data-patient="{p}""#),
+        Some((&login.user, login.role)),
+        &format!(
+            r#"<h2>Patient {p}</h2>
+<p id="unregistered" class="error">Patient {p} is not registered: no prescription and no sessions are stored under this pseudonym. <a href="/patients">All patients</a></p>
+{register}<p id="patient-message" role="status"></p>"#
+        ),
+    )
 }
 
 /// The law selector's options: every law of the registry, by name and label.

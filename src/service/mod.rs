@@ -107,15 +107,21 @@ impl Service {
         {
             let stations = stations.clone();
             let prefix = prefix.clone();
+            let session = session.clone();
             tasks.push(tokio::spawn(async move {
                 while let Ok(sample) = robots.recv_async().await {
                     let key = sample.key_expr().as_str();
                     let (Some(id), Some(robot)) = (station_of(key, &prefix), robot_of(key)) else {
                         continue;
                     };
+                    let mut present = sample.kind() == SampleKind::Put;
+                    if !present && token_still_declared(&session, key).await {
+                        // a robot restarted with its stable id: the old session's token went,
+                        // the new one's is there
+                        present = true;
+                    }
                     if let Some(h) = stations.station(id) {
-                        h.robot_presence(robot, sample.kind() == SampleKind::Put)
-                            .await;
+                        h.robot_presence(robot, present).await;
                     }
                 }
             }));
@@ -353,9 +359,36 @@ fn station_of<'a>(key: &'a str, prefix: &str) -> Option<&'a str> {
         .next()
 }
 
-/// `<prefix>/<station>/robot/<robot>` -> `<robot>`.
+/// `<prefix>/<station>/robot/<robot>` -> `<robot>`, if it is a valid robot id
+/// ([`crate::station::check_robot_id`]; a token with any other id is ignored).
 fn robot_of(key: &str) -> Option<&str> {
-    key.rsplit_once("/robot/").map(|(_, r)| r)
+    let robot = key.rsplit_once("/robot/").map(|(_, r)| r)?;
+    match crate::station::check_robot_id(robot) {
+        Ok(()) => Some(robot),
+        Err(why) => {
+            tracing::warn!(key, %why, "robot token ignored");
+            None
+        }
+    }
+}
+
+/// Whether a liveliness token on `key` is declared by some session still: the same robot id
+/// may be declared by a robot's new session while its old one's removal arrives.
+async fn token_still_declared(session: &zenoh::Session, key: &str) -> bool {
+    let Ok(replies) = session
+        .liveliness()
+        .get(key)
+        .timeout(std::time::Duration::from_secs(1))
+        .await
+    else {
+        return false;
+    };
+    while let Ok(reply) = replies.recv_async().await {
+        if reply.result().is_ok() {
+            return true;
+        }
+    }
+    false
 }
 
 /// The robot a query names (its attachment, UTF-8), if any.

@@ -22,6 +22,10 @@ pub struct StationSpec {
     /// /api/stations/<id>/session`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub patient: Option<String>,
+    /// The id of the robot this station serves ([`super::check_robot_id`]); absent: the first
+    /// robot to announce itself is bound (`proto/README.md`, "One robot per station").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
     /// Samples per cycle (default 71).
     #[serde(default = "default_samples")]
     pub samples: usize,
@@ -189,6 +193,7 @@ impl StationSpec {
         Self {
             id,
             patient: Some(patient.to_string()),
+            robot: None,
             samples: default_samples(),
             ts: default_ts(),
             law: default_law(),
@@ -284,6 +289,9 @@ impl StationConfig {
         let id = spec.id.clone();
         if let Some(Err(why)) = spec.patient.as_deref().map(check_pseudonym) {
             return Err(field(&id, "patient", why));
+        }
+        if let Some(Err(why)) = spec.robot.as_deref().map(super::check_robot_id) {
+            return Err(field(&id, "robot", why));
         }
         if spec.samples < 2 || spec.samples > crate::problem::MAX_SAMPLES {
             return Err(field(

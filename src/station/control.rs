@@ -78,8 +78,15 @@ pub enum Control {
     },
     /// Release the robot the station serves: it serves the robot present longest other than
     /// it from now on (a spare controller that should take over), or, if that robot is gone,
-    /// whichever announces itself next. Refused while the bound robot is the only one present.
+    /// whichever announces itself next. Refused while the bound robot is the only one present,
+    /// and while the station expects a robot.
     Release,
+    /// Name the robot the station serves (admins only): bound to it alone from now on,
+    /// present or not; `null` goes back to binding the first robot to announce itself.
+    Robot {
+        /// The robot's id ([`super::check_robot_id`]), or `null`.
+        robot: Option<String>,
+    },
 }
 
 /// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
@@ -96,6 +103,7 @@ enum ControlWire {
     Limits(LimitsOverride),
     Acknowledge { alarm: u64 },
     Release {},
+    Robot { robot: Option<String> },
 }
 
 impl From<ControlWire> for Control {
@@ -109,6 +117,7 @@ impl From<ControlWire> for Control {
             ControlWire::Limits(o) => Control::Limits(o),
             ControlWire::Acknowledge { alarm } => Control::Acknowledge { alarm },
             ControlWire::Release {} => Control::Release,
+            ControlWire::Robot { robot } => Control::Robot { robot },
         }
     }
 }
@@ -125,6 +134,7 @@ impl Control {
             Control::Limits(_) => AuditAction::Limits,
             Control::Acknowledge { .. } => AuditAction::Acknowledge,
             Control::Release => AuditAction::Release,
+            Control::Robot { .. } => AuditAction::Robot,
         }
     }
 }
@@ -355,6 +365,15 @@ impl Station {
                 let Some(old) = self.robots.bound.clone() else {
                     return Ok(false);
                 };
+                if self.robots.expected.is_some() {
+                    return Err(refused(
+                        "release",
+                        format!(
+                            "the station expects robot {old}; an admin names another robot (or \
+                             none) instead"
+                        ),
+                    ));
+                }
                 let next = self.robots.released();
                 if next.bound.is_none() && self.robots.online() {
                     return Err(refused(
@@ -376,7 +395,55 @@ impl Station {
                 self.alarms.apply(&events);
                 Ok(true)
             }
+            Control::Robot { robot } => self.expect_robot(robot.as_deref(), user, store),
         }
+    }
+
+    /// Makes the station expect `robot` (`None`: any, the first to announce itself): stored
+    /// with the binding it implies, its alarm events and the audit entry, then applied.
+    fn expect_robot(
+        &mut self,
+        robot: Option<&str>,
+        user: &str,
+        store: &mut dyn Store,
+    ) -> Result<bool, ControlError> {
+        if let Some(Err(why)) = robot.map(super::check_robot_id) {
+            return Err(refused("robot", why));
+        }
+        let expected = robot.map(str::to_string);
+        if expected == self.robots.expected {
+            return Ok(false);
+        }
+        let next = self.robots.expecting(expected.clone());
+        let events = self.robot_alarms(&next);
+        let overrides = StoredOverrides {
+            robot: Some(expected.clone()),
+            ..self.overrides.stored.clone()
+        };
+        let json_overrides = json(&overrides);
+        let mut effects: Vec<Effect<'_>> = events.iter().map(Effect::Alarm).collect();
+        effects.push(Effect::Binding(next.bound.as_deref()));
+        effects.push(Effect::Overrides(&json_overrides));
+        let say = |e: &Option<String>| {
+            e.as_ref().map_or_else(
+                || "any robot (the first to announce itself)".into(),
+                |r| format!("robot {r}"),
+            )
+        };
+        store.record_action(
+            &AuditEntry::new(
+                user,
+                self.id(),
+                AuditAction::Robot,
+                say(&self.robots.expected),
+                say(&expected),
+            ),
+            &effects,
+        )?;
+        self.robots = next;
+        self.alarms.apply(&events);
+        self.overrides.stored = overrides;
+        Ok(true)
     }
 
     fn override_limits(

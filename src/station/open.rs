@@ -169,6 +169,7 @@ impl Station {
             &reference,
         ));
         let learner = Learner::new(system, reference, &config.law, history);
+        let expected = overrides.expected_robot(config.spec.robot.as_deref());
         Ok(Self {
             device: device.clone(),
             base,
@@ -187,7 +188,7 @@ impl Station {
                 moment_alarm,
             },
             state,
-            robots: RobotBinding::restored(store.robot_binding(&id)?),
+            robots: RobotBinding::restored(store.robot_binding(&id)?, expected),
         })
     }
 }

@@ -17,6 +17,30 @@ pub struct StoredOverrides {
     pub moment_alarm: Option<f64>,
     /// Law in force, if switched.
     pub law: Option<LawName>,
+    /// The robot an admin set the station to expect, if set (`Some(None)`: any robot, the
+    /// first to announce itself, whatever the configuration names).
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "present"
+    )]
+    pub robot: Option<Option<String>>,
+}
+
+/// A field that is present (`null` included) is `Some`; an absent one is `None` (serde's
+/// `default`).
+fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Option<String>>, D::Error> {
+    Option::<String>::deserialize(d).map(Some)
+}
+
+impl StoredOverrides {
+    /// The robot the station expects: the admin's choice if made, else the configuration's.
+    pub fn expected_robot(&self, configured: Option<&str>) -> Option<String> {
+        match &self.robot {
+            Some(chosen) => chosen.clone(),
+            None => configured.map(str::to_string),
+        }
+    }
 }
 
 /// What a therapist changed and is in force.

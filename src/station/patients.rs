@@ -43,6 +43,35 @@ pub fn register_patient(
     Ok(store.put_patient(&record, &audit)?)
 }
 
+/// The prescription that trains what `spec` runs: the paper's range of motion, the station's
+/// cycle duration, law and moment alarm, the default sets and rest.
+pub fn prescription_of(spec: &super::StationSpec) -> Prescription {
+    Prescription {
+        duration_s: (spec.samples.saturating_sub(1)) as f64 * spec.ts,
+        moment_alarm: spec.moment_alarm,
+        law: spec.law.kind,
+        ..Prescription::default()
+    }
+}
+
+/// Registers the patient a station's configuration names (`[[station]] patient`), with the
+/// prescription of its station ([`prescription_of`]), on behalf of `by`, unless it is
+/// registered already; `Ok(true)` if it was registered now.
+pub fn register_configured(
+    store: &mut dyn PatientStore,
+    spec: &super::StationSpec,
+    by: &str,
+) -> Result<bool, ControlError> {
+    let Some(pseudonym) = spec.patient.as_deref() else {
+        return Ok(false);
+    };
+    if store.patient(pseudonym)?.is_some() {
+        return Ok(false);
+    }
+    register_patient(store, pseudonym, &prescription_of(spec), by)?;
+    Ok(true)
+}
+
 /// Replaces the prescription of `pseudonym` with `rx` on behalf of `by` (audited); it
 /// applies from the patient's next session. `Ok(false)` when no such patient is registered.
 pub fn change_prescription(

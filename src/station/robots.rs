@@ -7,7 +7,11 @@
 //! raises the high alarm `station_busy`. The binding moves only when the bound robot is gone
 //! (to the robot present longest, if any) or when a therapist releases it. The binding is
 //! stored, so that a restart (when the robots' tokens come back in any order) keeps serving
-//! the same robot.
+//! the same robot: a robot's id is stable across its restarts (`proto/README.md`, "Robot
+//! ids"), so a ward that restarts, service and robots together, comes back by itself.
+//!
+//! A station may *expect* a robot (`[[station]] robot`, or an admin's override): then it is
+//! bound to that robot alone, present or not, and no other robot is ever bound or served.
 
 use super::validate::Refusal;
 use crate::protocol::ErrorCode;
@@ -19,15 +23,56 @@ pub(super) struct RobotBinding {
     pub(super) bound: Option<String>,
     /// The robots whose tokens are present, in the order they came.
     pub(super) present: Vec<String>,
+    /// The robot the station expects, if it names one: always the one bound.
+    pub(super) expected: Option<String>,
+}
+
+/// Longest robot id [characters].
+pub const MAX_ROBOT_ID: usize = 64;
+
+/// Checks a robot id: 1 to [`MAX_ROBOT_ID`] characters of `[A-Za-z0-9._@-]` (a single chunk
+/// of a Zenoh key expression, no wildcard, readable in a log and a spreadsheet cell).
+pub fn check_robot_id(id: &str) -> Result<(), String> {
+    let ok = !id.is_empty()
+        && id.len() <= MAX_ROBOT_ID
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"._@-".contains(&b))
+        && !id.starts_with(['-', '@', '.']);
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "a robot id is 1-{MAX_ROBOT_ID} characters of [A-Za-z0-9._@-], starting with a \
+             letter or digit; got {:?}",
+            id.chars().take(MAX_ROBOT_ID + 1).collect::<String>()
+        ))
+    }
 }
 
 impl RobotBinding {
-    /// A binding restored from the store; nobody is present yet.
-    pub(super) fn restored(bound: Option<String>) -> Self {
+    /// A binding restored from the store (or the expected robot, if the station names one);
+    /// nobody is present yet.
+    pub(super) fn restored(bound: Option<String>, expected: Option<String>) -> Self {
         Self {
-            bound,
+            bound: expected.clone().or(bound),
             present: Vec::new(),
+            expected,
         }
+    }
+
+    /// The binding once the station expects `expected` (`None`: the first robot to announce
+    /// itself): bound to it; with none expected, the robot bound stays bound if present,
+    /// else the robot present longest is.
+    pub(super) fn expecting(&self, expected: Option<String>) -> Self {
+        let mut next = self.clone();
+        next.bound = match &expected {
+            Some(e) => Some(e.clone()),
+            None if self.online() => self.bound.clone(),
+            None => self.present.first().cloned(),
+        };
+        next.expected = expected;
+        next
     }
 
     /// Whether the bound robot is present.
@@ -43,19 +88,25 @@ impl RobotBinding {
         next.present.retain(|r| r != robot);
         if present {
             next.present.push(robot.to_string());
-            if next.bound.is_none() {
+        }
+        // a station that expects a robot stays bound to it, whoever comes and goes
+        if next.expected.is_none() {
+            if present && next.bound.is_none() {
                 next.bound = Some(robot.to_string());
+            } else if !present && next.bound.as_deref() == Some(robot) {
+                next.bound = next.present.first().cloned();
             }
-        } else if next.bound.as_deref() == Some(robot) {
-            next.bound = next.present.first().cloned();
         }
         next
     }
 
     /// The binding after a therapist released the bound robot: the robot present longest
-    /// other than it, or nobody.
+    /// other than it, or nobody. A station that expects a robot stays bound to it.
     pub(super) fn released(&self) -> Self {
         let mut next = self.clone();
+        if self.expected.is_some() {
+            return next;
+        }
         next.bound = self
             .present
             .iter()
@@ -123,8 +174,57 @@ mod tests {
         assert_eq!(empty.bound, None);
         assert!(admit_robot(None, None).is_ok());
         // restored: the stored robot is served even before it is back
-        let r = RobotBinding::restored(Some("a".into())).after("b", true);
+        let r = RobotBinding::restored(Some("a".into()), None).after("b", true);
         assert_eq!(r.bound.as_deref(), Some("a"));
         assert!(!r.online() && r.contested());
+    }
+
+    #[test]
+    fn a_station_that_expects_a_robot_binds_it_alone() {
+        // restored with another robot stored: the expected one is bound
+        let b = RobotBinding::restored(Some("old".into()), Some("arm-1".into()));
+        assert_eq!(b.bound.as_deref(), Some("arm-1"));
+        // another robot comes first and the expected one is gone: never bound
+        let b = b.after("intruder", true);
+        assert_eq!(b.bound.as_deref(), Some("arm-1"));
+        assert!(b.contested() && !b.online());
+        let b = b.after("arm-1", true).after("arm-1", false);
+        assert_eq!(
+            b.bound.as_deref(),
+            Some("arm-1"),
+            "not moved when it is gone"
+        );
+        assert_eq!(b.released(), b, "a release does not move it");
+        // no longer expected: the robot present longest is bound
+        let any = b.expecting(None);
+        assert_eq!(any.bound.as_deref(), Some("intruder"));
+        assert_eq!(
+            any.expecting(Some("arm-1".into())).bound.as_deref(),
+            Some("arm-1")
+        );
+    }
+
+    #[test]
+    fn robot_ids_are_bounded_single_key_chunks() {
+        for ok in [
+            "station-1@ward-3",
+            "robot-station-1",
+            "a",
+            &"x".repeat(MAX_ROBOT_ID),
+        ] {
+            assert!(check_robot_id(ok).is_ok(), "{ok}");
+        }
+        for bad in [
+            "",
+            "a/b",
+            "a*",
+            "=HYPERLINK(1)",
+            "-A1",
+            "@x",
+            " a",
+            &"x".repeat(65),
+        ] {
+            assert!(check_robot_id(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -165,6 +165,8 @@ pub enum AuditAction {
     Acknowledge,
     /// The station's robot released: it serves the next robot present.
     Release,
+    /// The robot a station expects named (or cleared) by an admin.
+    Robot,
     /// A command refused by the station (who tried what, and why it was refused); it
     /// changed nothing.
     Refused,
@@ -564,6 +566,7 @@ mod tests {
             (AuditAction::Limits, "limits"),
             (AuditAction::Acknowledge, "acknowledge"),
             (AuditAction::Release, "release"),
+            (AuditAction::Robot, "robot"),
             (AuditAction::Refused, "refused"),
             (AuditAction::UserAdd, "user_add"),
             (AuditAction::UserDelete, "user_delete"),

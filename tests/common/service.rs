@@ -42,8 +42,14 @@ pub fn client(port: u16) -> ZenohSettings {
 
 /// A virtual robot at full speed.
 pub fn robot(station: &str, knee: KneeType, cycles: u64, seed: u64, port: u16) -> RobotOptions {
+    // a new id per robot made here (tests that mean one robot restarting reuse its options)
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     RobotOptions {
         station: station.into(),
+        robot_id: format!("test-robot-{}-{n}", std::process::id()),
+        wait_while_busy: false,
+        on_trajectory: None,
         knee,
         cycles,
         speedup: 0.0,
