@@ -74,11 +74,13 @@ fn case(samples: usize, active: bool) -> Case {
             output: plant.run(&u0),
             input: u0,
             samples_run: None,
+            force: None,
         },
         CycleRecord {
             output: plant.run(&u1),
             input: u1,
             samples_run: None,
+            force: None,
         },
     ];
     Case {
@@ -161,6 +163,7 @@ fn station_law(c: &mut Criterion) {
             output: plant.run(&input),
             input,
             samples_run: None,
+            force: None,
         });
     }
     group.finish();

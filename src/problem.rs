@@ -649,6 +649,7 @@ impl StepProblem {
                     input: interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
                     output: interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
                     samples_run: None,
+                    force: None,
                 })
             })
             .collect()

@@ -81,9 +81,9 @@ proptest! {
         base[141] = (base[139] + end.1).clamp(0.655, 0.8);
         limits.check(&base).unwrap();
         let output = DVector::from_fn(142, |i, _| reference[i] + amp[i % amp.len()] * (i as f64 * 0.07).sin());
-        let mut history = vec![CycleRecord { input: base.clone(), output: output.clone(), samples_run: None }];
+        let mut history = vec![CycleRecord { input: base.clone(), output: output.clone(), samples_run: None, force: None }];
         if two {
-            history.insert(0, CycleRecord { input: base.clone() * 0.999 + DVector::from_element(142, 0.0007), output: &output * 1.01, samples_run: None });
+            history.insert(0, CycleRecord { input: base.clone() * 0.999 + DVector::from_element(142, 0.0007), output: &output * 1.01, samples_run: None, force: None });
             if limits.check(&history[0].input).is_err() { history.remove(0); }
         }
         for name in LawName::ALL {

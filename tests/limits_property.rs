@@ -74,6 +74,7 @@ proptest! {
                 raw_y[(i + 3 * j) % raw_y.len()] + if i % 2 == 1 { bias } else { 0.0 }
             }),
             samples_run: None,
+            force: None,
         }).collect();
         check_all_laws(&system, &lim, &history)?;
     }
@@ -94,6 +95,7 @@ proptest! {
             input: feasible(&lim, &raw_u[j..], samples),
             output: DVector::from_fn(2 * samples, |i, _| raw_y[(i + j) % raw_y.len()]),
             samples_run: None,
+            force: None,
         }).collect();
         check_all_laws(&system, &lim, &history)?;
     }
@@ -110,6 +112,7 @@ fn an_applied_input_outside_the_limits_is_refused() {
         input,
         output: DVector::zeros(20),
         samples_run: None,
+        force: None,
     }];
     for kind in KINDS {
         let ctx = StepContext {

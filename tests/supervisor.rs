@@ -125,6 +125,7 @@ impl Fixture {
             input: first_input(N1, 0.1, &self.limits),
             output: &self.reference - e,
             samples_run: None,
+            force: None,
         }
     }
 
@@ -141,6 +142,7 @@ impl Fixture {
             input: step.input,
             output: &last.output + p,
             samples_run: None,
+            force: None,
         }
     }
 }
@@ -437,6 +439,7 @@ fn after_foot_repositioning(name: LawName) -> [f64; 3] {
             input: input.clone(),
             output,
             samples_run: None,
+            force: None,
         });
         input = law.next_input(&f.ctx(&history)).unwrap().input;
     }

@@ -38,6 +38,10 @@ pub struct CycleRecord {
     /// `None` when the whole cycle ran; `Some(n)` when it was broken off after its first `n`
     /// samples (`1 <= n < N + 1`) and the rest was completed by [`CycleRecord::aborted`].
     pub samples_run: Option<usize>,
+    /// The plate's measured normal force per sample [N] (N + 1 values; an aborted cycle's
+    /// tail holds its last measured value), if the robot measured it: the moment's gain and
+    /// the alignment moment scale with it (`docs/conventions.md`, "Force-scheduled model").
+    pub force: Option<DVector<f64>>,
 }
 
 impl CycleRecord {
@@ -47,7 +51,26 @@ impl CycleRecord {
             input,
             output,
             samples_run: None,
+            force: None,
         }
+    }
+
+    /// This cycle with its measured plate force per sample [N] (shorter than the horizon for
+    /// an aborted cycle: its last value is held to the end).
+    pub fn with_force(mut self, force: &[f64]) -> Self {
+        let n = self.input.len() / 2;
+        let last = force.last().copied().unwrap_or(0.0);
+        self.force = (!force.is_empty()).then(|| {
+            DVector::from_iterator(n, (0..n).map(|k| force.get(k).copied().unwrap_or(last)))
+        });
+        self
+    }
+
+    /// Mean measured plate force over the samples that ran [N], if measured.
+    pub fn mean_force(&self) -> Option<f64> {
+        let f = self.force.as_ref()?;
+        let n = self.observed(f.len()).max(1);
+        Some(f.rows(0, n).sum() / n as f64)
     }
 
     /// A cycle broken off after its first `n` samples (trials of varying length), completed to
@@ -85,6 +108,7 @@ impl CycleRecord {
             input,
             output,
             samples_run: Some(n),
+            force: None,
         }
     }
 

@@ -262,18 +262,23 @@ pub struct SimulationOptions {
     pub voluntary: f64,
     /// Foot repositioning (step disturbances of the frontal offset).
     pub repositioning: Repositioning,
+    /// Standard deviation of the force plate's normal-force reading [N] (white, drawn from a
+    /// generator of its own, so the other draws of a seed do not change with it).
+    pub force_noise: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
 
 impl Default for SimulationOptions {
     /// Noise 0.05 Nm and 0.1 deg, 0.1 % trial-to-trial variation (about 1.4 mm of leg length:
-    /// near full extension that alone moves the knee by 1.3 deg), the patient's own constant
-    /// force, no drift, fatigue, voluntary variation or repositioning, seed 0.
+    /// near full extension that alone moves the knee by 1.3 deg), force-plate noise 2 N, the
+    /// patient's own constant force, no drift, fatigue, voluntary variation or repositioning,
+    /// seed 0.
     fn default() -> Self {
         Self {
             noise: [0.05, 0.1],
             variation: 0.001,
+            force_noise: FORCE_NOISE,
             ..Self::exact()
         }
     }
@@ -291,10 +296,15 @@ impl SimulationOptions {
             fatigue: 0.0,
             voluntary: 0.0,
             repositioning: Repositioning::NONE,
+            force_noise: 0.0,
             seed: 0,
         }
     }
 }
+
+/// Noise of the simulated force plate's normal-force reading [N] (standard deviation): a
+/// laboratory force plate reads the normal force to about 1-2 N.
+pub const FORCE_NOISE: f64 = 2.0;
 
 /// Correlation time of the voluntary force variation [s].
 const VOLUNTARY_CORRELATION: f64 = 1.0;
@@ -316,6 +326,10 @@ pub struct LegPressPatient {
     foot: f64,
     /// Plate force of the last cycle, per sample [N].
     last_force: Vec<f64>,
+    /// The force plate's reading of it [N] (with its noise).
+    measured_force: Vec<f64>,
+    /// The force sensor's own generator.
+    force_rng: ChaCha8Rng,
 }
 
 impl LegPressPatient {
@@ -338,6 +352,8 @@ impl LegPressPatient {
             level: 1.0,
             foot: 0.0,
             last_force: Vec::new(),
+            measured_force: Vec::new(),
+            force_rng: ChaCha8Rng::seed_from_u64(options.seed ^ 0x5eed_f0ce_0000_0001),
         }
     }
 
@@ -351,6 +367,12 @@ impl LegPressPatient {
     /// The plate force of the last cycle, per sample [N].
     pub fn force(&self) -> &[f64] {
         &self.last_force
+    }
+
+    /// The force plate's reading of the last cycle's normal force, per sample [N]: the force
+    /// with the sensor's noise ([`SimulationOptions::force_noise`]), never below 0.
+    pub fn measured_force(&self) -> &[f64] {
+        &self.measured_force
     }
 
     /// Runs one cycle of lifted input `[alpha(0), y(0), ...]`; returns `[M(0), Theta(0), ...]`.
@@ -414,6 +436,12 @@ impl LegPressPatient {
             out[2 * k + 1] = th + self.draw(o.noise[1]);
         }
         self.foot = foot;
+        let sd = o.force_noise;
+        let normal = (sd > 0.0).then(|| Normal::new(0.0, sd).ok()).flatten();
+        self.measured_force = force
+            .iter()
+            .map(|f| (f + normal.map_or(0.0, |n| n.sample(&mut self.force_rng))).max(0.0))
+            .collect();
         self.last_force = force;
         out
     }

@@ -94,6 +94,7 @@ pub fn simulate_patient_with(
             input: input.clone(),
             output: output.clone(),
             samples_run: None,
+            force: None,
         });
         let start = Instant::now();
         let ctx = StepContext {

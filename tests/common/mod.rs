@@ -60,6 +60,7 @@ pub fn closed_loop(law: &LawConfig, cycles: usize) -> Vec<Cycle> {
             input: input.clone(),
             output: output.clone(),
             samples_run: None,
+            force: None,
         });
         let ctx = StepContext {
             system: &sys,
