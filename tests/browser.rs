@@ -691,3 +691,440 @@ async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
     c.close().await.unwrap();
     run.stop().await;
 }
+
+/// In the page: a record of the dashboard's control requests (`__sent`: time, address, body)
+/// and of pointer releases (`__ups`), and a way to make the next control requests fail
+/// (`__fail`: "network", "503" or "422", one per request) without touching the server.
+const RECORDER: &str = r#"
+window.__sent = []; window.__ups = []; window.__fail = [];
+const realFetch = window.fetch.bind(window);
+window.fetch = (url, init) => {
+  const u = String(url);
+  if (u.endsWith('/control')) {
+    window.__sent.push({ t: performance.now(), url: u, body: init && init.body });
+    const f = window.__fail.shift();
+    const answer = (status, message) => Promise.resolve(new Response(JSON.stringify({ field: null, message }),
+      { status, headers: { 'Content-Type': 'application/json' } }));
+    if (f === 'network') return Promise.reject(new TypeError('Failed to fetch'));
+    if (f === '503') return answer(503, 'unavailable in the test');
+    if (f === '422') return answer(422, 'refused in the test');
+  }
+  return realFetch(url, init);
+};
+document.addEventListener('pointerup', () => window.__ups.push(performance.now()), true);
+return true;
+"#;
+
+/// What the card of `station` shows: state, button, press status, cycle.
+async fn card_of(c: &Client, station: &str) -> serde_json::Value {
+    c.execute(
+        "const card = document.getElementById('card-' + arguments[0]); \
+         if (!card) return null; \
+         const b = card.querySelector('.halt-button'); \
+         return { state: card.querySelector('.state').textContent, halted: card.classList.contains('halted'), \
+           button: b.textContent, disabled: b.disabled, \
+           status: card.querySelector('.press-status').textContent, \
+           cycle: Number(card.querySelector('.cycle').textContent) };",
+        vec![json!(station)],
+    )
+    .await
+    .unwrap()
+}
+
+/// Polls the card of `station` until `ok(card)` or 30 s pass.
+async fn wait_card(
+    c: &Client,
+    station: &str,
+    what: &str,
+    ok: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let start = Instant::now();
+    loop {
+        let card = card_of(c, station).await;
+        if ok(&card) {
+            return card;
+        }
+        if start.elapsed() > Duration::from_secs(30) {
+            screenshot(c, &format!("timeout-{}", what.replace(' ', "-"))).await;
+            panic!("{what}: the card of {station} shows {card}");
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+}
+
+/// A real mouse press through WebDriver: the pointer to the centre of `css`, the primary
+/// button down, held for `hold`, up.
+async fn press(c: &Client, css: &str, hold: Duration) {
+    use fantoccini::actions::{InputSource, MouseActions, PointerAction, MOUSE_BUTTON_LEFT};
+    let at: [f64; 2] = serde_json::from_value(
+        c.execute(
+            "const r = document.querySelector(arguments[0]).getBoundingClientRect(); \
+             return [r.left + r.width / 2, r.top + r.height / 2];",
+            vec![json!(css)],
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap();
+    let mouse = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveTo {
+            duration: None,
+            x: at[0].round(),
+            y: at[1].round(),
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .pause(hold)
+        .then(PointerAction::Up {
+            button: MOUSE_BUTTON_LEFT,
+        });
+    c.perform_actions(mouse).await.unwrap();
+}
+
+/// The control requests the page sent since the `from`-th, and the pointer releases since the
+/// `ups`-th: (times of the requests, their addresses, times of the releases).
+async fn sent_since(c: &Client, from: usize, ups: usize) -> (Vec<f64>, Vec<String>, Vec<f64>) {
+    let v = c
+        .execute(
+            "return [window.__sent.slice(arguments[0]).map((s) => s.t), \
+                     window.__sent.slice(arguments[0]).map((s) => s.url + ' ' + s.body), \
+                     window.__ups.slice(arguments[1])];",
+            vec![json!(from), json!(ups)],
+        )
+        .await
+        .unwrap();
+    serde_json::from_value(v).unwrap()
+}
+
+async fn counts(c: &Client) -> (usize, usize) {
+    let v = c
+        .execute(
+            "return [window.__sent.length, window.__ups.length];",
+            vec![],
+        )
+        .await
+        .unwrap();
+    serde_json::from_value(v).unwrap()
+}
+
+/// The halt entries of `station`'s audit trail made by `user`.
+async fn halts_audited(base: &str, login: &common::dashboard::Login, station: &str) -> usize {
+    let trail =
+        common::dashboard::get_json(base, login, &format!("/api/stations/{station}/audit")).await;
+    trail
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| a["action"] == "halt" && a["user"] == "tom")
+        .count()
+}
+
+fn learning(s: rehab_ilc::protocol::LearningState) -> bool {
+    use rehab_ilc::protocol::LearningState::{Converged, Learning};
+    matches!(s, Learning | Converged)
+}
+
+/// Issue #30: the overview's Halt button acts on every press while the cards update live.
+/// Three stations learn from virtual robots at 35 times real time (the cards update many
+/// times a second); a therapist presses each card's Halt button with a real mouse, 5 presses
+/// each of 50, 100, 200 and 300 ms, and resumes the station in between: every press halts
+/// the station, on the press (before the release), with one request and one audit entry; no
+/// pressable element of a card is ever replaced. Then a keyboard press (Enter: one request),
+/// an undelivered press (shown on the card at once and retried until delivered) and a refused
+/// one (shown, not retried). Screenshots `halt-*.png`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_press_of_halt_on_the_live_overview_halts_the_station() {
+    use rehab_ilc::protocol::LearningState::Halted;
+    let stations = ["s1", "s2", "s3"];
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| config(dir.path(), port, &stations)).await;
+    let (base, port) = (run.base.clone(), run.zenoh_port);
+    let state = |id: &str| run.service.station(id).unwrap().view().status.state;
+    let knees = [KneeType::Varus, KneeType::Normal, KneeType::Valgus];
+    let robots: Vec<_> = stations
+        .iter()
+        .zip(knees)
+        .enumerate()
+        .map(|(i, (id, knee))| {
+            let mut opts = robot(id, knee, 1_000_000, i as u64, port);
+            opts.speedup = 35.0; // a 7 s cycle in 0.2 s, its live samples every 13 ms
+            opts.patience = Duration::from_secs(60);
+            tokio::spawn(async move { run_robot(&opts).await })
+        })
+        .collect();
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+    c.goto(&base).await.unwrap();
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    click(&c, "login").await;
+    for id in stations {
+        wait_text(&c, &format!("#card-{id} .robot"), "robot online", |t| {
+            t == "online"
+        })
+        .await;
+        wait_text(&c, &format!("#card-{id} .cycle"), "cycles counted", |t| {
+            t.parse::<u64>().unwrap_or(0) >= 3
+        })
+        .await;
+    }
+    // the same log-in's API as a client of its own, to resume and to read the audit trail
+    let api = common::dashboard::log_in(&base, "tom", PASSWORD)
+        .await
+        .unwrap();
+
+    // the cards update continuously, and not one of their elements is replaced
+    c.execute(
+        "window.__keep = [...document.querySelectorAll('#cards .card, #cards a, #cards button, #cards svg, #cards .press-status')]; \
+         window.__updates = 0; \
+         new MutationObserver(() => { window.__updates += 1; }).observe(document.getElementById('cards'), \
+           { subtree: true, childList: true, characterData: true, attributes: true }); \
+         return window.__keep.length;",
+        vec![],
+    )
+    .await
+    .unwrap();
+    let same_elements = "const now = [...document.querySelectorAll('#cards .card, #cards a, #cards button, #cards svg, #cards .press-status')]; \
+         return now.length === window.__keep.length && now.every((e, i) => e === window.__keep[i] && e.isConnected);";
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let updates: u64 =
+        serde_json::from_value(c.execute("return window.__updates;", vec![]).await.unwrap())
+            .unwrap();
+    eprintln!("overview: {updates} card updates in 5 s");
+    assert!(updates >= 50, "{updates} card updates in 5 s");
+    assert_eq!(
+        c.execute(same_elements, vec![]).await.unwrap(),
+        json!(true),
+        "an element of a card was replaced"
+    );
+    assert!(text(&c, "#card-s1 svg.trace").await.contains("(running)"));
+    screenshot(&c, "halt-1-overview-live").await;
+
+    c.execute(RECORDER, vec![]).await.unwrap();
+    let holds = [50u64, 100, 200, 300];
+    // per station and hold: presses that halted, and halts accepted before the release
+    let mut halted = vec![vec![0usize; holds.len()]; stations.len()];
+    let mut before_release = vec![vec![0usize; holds.len()]; stations.len()];
+    let started = Instant::now();
+    for (si, id) in stations.iter().enumerate() {
+        let button = format!("#card-{id} .halt-button");
+        for (hi, hold) in holds.iter().enumerate() {
+            for _ in 0..5 {
+                // a learning station whose card offers Halt
+                let ready = wait_card(&c, id, "ready to halt", |d| {
+                    d["button"] == "Halt" && d["disabled"] == false && d["halted"] == false
+                })
+                .await;
+                assert!(learning(state(id)), "{id}: {ready}");
+                let (sent0, ups0) = counts(&c).await;
+                press(&c, &button, Duration::from_millis(*hold)).await;
+                let at_release: String = serde_json::from_value(
+                    c.execute(
+                        "return document.querySelector(arguments[0]).textContent;",
+                        vec![json!(format!("#card-{id} .press-status"))],
+                    )
+                    .await
+                    .unwrap(),
+                )
+                .unwrap();
+                let t0 = Instant::now();
+                while state(id) != Halted && t0.elapsed() < Duration::from_secs(3) {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                if state(id) != Halted {
+                    eprintln!("{id}: a {hold} ms press did not halt");
+                    continue;
+                }
+                halted[si][hi] += 1;
+                if at_release.starts_with("Halt accepted") {
+                    before_release[si][hi] += 1;
+                }
+                // the card shows it
+                wait_card(&c, id, "halt shown", |d| {
+                    d["state"] == "halted"
+                        && d["halted"] == true
+                        && d["button"] == "Halted"
+                        && d["disabled"] == true
+                        && d["status"].as_str().is_some_and(|s| s.starts_with("Halt"))
+                })
+                .await;
+                // one request, sent on the press, before the release
+                let (sent, what, ups) = sent_since(&c, sent0, ups0).await;
+                assert_eq!(sent.len(), 1, "{id}, {hold} ms: {what:?}");
+                let expected = format!(r#"/api/stations/{id}/control {{"action":"halt"}}"#);
+                assert!(what[0].ends_with(&expected), "{what:?}");
+                assert_eq!(ups.len(), 1, "{id}, {hold} ms: releases {ups:?}");
+                assert!(
+                    sent[0] < ups[0],
+                    "{id}, {hold} ms: sent at {} ms, released at {} ms",
+                    sent[0],
+                    ups[0]
+                );
+                let hold_ms = *hold as f64;
+                assert!(
+                    ups[0] - sent[0] > 0.5 * hold_ms,
+                    "{id}: held {hold} ms, sent {} ms before the release",
+                    ups[0] - sent[0]
+                );
+                if si == 0 && hi == holds.len() - 1 {
+                    screenshot(&c, "halt-2-halted").await;
+                }
+                // resume over the API; the robot learns again, the card offers Halt again
+                let (status, answer) = common::dashboard::send(
+                    reqwest::Method::POST,
+                    &base,
+                    Some(&api),
+                    &format!("/api/stations/{id}/control"),
+                    r#"{"action":"resume"}"#,
+                )
+                .await;
+                assert_eq!(status, reqwest::StatusCode::OK, "{answer}");
+                assert_eq!(answer["changed"], true, "{answer}");
+                let cycle = card_of(&c, id).await["cycle"].as_u64().unwrap();
+                wait_card(&c, id, "resumed", |d| {
+                    d["button"] == "Halt"
+                        && d["disabled"] == false
+                        && d["status"] == ""
+                        && d["cycle"].as_u64().unwrap_or(0) > cycle
+                })
+                .await;
+            }
+        }
+    }
+    eprintln!(
+        "{} presses in {:.1} s",
+        stations.len() * holds.len() * 5,
+        started.elapsed().as_secs_f64()
+    );
+    for (si, id) in stations.iter().enumerate() {
+        for (hi, hold) in holds.iter().enumerate() {
+            eprintln!(
+                "{id}: {hold} ms presses: {} of 5 halted ({} accepted before the release)",
+                halted[si][hi], before_release[si][hi]
+            );
+        }
+    }
+    for (si, id) in stations.iter().enumerate() {
+        let total: usize = halted[si].iter().sum();
+        assert_eq!(
+            total, 20,
+            "{id}: {total} of 20 presses halted: {:?}",
+            halted[si]
+        );
+        assert_eq!(
+            halts_audited(&base, &api, id).await,
+            20,
+            "{id}: one audited halt per press"
+        );
+    }
+    assert_eq!(
+        c.execute(same_elements, vec![]).await.unwrap(),
+        json!(true),
+        "an element of a card was replaced"
+    );
+
+    // the keyboard: Enter on the focused button halts once (no second request by a click)
+    {
+        use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+        use fantoccini::key::Key;
+        wait_card(&c, "s2", "ready for the keyboard", |d| {
+            d["button"] == "Halt" && d["disabled"] == false
+        })
+        .await;
+        let (sent0, _) = counts(&c).await;
+        c.execute(
+            "document.querySelector('#card-s2 .halt-button').focus(); return true;",
+            vec![],
+        )
+        .await
+        .unwrap();
+        let keys = KeyActions::new("keyboard".into())
+            .then(KeyAction::Down {
+                value: Key::Enter.into(),
+            })
+            .pause(Duration::from_millis(100))
+            .then(KeyAction::Up {
+                value: Key::Enter.into(),
+            });
+        c.perform_actions(keys).await.unwrap();
+        wait_card(&c, "s2", "halted by the keyboard", |d| {
+            d["state"] == "halted"
+        })
+        .await;
+        assert_eq!(state("s2"), Halted);
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let (sent, what, _) = sent_since(&c, sent0, 0).await;
+        assert_eq!(sent.len(), 1, "Enter: {what:?}");
+        assert_eq!(halts_audited(&base, &api, "s2").await, 21);
+    }
+
+    // an undelivered press says so at once and is retried until delivered
+    wait_card(&c, "s1", "ready for the retry", |d| {
+        d["button"] == "Halt" && d["disabled"] == false
+    })
+    .await;
+    let (sent0, _) = counts(&c).await;
+    c.execute(
+        "window.__fail = ['network', '503', 'network']; return true;",
+        vec![],
+    )
+    .await
+    .unwrap();
+    press(&c, "#card-s1 .halt-button", Duration::from_millis(100)).await;
+    let shown = wait_card(&c, "s1", "retrying shown", |d| {
+        d["status"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("Halt not delivered yet — retrying"))
+    })
+    .await;
+    assert!(learning(state("s1")), "{shown}");
+    screenshot(&c, "halt-3-retrying").await;
+    wait_card(&c, "s1", "delivered on a retry", |d| {
+        d["state"] == "halted" && d["status"].as_str().is_some_and(|s| s.starts_with("Halt"))
+    })
+    .await;
+    assert_eq!(state("s1"), Halted);
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (sent, what, _) = sent_since(&c, sent0, 0).await;
+    assert_eq!(sent.len(), 4, "three failures, then delivered: {what:?}");
+    assert!(
+        sent.windows(2).all(|w| w[1] - w[0] >= 900.0),
+        "retried every second: {sent:?}"
+    );
+    assert_eq!(halts_audited(&base, &api, "s1").await, 21);
+
+    // a refusal is shown, not retried
+    wait_card(&c, "s3", "ready for the refusal", |d| {
+        d["button"] == "Halt" && d["disabled"] == false
+    })
+    .await;
+    let (sent0, _) = counts(&c).await;
+    c.execute("window.__fail = ['422']; return true;", vec![])
+        .await
+        .unwrap();
+    press(&c, "#card-s3 .halt-button", Duration::from_millis(100)).await;
+    wait_card(&c, "s3", "refusal shown", |d| {
+        d["status"] == "Halt refused: refused in the test"
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let (sent, what, _) = sent_since(&c, sent0, 0).await;
+    assert_eq!(sent.len(), 1, "a refusal is not retried: {what:?}");
+    assert!(learning(state("s3")));
+    screenshot(&c, "halt-4-refused").await;
+    assert_eq!(halts_audited(&base, &api, "s3").await, 20);
+    assert_eq!(
+        c.execute(same_elements, vec![]).await.unwrap(),
+        json!(true),
+        "an element of a card was replaced"
+    );
+
+    for r in robots {
+        r.abort();
+    }
+    c.close().await.unwrap();
+    drop(driver);
+    run.stop().await;
+}

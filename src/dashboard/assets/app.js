@@ -146,52 +146,193 @@ function trace(svg, d) {
   plot(svg, { title, xlabel: "t [s]", ylabel: "M [Nm]", series, hlines });
 }
 
-// One card per station: patient, session progress, the last cycle's M trace, state and
-// alarms in colour (a halt as visible as a high alarm), and a halt button.
-function overviewCard(d) {
-  const s = d.status, last = s.last || {};
-  const halted = s.state === "halted";
-  const card = el("div", { id: "card-" + s.station, class: "card " + alarmClass(s) + (halted ? " halted" : "") });
-  const head = el("div", { class: "card-head" });
-  head.appendChild(el("a", { href: "/stations/" + encodeURIComponent(s.station), class: "station" }, s.station));
-  head.appendChild(el("span", { class: "state badge " + s.state }, s.state));
-  head.appendChild(el("span", { class: "robot badge " + (s.robot_online ? "online" : "offline") }, s.robot_online ? "online" : "offline"));
-  card.appendChild(head);
-  const patient = el("div", { class: "patient" });
-  if (s.patient) patient.appendChild(el("a", { href: "/patients/" + encodeURIComponent(s.patient) }, s.patient)); else patient.textContent = "– (idle)";
-  card.appendChild(patient);
-  card.appendChild(el("div", { class: "progress" }, progressText(s)));
-  const figures = el("div", { class: "figures" });
+// One card per station: patient, session progress, the M trace of the running cycle, state
+// and alarms in colour (a halt as visible as a high alarm), and the controls. A card is built
+// once (`overviewCard`, which keeps references to its parts) and then updated in place
+// (`updateCard`): a live update changes texts, classes and disabled states only, never an
+// element a person may be pressing (a click counts only when press and release land on the
+// same element, and the cards update dozens of times a second; issue #30).
+function overviewCard(station) {
+  const p = { station, controls: [] };
+  p.card = el("div", { id: "card-" + station, class: "card" });
+  const head = p.card.appendChild(el("div", { class: "card-head" }));
+  head.appendChild(el("a", { href: "/stations/" + encodeURIComponent(station), class: "station" }, station));
+  p.state = head.appendChild(el("span", { class: "state badge" }));
+  p.robot = head.appendChild(el("span", { class: "robot badge" }));
+  // the patient's link and the idle text: one shows, the other is hidden and empty
+  p.patient = p.card.appendChild(el("div", { class: "patient" }));
+  p.patientLink = p.patient.appendChild(el("a", { href: "/patients" }));
+  p.idle = p.patient.appendChild(el("span", {}));
+  p.progress = p.card.appendChild(el("div", { class: "progress" }));
+  const figures = p.card.appendChild(el("div", { class: "figures" }));
   figures.appendChild(el("span", {}, "cycle "));
-  figures.appendChild(el("span", { class: "cycle" }, String(s.cycle)));
-  figures.appendChild(el("span", {}, ` · ${s.law} · max |M| `));
-  figures.appendChild(el("span", { class: "max-m" }, fmt(last.max_abs_m, 2)));
+  p.cycle = figures.appendChild(el("span", { class: "cycle" }));
+  figures.appendChild(el("span", {}, " · "));
+  p.law = figures.appendChild(el("span", { class: "law" }));
+  figures.appendChild(el("span", {}, " · max |M| "));
+  p.maxM = figures.appendChild(el("span", { class: "max-m" }));
   figures.appendChild(el("span", {}, " Nm"));
-  card.appendChild(figures);
-  const svg = document.createElementNS(SVG, "svg"); svg.setAttribute("class", "plot trace"); card.appendChild(svg);
-  card.appendChild(el("div", { class: "alarms" }, s.alarms.map(alarmText).join("; ") || "no alarms"));
+  p.svg = p.card.appendChild(document.createElementNS(SVG, "svg"));
+  p.svg.setAttribute("class", "plot trace");
+  p.alarms = p.card.appendChild(el("div", { class: "alarms" }));
   if (me && me.role !== "viewer") {
-    const b = el("button", { type: "button", class: "danger halt-button", "data-station": s.station }, halted ? "Halted" : "Halt");
-    if (halted || s.state === "idle") b.disabled = true;
-    card.appendChild(b);
+    for (const spec of CARD_CONTROLS) {
+      const b = p.card.appendChild(el("button", { type: "button", class: spec.class, "data-station": station }, spec.label({ state: "" })));
+      p.controls.push(cardControl(p, b, spec));
+    }
+    // what became of the last press, at once (role status: read out by screen readers)
+    p.pressStatus = p.card.appendChild(el("p", { class: "press-status", role: "status", "aria-live": "assertive" }));
   }
-  return [card, svg];
+  return p;
+}
+
+// Writes only what changed: the same text is not set again (no node churn under a pointer).
+function setText(e, text) { if (e.textContent !== text) e.textContent = text; }
+function setClass(e, cls) { if (e.getAttribute("class") !== cls) e.setAttribute("class", cls); }
+
+function updateCard(p, d) {
+  const s = d.status, last = s.last || {};
+  p.data = d;
+  setClass(p.card, "card " + alarmClass(s) + (s.state === "halted" ? " halted" : ""));
+  setText(p.state, s.state); setClass(p.state, "state badge " + s.state);
+  const online = s.robot_online ? "online" : "offline";
+  setText(p.robot, online); setClass(p.robot, "robot badge " + online);
+  p.patientLink.hidden = !s.patient;
+  setText(p.patientLink, s.patient || "");
+  const href = s.patient ? "/patients/" + encodeURIComponent(s.patient) : "/patients";
+  if (p.patientLink.getAttribute("href") !== href) p.patientLink.setAttribute("href", href);
+  setText(p.idle, s.patient ? "" : "– (idle)");
+  setText(p.progress, progressText(s));
+  setText(p.cycle, String(s.cycle));
+  setText(p.law, String(s.law));
+  setText(p.maxM, fmt(last.max_abs_m, 2));
+  trace(p.svg, d); // redrawn inside the same <svg> (nothing on it is pressable)
+  setText(p.alarms, s.alarms.map(alarmText).join("; ") || "no alarms");
+  for (const c of p.controls) c.update(s);
+}
+
+// The controls on a card. Each acts on the press (not on the release) and is delivered until
+// the server answers, so only commands that may be sent again safely belong here: a repeat of
+// an accepted one answers changed:false and is not audited.
+const CARD_CONTROLS = [{
+  action: "halt", class: "danger halt-button",
+  label: (s) => (s.state === "halted" ? "Halted" : "Halt"),
+  enabled: (s) => s.state !== "halted" && s.state !== "idle",
+  // the station reports what the command asked for: nothing left to deliver
+  reached: (s) => s.state === "halted",
+  words: {
+    sending: "Halting…", retrying: "Halt not delivered yet — retrying…", accepted: "Halt accepted: the station is halted",
+    already: "Halt delivered: the station was halted already", reached: "Halted", refused: "Halt refused",
+  },
+}];
+
+// Pause between attempts of an undelivered press, and how long one attempt may take.
+const RETRY_MS = 1000, ATTEMPT_MS = 4000;
+
+// `act()` on the press of `button`: the primary pointer going down (mouse, touch, pen), or
+// Enter or Space on the focused button, without waiting for the release. The click that
+// follows a pointer press (detail >= 1) or a key press is ignored: the press acted already. A
+// click alone (detail 0 and no key press just before: assistive technology) is the press.
+function onPress(button, act) {
+  let keyAt = -Infinity;
+  button.addEventListener("pointerdown", (e) => {
+    if (e.button !== 0 || !e.isPrimary || button.disabled) return;
+    act();
+  });
+  button.addEventListener("keydown", (e) => {
+    if ((e.key !== "Enter" && e.key !== " ") || button.disabled) return;
+    e.preventDefault(); // no click from this key, no scrolling on Space
+    if (e.repeat) return; // a key held down is one press
+    keyAt = performance.now();
+    act();
+  });
+  button.addEventListener("click", (e) => {
+    if (e.detail > 0 || performance.now() - keyAt < 1000 || button.disabled) return;
+    act();
+  });
+}
+
+// POSTs `body` as JSON with the login's CSRF token; the status and the JSON answer (null if
+// none or not JSON). Throws only when no answer came (network error, or `ms` passed).
+async function postControl(path, body, ms) {
+  const abort = new AbortController(), timer = setTimeout(() => abort.abort(), ms);
+  try {
+    const r = await fetch(path, { method: "POST", headers: { "Content-Type": "application/json", "X-CSRF-Token": me.csrf }, body: JSON.stringify(body), credentials: "same-origin", signal: abort.signal });
+    const text = await r.text();
+    let data = null;
+    try { data = text ? JSON.parse(text) : null; } catch (_) { /* e.g. a proxy's error page */ }
+    return { status: r.status, data };
+  } finally { clearTimeout(timer); }
+}
+
+// One control of card `p`: `button` acts on the press; the command goes out at once, one
+// request at a time; a press not delivered (no answer, network error, 5xx, 408, 429) says so
+// on the card and is sent again every RETRY_MS while the page is open, until the server
+// answers or the station reports what was asked; a refusal (another 4xx) is shown, not retried.
+function cardControl(p, button, spec) {
+  const c = { sending: false, pending: false, retry: null, shown: null, seenReached: false };
+  const path = `/api/stations/${encodeURIComponent(p.station)}/control`;
+  const say = (kind, text) => {
+    c.shown = kind;
+    setClass(p.pressStatus, "press-status " + kind);
+    setText(p.pressStatus, text);
+  };
+  const settle = () => { c.pending = false; clearTimeout(c.retry); c.retry = null; };
+  const send = async () => {
+    clearTimeout(c.retry); c.retry = null;
+    if (c.sending) return; // its answer settles this press too
+    c.sending = true;
+    let failure;
+    try {
+      const r = await postControl(path, { action: spec.action }, ATTEMPT_MS);
+      if (r.status < 400) {
+        settle();
+        say("delivered", r.data && r.data.changed === false ? spec.words.already : spec.words.accepted);
+        return;
+      }
+      if (r.status >= 500 || r.status === 408 || r.status === 429) failure = `the server answered ${r.status}`;
+      else {
+        settle();
+        const why = r.status === 401 ? "log in again" : (r.data && r.data.message) || `HTTP ${r.status}`;
+        say("refused", `${spec.words.refused}: ${why}`);
+        return;
+      }
+    } catch (e) {
+      failure = e && e.name === "AbortError" ? "no answer" : "network error";
+    } finally {
+      c.sending = false;
+    }
+    if (!c.pending) return; // the station reported it meanwhile
+    say("retrying", `${spec.words.retrying} (${failure})`);
+    c.retry = setTimeout(send, RETRY_MS);
+  };
+  onPress(button, () => {
+    if (!c.pending) { c.pending = true; c.seenReached = false; say("sending", spec.words.sending); }
+    send(); // a press during a retry pause sends at once; one during a request waits for it
+  });
+  c.update = (s) => {
+    setText(button, spec.label(s));
+    button.disabled = !spec.enabled(s);
+    if (spec.reached(s)) {
+      c.seenReached = true;
+      if (c.pending) { settle(); say("delivered", spec.words.reached); }
+    } else if (c.seenReached && !c.pending && c.shown === "delivered") {
+      say("", ""); // done with, and undone since (e.g. resumed): nothing to report any more
+    }
+  };
+  return c;
 }
 
 async function overviewPage() {
   const cards = document.getElementById("cards");
+  const shown = new Map(); // station -> its card's parts
   const put = (d) => {
-    const [card, svg] = overviewCard(d), old = document.getElementById(card.id);
-    if (old) old.replaceWith(card); else cards.appendChild(card);
-    trace(svg, d);
+    const id = d.status.station;
+    let p = shown.get(id);
+    if (!p) { p = overviewCard(id); shown.set(id, p); cards.appendChild(p.card); }
+    updateCard(p, d);
   };
   (await api("GET", "/api/overview")).forEach(put);
-  cards.addEventListener("click", async (e) => {
-    const id = e.target.dataset && e.target.dataset.station;
-    if (!id) return;
-    try { await api("POST", `/api/stations/${encodeURIComponent(id)}/control`, { action: "halt" }); }
-    catch (err) { alert(`halt ${id} refused: ${err.message}`); }
-  });
   const es = new EventSource("/api/overview/events");
   es.addEventListener("card", (e) => put(JSON.parse(e.data)));
 }
@@ -469,6 +610,16 @@ async function patientPage() {
   });
 }
 
+// A pseudonym with no registration: register it with the default prescription, then show it.
+function unregisteredPage() {
+  const b = document.getElementById("btn-register"), msg = document.getElementById("patient-message");
+  if (!b) return;
+  b.addEventListener("click", async () => {
+    try { await api("POST", "/api/patients", { pseudonym: b.dataset.patient }); location.reload(); }
+    catch (err) { msg.textContent = `refused: ${err.message}`; msg.className = "error"; }
+  });
+}
+
 // ---- admin ----------------------------------------------------------------------------------
 
 async function adminPage() {
@@ -511,4 +662,5 @@ async function adminPage() {
   if (pageName === "admin") adminPage();
   if (pageName === "patients") patientsPage();
   if (pageName === "patient") patientPage();
+  if (pageName === "unregistered") unregisteredPage();
 })();
