@@ -392,6 +392,7 @@ fn the_cohort_counts_the_supervisor_interventions() {
         gain: 3.0..=3.0,
         disturbances: false,
         supervisor: eager,
+        ..CohortOptions::default()
     };
     let runs = cohort(&opts, |_, _| {}).unwrap();
     let sup = runs

@@ -11,9 +11,9 @@ use rehab_ilc::model::FirstOrderChannel;
 use rehab_ilc::plant::{KneeType, Population, SimulationOptions, OPERATING_THETA};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
-    cohort, cohort_csv, cohort_summary, cohort_svg, fit_first_order, identify_patient, reproduce,
-    simulate_patient, simulate_patient_with, uncertainty_bound, ChannelFit, CohortOptions,
-    ReproduceOptions, StudyResult,
+    cohort, cohort_csv, cohort_summary, cohort_svg, first_cycles_summary, fit_first_order,
+    identify_patient, reproduce, simulate_patient, simulate_patient_with, uncertainty_bound,
+    ChannelFit, CohortOptions, NewPatientOptions, ReproduceOptions, StudyResult,
 };
 
 fn knee(s: &str) -> Result<KneeType, String> {
@@ -374,15 +374,38 @@ pub struct CohortArgs {
     /// meeting the moment criterion by cycle, per law) into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Only this law (repeatable; default every law).
+    #[arg(long)]
+    pub law: Vec<String>,
+    /// Each member runs the calibration cycle at their own light push before the first
+    /// loaded cycle.
+    #[arg(long)]
+    pub calibrate: bool,
+    /// The robot reports the measured plate force: the laws step on the force-scheduled
+    /// model.
+    #[arg(long)]
+    pub measured_force: bool,
 }
 
 /// Runs every law, plain and supervised, on the cohort and prints the per-law summary.
 pub fn run_cohort(args: &CohortArgs) -> ExitCode {
+    let mut laws = Vec::new();
+    for name in &args.law {
+        match name.parse::<LawName>() {
+            Ok(l) => laws.push(l),
+            Err(e) => return fail(e),
+        }
+    }
     let opts = CohortOptions {
         patients: args.patients,
         seed: args.seed,
         cycles: args.cycles,
         disturbances: !args.no_disturbances,
+        laws: (!laws.is_empty()).then_some(laws),
+        new_patient: NewPatientOptions {
+            calibrate: args.calibrate,
+            measured_force: args.measured_force,
+        },
         ..CohortOptions::default()
     };
     let bar = ProgressBar::new(0);
@@ -399,6 +422,8 @@ pub fn run_cohort(args: &CohortArgs) -> ExitCode {
         Err(e) => return fail(e),
     };
     print!("{}", cohort_summary(&runs));
+    println!();
+    print!("{}", first_cycles_summary(&runs));
     if let Some(dir) = &args.out {
         if let Err(e) = std::fs::create_dir_all(dir) {
             return fail(format!("{}: {e}", dir.display()));

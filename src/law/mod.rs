@@ -7,6 +7,7 @@
 //! and [`finish_input`] makes it exact after the final feasibility repair.
 
 mod adaptive;
+mod calibration;
 mod hoilc;
 mod name;
 mod noilc;
@@ -14,6 +15,10 @@ mod robust;
 mod supervisor;
 
 pub use adaptive::{identify_scale_model, AdaptiveWeight, MOMENT_CRITERION};
+pub use calibration::{
+    calibration_input, scheduled_system, CalibrationError, ForceScheduled, MomentCalibration,
+    CALIBRATION_TILT, MAX_RMS_RESIDUAL, MIN_R_SQUARED, MODEL_FORCE,
+};
 pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
 pub use name::{LawName, UnknownLaw};
 pub use noilc::NormOptimalIlc;

@@ -112,6 +112,18 @@ impl Default for SupervisorSettings {
     }
 }
 
+impl SupervisorSettings {
+    /// The settings for a law on the force-scheduled model ([`super::ForceScheduled`]): the
+    /// prior bound on the gain factor is 2x on M (what the force does not explain is the
+    /// lever and the knee's laxity at full load), 1x on Theta; the rest as [`Default`].
+    pub fn force_scheduled() -> Self {
+        Self {
+            prior_gain: vec![2.0, 1.0],
+            ..Self::default()
+        }
+    }
+}
+
 /// What the last cycle's change is attributed to (output channel 0, M).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ChangeCause {

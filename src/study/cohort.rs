@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::plot::{line_panel, Axes, Line, PlotResult};
 use super::reproduce::study_laws;
-use super::simulate::{simulate_patient_with, SimCycle};
+use super::simulate::{simulate_new_patient, NewPatient, SimCycle};
 use crate::law::{LawError, LawName, LearningSupervisor, SupervisorSettings};
 use crate::limits::InputLimits;
 use crate::model::FirstOrderChannel;
@@ -41,6 +41,28 @@ pub struct CohortOptions {
     pub disturbances: bool,
     /// The supervisor of the supervised runs.
     pub supervisor: SupervisorSettings,
+    /// Only these laws (`None`: every law of the study).
+    pub laws: Option<Vec<LawName>>,
+    /// A new patient's first cycles: calibration before loading, measured force.
+    pub new_patient: NewPatientOptions,
+}
+
+/// How the cohort's members start ([`super::NewPatient`] without the member's light push).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NewPatientOptions {
+    /// Each member runs the calibration cycle at their own light push first.
+    pub calibrate: bool,
+    /// The robot reports the measured plate force (the force-scheduled model).
+    pub measured_force: bool,
+}
+
+/// The light push of member `seed` during calibration [N]: a therapist asks for about
+/// 300 N; members push `300 exp(N(0, 0.3^2))` N, clamped to 150-600 N (drawn from the seed
+/// alone; within the cycle their own voluntary variation applies).
+pub fn light_force(seed: u64) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x11a7_f0ce_0000_0002);
+    let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+    (300.0 * (0.3 * z).exp()).clamp(150.0, 600.0)
 }
 
 impl Default for CohortOptions {
@@ -54,6 +76,8 @@ impl Default for CohortOptions {
             gain: 0.5..=3.0,
             disturbances: true,
             supervisor: SupervisorSettings::default(),
+            laws: None,
+            new_patient: NewPatientOptions::default(),
         }
     }
 }
@@ -90,7 +114,20 @@ pub struct CohortRun {
     pub interventions: usize,
     /// Cycles whose input broke the limits (9d), (9e) (must be 0).
     pub limit_violations: usize,
+    /// The member's mean plate force [N].
+    pub force: f64,
+    /// Max abs M of every loaded cycle [Nm], from cycle 1.
+    pub peaks: Vec<f64>,
+    /// Loaded cycles whose max abs M exceeded the moment alarm ([`MOMENT_ALARM`]).
+    pub cycles_above_alarm: usize,
+    /// The calibration cycle's max abs M [Nm], if one ran.
+    pub calibration_max_abs_m: Option<f64>,
+    /// The calibration fit's `R^2` and RMS residual [Nm], if it identified a model.
+    pub calibration_fit: Option<(f64, f64)>,
 }
+
+/// The station's default moment alarm threshold [Nm].
+pub const MOMENT_ALARM: f64 = 40.0;
 
 /// The cycles (0-based range) the steady state is judged over: 21-30 of a 30-cycle run, the
 /// last third of a shorter one, the ten after cycle 20 of a longer one.
@@ -147,7 +184,10 @@ pub fn cohort(
     let model = FirstOrderChannel::PAPER_MOMENT.gain;
     let limits = InputLimits::paper();
     let cycles = opts.cycles.max(1);
-    let laws = study_laws();
+    let laws: Vec<_> = study_laws()
+        .into_iter()
+        .filter(|(name, _)| opts.laws.as_ref().map_or(true, |l| l.contains(name)))
+        .collect();
     let total = opts.patients * laws.len() * 2;
     let mut out = Vec::new();
     for (i, member) in (opts.seed..opts.seed + opts.patients as u64).enumerate() {
@@ -164,17 +204,24 @@ pub fn cohort(
                 ..SimulationOptions::default()
             }
         };
+        let new = NewPatient {
+            calibrate: opts.new_patient.calibrate,
+            measured_force: opts.new_patient.measured_force,
+            light_force: light_force(member),
+        };
         for (k, (name, law)) in laws.iter().enumerate() {
             for supervised in [false, true] {
-                let (run, interventions) = if supervised {
-                    let mut sup = LearningSupervisor::new(law.build(), opts.supervisor.clone());
-                    let run = simulate_patient_with(&mut sup, &m.params, cycles, session)?;
-                    (run, sup.last_report().map_or(0, |r| r.backoffs))
+                let law_impl: Box<dyn crate::law::LearningLaw> = if supervised {
+                    let mut settings = opts.supervisor.clone();
+                    if new.measured_force {
+                        settings.prior_gain = SupervisorSettings::force_scheduled().prior_gain;
+                    }
+                    Box::new(LearningSupervisor::new(law.build(), settings))
                 } else {
-                    let run =
-                        simulate_patient_with(law.build().as_mut(), &m.params, cycles, session)?;
-                    (run, 0)
+                    law.build()
                 };
+                let result = simulate_new_patient(law_impl, &m.params, cycles, session, new)?;
+                let run = &result.cycles;
                 let peaks: Vec<f64> = run.iter().map(|c| c.figures.max_abs_m).collect();
                 let first = peaks[0];
                 let steady = &run[steady_window(run.len())];
@@ -191,15 +238,27 @@ pub fn cohort(
                         .find(|c| c.figures.max_abs_m < 1.0)
                         .map(|c| c.cycle),
                     last_max_abs_m: last,
-                    limit_oscillation: limit_oscillation(&run, &limits),
+                    limit_oscillation: limit_oscillation(run, &limits),
                     steady_rmse_m: steady.iter().map(|c| c.figures.rmse_m).sum::<f64>()
                         / steady.len() as f64,
                     diverged: last > first,
-                    interventions,
+                    interventions: result.backoffs,
                     limit_violations: run
                         .iter()
+                        .chain(result.calibration_cycle.iter())
                         .filter(|c| limits.check(&c.input).is_err())
                         .count(),
+                    force: m.params.force,
+                    cycles_above_alarm: peaks.iter().filter(|&&p| p > MOMENT_ALARM).count(),
+                    peaks,
+                    calibration_max_abs_m: result
+                        .calibration_cycle
+                        .as_ref()
+                        .map(|c| c.figures.max_abs_m),
+                    calibration_fit: result
+                        .calibration
+                        .and_then(|f| f.ok())
+                        .map(|c| (c.r_squared, c.rms_residual)),
                 });
                 progress(
                     i * laws.len() * 2 + 2 * k + usize::from(supervised) + 1,
@@ -291,6 +350,92 @@ pub fn cohort_summary(runs: &[CohortRun]) -> String {
                 interventions,
                 violations
             );
+        }
+    }
+    s
+}
+
+/// The force bands of [`first_cycles_summary`] [N].
+pub const FORCE_BANDS: [(f64, f64); 3] = [(500.0, 1000.0), (1000.0, 2000.0), (2000.0, 3000.0)];
+
+/// Share of `n` in `of` [%].
+fn percent(n: usize, of: usize) -> f64 {
+    100.0 * n as f64 / of.max(1) as f64
+}
+
+/// A new patient's first loaded cycles, per law and variant, and for the supervised runs per
+/// force band: members, members with a loaded cycle above the moment alarm, the first loaded
+/// cycle's median max abs M and the share at most 3 Nm, the shares below 1 Nm by the second
+/// and by the third loaded cycle, divergences (last cycle above the first), those whose last
+/// cycle is also above the 1 Nm criterion, the median last cycle, the mean steady-state RMSE
+/// of M, and how many
+/// calibrations identified a model (of those run) with their median `R^2`.
+pub fn first_cycles_summary(runs: &[CohortRun]) -> String {
+    let mut s = String::from(
+        "law        variant     force_band_n  members  above_alarm  first_median_nm  first<=3nm_%  below_1nm_by_2_%  below_1nm_by_3_%  diverged  diverged_above_1nm  last_median_nm  steady_rmse_m  calibrated  median_r2\n",
+    );
+    let by = |rs: &[&CohortRun], c: usize| {
+        rs.iter()
+            .filter(|r| r.peaks.iter().take(c).any(|&p| p < 1.0))
+            .count()
+    };
+    let mut row = |name: LawName, supervised: bool, band: &str, rs: &[&CohortRun]| {
+        if rs.is_empty() {
+            return;
+        }
+        let n = rs.len();
+        let mut firsts: Vec<f64> = rs.iter().map(|r| r.first_max_abs_m).collect();
+        firsts.sort_by(f64::total_cmp);
+        let mut lasts: Vec<f64> = rs.iter().map(|r| r.last_max_abs_m).collect();
+        lasts.sort_by(f64::total_cmp);
+        let mut r2: Vec<f64> = rs
+            .iter()
+            .filter_map(|r| r.calibration_fit.map(|f| f.0))
+            .collect();
+        r2.sort_by(f64::total_cmp);
+        let ran = rs
+            .iter()
+            .filter(|r| r.calibration_max_abs_m.is_some())
+            .count();
+        let _ = writeln!(
+            s,
+            "{:<10} {:<10} {:>13} {:>8} {:>12} {:>16.2} {:>13.0} {:>17.0} {:>17.0} {:>9} {:>19} {:>15.2} {:>14.4} {:>11} {:>10}",
+            name.as_str(),
+            if supervised { "supervised" } else { "plain" },
+            band,
+            n,
+            rs.iter().filter(|r| r.cycles_above_alarm > 0).count(),
+            firsts[(n - 1) / 2],
+            percent(rs.iter().filter(|r| r.first_max_abs_m <= 3.0).count(), n),
+            percent(by(rs, 2), n),
+            percent(by(rs, 3), n),
+            rs.iter().filter(|r| r.diverged).count(),
+            rs.iter()
+                .filter(|r| r.last_max_abs_m > r.first_max_abs_m.max(1.0))
+                .count(),
+            lasts[(n - 1) / 2],
+            rs.iter().map(|r| r.steady_rmse_m).sum::<f64>() / n as f64,
+            format!("{}/{ran}", r2.len()),
+            if r2.is_empty() { "-".to_string() } else { format!("{:.3}", r2[(r2.len() - 1) / 2]) },
+        );
+    };
+    for name in LawName::ALL {
+        for supervised in [false, true] {
+            let rs: Vec<&CohortRun> = runs
+                .iter()
+                .filter(|r| r.law == name && r.supervised == supervised)
+                .collect();
+            row(name, supervised, "all", &rs);
+            if supervised {
+                for (lo, hi) in FORCE_BANDS {
+                    let band: Vec<&CohortRun> = rs
+                        .iter()
+                        .copied()
+                        .filter(|r| r.force >= lo && (r.force < hi || hi >= 3000.0))
+                        .collect();
+                    row(name, supervised, &format!("{lo:.0}-{hi:.0}"), &band);
+                }
+            }
         }
     }
     s

@@ -9,11 +9,15 @@ mod reproduce;
 mod simulate;
 
 pub use cohort::{
-    cohort, cohort_csv, cohort_summary, cohort_svg, gain_factor, CohortOptions, CohortRun,
+    cohort, cohort_csv, cohort_summary, cohort_svg, first_cycles_summary, gain_factor, light_force,
+    CohortOptions, CohortRun, NewPatientOptions, FORCE_BANDS, MOMENT_ALARM,
 };
 pub use identify::{
     fit_first_order, identify_leg, identify_patient, uncertainty_bound, ChannelFit, PatientFit,
 };
 
 pub use reproduce::{reproduce, study_laws, ReproduceOptions, StudyResult, PATIENTS};
-pub use simulate::{first_input, simulate, simulate_patient, simulate_patient_with, SimCycle};
+pub use simulate::{
+    first_input, simulate, simulate_new_patient, simulate_patient, simulate_patient_with,
+    NewPatient, NewPatientRun, SimCycle,
+};

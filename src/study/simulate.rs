@@ -122,3 +122,148 @@ pub fn simulate_patient_with(
     }
     Ok(out)
 }
+
+/// Calibration cycles a simulated new patient runs at most: one, and one more if the fit's
+/// quality check refused the first.
+pub const CALIBRATION_ATTEMPTS: usize = 2;
+
+/// How a new patient's first cycles are run ([`simulate_new_patient`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NewPatient {
+    /// Run the calibration cycle first ([`crate::law::calibration_input`]) at the light push
+    /// `light_force`, and start the first loaded cycle from its fit.
+    pub calibrate: bool,
+    /// The robot reports the measured plate force, so the law steps on the force-scheduled
+    /// model ([`crate::law::ForceScheduled`]).
+    pub measured_force: bool,
+    /// The patient's light push during calibration [N] (their own, with their own variation
+    /// within the cycle).
+    pub light_force: f64,
+}
+
+/// A new patient's run: the calibration, if one ran, and the loaded cycles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewPatientRun {
+    /// The (last) calibration cycle (at the light push), if one ran.
+    pub calibration_cycle: Option<SimCycle>,
+    /// What it identified, or why not.
+    pub calibration: Option<Result<crate::law::MomentCalibration, crate::law::CalibrationError>>,
+    /// The loaded cycles, from 1.
+    pub cycles: Vec<SimCycle>,
+    /// The supervisor's back-offs over the run (0 for a law on its own).
+    pub backoffs: usize,
+}
+
+/// A new patient's session: the calibration cycle at a light push if asked (its fit gives
+/// the first loaded cycle's tilt and the moment's gain per newton), then `cycles` loaded
+/// cycles of `law_impl`, on the force-scheduled model when the force is measured. With
+/// neither, exactly [`simulate_patient_with`].
+pub fn simulate_new_patient(
+    law_impl: Box<dyn LearningLaw>,
+    params: &LegParameters,
+    cycles: usize,
+    options: SimulationOptions,
+    new: NewPatient,
+) -> Result<NewPatientRun, LawError> {
+    let (samples, ts) = (71, 0.1);
+    let system =
+        LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
+    let limits = InputLimits::paper();
+    let reference = paper_reference(samples, ts);
+    let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
+    let nominal = first_input(samples, ts, &limits);
+    let record_of = |patient: &LegPressPatient, input: &DVector<f64>, output: &DVector<f64>| {
+        let r = CycleRecord::new(input.clone(), output.clone());
+        if new.measured_force {
+            r.with_force(patient.measured_force())
+        } else {
+            r
+        }
+    };
+    let (mut input, calibration_cycle, calibration) = if new.calibrate {
+        let cal_input = crate::law::calibration_input(&nominal, &limits);
+        // a fit the quality check refuses is repeated once, as a therapist would
+        let mut attempt = None;
+        for _ in 0..CALIBRATION_ATTEMPTS {
+            let full = patient.params.force;
+            patient.params.force = new.light_force;
+            let output = patient.run(&cal_input);
+            patient.params.force = full;
+            // the fit needs the force the plate measured
+            let record = CycleRecord::new(cal_input.clone(), output.clone())
+                .with_force(patient.measured_force());
+            let fit = crate::law::MomentCalibration::identify(
+                &record,
+                FirstOrderChannel::PAPER_MOMENT,
+                ts,
+            );
+            let ok = fit.is_ok();
+            attempt = Some((output, fit, patient.force().to_vec()));
+            if ok {
+                break;
+            }
+        }
+        let (output, fit, force) = attempt.ok_or(LawError::EmptyHistory)?;
+        // the knee follows the calibration's path again (the same plate positions)
+        let path = deinterleave(&output, 2).swap_remove(1);
+        let first = fit.as_ref().map_or_else(
+            |_| nominal.clone(),
+            |c| c.first_input(&nominal, &path, &limits),
+        );
+        let sim = SimCycle {
+            cycle: 0,
+            figures: tracking(&reference, &output),
+            rms_alpha_change: 0.0,
+            lambda: None,
+            status: crate::law::StepStatus::Direct,
+            solve_seconds: 0.0,
+            force,
+            input: cal_input,
+            output,
+        };
+        (first, Some(sim), Some(fit))
+    } else {
+        (nominal, None, None)
+    };
+    let fitted = calibration.as_ref().and_then(|f| f.as_ref().ok().copied());
+    let mut law: Box<dyn LearningLaw> = if new.measured_force {
+        Box::new(crate::law::ForceScheduled::new(law_impl, fitted))
+    } else {
+        law_impl
+    };
+    let mut history: Vec<CycleRecord> = Vec::new();
+    let mut out = Vec::with_capacity(cycles);
+    for cycle in 1..=cycles {
+        let output = patient.run(&input);
+        history.push(record_of(&patient, &input, &output));
+        let start = Instant::now();
+        let ctx = StepContext {
+            system: &system,
+            limits: &limits,
+            reference: &reference,
+            history: &history,
+        };
+        let step = law.next_input(&ctx)?;
+        let seconds = start.elapsed().as_secs_f64();
+        let alpha_now = &deinterleave(&input, 2)[0];
+        let alpha_next = &deinterleave(&step.input, 2)[0];
+        out.push(SimCycle {
+            cycle,
+            figures: tracking(&reference, &output),
+            rms_alpha_change: rms_change(alpha_now, alpha_next),
+            lambda: step.diagnostics.lambda,
+            status: step.diagnostics.status,
+            solve_seconds: seconds,
+            force: patient.force().to_vec(),
+            input: input.clone(),
+            output,
+        });
+        input = step.input;
+    }
+    Ok(NewPatientRun {
+        calibration_cycle,
+        calibration,
+        cycles: out,
+        backoffs: law.supervision().map_or(0, |r| r.backoffs),
+    })
+}
