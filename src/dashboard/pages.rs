@@ -117,11 +117,18 @@ pub async fn station_page(
     let id = escape(&id);
     let controls = if login.role.can_act() {
         let options = law_options();
+        // admins name the robot the station serves (proto/README.md, "One robot per station")
+        let robot = if login.role == Role::Admin {
+            r#"<form id="robot-form"><label>Robot this station serves (its id; empty: the first to announce itself) <input id="expected-robot" type="text" maxlength="64" placeholder="any robot"></label><button type="submit" id="btn-robot">Set robot</button></form>
+"#
+        } else {
+            ""
+        };
         format!(
             r#"<section id="controls"><h3>Controls</h3>
 <div class="buttons"><button id="btn-end-session" type="button">End session</button><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
 <form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
-<form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
+{robot}<form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
 <label>y min [m] <input id="y-min" type="number" step="any"></label><label>y max [m] <input id="y-max" type="number" step="any"></label>
 <label>alpha rate [deg/sample] <input id="alpha-rate" type="number" step="any"></label><label>y rate [m/sample] <input id="y-rate" type="number" step="any"></label>

@@ -497,6 +497,12 @@ async function stationPage() {
   });
   const lawForm = document.getElementById("law-form");
   if (lawForm) lawForm.addEventListener("submit", (e) => { e.preventDefault(); send({ action: "law", law: document.getElementById("law").value }); });
+  const robotForm = document.getElementById("robot-form");
+  if (robotForm) robotForm.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const v = document.getElementById("expected-robot").value.trim();
+    send({ action: "robot", robot: v === "" ? null : v });
+  });
   const limForm = document.getElementById("limits-form");
   if (limForm) limForm.addEventListener("submit", (e) => {
     e.preventDefault();
