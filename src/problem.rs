@@ -409,6 +409,10 @@ pub struct CycleSpec {
     pub m: Vec<f64>,
     /// Measured knee flexion [deg].
     pub theta: Vec<f64>,
+    /// Measured plate normal force [N] (positive pushing against the plate), `samples` values,
+    /// finite and >= 0; absent when it was not measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub force: Option<Vec<f64>>,
 }
 
 /// The answer of `rehab-ilc step`.
@@ -645,11 +649,26 @@ impl StepProblem {
                 let f = |name: &str, v: &[f64]| {
                     series(&format!("history[{j}].{name}"), v, self.samples)
                 };
-                Ok(CycleRecord {
-                    input: interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
-                    output: interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
-                    samples_run: None,
-                    force: None,
+                let record = CycleRecord::new(
+                    interleave(&[f("alpha", &c.alpha)?, f("y", &c.y)?]),
+                    interleave(&[f("m", &c.m)?, f("theta", &c.theta)?]),
+                );
+                Ok(match &c.force {
+                    None => record,
+                    Some(force) => {
+                        let name = format!("history[{j}].force");
+                        series(&name, force, self.samples)?;
+                        if let Some(k) = force.iter().position(|x| *x < 0.0) {
+                            return Err(ProblemError::new(
+                                format!("{name}[{k}]"),
+                                format!(
+                                    "a plate force is >= 0 N (pushing against the plate), got {}",
+                                    force[k]
+                                ),
+                            ));
+                        }
+                        record.with_force(force)
+                    }
                 })
             })
             .collect()

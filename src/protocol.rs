@@ -51,11 +51,21 @@ pub struct CycleMsg {
     #[serde(deserialize_with = "samples")]
     #[schemars(with = "Vec<Option<f64>>")]
     pub theta: Vec<f64>,
-    /// `true` when the patient broke the cycle off: the four arrays then hold only the samples
-    /// actually run, `1 <= length < N + 1`, all four of the same length, from sample 0
+    /// `true` when the patient broke the cycle off: the arrays then hold only the samples
+    /// actually run, `1 <= length < N + 1`, all of the same length, from sample 0
     /// (`proto/README.md`, "Aborted cycles"). Absent or `false` for a full cycle.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub aborted: bool,
+    /// Measured plate normal force [N] (the force plate's reading, positive pushing against
+    /// the plate), one value per sample like the other arrays; absent when the robot does not
+    /// measure it (the cycle is learned from all the same).
+    #[serde(
+        default,
+        deserialize_with = "optional_samples",
+        skip_serializing_if = "Option::is_none"
+    )]
+    #[schemars(with = "Option<Vec<Option<f64>>>")]
+    pub force: Option<Vec<f64>>,
 }
 
 impl CycleMsg {
@@ -64,6 +74,9 @@ impl CycleMsg {
     pub fn broken_off(mut self, samples: usize) -> Self {
         for v in [&mut self.alpha, &mut self.y, &mut self.m, &mut self.theta] {
             v.truncate(samples);
+        }
+        if let Some(f) = &mut self.force {
+            f.truncate(samples);
         }
         self.aborted = true;
         self
@@ -82,6 +95,12 @@ fn samples<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
     Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
 }
 
+/// An optional channel of [`samples`]: absent or `null` is `None`.
+fn optional_samples<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Vec<f64>>, D::Error> {
+    let v: Option<Vec<Option<f64>>> = Option::deserialize(d)?;
+    Ok(v.map(|v| v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect()))
+}
+
 /// Samples of the cycle that is running, published (put) by the robot to
 /// `<prefix>/<station>/live` while the cycle runs, for the therapists' live trace. Display
 /// only: never learned from, never stored, never a reason to change anything; the cycle's
@@ -95,6 +114,15 @@ pub struct LiveMsg {
     pub first: usize,
     /// Measured knee adduction moment [Nm] of samples `first, first + 1, ...`.
     pub m: Vec<f64>,
+    /// Measured plate normal force [N] of the same samples, if the robot measures it (display
+    /// only; `null` entries, a broken sensor's, do not cost the M samples).
+    #[serde(
+        default,
+        deserialize_with = "optional_samples",
+        skip_serializing_if = "Option::is_none"
+    )]
+    #[schemars(with = "Option<Vec<Option<f64>>>")]
+    pub force: Option<Vec<f64>>,
 }
 
 /// Why [`decode_strict`] refused a JSON document.
@@ -179,8 +207,8 @@ pub enum ErrorCode {
     Internal,
 }
 
-/// Largest cycle payload accepted [bytes] (1 MiB; a valid 71-sample cycle is about 6 kB, a
-/// 10 000-sample one about 0.9 MB).
+/// Largest cycle payload accepted [bytes] (1 MiB; a valid 71-sample cycle with the plate
+/// force is about 7 kB, a 10 000-sample one about 0.95 MB).
 pub const MAX_CYCLE_BYTES: usize = 1 << 20;
 
 /// Payload of `reply_err`.
@@ -506,6 +534,34 @@ pub struct StatusMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The plate force is optional: absent (or `null`) is `None` and is not sent; `null`
+    /// entries are NaN as in every other channel; `broken_off` cuts it with the others.
+    #[test]
+    fn the_plate_force_is_an_optional_channel_of_the_cycle() {
+        let base =
+            r#""cycle": 1, "alpha": [0, 0], "y": [0.7, 0.7], "m": [1, 2], "theta": [-30, -31]"#;
+        let without: CycleMsg = decode_strict(format!("{{{base}}}").as_bytes()).unwrap();
+        assert_eq!(without.force, None);
+        assert!(!serde_json::to_string(&without).unwrap().contains("force"));
+        let null: CycleMsg =
+            decode_strict(format!(r#"{{{base}, "force": null}}"#).as_bytes()).unwrap();
+        assert_eq!(null.force, None);
+        let with: CycleMsg =
+            decode_strict(format!(r#"{{{base}, "force": [1000.5, null]}}"#).as_bytes()).unwrap();
+        let force = with.force.clone().unwrap();
+        assert_eq!(force[0], 1000.5);
+        assert!(force[1].is_nan());
+        let again: CycleMsg =
+            decode_strict(serde_json::to_string(&with).unwrap().as_bytes()).unwrap();
+        assert_eq!(again.force.as_ref().map(Vec::len), Some(2));
+        assert!(again.force.unwrap()[1].is_nan(), "NaN travels as null");
+        let cut = with.broken_off(1);
+        assert_eq!(cut.force, Some(vec![1000.5]));
+        let e = decode_strict::<CycleMsg>(format!(r#"{{{base}, "force": [1, "x"]}}"#).as_bytes())
+            .unwrap_err();
+        assert_eq!(e.path, "force[1]", "{e}");
+    }
 
     /// Every stored and published name, as it was written when these were strings: the
     /// database contents and the JSON on the wire must not change with the types.

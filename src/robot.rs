@@ -229,7 +229,8 @@ pub fn default_robot_id(station: &str) -> String {
 }
 
 /// Runs one cycle of `trajectory` on a simulated patient, the robot applying the trajectory
-/// exactly: the finished cycle as the robot submits it.
+/// exactly: the finished cycle as the robot submits it, with the force plate's reading of the
+/// plate's normal force ([`LegPressPatient::measured_force`]).
 pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> CycleMsg {
     let input = interleave(&[trajectory.alpha.clone(), trajectory.y.clone()]);
     let mut y = deinterleave(&patient.run(&input), 2).into_iter();
@@ -240,6 +241,7 @@ pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> C
         m: y.next().unwrap_or_default(),
         theta: y.next().unwrap_or_default(),
         aborted: false,
+        force: Some(patient.measured_force().to_vec()),
     }
 }
 
@@ -309,10 +311,16 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             let pause = Duration::from_secs_f64(cycle_s / opts.speedup / chunks as f64);
             for (i, m) in msg.m.chunks(LIVE_CHUNK).enumerate() {
                 tokio::time::sleep(pause).await;
+                let first = i * LIVE_CHUNK;
                 let live = LiveMsg {
                     cycle: msg.cycle,
-                    first: i * LIVE_CHUNK,
+                    first,
                     m: m.to_vec(),
+                    force: msg
+                        .force
+                        .as_ref()
+                        .and_then(|f| f.get(first..first + m.len()))
+                        .map(<[f64]>::to_vec),
                 };
                 if let Ok(text) = serde_json::to_string(&live) {
                     // a lost live sample is no fault: the submission is the record

@@ -421,6 +421,7 @@ async fn pause_halt_resume_law_reset_and_export() {
                 m: vec![0.0; h.alpha.len()],
                 theta: vec![-30.0; h.alpha.len()],
                 aborted: false,
+                force: None,
             })
             .unwrap(),
         ),

@@ -323,9 +323,13 @@ fn decode_and_submit(bytes: &[u8]) -> Fate {
                 .iter()
                 .chain(&msg.y)
                 .chain(&msg.m)
-                .chain(&msg.theta);
+                .chain(&msg.theta)
+                .chain(msg.force.iter().flatten());
             if reported.clone().any(|v| !v.is_finite()) {
                 assert!(t.halt, "a non-finite value must halt the station");
+            }
+            if msg.force.iter().flatten().any(|f| *f < 0.0) {
+                assert!(t.halt, "a negative plate force must halt the station");
             }
             Fate::Accepted
         }
@@ -360,7 +364,8 @@ fn step(text: &str) -> Fate {
 }
 
 const CYCLE_SITES: &[&str] = &[
-    "/cycle", "/alpha/*", "/y/*", "/m/*", "/theta/*", "/alpha", "/y", "/m", "/theta",
+    "/cycle", "/alpha/*", "/y/*", "/m/*", "/theta/*", "/force/*", "/alpha", "/y", "/m", "/theta",
+    "/force",
 ];
 
 const STEP_SITES: &[&str] = &[

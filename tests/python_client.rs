@@ -1,6 +1,6 @@
 //! A client in another language (issue #11): `examples/python/robot.py`, a Zenoh peer written
 //! with the `eclipse-zenoh` package from PyPI, runs a session with one aborted cycle against
-//! `rehab-ilc serve`. `.ci/run` installs the package (pinned to the zenoh crate's version).
+//! `rehab-ilc serve`, sending the plate force with every cycle. `.ci/run` installs the package (pinned to the zenoh crate's version).
 
 mod common;
 
@@ -73,5 +73,19 @@ fn the_python_robot_runs_a_session_with_an_aborted_cycle() {
     assert!(rows
         .iter()
         .all(|(c, learned)| *learned && (c.cycle == 3) == c.aborted));
+    // the plate force (1000 N read with 2 N noise) is stored with every cycle, one value per
+    // sample, cut with the others when the cycle was broken off
+    for (c, _) in &rows {
+        let force = c
+            .force
+            .as_ref()
+            .expect("the Python robot sends the plate force");
+        assert_eq!(force.len(), c.m.len(), "cycle {}", c.cycle);
+        assert!(
+            force.iter().all(|f| (f - 1000.0).abs() < 20.0),
+            "cycle {}: {force:?}",
+            c.cycle
+        );
+    }
     drop(served);
 }

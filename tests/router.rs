@@ -411,6 +411,7 @@ fn forged_cycle(service: &App, station: &str) -> String {
         m: vec![1.0; n],
         theta: vec![-40.0; n],
         aborted: false,
+        force: None,
     })
     .unwrap()
 }

@@ -231,8 +231,9 @@ fn with_the_halt_policy_a_fault_halts_is_audited_and_survives_a_restart() {
 fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resumes() {
     type Corrupt = fn(&mut CycleMsg);
     // a worse reading never gets a milder answer: 45 Nm halts, and so do 250 Nm (beyond any
-    // plausible knee moment), a non-finite sample and a robot outside its hard limits
-    let cases: [(AlarmCode, Corrupt); 8] = [
+    // plausible knee moment), a non-finite sample, a robot outside its hard limits and a plate
+    // force that is not finite, negative or beyond any leg press
+    let cases: [(AlarmCode, Corrupt); 11] = [
         (AlarmCode::MomentAboveThreshold, |c| c.m[30] = 45.0),
         (AlarmCode::ThetaOutOfRange, |c| c.theta[40] = 4.0),
         (AlarmCode::ImplausibleJump, |c| c.m[50] += 16.0),
@@ -243,6 +244,15 @@ fn implausible_or_alarming_measurements_halt_the_station_until_a_therapist_resum
         }),
         (AlarmCode::ImplausibleMeasurement, |c| c.theta[20] = 60.0),
         (AlarmCode::ImplausibleMeasurement, |c| c.alpha[5] = 9.0),
+        (AlarmCode::ImplausibleMeasurement, |c| {
+            c.force.as_mut().unwrap()[3] = f64::NAN
+        }),
+        (AlarmCode::ImplausibleMeasurement, |c| {
+            c.force.as_mut().unwrap()[40] = -20.0
+        }),
+        (AlarmCode::ImplausibleMeasurement, |c| {
+            c.force.as_mut().unwrap()[60] = 1e6
+        }),
     ];
     for (code, corrupt) in cases {
         let dir = tempfile::tempdir().unwrap();

@@ -58,6 +58,28 @@ async fn a_session_over_the_network_equals_the_offline_run() {
     assert_eq!(st.cycle, 7);
     assert!(st.last.unwrap().max_abs_m < 1.0);
     assert_eq!(cycles_in_db(dir.path()), 6);
+    // every submission carried the force plate's reading, one value per sample
+    let payloads: Vec<String> = {
+        let db = common::service_db(dir.path());
+        let mut q = db
+            .prepare("SELECT payload FROM cycles ORDER BY cycle")
+            .unwrap();
+        let rows = q
+            .query_map([], |r| r.get(0))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        rows
+    };
+    for p in &payloads {
+        let c: CycleMsg = serde_json::from_str(p).unwrap();
+        let force = c.force.expect("the virtual robot sends the plate force");
+        assert_eq!(force.len(), c.m.len());
+        assert!(
+            force.iter().all(|f| (500.0..1500.0).contains(f)),
+            "{force:?}"
+        );
+    }
     s.close().await.unwrap();
     service.close().await;
 }
@@ -71,6 +93,7 @@ fn cycle_msg(t: &TrajectoryMsg) -> CycleMsg {
         m: vec![5.0; n],
         theta: vec![-50.0; n],
         aborted: false,
+        force: None,
     }
 }
 
@@ -101,6 +124,14 @@ async fn bad_submissions_get_typed_errors_and_leave_other_stations_alone() {
     short.m.pop();
     assert_eq!(
         code(get(&s, key, Some(serde_json::to_string(&short).unwrap())).await).0,
+        ErrorCode::BadLength
+    );
+    let short_force = CycleMsg {
+        force: Some(vec![1000.0; t1.alpha.len() - 1]),
+        ..cycle_msg(&t1)
+    };
+    assert_eq!(
+        code(get(&s, key, Some(serde_json::to_string(&short_force).unwrap())).await).0,
         ErrorCode::BadLength
     );
     let mut ahead = cycle_msg(&t1);
@@ -321,9 +352,11 @@ async fn a_start_on_a_taken_port_is_retried_on_a_fresh_one() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_implausible_or_non_finite_measurement_over_zenoh_halts_the_station_with_an_alarm() {
     let dir = tempfile::tempdir().unwrap();
-    let (service, port) = start(|port| config(dir.path(), port, &["nan-1", "wild-2"])).await;
+    let (service, port) =
+        start(|port| config(dir.path(), port, &["nan-1", "wild-2", "force-3"])).await;
     let s = session(port).await;
-    // a JSON null stands for a value that is not finite; 250 Nm is beyond any knee
+    // a JSON null stands for a value that is not finite; 250 Nm is beyond any knee; a null in
+    // the plate force is no milder
     let t1: TrajectoryMsg =
         serde_json::from_str(&get(&s, "rehab/nan-1/trajectory", None).await.unwrap()).unwrap();
     let nan = serde_json::to_string(&cycle_msg(&t1))
@@ -332,7 +365,17 @@ async fn an_implausible_or_non_finite_measurement_over_zenoh_halts_the_station_w
     let mut wild = cycle_msg(&t1);
     wild.m[10] = 250.0;
     let wild = serde_json::to_string(&wild).unwrap();
-    for (station, payload) in [("nan-1", nan), ("wild-2", wild)] {
+    let t3: TrajectoryMsg =
+        serde_json::from_str(&get(&s, "rehab/force-3/trajectory", None).await.unwrap()).unwrap();
+    let mut force = vec![1000.0; t3.alpha.len()];
+    force[20] = f64::NAN;
+    let force = serde_json::to_string(&CycleMsg {
+        force: Some(force),
+        ..cycle_msg(&t3)
+    })
+    .unwrap();
+    assert!(force.contains("1000.0,null,1000.0"), "{force}");
+    for (station, payload) in [("nan-1", nan), ("wild-2", wild), ("force-3", force)] {
         let reply: TrajectoryMsg = serde_json::from_str(
             &get(&s, &format!("rehab/{station}/cycle"), Some(payload))
                 .await
@@ -375,7 +418,14 @@ async fn an_implausible_or_non_finite_measurement_over_zenoh_halts_the_station_w
             .unwrap();
         rows
     };
-    assert_eq!(learned, vec![("nan-1".into(), 0), ("wild-2".into(), 0)]);
+    assert_eq!(
+        learned,
+        vec![
+            ("force-3".into(), 0),
+            ("nan-1".into(), 0),
+            ("wild-2".into(), 0)
+        ]
+    );
     s.close().await.unwrap();
     service.close().await;
 }

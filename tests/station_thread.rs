@@ -85,3 +85,38 @@ async fn a_submission_to_a_stopped_station_is_answered_internal() {
         .expect_err("the station is gone");
     assert_eq!(awaited.code, ErrorCode::Internal);
 }
+
+/// The robot's live samples may carry the plate force (display only): they reach the live
+/// trace as without it, a `null` force sample (a broken sensor's) costing nothing of M.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn live_samples_with_the_plate_force_reach_the_trace() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = handle(dir.path());
+    let cycle = h.view().trajectory.cycle;
+    for (text, m) in [
+        (
+            format!(
+                r#"{{"cycle": {cycle}, "first": 0, "m": [0.25, 0.5], "force": [1001.5, 998.0]}}"#
+            ),
+            vec![0.25, 0.5],
+        ),
+        (
+            format!(r#"{{"cycle": {cycle}, "first": 2, "m": [0.75], "force": [null]}}"#),
+            vec![0.25, 0.5, 0.75],
+        ),
+        (
+            format!(r#"{{"cycle": {cycle}, "first": 3, "m": [1.0]}}"#),
+            vec![0.25, 0.5, 0.75, 1.0],
+        ),
+    ] {
+        let msg: rehab_ilc::protocol::LiveMsg =
+            rehab_ilc::protocol::decode_strict(text.as_bytes()).unwrap();
+        assert!(h.live(&msg), "{text}");
+        assert_eq!(h.live_trace().m, m, "{text}");
+    }
+    let msg: rehab_ilc::protocol::LiveMsg = rehab_ilc::protocol::decode_strict(
+        br#"{"cycle": 1, "first": 0, "m": [1.0], "force": [2.0]}"#,
+    )
+    .unwrap();
+    assert_eq!(msg.force, Some(vec![2.0]));
+}

@@ -272,3 +272,68 @@ fn malformed_json_and_non_finite_numbers_never_panic() {
         assert!(err.starts_with("error: invalid problem:"), "{err}");
     }
 }
+
+/// The example with the plate force [N] of `samples` values on every history cycle.
+fn with_force(force: f64) -> Value {
+    let mut p = example();
+    let n = p["samples"].as_u64().unwrap() as usize;
+    for c in p["history"].as_array_mut().unwrap() {
+        c["force"] = serde_json::json!(vec![force; n]);
+    }
+    p
+}
+
+#[test]
+fn a_history_with_the_plate_force_steps_and_a_bad_force_is_refused_naming_it() {
+    // the binary takes it and steps
+    let (code, out, err) = step(&with_force(1000.0).to_string());
+    assert_eq!(code, 0, "{out}{err}");
+    let reply: StepReply = serde_json::from_str(&out).unwrap();
+    assert!(reply.alpha.iter().chain(&reply.y).all(|v| v.is_finite()));
+    // ... and hands it to the law's records, one value per sample
+    let prepared = rehab_ilc::problem::parse_problem(&with_force(1234.5).to_string())
+        .unwrap()
+        .prepare()
+        .unwrap();
+    for r in &prepared.history {
+        let f = r
+            .force
+            .as_ref()
+            .expect("the history's force reaches the record");
+        assert_eq!(f.len(), r.input.len() / 2);
+        assert!(f.iter().all(|v| *v == 1234.5));
+        assert_eq!(r.mean_force(), Some(1234.5));
+    }
+    // without it, as before: no force in the records
+    let plain = rehab_ilc::problem::parse_problem(EXAMPLE)
+        .unwrap()
+        .prepare()
+        .unwrap();
+    assert!(plain.history.iter().all(|r| r.force.is_none()));
+
+    let refused_force = |edit: &dyn Fn(&mut Value), field: &str| {
+        let mut p = with_force(1000.0);
+        edit(&mut p);
+        let (code, out, err) = step(&p.to_string());
+        assert_eq!(code, 2, "expected refusal for {field}: {out}{err}");
+        assert!(err.contains(field), "error does not name {field}: {err}");
+    };
+    refused_force(
+        &|p| {
+            p["history"][0]["force"].as_array_mut().unwrap().pop();
+        },
+        "history[0].force",
+    );
+    refused_force(
+        &|p| p["history"][1]["force"][3] = Value::from(-5.0),
+        "history[1].force[3]",
+    );
+    refused_force(
+        &|p| p["history"][0]["force"][2] = Value::from("NaN"),
+        "history[0].force[2]",
+    );
+    refused_force(
+        &|p| p["history"][1]["force"] = serde_json::json!([]),
+        "history[1].force",
+    );
+}

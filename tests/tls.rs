@@ -87,6 +87,7 @@ async fn robots_reach_only_their_station_and_strangers_are_refused() {
         m: vec![1.0; n],
         theta: vec![-40.0; n],
         aborted: false,
+        force: None,
     };
     let answer = ask(
         &robot,

@@ -7,7 +7,8 @@ first-order plant (alpha [deg] -> M [Nm], y [m] -> Theta [deg], each channel
 `z(k+1) = a z(k) + b u(k)` around an operating point), submits the finished cycle and goes on
 with the trajectory the service answers. One cycle can be broken off mid-way (`--abort-cycle`,
 `--abort-after`), as when a patient stops: it is submitted with `"aborted": true` and only the
-samples that ran.
+samples that ran. Every cycle carries the force plate's reading of the plate's normal force
+(`"force"` [N], one value per sample).
 
 Needs the `eclipse-zenoh` package (pip install eclipse-zenoh==1.10.2, the version of the
 service's zenoh crate). Example, against `rehab-ilc serve --zenoh-listen tcp/127.0.0.1:7447`:
@@ -22,6 +23,7 @@ cycle was acknowledged, 1 on a refusal or when the service stays silent.
 import argparse
 import json
 import math
+import random
 import re
 import socket
 import sys
@@ -36,6 +38,8 @@ TS = 0.1
 MOMENT_GAIN, M_OFFSET = -8.25, 2.0  # Nm per deg of alpha; the knee's moment at alpha = 0 [Nm]
 FLEXION_GAIN = -255.0  # deg of Theta per m of y
 Y_OP, THETA_OP = 0.692, -30.0  # operating point: y [m] and the Theta [deg] it gives
+PLATE_FORCE = 1000.0  # the patient pushes the plate with a constant normal force [N]
+FORCE_NOISE = 2.0  # standard deviation of the force plate's reading [N]
 
 
 def first_order(u, gain, u_op, y_op):
@@ -50,10 +54,12 @@ def first_order(u, gain, u_op, y_op):
 
 
 def run_cycle(trajectory):
-    """One cycle of the plant on `trajectory`: the measured M [Nm] and Theta [deg]."""
+    """One cycle of the plant on `trajectory`: the measured M [Nm], Theta [deg] and plate
+    normal force [N] (the constant push as the force plate reads it, with its noise)."""
     m = first_order(trajectory["alpha"], MOMENT_GAIN, 0.0, M_OFFSET)
     theta = first_order(trajectory["y"], FLEXION_GAIN, Y_OP, THETA_OP)
-    return m, theta
+    force = [PLATE_FORCE + random.gauss(0.0, FORCE_NOISE) for _ in trajectory["alpha"]]
+    return m, theta, force
 
 
 def ask(session, robot, key, payload=None, patience=30.0):
@@ -110,13 +116,14 @@ def main():
             if trajectory["halt"]:
                 print(json.dumps({"halted": trajectory["cycle"]}), flush=True)
                 return 1
-            m, theta = run_cycle(trajectory)
+            m, theta, force = run_cycle(trajectory)
             cycle = {
                 "cycle": trajectory["cycle"],
                 "alpha": trajectory["alpha"],
                 "y": trajectory["y"],
                 "m": m,
                 "theta": theta,
+                "force": force,
             }
             if trajectory["cycle"] == args.abort_cycle:
                 n = args.abort_after

@@ -452,8 +452,8 @@ fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked
 }
 
 /// Cycles up to this size [bytes] are decoded on Zenoh's receiving thread (a 71-sample
-/// cycle is about 6 kB; decoding it takes tens of microseconds); larger ones on the blocking
-/// pool, so that one large cycle does not hold up every other query.
+/// cycle is about 7 kB with the plate force; decoding it takes tens of microseconds); larger
+/// ones on the blocking pool, so that one large cycle does not hold up every other query.
 const DECODE_IN_PLACE_BYTES: usize = 64 << 10;
 
 /// Answers `query` from a queryable's callback, with no task: a read at once, a cycle from

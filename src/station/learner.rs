@@ -52,7 +52,9 @@ pub(super) fn supervised(config: &LawConfig) -> Box<dyn LearningLaw> {
 
 /// A submitted cycle as the laws see it (lifted, interleaved per sample). An aborted cycle is
 /// completed to the full horizon by [`CycleRecord::aborted`] (zero error where it did not run)
-/// with the trajectory `issued` for it and the lifted `reference`.
+/// with the trajectory `issued` for it and the lifted `reference`. The measured plate force
+/// goes with it when the robot sent one ([`CycleRecord::with_force`]: an aborted cycle's last
+/// value held to the end).
 pub(super) fn record(
     msg: &CycleMsg,
     issued: &TrajectoryMsg,
@@ -60,11 +62,16 @@ pub(super) fn record(
 ) -> CycleRecord {
     let input = interleave(&[msg.alpha.clone(), msg.y.clone()]);
     let output = interleave(&[msg.m.clone(), msg.theta.clone()]);
-    if !msg.aborted {
-        return CycleRecord::new(input, output);
+    let r = if msg.aborted {
+        let issued = interleave(&[issued.alpha.clone(), issued.y.clone()]);
+        CycleRecord::aborted(&input, &output, &issued, reference, msg.samples_run())
+    } else {
+        CycleRecord::new(input, output)
+    };
+    match &msg.force {
+        Some(force) => r.with_force(force),
+        None => r,
     }
-    let issued = interleave(&[issued.alpha.clone(), issued.y.clone()]);
-    CycleRecord::aborted(&input, &output, &issued, reference, msg.samples_run())
 }
 
 /// Model, reference, learned history and the law.

@@ -37,6 +37,6 @@ pub use session::{carry_over, SessionStart, WarmStart};
 pub use snapshot::{StationSnapshot, METRICS_HISTORY, RECENT_CYCLES};
 pub use station::{trajectory_msg, Station, StationError, CONVERGED_ALPHA_CHANGE, KEEP_CYCLES};
 pub use validate::{
-    check_lengths, deviation, implausible, Refusal, APPLIED_MARGIN, ISSUED_TOLERANCE, M_RANGE,
-    THETA_RANGE,
+    check_lengths, deviation, implausible, Refusal, APPLIED_MARGIN, FORCE_RANGE, ISSUED_TOLERANCE,
+    M_RANGE, THETA_RANGE,
 };

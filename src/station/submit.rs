@@ -451,4 +451,9 @@ fn same_content(a: &CycleMsg, b: &CycleMsg) -> bool {
         && eq(&a.y, &b.y)
         && eq(&a.m, &b.m)
         && eq(&a.theta, &b.theta)
+        && match (&a.force, &b.force) {
+            (None, None) => true,
+            (Some(x), Some(y)) => eq(x, y),
+            _ => false,
+        }
 }

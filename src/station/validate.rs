@@ -9,6 +9,10 @@ pub const M_RANGE: (f64, f64) = (-150.0, 150.0);
 /// Plausible knee flexion [deg] in this sign convention (flexion negative): from full extension
 /// with slight hyperextension (+10) to deep flexion (-140).
 pub const THETA_RANGE: (f64, f64) = (-140.0, 10.0);
+/// Plausible plate normal force [N] (`CycleMsg.force`): never negative (the plate cannot pull
+/// the foot), at most twice the heaviest leg-press load (500-3000 N); beyond it the force plate
+/// is broken or overloaded.
+pub const FORCE_RANGE: (f64, f64) = (0.0, 6000.0);
 /// How far an applied input may lie outside the device's hard limits and still be a plausible
 /// reading (robot tracking error): [deg, m].
 pub const APPLIED_MARGIN: [f64; 2] = [0.1, 0.005];
@@ -38,15 +42,15 @@ impl Refusal {
     }
 }
 
-/// The four arrays of a submission with their plausible ranges: applied alpha and y within
+/// The arrays of a submission with their plausible ranges: applied alpha and y within
 /// the device's hard limits widened by [`APPLIED_MARGIN`], M in [`M_RANGE`], Theta in
-/// [`THETA_RANGE`].
+/// [`THETA_RANGE`], and the plate force in [`FORCE_RANGE`] when it was measured.
 fn fields<'a>(
     msg: &'a CycleMsg,
     device: &InputLimits,
-) -> [(&'static str, &'a [f64], (f64, f64)); 4] {
+) -> Vec<(&'static str, &'a [f64], (f64, f64))> {
     let d = device.channels();
-    [
+    let mut fields: Vec<(&'static str, &'a [f64], (f64, f64))> = vec![
         (
             "alpha",
             &msg.alpha,
@@ -59,12 +63,16 @@ fn fields<'a>(
         ),
         ("m", &msg.m, M_RANGE),
         ("theta", &msg.theta, THETA_RANGE),
-    ]
+    ];
+    if let Some(force) = &msg.force {
+        fields.push(("force", force, FORCE_RANGE));
+    }
+    fields
 }
 
-/// A protocol mistake of the robot (`bad_length`): a full cycle whose arrays do not hold one
-/// value per sample; an aborted cycle (`proto/README.md`, "Aborted cycles") whose arrays are
-/// empty, hold the whole cycle, or differ in length.
+/// A protocol mistake of the robot (`bad_length`): a full cycle whose arrays (the plate force
+/// too, when present) do not hold one value per sample; an aborted cycle (`proto/README.md`,
+/// "Aborted cycles") whose arrays are empty, hold the whole cycle, or differ in length.
 pub fn check_lengths(msg: &CycleMsg, samples: usize, device: &InputLimits) -> Result<(), Refusal> {
     let bad = |m: String| Err(Refusal::new(ErrorCode::BadLength, m));
     let run = msg.samples_run();
