@@ -129,6 +129,26 @@ async fn request(
     }
 }
 
+/// Tells the options' observer about a trajectory received.
+fn observe(opts: &RobotOptions, t: &TrajectoryMsg) {
+    if let Some(o) = &opts.on_trajectory {
+        (o.0)(t);
+    }
+}
+
+/// Fetches the trajectory to run (`key`: the station's `trajectory`) patiently, and tells
+/// the observer.
+async fn fetch_trajectory(
+    session: &zenoh::Session,
+    opts: &RobotOptions,
+    key: &str,
+    retries: &mut u64,
+) -> Result<TrajectoryMsg, RobotError> {
+    let t = request_patiently(session, &opts.robot_id, key, None, opts.patience, retries).await?;
+    observe(opts, &t);
+    Ok(t)
+}
+
 /// Asks until an answer comes or the patience runs out; counts the retries.
 async fn request_patiently(
     session: &zenoh::Session,
@@ -171,6 +191,16 @@ pub async fn run_robot(opts: &RobotOptions) -> Result<RobotReport, RobotError> {
     let session = zenoh::open(cfg)
         .await
         .map_err(|e| RobotError::Zenoh(e.to_string()))?;
+    // presence for the whole run, also while waiting for a busy station: a token that came
+    // and went at every try would raise the station's alarm again each time
+    let key = format!("{}/{}/robot/{}", opts.prefix, opts.station, opts.robot_id);
+    let _token = match session.liveliness().declare_token(key).await {
+        Ok(t) => t,
+        Err(e) => {
+            let _ = session.close().await;
+            return Err(RobotError::Zenoh(e.to_string()));
+        }
+    };
     let mut wait = BUSY_WAIT_FIRST;
     let mut waiting = false;
     let result = loop {
@@ -247,28 +277,9 @@ pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> C
 
 async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotReport, RobotError> {
     let base = format!("{}/{}", opts.prefix, opts.station);
-    let _token = session
-        .liveliness()
-        .declare_token(format!("{base}/robot/{}", opts.robot_id))
-        .await
-        .map_err(|e| RobotError::Zenoh(e.to_string()))?;
     let mut retries = 0;
     let trajectory_key = format!("{base}/trajectory");
-    let observe = |t: &TrajectoryMsg| {
-        if let Some(o) = &opts.on_trajectory {
-            (o.0)(t);
-        }
-    };
-    let mut trajectory = request_patiently(
-        session,
-        &opts.robot_id,
-        &trajectory_key,
-        None,
-        opts.patience,
-        &mut retries,
-    )
-    .await?;
-    observe(&trajectory);
+    let mut trajectory = fetch_trajectory(session, opts, &trajectory_key, &mut retries).await?;
     let mut patient = LegPressPatient::new(
         opts.knee,
         trajectory.ts,
@@ -290,16 +301,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
                 return Err(RobotError::Halted);
             }
             tokio::time::sleep(Duration::from_millis(200)).await;
-            trajectory = request_patiently(
-                session,
-                &opts.robot_id,
-                &trajectory_key,
-                None,
-                opts.patience,
-                &mut retries,
-            )
-            .await?;
-            observe(&trajectory);
+            trajectory = fetch_trajectory(session, opts, &trajectory_key, &mut retries).await?;
             continue;
         }
         halted_since = None;
@@ -342,7 +344,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         {
             Ok(next) => {
                 trajectory = next;
-                observe(&trajectory);
+                observe(opts, &trajectory);
                 report.accepted += 1;
                 report.trajectories.push(trajectory.clone());
             }
@@ -351,16 +353,7 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
             Err(RobotError::Refused(e))
                 if matches!(e.code, ErrorCode::Halted | ErrorCode::WrongCycle) =>
             {
-                trajectory = request_patiently(
-                    session,
-                    &opts.robot_id,
-                    &trajectory_key,
-                    None,
-                    opts.patience,
-                    &mut retries,
-                )
-                .await?;
-                observe(&trajectory);
+                trajectory = fetch_trajectory(session, opts, &trajectory_key, &mut retries).await?;
             }
             Err(e) => return Err(e),
         }

@@ -22,24 +22,35 @@ const TS: f64 = 0.1;
 /// Member `seed`'s calibration cycle at its light push, and the fit.
 fn calibrate(seed: u64) -> (rehab_ilc::plant::Member, Result<MomentCalibration, String>) {
     let m = Population::default().member(seed);
-    let limits = InputLimits::paper();
-    let input = calibration_input(&first_input(SAMPLES, TS, &limits), &limits);
     // the member's noise, trial-to-trial and voluntary force variation; no foot put down
     // elsewhere during the cycle (the residual check refuses such a fit, tested below)
+    let session = SimulationOptions {
+        repositioning: rehab_ilc::plant::Repositioning::NONE,
+        ..m.session
+    };
+    let fit = calibration_fit(&m, seed, session).map_err(|e| e.to_string());
+    (m, fit)
+}
+
+/// The calibration cycle of member `m` at the light push of `seed` in `session`, and its fit.
+fn calibration_fit(
+    m: &rehab_ilc::plant::Member,
+    seed: u64,
+    session: SimulationOptions,
+) -> Result<MomentCalibration, rehab_ilc::law::CalibrationError> {
+    let limits = InputLimits::paper();
+    let input = calibration_input(&first_input(SAMPLES, TS, &limits), &limits);
     let mut patient = rehab_ilc::plant::LegPressPatient::with_parameters(
         m.params.clone(),
         TS,
         SimulationOptions {
             force: Some(light_force(seed)),
-            repositioning: rehab_ilc::plant::Repositioning::NONE,
-            ..m.session
+            ..session
         },
     );
     let output = patient.run(&input);
     let record = CycleRecord::new(input, output).with_force(patient.measured_force());
-    let fit = MomentCalibration::identify(&record, FirstOrderChannel::PAPER_MOMENT, TS)
-        .map_err(|e| e.to_string());
-    (m, fit)
+    MomentCalibration::identify(&record, FirstOrderChannel::PAPER_MOMENT, TS)
 }
 
 proptest! {
@@ -208,23 +219,14 @@ fn without_disturbances_no_calibrated_member_ends_above_the_criterion_and_its_fi
 #[test]
 fn a_foot_put_down_elsewhere_during_calibration_is_refused() {
     let m = Population::default().member(2808);
-    let limits = InputLimits::paper();
-    let input = calibration_input(&first_input(SAMPLES, TS, &limits), &limits);
-    let mut patient = rehab_ilc::plant::LegPressPatient::with_parameters(
-        m.params.clone(),
-        TS,
-        SimulationOptions {
-            force: Some(light_force(2808)),
-            repositioning: rehab_ilc::plant::Repositioning {
-                probability: 1.0,
-                shift: 0.01,
-            },
-            ..SimulationOptions::default()
+    let session = SimulationOptions {
+        repositioning: rehab_ilc::plant::Repositioning {
+            probability: 1.0,
+            shift: 0.01,
         },
-    );
-    let output = patient.run(&input);
-    let record = CycleRecord::new(input, output).with_force(patient.measured_force());
-    let fit = MomentCalibration::identify(&record, FirstOrderChannel::PAPER_MOMENT, TS);
+        ..SimulationOptions::default()
+    };
+    let fit = calibration_fit(&m, 2808, session);
     assert!(
         matches!(fit, Err(rehab_ilc::law::CalibrationError::Implausible(_))),
         "{fit:?}"

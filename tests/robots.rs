@@ -129,6 +129,16 @@ async fn status_until(run: &Running, what: &str, ok: impl Fn(&StatusMsg) -> bool
     );
 }
 
+/// The last entry of station s1's audit trail in the service's database in `dir`.
+fn last_audit(dir: &std::path::Path) -> rehab_ilc::storage::AuditEntry {
+    let audit = rehab_ilc::storage::Store::audit_trail(
+        &mut common::station::store(&dir.join(rehab_ilc::app::DATABASE)),
+        Some("s1"),
+    )
+    .unwrap();
+    audit.last().unwrap().clone()
+}
+
 fn busy(st: &StatusMsg) -> bool {
     st.alarms
         .iter()
@@ -188,12 +198,7 @@ async fn a_second_robot_is_refused_until_the_first_is_gone_or_released() {
     );
     let t = spare.trajectory().await.unwrap();
     assert_eq!(t, t3, "the spare continues the session");
-    let audit = rehab_ilc::storage::Store::audit_trail(
-        &mut common::station::store(&dir.path().join(rehab_ilc::app::DATABASE)),
-        Some("s1"),
-    )
-    .unwrap();
-    let e = audit.last().unwrap();
+    let e = last_audit(dir.path());
     assert_eq!(
         (e.user.as_str(), e.action.as_str().as_str()),
         ("tom", "release")
@@ -361,12 +366,7 @@ async fn a_station_that_expects_a_robot_serves_it_alone_and_admins_change_it() {
         ErrorCode::StationBusy
     );
     assert_eq!(other.submit(&t2).await.unwrap().cycle, 3);
-    let audit = rehab_ilc::storage::Store::audit_trail(
-        &mut common::station::store(&dir.path().join(rehab_ilc::app::DATABASE)),
-        Some("s1"),
-    )
-    .unwrap();
-    let e = audit.last().unwrap();
+    let e = last_audit(dir.path());
     assert_eq!(
         (e.user.as_str(), e.action.as_str().as_str()),
         ("ada", "robot")

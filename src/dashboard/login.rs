@@ -67,17 +67,33 @@ pub async fn login(
                 return r;
             }
         };
-    // each check is an Argon2 hash of about 19 MiB: a bounded number run at once
-    let Ok(_permit) = state.hashing.acquire().await else {
+    // each check is an Argon2 hash of about 19 MiB: a bounded number run at once. The place
+    // and the attempt go with the check onto the blocking pool and end there, so a client
+    // that disconnects mid-check frees neither before its hash is done (and a wrong password
+    // counts, and is stored, all the same)
+    let Ok(permit) = state.hashing.clone().acquire_owned().await else {
         return ApiError::Internal("login checks closed".into()).into_response();
     };
     let mut store = state.store.clone();
     let (n, p) = (name.clone(), form.password);
-    let result = blocking(move || match accounts::log_in(&mut store, &n, &p) {
-        Ok((token, _)) => Ok(Attempt::In(token)),
-        Err(AccountError::BadCredentials) => Ok(Attempt::Wrong),
-        Err(e @ AccountError::LongPassword) => Ok(Attempt::Refused(e.to_string())),
-        Err(e) => Err(ApiError::Storage(e.to_string())),
+    let result = blocking(move || {
+        let _permit = permit;
+        let answer = match accounts::log_in(&mut store, &n, &p) {
+            Ok((token, _)) => Attempt::In(token),
+            Err(AccountError::BadCredentials) => Attempt::Wrong,
+            Err(e @ AccountError::LongPassword) => Attempt::Refused(e.to_string()),
+            Err(e) => return Err(ApiError::Storage(e.to_string())),
+        };
+        if let Attempt::Wrong = answer {
+            let keys = [attempt.keys[0].as_str(), attempt.keys[1].as_str()];
+            // stored before the reply, so that a restart does not reset the count
+            let at = accounts::now();
+            if let Err(e) = store.put_login_failure(&keys, at, at - WINDOW.as_secs_f64()) {
+                tracing::warn!(error = ?e, "failed login not stored");
+            }
+            attempt.end(true);
+        }
+        Ok(answer)
     })
     .await;
     match result {
@@ -94,20 +110,7 @@ pub async fn login(
             r
         }
         Ok(Attempt::Wrong) => {
-            let k = attempt.keys.clone();
-            attempt.end(true);
-            // stored before the reply, so that a restart does not reset the count
-            let mut store = state.store.clone();
-            let stored = blocking(move || {
-                let at = accounts::now();
-                let keys = [k[0].as_str(), k[1].as_str()];
-                Ok(store.put_login_failure(&keys, at, at - WINDOW.as_secs_f64())?)
-            })
-            .await;
             tracing::warn!(user = %name, client = %ip, "login failed");
-            if let Err(e) = stored {
-                tracing::warn!(error = ?e, "failed login not stored");
-            }
             let mut r = pages::login_html(Some("Wrong user name or password.")).into_response();
             *r.status_mut() = StatusCode::UNAUTHORIZED;
             r

@@ -46,6 +46,10 @@ pub const MODEL_FORCE: f64 = 1000.0;
 /// Smallest coefficient of determination of a usable calibration fit.
 pub const MIN_R_SQUARED: f64 = 0.8;
 
+/// Smallest mean force [N] the model is scheduled on; below it the nominal model is used (a
+/// gain scheduled near zero would let a step run to the limits).
+pub const MIN_SCHEDULED_FORCE: f64 = 100.0;
+
 /// Largest RMS residual of a usable calibration fit [Nm] (five times the measurement noise of
 /// 0.05 Nm): a foot put down elsewhere during the calibration cycle, or a push that changed
 /// its direction, leaves more, and the therapist repeats the calibration.
@@ -225,7 +229,7 @@ impl MomentCalibration {
 /// gain scheduled on the plate force measured in the last cycle (`force` [N], its mean over
 /// the samples that ran): `K = g F` with the calibrated `g` when there is one, otherwise
 /// `K = K_model F / MODEL_FORCE`. The other channels, the time constants and the initial state
-/// stay. A time-invariant gain per cycle, so the structure-exploiting solvers apply; the
+/// stay; `None` below [`MIN_SCHEDULED_FORCE`]. A time-invariant gain per cycle, so the structure-exploiting solvers apply; the
 /// voluntary variation of the force within a cycle (a few per cent) is left to the
 /// supervisor's gain estimate. `None` for a model of another form.
 pub fn scheduled_system(
@@ -247,7 +251,8 @@ pub fn scheduled_system(
         Some(c) => c.gain_at(force),
         None => moment.gain * force / MODEL_FORCE,
     };
-    if !(moment.gain.is_finite() && moment.gain != 0.0 && force > 0.0) {
+    // a mean force this low is no loaded cycle (the foot barely on the plate): no schedule
+    if !(moment.gain.is_finite() && moment.gain != 0.0 && force >= MIN_SCHEDULED_FORCE) {
         return None;
     }
     LiftedSystem::from_channels(&channels, system.samples(), ts)

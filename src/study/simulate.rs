@@ -79,48 +79,83 @@ pub fn simulate_patient_with(
     cycles: usize,
     options: SimulationOptions,
 ) -> Result<Vec<SimCycle>, LawError> {
-    let (samples, ts) = (71, 0.1);
-    let system =
-        LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
-    let limits = InputLimits::paper();
-    let reference = paper_reference(samples, ts);
-    let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
-    let mut input = first_input(samples, ts, &limits);
-    let mut history: Vec<CycleRecord> = Vec::new();
-    let mut out = Vec::with_capacity(cycles);
-    for cycle in 1..=cycles {
-        let output = patient.run(&input);
-        history.push(CycleRecord {
-            input: input.clone(),
-            output: output.clone(),
-            samples_run: None,
-            force: None,
-        });
-        let start = Instant::now();
-        let ctx = StepContext {
-            system: &system,
-            limits: &limits,
-            reference: &reference,
-            history: &history,
-        };
-        let step = law_impl.next_input(&ctx)?;
-        let seconds = start.elapsed().as_secs_f64();
-        let alpha_now = &deinterleave(&input, 2)[0];
-        let alpha_next = &deinterleave(&step.input, 2)[0];
-        out.push(SimCycle {
-            cycle,
-            figures: tracking(&reference, &output),
-            rms_alpha_change: rms_change(alpha_now, alpha_next),
-            lambda: step.diagnostics.lambda,
-            status: step.diagnostics.status,
-            solve_seconds: seconds,
-            force: patient.force().to_vec(),
-            input: input.clone(),
-            output,
-        });
-        input = step.input;
+    let setup = Setup::paper()?;
+    let mut patient = LegPressPatient::with_parameters(params.clone(), setup.ts, options);
+    let first = setup.first();
+    setup.loaded(law_impl, &mut patient, first, cycles, false)
+}
+
+/// The paper's model, limits and reference (N + 1 = 71, Ts = 0.1 s) of the simulations.
+struct Setup {
+    ts: f64,
+    system: LiftedSystem,
+    limits: InputLimits,
+    reference: DVector<f64>,
+}
+
+impl Setup {
+    fn paper() -> Result<Self, LawError> {
+        let (samples, ts) = (71, 0.1);
+        Ok(Self {
+            ts,
+            system: LiftedSystem::paper(samples, ts)
+                .map_err(|e| LawError::Dimensions(e.to_string()))?,
+            limits: InputLimits::paper(),
+            reference: paper_reference(samples, ts),
+        })
     }
-    Ok(out)
+
+    /// The documented first input ([`first_input`]).
+    fn first(&self) -> DVector<f64> {
+        first_input(self.system.samples(), self.ts, &self.limits)
+    }
+
+    /// `cycles` loaded cycles of `law` on `patient` from `input`; each cycle's record carries
+    /// the force plate's reading when `measured_force`.
+    fn loaded(
+        &self,
+        law: &mut dyn LearningLaw,
+        patient: &mut LegPressPatient,
+        mut input: DVector<f64>,
+        cycles: usize,
+        measured_force: bool,
+    ) -> Result<Vec<SimCycle>, LawError> {
+        let mut history: Vec<CycleRecord> = Vec::new();
+        let mut out = Vec::with_capacity(cycles);
+        for cycle in 1..=cycles {
+            let output = patient.run(&input);
+            let record = CycleRecord::new(input.clone(), output.clone());
+            history.push(if measured_force {
+                record.with_force(patient.measured_force())
+            } else {
+                record
+            });
+            let start = Instant::now();
+            let ctx = StepContext {
+                system: &self.system,
+                limits: &self.limits,
+                reference: &self.reference,
+                history: &history,
+            };
+            let step = law.next_input(&ctx)?;
+            let seconds = start.elapsed().as_secs_f64();
+            let alpha_now = &deinterleave(&input, 2)[0];
+            let alpha_next = &deinterleave(&step.input, 2)[0];
+            out.push(SimCycle {
+                cycle,
+                figures: tracking(&self.reference, &output),
+                rms_alpha_change: rms_change(alpha_now, alpha_next),
+                lambda: step.diagnostics.lambda,
+                status: step.diagnostics.status,
+                solve_seconds: seconds,
+                force: patient.force().to_vec(),
+                input: input.clone(),
+                output,
+            });
+            input = step.input;
+        }
+        Ok(out)
+    }
 }
 
 /// Calibration cycles a simulated new patient runs at most: one, and one more if the fit's
@@ -165,23 +200,12 @@ pub fn simulate_new_patient(
     options: SimulationOptions,
     new: NewPatient,
 ) -> Result<NewPatientRun, LawError> {
-    let (samples, ts) = (71, 0.1);
-    let system =
-        LiftedSystem::paper(samples, ts).map_err(|e| LawError::Dimensions(e.to_string()))?;
-    let limits = InputLimits::paper();
-    let reference = paper_reference(samples, ts);
+    let setup = Setup::paper()?;
+    let (ts, limits, reference) = (setup.ts, &setup.limits, &setup.reference);
     let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
-    let nominal = first_input(samples, ts, &limits);
-    let record_of = |patient: &LegPressPatient, input: &DVector<f64>, output: &DVector<f64>| {
-        let r = CycleRecord::new(input.clone(), output.clone());
-        if new.measured_force {
-            r.with_force(patient.measured_force())
-        } else {
-            r
-        }
-    };
-    let (mut input, calibration_cycle, calibration) = if new.calibrate {
-        let cal_input = crate::law::calibration_input(&nominal, &limits);
+    let nominal = setup.first();
+    let (input, calibration_cycle, calibration) = if new.calibrate {
+        let cal_input = crate::law::calibration_input(&nominal, limits);
         // a fit the quality check refuses is repeated once, as a therapist would
         let mut attempt = None;
         for _ in 0..CALIBRATION_ATTEMPTS {
@@ -208,11 +232,11 @@ pub fn simulate_new_patient(
         let path = deinterleave(&output, 2).swap_remove(1);
         let first = fit.as_ref().map_or_else(
             |_| nominal.clone(),
-            |c| c.first_input(&nominal, &path, &limits),
+            |c| c.first_input(&nominal, &path, limits),
         );
         let sim = SimCycle {
             cycle: 0,
-            figures: tracking(&reference, &output),
+            figures: tracking(reference, &output),
             rms_alpha_change: 0.0,
             lambda: None,
             status: crate::law::StepStatus::Direct,
@@ -231,35 +255,13 @@ pub fn simulate_new_patient(
     } else {
         law_impl
     };
-    let mut history: Vec<CycleRecord> = Vec::new();
-    let mut out = Vec::with_capacity(cycles);
-    for cycle in 1..=cycles {
-        let output = patient.run(&input);
-        history.push(record_of(&patient, &input, &output));
-        let start = Instant::now();
-        let ctx = StepContext {
-            system: &system,
-            limits: &limits,
-            reference: &reference,
-            history: &history,
-        };
-        let step = law.next_input(&ctx)?;
-        let seconds = start.elapsed().as_secs_f64();
-        let alpha_now = &deinterleave(&input, 2)[0];
-        let alpha_next = &deinterleave(&step.input, 2)[0];
-        out.push(SimCycle {
-            cycle,
-            figures: tracking(&reference, &output),
-            rms_alpha_change: rms_change(alpha_now, alpha_next),
-            lambda: step.diagnostics.lambda,
-            status: step.diagnostics.status,
-            solve_seconds: seconds,
-            force: patient.force().to_vec(),
-            input: input.clone(),
-            output,
-        });
-        input = step.input;
-    }
+    let out = setup.loaded(
+        law.as_mut(),
+        &mut patient,
+        input,
+        cycles,
+        new.measured_force,
+    )?;
     Ok(NewPatientRun {
         calibration_cycle,
         calibration,
