@@ -54,7 +54,7 @@ fn calibration_fit(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(ProptestConfig::with_cases(64))]
 
     /// The calibration cycle stays within the limits, steps the tilt by at most 0.5 deg and
     /// holds its last sample, for any limits tighter than the device's.
@@ -79,27 +79,49 @@ proptest! {
         prop_assert!(a.iter().any(|v| *v > 0.0) && a.iter().any(|v| *v < 0.0));
         prop_assert_eq!(a[SAMPLES - 1], a[SAMPLES - 2]);
     }
+}
 
-    /// On any member, at its own light push with its own noise and variation, the fit is good
-    /// and finds the tilt that cancels the moment at every flexion of the range of motion (the
-    /// member's true `alpha* = (e_align(phi) + e_foot) / lever`, independent of the force),
-    /// to 0.2 deg (the knee's laxity, which varies with flexion, the member's own moment lag
-    /// and force variation are what the fit's form leaves out), and the gain per newton
-    /// within the knee's laxity at the light push.
-    #[test]
-    fn the_fit_finds_each_members_cancelling_tilt(seed in 2000u64..3000) {
+/// On 100 seeded members (2000-2099: no other test uses them), each at its own light push with
+/// its own noise, trial-to-trial and voluntary force variation, the fit is good and finds the
+/// tilt that cancels the moment at 20, 45 and 70 deg flexion (the member's true
+/// `alpha* = asin((e_align(phi) + e_foot) / lever)`, independent of the force) to 0.2 deg, 0.05
+/// deg on average (measured: 0.12 deg at most, 0.014 deg on average; the knee's laxity, which varies with flexion, and the member's own moment
+/// lag are what the fit's form leaves out: the largest errors are at 70 deg), and the gain
+/// per newton to 15 %.
+#[test]
+fn the_fit_finds_each_members_cancelling_tilt() {
+    let (mut worst, mut sum, mut n) = (0.0_f64, 0.0, 0);
+    for seed in 2000u64..2100 {
         let (m, fit) = calibrate(seed);
-        let cal = fit.map_err(TestCaseError::fail)?;
-        prop_assert!(cal.r_squared > 0.9, "R^2 {}", cal.r_squared);
-        prop_assert!(cal.rms_residual < 0.15, "residual {} Nm", cal.rms_residual);
+        let cal = fit.unwrap_or_else(|e| panic!("member {seed}: {e}"));
+        assert!(cal.r_squared > 0.9, "member {seed}: R^2 {}", cal.r_squared);
+        assert!(
+            cal.rms_residual < 0.15,
+            "member {seed}: residual {} Nm",
+            cal.rms_residual
+        );
         for theta in [-20.0, -45.0, -70.0] {
-            let truth = (m.params.alignment_offset(theta) / m.params.lever).asin().to_degrees();
-            let found = cal.tilt_for(theta);
-            prop_assert!((found - truth).abs() < 0.2, "{theta} deg: {found} vs {truth}");
+            let truth = (m.params.alignment_offset(theta) / m.params.lever)
+                .asin()
+                .to_degrees();
+            let error = (cal.tilt_for(theta) - truth).abs();
+            assert!(error < 0.2, "member {seed}, {theta} deg: {error} deg");
+            worst = worst.max(error);
+            sum += error;
+            n += 1;
         }
         let g = m.params.moment_gain(-45.0, cal.force) / cal.force;
-        prop_assert!((cal.gain_per_newton / g - 1.0).abs() < 0.15, "{} vs {g}", cal.gain_per_newton);
+        assert!(
+            (cal.gain_per_newton / g - 1.0).abs() < 0.15,
+            "member {seed}: {} vs {g}",
+            cal.gain_per_newton
+        );
     }
+    println!(
+        "cancelling tilt: largest error {worst:.3} deg, mean {:.3} deg",
+        sum / n as f64
+    );
+    assert!(sum / (n as f64) < 0.05);
 }
 
 #[test]
