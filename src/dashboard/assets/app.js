@@ -621,8 +621,9 @@ function unregisteredPage() {
   const b = document.getElementById("btn-register"), msg = document.getElementById("patient-message");
   if (!b) return;
   b.addEventListener("click", async () => {
+    b.disabled = true; // one registration per press
     try { await api("POST", "/api/patients", { pseudonym: b.dataset.patient }); location.reload(); }
-    catch (err) { msg.textContent = `refused: ${err.message}`; msg.className = "error"; }
+    catch (err) { msg.textContent = `refused: ${err.message}`; msg.className = "error"; b.disabled = false; }
   });
 }
 
