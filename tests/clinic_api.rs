@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::dashboard::{get_json, log_in, send};
+use common::dashboard::{get_json, get_page, log_in, send};
 use common::service::{add_account, config, robot, Running};
 use rehab_ilc::accounts::Role;
 use rehab_ilc::plant::KneeType;
@@ -258,18 +258,6 @@ async fn patients_prescriptions_and_sessions_over_http() {
     run.stop().await;
 }
 
-/// `GET path` with the login's cookie: the page's HTML.
-async fn page(base: &str, login: &common::dashboard::Login, path: &str) -> String {
-    let r = common::dashboard::http()
-        .get(format!("{base}{path}"))
-        .header("cookie", &login.cookie)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::OK, "{path}");
-    r.text().await.unwrap()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_unregistered_pseudonym_says_so_and_offers_to_register_it() {
     let dir = tempfile::tempdir().unwrap();
@@ -280,7 +268,7 @@ async fn an_unregistered_pseudonym_says_so_and_offers_to_register_it() {
     let anna = log_in(&base, "anna", PASSWORD).await.unwrap();
     let vic = log_in(&base, "vic", PASSWORD).await.unwrap();
     // the station's patient P-000 (the configuration names it) is not registered
-    let html = page(&base, &anna, "/patients/P-000").await;
+    let html = get_page(&base, &anna, "/patients/P-000").await;
     assert!(html.contains("Patient P-000 is not registered"), "{html}");
     assert!(
         html.contains(r#"id="btn-register""#),
@@ -290,7 +278,7 @@ async fn an_unregistered_pseudonym_says_so_and_offers_to_register_it() {
         !html.contains(r#"id="rx-form""#),
         "no empty prescription form"
     );
-    let html = page(&base, &vic, "/patients/P-000").await;
+    let html = get_page(&base, &vic, "/patients/P-000").await;
     assert!(html.contains("is not registered") && !html.contains("btn-register"));
     // registered (what the button does), the page is the patient's
     let (s, v) = send(
@@ -302,7 +290,7 @@ async fn an_unregistered_pseudonym_says_so_and_offers_to_register_it() {
     )
     .await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
-    let html = page(&base, &anna, "/patients/P-000").await;
+    let html = get_page(&base, &anna, "/patients/P-000").await;
     assert!(html.contains(r#"id="rx-form""#) && !html.contains("is not registered"));
     run.stop().await;
 }

@@ -7,7 +7,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::dashboard::{log_in, send};
+use common::dashboard::{get_page, log_in, send};
 use common::service::{add_account, config, session, Running};
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{
@@ -338,24 +338,14 @@ async fn a_station_that_expects_a_robot_serves_it_alone_and_admins_change_it() {
     let (code, _) = send(reqwest::Method::POST, &base, Some(&tom), path, body).await;
     assert_eq!(code, reqwest::StatusCode::FORBIDDEN);
     // the station page offers the form to admins only
-    let page = |login: &common::dashboard::Login| {
-        let (base, cookie) = (base.clone(), login.cookie.clone());
-        async move {
-            common::dashboard::http()
-                .get(format!("{base}/stations/s1"))
-                .header("cookie", cookie)
-                .send()
-                .await
-                .unwrap()
-                .text()
-                .await
-                .unwrap()
-        }
-    };
-    assert!(!page(&tom).await.contains(r#"id="robot-form""#));
+    assert!(!get_page(&base, &tom, "/stations/s1")
+        .await
+        .contains(r#"id="robot-form""#));
     let bad = r#"{"action": "robot", "robot": "=HYPERLINK(1)"}"#;
     let ada = log_in(&base, "ada", "correct horse battery").await.unwrap();
-    assert!(page(&ada).await.contains(r#"id="robot-form""#));
+    assert!(get_page(&base, &ada, "/stations/s1")
+        .await
+        .contains(r#"id="robot-form""#));
     let (code, _) = send(reqwest::Method::POST, &base, Some(&ada), path, bad).await;
     assert_eq!(code, reqwest::StatusCode::UNPROCESSABLE_ENTITY);
     let (code, answer) = send(reqwest::Method::POST, &base, Some(&ada), path, body).await;

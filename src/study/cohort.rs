@@ -270,6 +270,13 @@ pub fn cohort(
     Ok(out)
 }
 
+/// The runs of one law and variant.
+fn runs_of(runs: &[CohortRun], law: LawName, supervised: bool) -> Vec<&CohortRun> {
+    runs.iter()
+        .filter(|r| r.law == law && r.supervised == supervised)
+        .collect()
+}
+
 /// The median of a list of cycle numbers (`None` when empty; the lower middle of an even list).
 fn median(mut v: Vec<usize>) -> Option<usize> {
     v.sort_unstable();
@@ -317,10 +324,7 @@ pub fn cohort_summary(runs: &[CohortRun]) -> String {
     );
     for name in LawName::ALL {
         for supervised in [false, true] {
-            let rs: Vec<&CohortRun> = runs
-                .iter()
-                .filter(|r| r.law == name && r.supervised == supervised)
-                .collect();
+            let rs = runs_of(runs, name, supervised);
             if rs.is_empty() {
                 continue;
             }
@@ -421,10 +425,7 @@ pub fn first_cycles_summary(runs: &[CohortRun]) -> String {
     };
     for name in LawName::ALL {
         for supervised in [false, true] {
-            let rs: Vec<&CohortRun> = runs
-                .iter()
-                .filter(|r| r.law == name && r.supervised == supervised)
-                .collect();
+            let rs = runs_of(runs, name, supervised);
             row(name, supervised, "all", &rs);
             if supervised {
                 for (lo, hi) in FORCE_BANDS {

@@ -84,3 +84,16 @@ pub async fn send(
     let status = r.status();
     (status, r.json().await.unwrap_or(Value::Null))
 }
+
+/// `GET base + path` with the session cookie; asserts 200 and returns the page's HTML.
+#[allow(dead_code)]
+pub async fn get_page(base: &str, cookie: &(impl AsRef<str> + ?Sized), path: &str) -> String {
+    let r = http()
+        .get(format!("{base}{path}"))
+        .header("cookie", cookie.as_ref())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK, "{path}");
+    r.text().await.unwrap()
+}
