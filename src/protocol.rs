@@ -27,6 +27,11 @@ pub struct TrajectoryMsg {
     pub y: Vec<f64>,
     /// `true`: do not move; `alpha` and `y` then hold the safe hold pose.
     pub halt: bool,
+    /// `true`: a new patient's calibration cycle (`docs/conventions.md` section 4): the
+    /// therapist asks the patient for a light, steady push; the robot runs it like any
+    /// trajectory and submits it with the measured plate force. Absent is `false`.
+    #[serde(default)]
+    pub calibration: bool,
 }
 
 /// A finished cycle, submitted to `<prefix>/<station>/cycle` as the query payload.
@@ -309,6 +314,19 @@ pub struct CycleMetrics {
     /// absent for a full cycle.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub samples_run: Option<usize>,
+    /// For a calibration cycle: the fit it gave, or why it gave none; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationOutcome>,
+}
+
+/// What a calibration cycle gave (`docs/conventions.md` section 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationOutcome {
+    /// The fit, when it passed the quality check; the session's loaded cycles start from it.
+    pub fit: Option<crate::law::MomentCalibration>,
+    /// Why no fit was usable (no measured force, too few samples, a poor or implausible fit).
+    pub refused: Option<String>,
 }
 
 /// How the learning step of a cycle ended: the law's own status, or why the last safe
@@ -324,6 +342,8 @@ pub enum CycleStatus {
     Stalled,
     /// Law without optimiser; its update was already within the limits.
     Direct,
+    /// A calibration cycle: fitted (`CycleMetrics::calibration`), not learned from.
+    Calibration,
     /// Law without optimiser; its update was projected onto the limits.
     Projected,
     /// Nothing was learned (paused, flagged or alarmed cycle): the trajectory is repeated.
@@ -398,6 +418,9 @@ pub enum AlarmCode {
     /// pain, fatigue or a set-up that does not fit; a therapist should look. Ends with the next
     /// full cycle.
     RepeatedAborts,
+    /// A calibration cycle gave no usable fit (no measured force, a poor or implausible fit):
+    /// the calibration is repeated once, then the session starts from the nominal model.
+    CalibrationUnusable,
 }
 
 /// Why a law gave no usable answer (a fault of the learning step).
@@ -529,6 +552,12 @@ pub struct StatusMsg {
     /// pending cycle; `null` for a session without a prescription and while idle.
     #[serde(default)]
     pub progress: Option<SessionProgress>,
+    /// Whether the pending cycle is a calibration cycle (ask the patient for a light push).
+    #[serde(default)]
+    pub calibrating: bool,
+    /// The session's calibration fit in force, if one was made; `null` otherwise.
+    #[serde(default)]
+    pub calibration: Option<crate::law::MomentCalibration>,
 }
 
 #[cfg(test)]
@@ -604,6 +633,7 @@ mod tests {
             (AlarmCode::StationBusy, "station_busy"),
             (AlarmCode::LearningBackedOff, "learning_backed_off"),
             (AlarmCode::RepeatedAborts, "repeated_aborts"),
+            (AlarmCode::CalibrationUnusable, "calibration_unusable"),
         ]);
         pin(&[
             (CycleStatus::Solved, "solved"),
@@ -611,6 +641,7 @@ mod tests {
             (CycleStatus::Stalled, "stalled"),
             (CycleStatus::Direct, "direct"),
             (CycleStatus::Projected, "projected"),
+            (CycleStatus::Calibration, "calibration"),
             (CycleStatus::Repeated, "repeated"),
             (CycleStatus::LawFailed, "law_failed"),
             (CycleStatus::LawPanicked, "law_panicked"),

@@ -260,10 +260,16 @@ pub fn default_robot_id(station: &str) -> String {
 
 /// Runs one cycle of `trajectory` on a simulated patient, the robot applying the trajectory
 /// exactly: the finished cycle as the robot submits it, with the force plate's reading of the
-/// plate's normal force ([`LegPressPatient::measured_force`]).
+/// plate's normal force ([`LegPressPatient::measured_force`]). A calibration cycle is run at
+/// the patient's light push ([`LegPressPatient::run_light`]), as the therapist asks.
 pub fn run_cycle(patient: &mut LegPressPatient, trajectory: &TrajectoryMsg) -> CycleMsg {
     let input = interleave(&[trajectory.alpha.clone(), trajectory.y.clone()]);
-    let mut y = deinterleave(&patient.run(&input), 2).into_iter();
+    let output = if trajectory.calibration {
+        patient.run_light(&input)
+    } else {
+        patient.run(&input)
+    };
+    let mut y = deinterleave(&output, 2).into_iter();
     CycleMsg {
         cycle: trajectory.cycle,
         alpha: trajectory.alpha.clone(),

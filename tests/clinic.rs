@@ -72,6 +72,7 @@ fn start(st: &mut Station, store: &mut SqliteStore, patient: &str) -> WarmStart 
         patient: patient.into(),
         prescription: serde_json::from_str(&record.prescription).unwrap(),
         carryover: store.carryover(patient, KEEP_HISTORY).unwrap(),
+        calibrate: false,
     };
     st.start_session(&start, "anna", store).unwrap()
 }
@@ -103,6 +104,7 @@ fn an_idle_station_holds_and_refuses_until_a_session_starts_and_after_it_ends() 
         patient: "P-101".into(),
         prescription: Prescription::default(),
         carryover: None,
+        calibrate: false,
     };
     assert!(st.start_session(&again, "anna", &mut store).is_err());
     train(&mut st, &mut store, &mut p, 2);
@@ -227,6 +229,7 @@ fn carrying_over_to_the_same_prescription_is_the_learned_trajectory_itself() {
             .map(|k| 0.7 + 0.05 * (k as f64 * 0.05).sin())
             .collect(),
         halt: false,
+        calibration: false,
     };
     let mut t = t;
     t.alpha[70] = t.alpha[69];

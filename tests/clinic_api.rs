@@ -129,14 +129,18 @@ async fn patients_prescriptions_and_sessions_over_http() {
     )
     .await;
     assert_eq!(s, StatusCode::FORBIDDEN);
+    // (this session skips the calibration a new patient starts with by default, to compare
+    // the warm start below with a start from the nominal model; tests/calibration_station.rs
+    // runs it)
     let (s, v) = post(
         Some(&anna),
         "/api/stations/s1/session",
-        r#"{"patient": "P-201"}"#,
+        r#"{"patient": "P-201", "calibrate": false}"#,
     )
     .await;
     assert_eq!(s, StatusCode::OK, "{v}");
     assert_eq!(v["warm_start"]["from"], Value::Null);
+    assert_eq!(v["status"]["calibrating"], false);
     assert_eq!(v["status"]["patient"], "P-201");
     assert_eq!(v["status"]["law"], "noilc", "the prescription's law");
     let (s, v) = post(

@@ -382,6 +382,7 @@ fn admissible() -> impl Strategy<Value = TrajectoryMsg> {
                 alpha: walk(&da, a0, -2.5, 2.5, 0.3),
                 y: walk(&dy, y0, 0.655, 0.8, 0.02),
                 halt: false,
+                calibration: false,
             }
         })
 }

@@ -357,6 +357,7 @@ fn a_patient_carries_learning_over(open: Opener) -> Outcome {
             patient: "P-042".into(),
             prescription: rx.clone(),
             carryover: store.carryover("P-042", KEEP_HISTORY).unwrap(),
+            calibrate: false,
         };
         st.start_session(&start, "anna", &mut store).unwrap();
         issued.push(st.trajectory());

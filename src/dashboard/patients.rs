@@ -13,6 +13,7 @@ use super::api::{control_error, handle, parse};
 use super::auth::{blocking, may_act, ApiError, Caller};
 use super::Dashboard;
 use crate::law::MOMENT_CRITERION;
+use crate::protocol::CycleMetrics;
 use crate::station::{
     change_prescription, register_patient, Prescription, SessionStart, WarmStart,
 };
@@ -22,10 +23,14 @@ fn prescription_of(r: &PatientRecord) -> Result<Prescription, ApiError> {
     serde_json::from_str(&r.prescription).map_err(|e| ApiError::Storage(e.to_string()))
 }
 
-/// A session's progress figures: first-cycle and last-cycle max |M| [Nm], the first cycle
-/// meeting the moment criterion (max |M| < 1 Nm), and its aborted cycles.
+/// A session's progress figures: first-cycle and last-cycle max |M| [Nm] of its loaded
+/// cycles, the first loaded cycle meeting the moment criterion (max |M| < 1 Nm), its aborted
+/// cycles, and its calibration (the cycles, their max |M| and the last fit or why it was
+/// refused: what the patient's calibration gave, kept with the patient's sessions).
 fn session_view(s: &SessionSummary) -> Value {
-    let m = &s.metrics;
+    let all = &s.metrics;
+    let (calibrations, m): (Vec<&CycleMetrics>, Vec<&CycleMetrics>) =
+        all.iter().partition(|c| c.calibration.is_some());
     json!({
         "id": s.id,
         "station": s.station,
@@ -34,8 +39,11 @@ fn session_view(s: &SessionSummary) -> Value {
         "active": s.active,
         "carried_from": s.carried_from,
         "prescription": s.prescription.as_deref().and_then(|t| serde_json::from_str::<Value>(t).ok()),
-        "cycles": m.len(),
-        "aborted_cycles": m.iter().filter(|c| c.samples_run.is_some()).count(),
+        "cycles": all.len(),
+        "calibration_cycles": calibrations.len(),
+        "calibration_max_abs_m_nm": calibrations.iter().map(|c| c.max_abs_m).fold(None, |a: Option<f64>, v| Some(a.map_or(v, |a| a.max(v)))),
+        "calibration": calibrations.last().and_then(|c| c.calibration.as_ref()),
+        "aborted_cycles": all.iter().filter(|c| c.samples_run.is_some()).count(),
         "first_max_abs_m_nm": m.first().map(|c| c.max_abs_m),
         "last_max_abs_m_nm": m.last().map(|c| c.max_abs_m),
         "cycle_meeting_criterion": m
@@ -140,11 +148,17 @@ pub async fn put_prescription(
 #[serde(deny_unknown_fields)]
 struct StartRequest {
     patient: String,
+    /// Start with a calibration cycle; absent: exactly when the patient has no learned
+    /// session.
+    #[serde(default)]
+    calibrate: Option<bool>,
 }
 
-/// `POST /api/stations/{id}/session` (therapist or admin, CSRF header): `{"patient"}` starts
-/// a session of that registered patient on this idle station, with the patient's prescription
-/// and a warm start from what the patient's last session learned (`station::carry_over`).
+/// `POST /api/stations/{id}/session` (therapist or admin, CSRF header): `{"patient",
+/// "calibrate"?}` starts a session of that registered patient on this idle station, with the
+/// patient's prescription and a warm start from what the patient's last session learned
+/// (`station::carry_over`), or, for a patient without one (or with `"calibrate": true`), a
+/// calibration cycle first (`docs/conventions.md` section 4; `"calibrate": false` skips it).
 /// 422 `patient` for an unknown patient, `station` when the station is in a session.
 pub async fn start_session(
     State(state): State<Dashboard>,
@@ -169,17 +183,17 @@ pub async fn start_session(
         Ok((r, c))
     })
     .await?;
-    let start = SessionStart {
-        patient: req.patient,
-        prescription: prescription_of(&record)?,
-        carryover,
-    };
+    let mut start = SessionStart::new(req.patient, prescription_of(&record)?, carryover);
+    if let Some(calibrate) = req.calibrate {
+        start.calibrate = calibrate;
+    }
     let warm = h
         .start_session(start, &login.user)
         .await
         .map_err(control_error)?;
     let warm_start = match warm {
         WarmStart::Nominal => json!({ "from": null }),
+        WarmStart::Calibration => json!({ "from": null, "calibration": true }),
         WarmStart::Carried { from, mapped } => json!({ "from": from, "mapped": mapped }),
     };
     Ok(Json(

@@ -71,7 +71,10 @@ pub enum CalibrationError {
 }
 
 /// What a calibration cycle identified: the moment per newton of plate force.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(deny_unknown_fields)]
 pub struct MomentCalibration {
     /// `m0(phi) = b0 + b1 cos(phi)`: the alignment moment per newton [Nm/N] at flexion phi.
     pub baseline: [f64; 2],

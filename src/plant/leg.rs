@@ -375,6 +375,17 @@ impl LegPressPatient {
         &self.measured_force
     }
 
+    /// Runs a calibration cycle of lifted input `input` at the light push the therapist
+    /// asks for: the patient's own [`super::light_force`] (drawn from its seed) in place of
+    /// its force, with its voluntary variation within the cycle; the force is restored after.
+    pub fn run_light(&mut self, input: &DVector<f64>) -> DVector<f64> {
+        let full = self.params.force;
+        self.params.force = super::light_force(self.options.seed);
+        let output = self.run(input);
+        self.params.force = full;
+        output
+    }
+
     /// Runs one cycle of lifted input `[alpha(0), y(0), ...]`; returns `[M(0), Theta(0), ...]`.
     /// The cycle starts settled at its first sample (the robot holds the plate there before).
     pub fn run(&mut self, input: &DVector<f64>) -> DVector<f64> {

@@ -9,4 +9,4 @@ pub use leg::{
     CALIBRATION_FORCE, NAMED_LAXITY, OPENSIM_MOMENT_GAIN, OPERATING_THETA,
 };
 pub use linear::{nominal_first_input, LinearPlant, OperatingPoint};
-pub use population::{Member, Population};
+pub use population::{light_force, Member, Population};

@@ -156,3 +156,12 @@ impl Population {
         Some(m)
     }
 }
+
+/// The light push of member `seed` during calibration [N]: a therapist asks for about
+/// 300 N; members push `300 exp(N(0, 0.3^2))` N, clamped to 150-600 N (drawn from the seed
+/// alone; within the cycle their own voluntary variation applies).
+pub fn light_force(seed: u64) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x11a7_f0ce_0000_0002);
+    let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+    (300.0 * (0.3 * z).exp()).clamp(150.0, 600.0)
+}

@@ -60,7 +60,9 @@ pub(super) fn ending(code: AlarmCode) -> Ending {
     match code {
         AlarmCode::RobotOffline => Ending::RobotBack,
         AlarmCode::StationBusy => Ending::SecondRobotGone,
-        AlarmCode::OverridesDropped | AlarmCode::TrajectoryReissued => Ending::AtOnce,
+        AlarmCode::OverridesDropped
+        | AlarmCode::TrajectoryReissued
+        | AlarmCode::CalibrationUnusable => Ending::AtOnce,
         AlarmCode::InputDeviation
         | AlarmCode::MomentAboveThreshold
         | AlarmCode::ThetaOutOfRange

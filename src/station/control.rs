@@ -14,7 +14,7 @@ use super::station::{first_trajectory, stored_state, trajectory_msg, Session, St
 use crate::law::LawConfig;
 use crate::limits::InputLimits;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
-use crate::protocol::LearningState;
+use crate::protocol::{LearningState, TrajectoryMsg};
 use crate::solver::project_onto_limits;
 use crate::storage::{AuditAction, AuditEntry, Effect, NewSession, Store, StoreError};
 
@@ -87,6 +87,13 @@ pub enum Control {
         /// The robot's id ([`super::check_robot_id`]), or `null`.
         robot: Option<String>,
     },
+    /// Make the pending cycle a calibration cycle (`docs/conventions.md` section 4): the
+    /// patient pushes lightly, the fit replaces the session's calibration, and the next cycle
+    /// starts loaded from it.
+    Calibrate,
+    /// Skip the pending calibration cycle: the session goes on loaded (from the trajectory the
+    /// calibration replaced, or the nominal first one).
+    SkipCalibration,
 }
 
 /// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
@@ -104,6 +111,8 @@ enum ControlWire {
     Acknowledge { alarm: u64 },
     Release {},
     Robot { robot: Option<String> },
+    Calibrate {},
+    SkipCalibration {},
 }
 
 impl From<ControlWire> for Control {
@@ -118,6 +127,8 @@ impl From<ControlWire> for Control {
             ControlWire::Acknowledge { alarm } => Control::Acknowledge { alarm },
             ControlWire::Release {} => Control::Release,
             ControlWire::Robot { robot } => Control::Robot { robot },
+            ControlWire::Calibrate {} => Control::Calibrate,
+            ControlWire::SkipCalibration {} => Control::SkipCalibration,
         }
     }
 }
@@ -135,6 +146,8 @@ impl Control {
             Control::Acknowledge { .. } => AuditAction::Acknowledge,
             Control::Release => AuditAction::Release,
             Control::Robot { .. } => AuditAction::Robot,
+            Control::Calibrate => AuditAction::Calibrate,
+            Control::SkipCalibration => AuditAction::SkipCalibration,
         }
     }
 }
@@ -323,8 +336,7 @@ impl Station {
                     ..self.overrides.stored.clone()
                 };
                 store.record_action(&audit(old, new), &[Effect::Overrides(&json(&overrides))])?;
-                self.learner
-                    .replace_law(super::learner::supervised(&config));
+                self.learner.switch_law(&config);
                 self.config.law = config;
                 self.overrides.stored = overrides;
                 Ok(true)
@@ -396,6 +408,8 @@ impl Station {
                 Ok(true)
             }
             Control::Robot { robot } => self.expect_robot(robot.as_deref(), user, store),
+            Control::Calibrate => self.control_calibration(true, user, store),
+            Control::SkipCalibration => self.control_calibration(false, user, store),
         }
     }
 
@@ -474,12 +488,15 @@ impl Station {
         let pending = self.session.input();
         let projected = project_onto_limits(self.system(), &limits, &pending)
             .map_err(|e| refused("limits", format!("no trajectory within them: {e}")))?;
-        let reissued = trajectory_msg(
-            self.id(),
-            self.session.trajectory.cycle,
-            self.config.spec.ts,
-            &projected,
-        );
+        let reissued = TrajectoryMsg {
+            calibration: self.session.trajectory.calibration,
+            ..trajectory_msg(
+                self.id(),
+                self.session.trajectory.cycle,
+                self.config.spec.ts,
+                &projected,
+            )
+        };
         envelope
             .check(&reissued)
             .map_err(|e| refused("limits", format!("recomputed trajectory: {e}")))?;

@@ -8,8 +8,8 @@ use nalgebra::DVector;
 
 use super::guard::{LawFault, LawInput, LawRunner};
 use crate::law::{
-    CycleRecord, LawConfig, LearningLaw, LearningSupervisor, StepOutcome, SupervisorReport,
-    SupervisorSettings,
+    CycleRecord, ForceScheduled, LawConfig, LearningLaw, LearningSupervisor, MomentCalibration,
+    StepOutcome, SupervisorReport, SupervisorSettings,
 };
 use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
@@ -42,12 +42,28 @@ pub(super) fn resume<T>(v: &mut Vec<T>, keep: usize) {
 
 /// The law of `config` under the learning supervisor (`law::LearningSupervisor`: it
 /// re-identifies the gain, shortens steps and backs off when the moment error grows), as
-/// every station runs its configured law.
-pub(super) fn supervised(config: &LawConfig) -> Box<dyn LearningLaw> {
-    Box::new(LearningSupervisor::new(
-        config.build(),
-        SupervisorSettings::default(),
-    ))
+/// every station runs its configured law. With a calibration fit of the session
+/// (`docs/conventions.md` section 4) the supervised law steps on the model scheduled on the
+/// last cycle's measured force ([`ForceScheduled`]), its prior gain bound that of
+/// [`SupervisorSettings::force_scheduled`]: the configuration `rehab-ilc cohort --calibrate
+/// --measured-force` measures (`docs/reproduction.md`).
+pub(super) fn supervised(
+    config: &LawConfig,
+    calibration: Option<&MomentCalibration>,
+) -> Box<dyn LearningLaw> {
+    match calibration {
+        None => Box::new(LearningSupervisor::new(
+            config.build(),
+            SupervisorSettings::default(),
+        )),
+        Some(fit) => Box::new(ForceScheduled::new(
+            Box::new(LearningSupervisor::new(
+                config.build(),
+                SupervisorSettings::force_scheduled(),
+            )),
+            Some(*fit),
+        )),
+    }
 }
 
 /// A submitted cycle as the laws see it (lifted, interleaved per sample). An aborted cycle is
@@ -88,30 +104,55 @@ pub(super) struct Learner {
     /// law's thread for a step, not copied (the thread lets go of it before it answers, so the
     /// next change is made in place; only a law abandoned mid-step leaves a copy behind).
     history: Arc<Vec<CycleRecord>>,
+    /// The session's calibration fit, if it made one: the law steps on the force-scheduled
+    /// model ([`supervised`]).
+    calibration: Option<MomentCalibration>,
 }
 
 impl Learner {
-    /// A learner over `history` with the law of `config`.
+    /// A learner over `history` with the law of `config` (on the force-scheduled model when
+    /// the session has a `calibration` fit).
     pub(super) fn new(
         system: LiftedSystem,
         reference: DVector<f64>,
         config: &LawConfig,
         mut history: Vec<CycleRecord>,
+        calibration: Option<MomentCalibration>,
     ) -> Self {
         resume(&mut history, KEEP_HISTORY);
         Self {
             system,
             reference,
-            law: Some(supervised(config)),
+            law: Some(supervised(config, calibration.as_ref())),
             runner: LawRunner::default(),
             history: Arc::new(history),
+            calibration,
         }
     }
 
-    /// Forgets the history and starts the law of `config` afresh (a new session).
+    /// Forgets the history and the calibration and starts the law of `config` afresh (a new
+    /// session).
     pub(super) fn reset(&mut self, config: &LawConfig) {
         Arc::make_mut(&mut self.history).clear();
-        self.law = Some(supervised(config));
+        self.calibration = None;
+        self.law = Some(supervised(config, None));
+    }
+
+    /// Switches to the law of `config` (a therapist's choice), keeping the calibration.
+    pub(super) fn switch_law(&mut self, config: &LawConfig) {
+        self.law = Some(supervised(config, self.calibration.as_ref()));
+    }
+
+    /// A calibration cycle's fit: the law of `config` steps on the model it schedules from
+    /// now on (the history stays).
+    pub(super) fn calibrate(&mut self, fit: MomentCalibration, config: &LawConfig) {
+        self.calibration = Some(fit);
+        self.switch_law(config);
+    }
+
+    /// The session's calibration fit in force.
+    pub(super) fn calibration(&self) -> Option<&MomentCalibration> {
+        self.calibration.as_ref()
     }
 
     /// Replaces the law (as it is: a custom law runs unsupervised).
@@ -136,7 +177,9 @@ impl Learner {
         deadline: Duration,
     ) -> Result<(StepOutcome, f64), LawFault> {
         Arc::make_mut(&mut self.history).push(record);
-        let law = self.law.take().unwrap_or_else(|| supervised(config));
+        let calibration = self.calibration;
+        let rebuilt = || supervised(config, calibration.as_ref());
+        let law = self.law.take().unwrap_or_else(rebuilt);
         let input = LawInput {
             system: self.system.clone(),
             limits: limits.clone(),
@@ -144,7 +187,7 @@ impl Learner {
             history: Arc::clone(&self.history),
         };
         let (law, result, seconds) = self.runner.run(law, input, deadline);
-        self.law = Some(law.unwrap_or_else(|| supervised(config)));
+        self.law = Some(law.unwrap_or_else(rebuilt));
         if result.is_err() {
             Arc::make_mut(&mut self.history).pop();
         }

@@ -2,6 +2,7 @@
 //! Zenoh or HTTP; storage is reached through [`crate::storage::Store`].
 
 mod alarms;
+mod calibrate;
 mod config;
 mod control;
 mod guard;
@@ -20,6 +21,7 @@ mod station;
 mod submit;
 mod validate;
 
+pub use calibrate::{describe_fit, CALIBRATION_ATTEMPTS};
 pub use config::{
     check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig,
     StationSpec, MOMENT_ALARM_RANGE,

@@ -3,6 +3,7 @@
 //! and rebuild the learner from the learned cycles.
 
 use super::alarms::{alarm, now, Alarms, NewAlarm};
+use super::calibrate::session_fit;
 use super::control::{check_moment_alarm, law_for};
 use super::learner::{record, Learner};
 use super::overrides::{Overrides, StoredOverrides};
@@ -106,7 +107,10 @@ impl Station {
                 // reissue its closest admissible version (forward clamp) and say so
                 let mut u = interleave(&[s.trajectory.alpha.clone(), s.trajectory.y.clone()]);
                 config.limits.clamp_forward(&mut u);
-                let t = trajectory_msg(&id, s.trajectory.cycle, ts, &u);
+                let t = TrajectoryMsg {
+                    calibration: s.trajectory.calibration,
+                    ..trajectory_msg(&id, s.trajectory.cycle, ts, &u)
+                };
                 envelope
                     .check(&t)
                     .map_err(|e| invalid(format!("reissued trajectory: {e}")))?;
@@ -168,7 +172,8 @@ impl Station {
             &trajectory,
             &reference,
         ));
-        let learner = Learner::new(system, reference, &config.law, history);
+        let fit = session_fit(&accepted);
+        let learner = Learner::new(system, reference, &config.law, history, fit);
         let expected = overrides.expected_robot(config.spec.robot.as_deref());
         Ok(Self {
             device: device.clone(),

@@ -16,6 +16,7 @@ use crate::signal::interleave;
 use crate::storage::{AuditAction, AuditEntry, Carryover, Effect, NewSession, Store};
 
 use super::alarms::{now, Ending};
+use super::calibrate::calibration_trajectory;
 
 /// A session to start: the patient, its prescription, and what its last session learned.
 #[derive(Debug, Clone)]
@@ -26,6 +27,24 @@ pub struct SessionStart {
     pub prescription: Prescription,
     /// The patient's last learned session, if any (`storage::PatientStore::carryover`).
     pub carryover: Option<Carryover>,
+    /// Start with a calibration cycle (`docs/conventions.md` section 4) instead of the
+    /// carried over or nominal first trajectory: the default for a patient without a learned
+    /// session ([`SessionStart::new`]); a therapist may ask for it or skip it.
+    pub calibrate: bool,
+}
+
+impl SessionStart {
+    /// A session of `patient` under `prescription`, warm from `carryover` if there is one,
+    /// else starting with a calibration cycle.
+    pub fn new(patient: String, prescription: Prescription, carryover: Option<Carryover>) -> Self {
+        let calibrate = carryover.is_none();
+        Self {
+            patient,
+            prescription,
+            carryover,
+            calibrate,
+        }
+    }
 }
 
 /// How a session started: from what it learned before, or from the nominal model.
@@ -34,6 +53,9 @@ pub enum WarmStart {
     /// The first trajectory is the nominal model's inverse (no learned session, or its
     /// carried trajectory failed the safety envelope).
     Nominal,
+    /// The first cycle is a calibration cycle; the first loaded cycle starts from its fit
+    /// (nothing is carried over).
+    Calibration,
     /// Carried over from session `from`, by path phase (`proto/README.md`, "Path phase").
     Carried {
         /// The session it came from.
@@ -88,7 +110,8 @@ impl Station {
             samples,
             config.spec.safety.start_transfer_samples,
         );
-        let carried = start.carryover.as_ref().and_then(|c| {
+        let carryover = start.carryover.as_ref().filter(|_| !start.calibrate);
+        let carried = carryover.and_then(|c| {
             let before: Prescription = c
                 .prescription
                 .as_deref()
@@ -120,6 +143,11 @@ impl Station {
         });
         let (first, warm) = match carried {
             Some(c) => c,
+            None if start.calibrate => (
+                calibration_trajectory(&config, &envelope, 1)
+                    .map_err(|e| refused("prescription", e))?,
+                WarmStart::Calibration,
+            ),
             None => (
                 first_trajectory(&config, &envelope).map_err(|e| refused("prescription", e))?,
                 WarmStart::Nominal,
@@ -127,7 +155,7 @@ impl Station {
         };
         let carried_from = match warm {
             WarmStart::Carried { from, .. } => Some(from),
-            WarmStart::Nominal => None,
+            WarmStart::Nominal | WarmStart::Calibration => None,
         };
         let rx_json = json(rx);
         let overrides = StoredOverrides {
@@ -158,6 +186,7 @@ impl Station {
                 start.patient,
                 match &warm {
                     WarmStart::Nominal => "from the nominal model".to_string(),
+                    WarmStart::Calibration => "with a calibration cycle".to_string(),
                     WarmStart::Carried { from, .. } => format!("carried over from session {from}"),
                 }
             ),

@@ -64,6 +64,10 @@ pub(super) struct Session {
     pub(super) aborted: u64,
     /// Of them, how many in a row up to the last accepted cycle.
     pub(super) aborts_in_row: u32,
+    /// Of them, the calibration cycles (no repetitions of the prescription).
+    pub(super) calibration_cycles: u64,
+    /// Calibration cycles in a row up to the last accepted cycle whose fit was refused.
+    pub(super) refused_calibrations: u32,
 }
 
 impl Session {
@@ -81,6 +85,11 @@ impl Session {
         let cycles = accepted.len() as u64;
         let aborted = accepted.iter().filter(|c| c.msg.aborted).count() as u64;
         let aborts_in_row = accepted.iter().rev().take_while(|c| c.msg.aborted).count() as u32;
+        let calibration_cycles = accepted
+            .iter()
+            .filter(|c| c.metrics.calibration.is_some())
+            .count() as u64;
+        let refused_calibrations = refused_in_row(&accepted);
         resume(&mut accepted, KEEP_CYCLES);
         Self {
             id,
@@ -91,6 +100,8 @@ impl Session {
             cycles,
             aborted,
             aborts_in_row,
+            calibration_cycles,
+            refused_calibrations,
         }
     }
 
@@ -112,16 +123,42 @@ impl Session {
         } else {
             self.aborts_in_row = 0;
         }
+        if let Some(outcome) = &accepted.metrics.calibration {
+            self.calibration_cycles += 1;
+            self.refused_calibrations = if outcome.fit.is_none() {
+                self.refused_calibrations + 1
+            } else {
+                0
+            };
+        } else {
+            self.refused_calibrations = 0;
+        }
         self.accepted.push(accepted);
         trim(&mut self.accepted, KEEP_CYCLES);
         self.trajectory = next;
         self.superseded = None;
     }
 
+    /// Accepted cycles that count as repetitions of the prescription (not the calibration
+    /// cycles).
+    pub(super) fn repetitions(&self) -> u64 {
+        self.cycles - self.calibration_cycles
+    }
+
     /// The pending trajectory's input, lifted.
     pub(super) fn input(&self) -> DVector<f64> {
         interleave(&[self.trajectory.alpha.clone(), self.trajectory.y.clone()])
     }
+}
+
+/// Calibration cycles whose fit was refused, in a row at the end of `accepted`.
+fn refused_in_row(accepted: &[AcceptedCycle]) -> u32 {
+    accepted
+        .iter()
+        .rev()
+        .map_while(|c| c.metrics.calibration.as_ref())
+        .take_while(|o| o.fit.is_none())
+        .count() as u32
 }
 
 /// A station and its active session.
@@ -182,6 +219,12 @@ impl Station {
         }
     }
 
+    /// Whether the pending cycle is a calibration cycle (and the station runs it).
+    pub fn calibrating(&self) -> bool {
+        self.session.trajectory.calibration
+            && !matches!(self.state, LearningState::Halted | LearningState::Idle)
+    }
+
     /// The latest accepted cycles of the active session (at least the last
     /// [`KEEP_CYCLES`]; the store holds all of them).
     pub fn accepted(&self) -> &[AcceptedCycle] {
@@ -199,6 +242,7 @@ impl Station {
             alpha: vec![self.session.trajectory.alpha[0]; n],
             y: vec![self.session.trajectory.y[0]; n],
             halt: true,
+            calibration: false,
         }
     }
 
@@ -216,10 +260,11 @@ impl Station {
             alarms: self.alarms.shown(),
             alarm_signal: self.alarms.signal(),
             aborted_cycles: self.session.aborted,
-            progress: self
-                .prescription
-                .as_ref()
-                .map(|rx| SessionProgress::after(self.session.cycles, rx.sets, rx.repetitions)),
+            progress: self.prescription.as_ref().map(|rx| {
+                SessionProgress::after(self.session.repetitions(), rx.sets, rx.repetitions)
+            }),
+            calibrating: self.calibrating(),
+            calibration: self.learner.calibration().copied(),
         }
     }
 
@@ -350,20 +395,30 @@ impl Station {
     }
 }
 
-/// The documented first trajectory of a session (cycle 1: the nominal model's inverse of the
-/// reference, `plant::nominal_first_input`), checked by `envelope`.
-pub(super) fn first_trajectory(
-    config: &StationConfig,
-    envelope: &SafetyEnvelope,
-) -> Result<TrajectoryMsg, String> {
+/// The documented first input of a session's cycle at `config` (the nominal model's inverse
+/// of the reference, `plant::nominal_first_input`), lifted.
+pub(super) fn nominal_input(config: &StationConfig) -> DVector<f64> {
     let (samples, ts) = (config.spec.samples, config.spec.ts);
-    let u0 = nominal_first_input(
+    nominal_first_input(
         &paper_theta(samples, ts),
         config.model[1],
         config.op,
         &config.limits,
+    )
+}
+
+/// The documented first trajectory of a session (cycle 1: [`nominal_input`]), checked by
+/// `envelope`.
+pub(super) fn first_trajectory(
+    config: &StationConfig,
+    envelope: &SafetyEnvelope,
+) -> Result<TrajectoryMsg, String> {
+    let first = trajectory_msg(
+        config.spec.id.as_str(),
+        1,
+        config.spec.ts,
+        &nominal_input(config),
     );
-    let first = trajectory_msg(config.spec.id.as_str(), 1, ts, &u0);
     envelope
         .check(&first)
         .map_err(|e| format!("first trajectory: {e}"))?;
@@ -380,5 +435,6 @@ pub fn trajectory_msg(station: &str, cycle: u64, ts: f64, input: &DVector<f64>) 
         alpha: ch.next().unwrap_or_default(),
         y: ch.next().unwrap_or_default(),
         halt: false,
+        calibration: false,
     }
 }

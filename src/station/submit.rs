@@ -7,11 +7,12 @@
 use std::time::Duration;
 
 use super::alarms::{alarm, measured_alarm, now, Ending, NewAlarm};
+use super::calibrate::end_pose;
 use super::config::FaultPolicy;
 use super::learner::record;
 use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
 use super::validate::{check_lengths, deviation, implausible, Refusal};
-use crate::law::StepStatus;
+use crate::law::{MomentCalibration, StepStatus};
 use crate::protocol::{
     wire_name, AlarmCode, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode, FaultCode,
     LearningState, TrajectoryMsg,
@@ -31,18 +32,20 @@ enum Admission {
 }
 
 /// What the station decided for an admitted cycle, before it is committed.
-struct Decision {
+pub(super) struct Decision {
     /// The cycle as it will be stored.
-    accepted: AcceptedCycle,
+    pub(super) accepted: AcceptedCycle,
     /// The alarms it raises.
-    alarms: Vec<NewAlarm>,
+    pub(super) alarms: Vec<NewAlarm>,
     /// The trajectory for the next cycle (passed the safety envelope, or the station halts).
-    next: TrajectoryMsg,
+    pub(super) next: TrajectoryMsg,
     /// Why the station halts with this cycle, if it does.
-    halt: Option<String>,
+    pub(super) halt: Option<String>,
     /// Conditions of present alarms that go on without a new occurrence (the moment's sign
     /// taken as reversed: learning on it stays stopped), so their alarms do not end.
-    persisting: Vec<AlarmCode>,
+    pub(super) persisting: Vec<AlarmCode>,
+    /// A calibration cycle's usable fit: the law steps on the model it schedules from now on.
+    pub(super) calibration: Option<MomentCalibration>,
 }
 
 /// The law's step status as a cycle status.
@@ -67,6 +70,7 @@ impl Station {
     ) -> Result<TrajectoryMsg, Refusal> {
         let decision = match self.admit(msg)? {
             Admission::Retry => return Ok(self.trajectory()),
+            Admission::New if self.session.trajectory.calibration => self.decide_calibration(msg),
             Admission::New => self.decide(msg),
             Admission::Implausible(why) => self.decide_implausible(msg, why),
         };
@@ -129,13 +133,7 @@ impl Station {
     /// back if the commit fails.
     fn decide(&mut self, msg: &CycleMsg) -> Decision {
         let expected = self.session.trajectory.cycle;
-        let flag = deviation(msg, &self.session.trajectory).filter(|_| {
-            // after a limits override, running the trajectory it replaced is no deviation
-            self.session
-                .superseded
-                .as_ref()
-                .map_or(true, |old| deviation(msg, old).is_some())
-        });
+        let flag = self.deviation_flag(msg);
         let measured = measured_alarm(msg, &self.config.spec.safety, self.moment_alarm());
         let learn = flag.is_none()
             && measured.is_none()
@@ -241,10 +239,7 @@ impl Station {
                 }
             }
         }
-        let end_pose = (
-            msg.alpha.last().copied().unwrap_or(f64::NAN),
-            msg.y.last().copied().unwrap_or(f64::NAN),
-        );
+        let end_pose = end_pose(msg);
         let repeat = TrajectoryMsg {
             cycle: expected + 1,
             ..self.session.trajectory.clone()
@@ -297,7 +292,20 @@ impl Station {
             next,
             halt,
             persisting,
+            calibration: None,
         }
+    }
+
+    /// Whether `msg` ran another input than the pending trajectory (after a limits override
+    /// or a calibration asked for or skipped, running the trajectory it replaced is no
+    /// deviation).
+    pub(super) fn deviation_flag(&self, msg: &CycleMsg) -> Option<String> {
+        deviation(msg, &self.session.trajectory).filter(|_| {
+            self.session
+                .superseded
+                .as_ref()
+                .map_or(true, |old| deviation(msg, old).is_some())
+        })
     }
 
     /// Decide for an implausible cycle: record it as evidence (not learned, flagged), raise the
@@ -339,6 +347,7 @@ impl Station {
             next,
             halt: Some(format!("{}: {why}", AlarmCode::ImplausibleMeasurement)),
             persisting: Vec::new(),
+            calibration: None,
         }
     }
 
@@ -398,6 +407,9 @@ impl Station {
                 LearningState::Learning
             };
         }
+        if let Some(fit) = d.calibration {
+            self.learner.calibrate(fit, &self.config.law);
+        }
         self.session.push(d.accepted, d.next);
         self.learner.trim();
         self.alarms.apply(alarms);
@@ -409,7 +421,7 @@ impl Station {
         self.envelope.check_start(t, pose)
     }
 
-    fn metrics(
+    pub(super) fn metrics(
         &self,
         msg: &CycleMsg,
         next: &TrajectoryMsg,
@@ -437,6 +449,7 @@ impl Station {
             solve_seconds,
             learned,
             samples_run: msg.aborted.then(|| msg.samples_run()),
+            calibration: None,
         }
     }
 }

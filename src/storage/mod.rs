@@ -182,6 +182,10 @@ pub enum AuditAction {
     SessionEnd,
     /// A patient registered, or its prescription changed.
     Prescription,
+    /// A calibration cycle asked for (the next cycle calibrates again).
+    Calibrate,
+    /// The pending calibration cycle skipped: the session starts loaded.
+    SkipCalibration,
 }
 
 impl AuditAction {

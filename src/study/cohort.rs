@@ -9,6 +9,7 @@
 //! session disturbances off ([`CohortOptions::disturbances`] `false`: measurement noise and
 //! trial-to-trial variation only), where any rise above cycle 1 is the law's doing.
 
+use crate::plant::light_force;
 use std::fmt::Write as _;
 use std::ops::RangeInclusive;
 
@@ -54,15 +55,6 @@ pub struct NewPatientOptions {
     pub calibrate: bool,
     /// The robot reports the measured plate force (the force-scheduled model).
     pub measured_force: bool,
-}
-
-/// The light push of member `seed` during calibration [N]: a therapist asks for about
-/// 300 N; members push `300 exp(N(0, 0.3^2))` N, clamped to 150-600 N (drawn from the seed
-/// alone; within the cycle their own voluntary variation applies).
-pub fn light_force(seed: u64) -> f64 {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x11a7_f0ce_0000_0002);
-    let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
-    (300.0 * (0.3 * z).exp()).clamp(150.0, 600.0)
 }
 
 impl Default for CohortOptions {

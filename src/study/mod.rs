@@ -8,8 +8,9 @@ mod reproduce;
 
 mod simulate;
 
+pub use crate::plant::light_force;
 pub use cohort::{
-    cohort, cohort_csv, cohort_summary, cohort_svg, first_cycles_summary, gain_factor, light_force,
+    cohort, cohort_csv, cohort_summary, cohort_svg, first_cycles_summary, gain_factor,
     CohortOptions, CohortRun, NewPatientOptions, FORCE_BANDS, MOMENT_ALARM,
 };
 pub use identify::{

@@ -1,0 +1,391 @@
+//! A new patient's calibration at the station (issue #25, `docs/conventions.md` section 4),
+//! on a real SQLite store: a session of a patient without a learned session starts with a
+//! calibration cycle at a light push; its fit is stored with the session's cycles, the first
+//! loaded cycle starts from it and the law steps on the force-scheduled model; a restart
+//! during or after the calibration resumes it exactly; a cycle without a measured force, a
+//! fit refused twice, a therapist's repeat and skip; a returning patient starts warm.
+//! Population members from seeds the other tests do not use (4000-4019).
+
+use rehab_ilc::limits::InputLimits;
+use rehab_ilc::plant::{KneeType, LegPressPatient, Population, SimulationOptions};
+use rehab_ilc::protocol::{AlarmCode, CycleMsg, CycleStatus, LearningState};
+use rehab_ilc::robot::run_cycle;
+use rehab_ilc::station::{
+    Control, Prescription, SessionStart, Station, StationConfig, StationId, StationSpec, WarmStart,
+    KEEP_HISTORY,
+};
+use rehab_ilc::storage::{
+    AuditAction, AuditEntry, PatientRecord, PatientStore, SqliteStore, Store,
+};
+
+fn store(db: &std::path::Path) -> SqliteStore {
+    SqliteStore::open(db).unwrap()
+}
+
+/// The moment alarm of the station's default configuration [Nm].
+const MOMENT_ALARM: f64 = 40.0;
+
+fn idle_spec(id: &str) -> StationSpec {
+    let mut s = StationSpec::new(StationId::parse(id).unwrap(), "P-0");
+    s.patient = None;
+    s.safety.law_deadline_ms = 20_000;
+    s
+}
+
+fn open(store: &mut dyn Store) -> Station {
+    let device = InputLimits::paper();
+    Station::open(
+        StationConfig::new(idle_spec("s1"), &device).unwrap(),
+        &device,
+        store,
+    )
+    .unwrap()
+}
+
+fn register<S: Store + PatientStore>(store: &mut S, pseudonym: &str) {
+    let audit = AuditEntry::new(
+        "anna",
+        "",
+        AuditAction::Prescription,
+        String::new(),
+        pseudonym.into(),
+    );
+    let record = PatientRecord {
+        pseudonym: pseudonym.into(),
+        created_at: 0.0,
+        prescription: serde_json::to_string(&Prescription::default()).unwrap(),
+    };
+    store.put_patient(&record, &audit).unwrap();
+}
+
+/// Starts a session of `patient` as the dashboard does by default (a calibration cycle
+/// exactly when the patient has no learned session).
+fn start<S: Store + PatientStore>(st: &mut Station, store: &mut S, patient: &str) -> WarmStart {
+    let start = SessionStart::new(
+        patient.into(),
+        Prescription::default(),
+        store.carryover(patient, KEEP_HISTORY).unwrap(),
+    );
+    st.start_session(&start, "anna", store).unwrap()
+}
+
+fn peak(c: &CycleMsg) -> f64 {
+    c.m.iter().fold(0.0_f64, |a, v| a.max(v.abs()))
+}
+
+fn member(seed: u64) -> LegPressPatient {
+    let m = Population::default().member(seed);
+    LegPressPatient::with_parameters(m.params, 0.1, m.session)
+}
+
+/// On 20 members (0.5x-3x the model's moment gain, their own noise, force variation and foot
+/// repositioning): the calibration cycle fits, the first loaded cycle starts from it, and the
+/// first loaded cycles reach the issue's goals through the station.
+#[test]
+fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
+    let (mut firsts, mut by_second, mut by_third, mut fitted) = (Vec::new(), 0, 0, 0);
+    let (mut set_up_halts, mut calibrations) = (0_usize, 0_usize);
+    let n = 20_usize;
+    for seed in 4000..4000 + n as u64 {
+        let dir = tempfile::tempdir().unwrap();
+        let mut store = store(&dir.path().join("db"));
+        let mut st = open(&mut store);
+        register(&mut store, "P-1");
+        assert_eq!(start(&mut st, &mut store, "P-1"), WarmStart::Calibration);
+        let t = st.trajectory();
+        assert!(t.calibration && !t.halt && st.status().calibrating);
+        assert!(
+            t.alpha.iter().all(|a| a.abs() <= 0.5 + 1e-12),
+            "{:?}",
+            t.alpha
+        );
+        let mut p = member(seed);
+        let cal = run_cycle(&mut p, &t);
+        let full = p.params.force;
+        let light = cal.force.as_ref().unwrap().iter().sum::<f64>() / cal.m.len() as f64;
+        assert!(light < 0.7 * full, "a light push: {light} N of {full} N");
+        let next = st.submit(&cal, &mut store).unwrap();
+        if st.status().state == LearningState::Halted {
+            // a member whose leg the nominal plate path stretches beyond full extension halts
+            // on its first cycle, calibration or not (theta_out_of_range): the calibration
+            // stays pending for after the set-up is corrected and the station resumed
+            set_up_halts += 1;
+            assert!(next.halt);
+            let alarms = st.status().alarms;
+            assert!(
+                alarms.iter().all(|a| a.code == AlarmCode::ThetaOutOfRange),
+                "member {seed}: {alarms:?}"
+            );
+            st.control(&Control::Resume, "anna", &mut store).unwrap();
+            assert!(st.trajectory().calibration, "member {seed}");
+            eprintln!("member {seed}: calibration halted, {}", alarms[0].message);
+            continue;
+        }
+        let m = st.accepted()[0].metrics.clone();
+        assert_eq!((m.status, m.learned), (CycleStatus::Calibration, false));
+        let outcome = m.calibration.expect("the calibration's outcome");
+        let status = st.status();
+        assert_eq!(
+            status.progress.unwrap().repetition,
+            1,
+            "a calibration is no repetition"
+        );
+        calibrations += 1;
+        if let Some(fit) = outcome.fit {
+            fitted += 1;
+            assert_eq!(status.calibration, Some(fit));
+            assert!(!next.calibration && next.cycle == 2);
+        } else {
+            assert!(
+                status
+                    .alarms
+                    .iter()
+                    .any(|a| a.code == AlarmCode::CalibrationUnusable),
+                "member {seed}: {outcome:?} {:?}",
+                status.alarms
+            );
+        }
+        let mut peaks = Vec::new();
+        while peaks.len() < 3 {
+            let t = st.trajectory();
+            let c = run_cycle(&mut p, &t);
+            st.submit(&c, &mut store).unwrap();
+            if !t.calibration {
+                peaks.push(peak(&c));
+            }
+            if st.status().state == LearningState::Halted {
+                break;
+            }
+        }
+        if st.status().state == LearningState::Halted {
+            // the same set-up halt as above, on a loaded cycle
+            let alarms = st.status().alarms;
+            assert!(
+                alarms.iter().all(|a| a.code == AlarmCode::ThetaOutOfRange),
+                "member {seed}: {peaks:?} {alarms:?}"
+            );
+            eprintln!("member {seed}: halted, {}", alarms[0].message);
+            set_up_halts += 1;
+            continue;
+        }
+        assert!(
+            peaks.iter().all(|m| *m < MOMENT_ALARM),
+            "member {seed}: {peaks:?}"
+        );
+        assert_ne!(st.status().state, LearningState::Halted, "member {seed}");
+        firsts.push(peaks[0]);
+        by_second += usize::from(peaks[..2].iter().any(|m| *m < 1.0));
+        by_third += usize::from(peaks.iter().any(|m| *m < 1.0));
+        eprintln!(
+            "member {seed}: calibration fit {:?}, first loaded {peaks:.2?}",
+            outcome.fit.map(|f| f.gain_per_newton * 1000.0)
+        );
+    }
+    assert!(set_up_halts * 4 <= n, "{set_up_halts} set-up halts");
+    let n = n - set_up_halts;
+    let within_3 = firsts.iter().filter(|m| **m <= 3.0).count();
+    eprintln!(
+        "fitted {fitted}/{calibrations}, set-up halts {set_up_halts}, first loaded <= 3 Nm {within_3}/{n}, < 1 Nm by the 2nd \
+         {by_second}/{n}, by the 3rd {by_third}/{n}"
+    );
+    assert!(fitted + 1 >= calibrations, "fitted {fitted}/{calibrations}");
+    assert!(
+        within_3 * 10 >= n * 8,
+        "first loaded <= 3 Nm: {within_3}/{n}"
+    );
+    assert!(
+        by_second * 10 >= n * 8,
+        "< 1 Nm by the 2nd: {by_second}/{n}"
+    );
+    assert!(by_third * 10 >= n * 9, "< 1 Nm by the 3rd: {by_third}/{n}");
+}
+
+/// A restart while the calibration is pending sends it again; a restart after it keeps the
+/// fit (read back from the stored cycle) and the trajectory it gave; the learner steps on it.
+#[test]
+fn a_restart_during_or_after_the_calibration_resumes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("db");
+    let mut s = store(&db);
+    let mut st = open(&mut s);
+    register(&mut s, "P-2");
+    start(&mut st, &mut s, "P-2");
+    let pending = st.trajectory();
+    drop(st);
+    drop(s);
+    let mut s = store(&db);
+    let mut st = open(&mut s);
+    assert_eq!(st.trajectory(), pending, "the calibration is sent again");
+    assert!(st.status().calibrating);
+    let mut p = member(4100);
+    let next = st.submit(&run_cycle(&mut p, &pending), &mut s).unwrap();
+    let fit = st.status().calibration.expect("a fit");
+    drop(st);
+    drop(s);
+    let mut s = store(&db);
+    let mut st = open(&mut s);
+    assert_eq!(st.status().calibration, Some(fit), "the fit is read back");
+    assert_eq!(st.trajectory(), next);
+    assert!(!st.status().calibrating);
+    // both go on alike from here: the reopened one and one that ran without a restart
+    let c = run_cycle(&mut p, &next);
+    let reopened = st.submit(&c, &mut s).unwrap();
+    let dir2 = tempfile::tempdir().unwrap();
+    let mut s2 = store(&dir2.path().join("db"));
+    let mut st2 = open(&mut s2);
+    register(&mut s2, "P-2");
+    start(&mut st2, &mut s2, "P-2");
+    let mut p2 = member(4100);
+    st2.submit(&run_cycle(&mut p2, &st2.trajectory()), &mut s2)
+        .unwrap();
+    assert_eq!(st2.status().calibration, Some(fit));
+    let c2 = run_cycle(&mut p2, &st2.trajectory());
+    assert_eq!(c2, c);
+    assert_eq!(st2.submit(&c2, &mut s2).unwrap(), reopened);
+}
+
+/// A calibration cycle without a measured force starts the session from the nominal model
+/// at once; a fit refused (a push that tells nothing) is repeated once, then the session
+/// starts from the nominal model; each raises `calibration_unusable`.
+#[test]
+fn an_unusable_calibration_falls_back_to_the_nominal_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = store(&dir.path().join("db"));
+    let mut st = open(&mut s);
+    register(&mut s, "P-3");
+    register(&mut s, "P-4");
+    // the first trajectory a session without calibration starts with
+    let nominal = {
+        let d = tempfile::tempdir().unwrap();
+        let mut s = store(&d.path().join("db"));
+        let mut st = open(&mut s);
+        register(&mut s, "P-3");
+        let mut start = SessionStart::new("P-3".into(), Prescription::default(), None);
+        start.calibrate = false;
+        assert_eq!(
+            st.start_session(&start, "anna", &mut s).unwrap(),
+            WarmStart::Nominal
+        );
+        st.trajectory()
+    };
+    start(&mut st, &mut s, "P-3");
+    let mut p = LegPressPatient::new(KneeType::Normal, 0.1, SimulationOptions::default());
+    let mut c = run_cycle(&mut p, &st.trajectory());
+    c.force = None;
+    let next = st.submit(&c, &mut s).unwrap();
+    assert!(!next.calibration);
+    assert_eq!(
+        (next.alpha.clone(), next.y.clone()),
+        (nominal.alpha.clone(), nominal.y.clone())
+    );
+    let alarms = st.status().alarms;
+    assert!(
+        alarms
+            .iter()
+            .any(|a| a.code == AlarmCode::CalibrationUnusable
+                && a.message.contains("no measured force")),
+        "{alarms:?}"
+    );
+
+    st.end_session("anna", &mut s).unwrap();
+    start(&mut st, &mut s, "P-4");
+    for attempt in 1..=2 {
+        let t = st.trajectory();
+        assert!(t.calibration, "attempt {attempt}");
+        let mut c = run_cycle(&mut p, &t);
+        // a moment the tilt does not explain: the fit is refused
+        for (k, m) in c.m.iter_mut().enumerate() {
+            *m = if k % 2 == 0 { 3.0 } else { -3.0 };
+        }
+        let next = st.submit(&c, &mut s).unwrap();
+        let refused = st
+            .accepted()
+            .last()
+            .unwrap()
+            .metrics
+            .calibration
+            .clone()
+            .unwrap();
+        assert!(refused.fit.is_none() && refused.refused.is_some());
+        assert_eq!(next.calibration, attempt == 1, "repeated once only");
+    }
+    assert_eq!(st.trajectory().alpha, nominal.alpha);
+    assert_eq!(st.status().calibration, None);
+    assert_eq!(st.status().progress.unwrap().repetition, 1);
+}
+
+/// A therapist skips a pending calibration (the nominal first trajectory instead, audited) or
+/// asks for one mid-session (the pending cycle calibrates; its fit then steps the law); a
+/// skip with nothing pending is refused and changes nothing; an idle station refuses both.
+#[test]
+fn a_therapist_skips_or_repeats_the_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = store(&dir.path().join("db"));
+    let mut st = open(&mut s);
+    assert!(st.control(&Control::Calibrate, "anna", &mut s).is_err());
+    register(&mut s, "P-5");
+    start(&mut st, &mut s, "P-5");
+    let calibration = st.trajectory();
+    assert!(st
+        .control(&Control::SkipCalibration, "anna", &mut s)
+        .unwrap());
+    let loaded = st.trajectory();
+    assert!(!loaded.calibration && loaded.cycle == 1);
+    assert!(st
+        .control(&Control::SkipCalibration, "anna", &mut s)
+        .is_err());
+    assert_eq!(st.trajectory(), loaded, "a refused skip changes nothing");
+    let mut p = LegPressPatient::new(KneeType::Valgus, 0.1, SimulationOptions::default());
+    for _ in 0..2 {
+        let t = st.trajectory();
+        st.submit(&run_cycle(&mut p, &t), &mut s).unwrap();
+    }
+    assert_eq!(st.status().calibration, None);
+    assert!(st.control(&Control::Calibrate, "anna", &mut s).unwrap());
+    assert!(
+        !st.control(&Control::Calibrate, "anna", &mut s).unwrap(),
+        "already pending"
+    );
+    let t = st.trajectory();
+    assert!(t.calibration && t.cycle == 3);
+    assert_eq!(
+        (t.alpha.clone(), t.y.clone()),
+        (calibration.alpha.clone(), calibration.y.clone())
+    );
+    let next = st.submit(&run_cycle(&mut p, &t), &mut s).unwrap();
+    assert!(st.status().calibration.is_some() && !next.calibration);
+    assert_eq!(
+        st.status().progress.unwrap().repetition,
+        3,
+        "two loaded cycles ran"
+    );
+    let actions: Vec<AuditAction> = s
+        .audit_trail(Some("s1"))
+        .unwrap()
+        .iter()
+        .map(|e| e.action)
+        .collect();
+    assert!(actions.contains(&AuditAction::SkipCalibration));
+    assert!(actions.contains(&AuditAction::Calibrate));
+}
+
+/// A returning patient (a learned session before) starts warm, without a calibration.
+#[test]
+fn a_returning_patient_starts_warm_without_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = store(&dir.path().join("db"));
+    let mut st = open(&mut s);
+    register(&mut s, "P-6");
+    start(&mut st, &mut s, "P-6");
+    let mut p = member(4200);
+    for _ in 0..4 {
+        let t = st.trajectory();
+        st.submit(&run_cycle(&mut p, &t), &mut s).unwrap();
+    }
+    st.end_session("anna", &mut s).unwrap();
+    assert!(matches!(
+        start(&mut st, &mut s, "P-6"),
+        WarmStart::Carried { .. }
+    ));
+    assert!(!st.trajectory().calibration);
+}
