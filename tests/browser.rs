@@ -547,6 +547,135 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     run.stop().await;
 }
 
+/// Whether the checkbox `id` is checked.
+async fn checked(c: &Client, id: &str) -> bool {
+    c.execute(
+        "return document.getElementById(arguments[0]).checked;",
+        vec![json!(id)],
+    )
+    .await
+    .unwrap()
+    .as_bool()
+    .unwrap()
+}
+
+/// Whether the element `id` is hidden.
+async fn hidden(c: &Client, id: &str) -> bool {
+    c.execute(
+        "return document.getElementById(arguments[0]).hidden;",
+        vec![json!(id)],
+    )
+    .await
+    .unwrap()
+    .as_bool()
+    .unwrap()
+}
+
+/// A new patient's calibration step in the browser (issue #25): the session starts with a
+/// calibration cycle (the default for a patient without sessions); the station page tells
+/// the therapist to ask for a light push and offers to skip it; after the robot ran it the
+/// page shows the fit and its quality; a therapist asks for it again and skips that one
+/// (both audited); the patient's sessions table keeps the fit. Screenshots
+/// `calibration-*.png`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_new_patients_calibration_step_in_a_real_browser() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| {
+        let mut c = config(dir.path(), port, &["s1"]);
+        c.stations[0].patient = None;
+        c
+    })
+    .await;
+    let (base, port) = (run.base.clone(), run.zenoh_port);
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    click(&c, "login").await;
+    wait_text(&c, "#card-s1 .patient", "idle station", |t| {
+        t.contains("idle")
+    })
+    .await;
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    set_field(&c, "new-pseudonym", "P-401").await;
+    click(&c, "btn-add-patient").await;
+    wait_text(&c, "#patient-P-401", "registered", |t| t.contains("20–70")).await;
+
+    c.goto(&format!("{base}/patients/P-401")).await.unwrap();
+    wait_text(&c, "#start-station", "idle station listed", |t| {
+        t.contains("s1")
+    })
+    .await;
+    assert!(
+        checked(&c, "start-calibrate").await,
+        "calibration is the default"
+    );
+    click(&c, "btn-start").await;
+    wait_text(&c, "#patient-message", "session started", |t| {
+        t.contains("with a calibration cycle")
+    })
+    .await;
+
+    // the station page: what to tell the patient, and Skip
+    c.goto(&format!("{base}/stations/s1")).await.unwrap();
+    wait_text(&c, "#calibration-title", "calibration pending", |t| {
+        t.contains("Calibration cycle 1")
+    })
+    .await;
+    assert!(text(&c, "#calibration-text").await.contains("push lightly"));
+    assert!(!hidden(&c, "btn-skip-calibration").await);
+    assert!(hidden(&c, "btn-calibrate").await);
+    screenshot(&c, "calibration-1-pending").await;
+
+    // the robot runs it at a light push: the fit appears
+    run_robot(&robot("s1", KneeType::Normal, 1, 11, port))
+        .await
+        .unwrap();
+    let fit = wait_text(&c, "#calibration-text", "the fit", |t| {
+        t.contains("This session's fit: gain")
+    })
+    .await;
+    assert!(
+        fit.contains("Nm/deg at 1000 N") && fit.contains("R²"),
+        "{fit}"
+    );
+    assert!(hidden(&c, "btn-skip-calibration").await);
+    assert!(!hidden(&c, "btn-calibrate").await);
+    screenshot(&c, "calibration-2-fit").await;
+
+    // again, then skipped: both audited
+    click(&c, "btn-calibrate").await;
+    wait_text(&c, "#calibration-title", "calibration pending again", |t| {
+        t.contains("Calibration cycle 2")
+    })
+    .await;
+    screenshot(&c, "calibration-3-again").await;
+    click(&c, "btn-skip-calibration").await;
+    wait_text(&c, "#calibration-title", "skipped", |t| t == "Calibration").await;
+    let audit = wait_text(&c, "#audit tbody", "audited", |t| {
+        t.contains("skip_calibration")
+    })
+    .await;
+    assert!(audit.contains("calibrate"), "{audit}");
+
+    // the patient's sessions table keeps the fit
+    c.goto(&format!("{base}/patients/P-401")).await.unwrap();
+    wait_text(
+        &c,
+        "#sessions tbody tr:nth-child(1) td:nth-child(11)",
+        "the fit with the session",
+        |t| t.contains("Nm/deg at 1000 N"),
+    )
+    .await;
+    screenshot(&c, "calibration-4-patient").await;
+
+    c.close().await.unwrap();
+    drop(driver);
+    run.stop().await;
+}
+
 /// Sets the value of the `<select>` `id` to `value` inside the page.
 async fn select(c: &Client, id: &str, value: &str) {
     c.execute(
@@ -599,6 +728,15 @@ async fn a_therapist_runs_a_patient_across_two_stations_in_a_real_browser() {
     })
     .await;
     select(&c, "start-station", "s1").await;
+    // a patient without sessions calibrates first by default; this session compares the
+    // nominal start with the warm start below (the calibration's own test is
+    // `a_new_patients_calibration_step_in_a_real_browser`)
+    assert!(
+        checked(&c, "start-calibrate").await,
+        "calibration is the default"
+    );
+    click(&c, "start-calibrate").await;
+    assert!(!checked(&c, "start-calibrate").await);
     click(&c, "btn-start").await;
     wait_text(&c, "#patient-message", "session started", |t| {
         t.contains("started on s1 from the nominal model")

@@ -145,6 +145,16 @@ pub async fn station_page(
     } else {
         ""
     };
+    // a new patient's calibration cycle (docs/conventions.md section 4): what to tell the
+    // patient while it is pending, the fit once made; therapists may repeat or skip it
+    let calibration_buttons = if login.role.can_act() {
+        r#"<div class="buttons"><button data-action="calibrate" id="btn-calibrate" type="button" hidden>Calibrate again</button><button data-action="skip_calibration" id="btn-skip-calibration" type="button" hidden>Skip calibration</button></div>"#
+    } else {
+        ""
+    };
+    let calibration = format!(
+        r#"<section id="calibration" class="calibration" hidden><h3 id="calibration-title">Calibration</h3><p id="calibration-text"></p>{calibration_buttons}</section>"#
+    );
     page(
         &format!("Station {id}"),
         &format!(r#"data-page="station" data-station="{id}""#),
@@ -153,6 +163,7 @@ pub async fn station_page(
             r#"<h2>Station {id} <span id="state" class="badge"></span> <span id="robot" class="badge"></span></h2>
 {halt}
 <p id="summary"></p><ul id="alarms" class="alarms"></ul>
+{calibration}
 <div class="plots"><svg id="plot-m" class="plot"></svg><svg id="plot-theta" class="plot"></svg><svg id="plot-alpha" class="plot"></svg><svg id="plot-y" class="plot"></svg><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div>
 <section><h3>Limits in force</h3><table id="limits" class="grid"></table></section>
 <section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section>
@@ -216,7 +227,7 @@ pub async fn patient_page(
     let (save, start) = if login.role.can_act() {
         (
             r#"<button type="submit" id="btn-rx">Save prescription</button>"#,
-            r#"<form id="start-form"><h3>Start a session</h3><label>Idle station <select id="start-station"></select></label><button type="submit" id="btn-start">Start session</button></form>"#,
+            r#"<form id="start-form"><h3>Start a session</h3><label>Idle station <select id="start-station"></select></label><label><input type="checkbox" id="start-calibrate"> Calibrate first: one cycle at a light push (the default for a patient without sessions)</label><button type="submit" id="btn-start">Start session</button></form>"#,
         )
     } else {
         (
@@ -239,7 +250,7 @@ pub async fn patient_page(
 {save}</form>
 {start}<p id="patient-message" role="status"></p>
 <div class="plots"><svg id="plot-progress" class="plot"></svg><svg id="plot-sessions" class="plot"></svg></div>
-<section><h3>Sessions</h3><table id="sessions" class="grid"><thead><tr><th>Session</th><th>Station</th><th>Started</th><th>Ended</th><th>Cycles</th><th>Aborted</th><th>first max |M| [Nm]</th><th>last max |M| [Nm]</th><th>cycle max |M| &lt; 1 Nm</th><th>Warm start from</th></tr></thead><tbody></tbody></table>
+<section><h3>Sessions</h3><table id="sessions" class="grid"><thead><tr><th>Session</th><th>Station</th><th>Started</th><th>Ended</th><th>Cycles</th><th>Aborted</th><th>first max |M| [Nm]</th><th>last max |M| [Nm]</th><th>cycle max |M| &lt; 1 Nm</th><th>Warm start from</th><th>Calibration</th></tr></thead><tbody></tbody></table>
 <p><a href="/api/patients/{p}/export.csv" id="patient-csv">All sessions (CSV)</a> · <a href="/api/patients/{p}/export.json" id="patient-json">All sessions (JSON)</a></p></section>"#
         ),
     )

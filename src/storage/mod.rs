@@ -577,6 +577,8 @@ mod tests {
             (AuditAction::SessionStart, "session_start"),
             (AuditAction::SessionEnd, "session_end"),
             (AuditAction::Prescription, "prescription"),
+            (AuditAction::Calibrate, "calibrate"),
+            (AuditAction::SkipCalibration, "skip_calibration"),
         ] {
             assert_eq!(a.as_str(), name);
         }

@@ -369,6 +369,7 @@ function renderStation(d) {
     else if (me && me.role !== "viewer") li.appendChild(el("button", { type: "button", class: "ack-button", "data-alarm": String(a.id) }, "Acknowledge"));
     alarms.appendChild(li);
   });
+  renderCalibration(s, d.trajectory);
   const recent = snap.recent, L = snap.limits;
   const tRef = snap.reference_theta.map((_, k) => k * ts);
   cyclePlot("plot-m", "Knee adduction moment M", "M [Nm]", recent, "m", ts, {
@@ -427,6 +428,39 @@ function renderStation(d) {
   if (dev) dev.textContent = `Device: alpha [${D.alpha[0]}, ${D.alpha[1]}] deg, y [${D.y[0]}, ${D.y[1]}] m, rates ${D.alpha_rate} deg / ${D.y_rate} m per sample; moment alarm [5, 150] Nm.`;
 }
 
+// A calibration fit in words: the moment per degree of tilt at 1000 N of plate force, the
+// alignment moment at the ends of the range of motion (per 1000 N) and the fit's quality.
+function fitText(f) {
+  const m0 = (deg) => (f.baseline[0] + f.baseline[1] * Math.cos(deg * Math.PI / 180)) * 1000;
+  return `gain ${fmt(f.gain_per_newton * 1000, 2)} Nm/deg at 1000 N · alignment moment ${fmt(m0(20), 2)} Nm at 20° and ` +
+    `${fmt(m0(70), 2)} Nm at 70° flexion (per 1000 N) · fit R² ${fmt(f.r_squared, 3)}, RMS residual ${fmt(f.rms_residual, 3)} Nm · light push ${fmt(f.force, 0)} N`;
+}
+
+// The station page's calibration step: what to tell the patient while a calibration cycle
+// is pending, the session's fit once made. Its buttons are built once with the page.
+function renderCalibration(s, next) {
+  const box = document.getElementById("calibration"); if (!box) return;
+  const active = s.state !== "idle";
+  box.hidden = !active;
+  const title = document.getElementById("calibration-title"), text = document.getElementById("calibration-text");
+  const again = document.getElementById("btn-calibrate"), skip = document.getElementById("btn-skip-calibration");
+  box.classList.toggle("pending", s.calibrating);
+  if (s.calibrating) {
+    title.textContent = `Calibration cycle ${next.cycle}: ask for a light push`;
+    text.textContent = "Ask the patient to push lightly and steadily (about a third of a training push, 300 N) and to keep the foot where it is. " +
+      "The plate tilts by at most 0.5°. The first loaded cycle starts from what this cycle measures." +
+      (s.calibration ? ` The last fit: ${fitText(s.calibration)}.` : "");
+  } else if (s.calibration) {
+    title.textContent = "Calibration";
+    text.textContent = `This session's fit: ${fitText(s.calibration)}.`;
+  } else {
+    title.textContent = "Calibration";
+    text.textContent = "No calibration this session: learning uses the nominal model.";
+  }
+  if (again) { again.hidden = !active || s.calibrating; again.textContent = s.calibration ? "Calibrate again" : "Calibrate"; }
+  if (skip) skip.hidden = !s.calibrating;
+}
+
 // An audit entry's old and new values as "field: old -> new" (JSON objects compared leaf by
 // leaf; plain text as it is).
 function flatten(v, prefix, out) {
@@ -477,7 +511,7 @@ async function stationPage() {
       try { renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)); await refreshAudit(id); } catch (_) { /* the message says enough */ }
     }
   };
-  document.querySelectorAll("#controls button[data-action], #halt-bar button[data-action]").forEach((b) => b.addEventListener("click", () => {
+  document.querySelectorAll("#controls button[data-action], #halt-bar button[data-action], #calibration button[data-action]").forEach((b) => b.addEventListener("click", () => {
     const a = b.dataset.action;
     if (a === "reset" && !confirm(`Reset learning of station ${id}? A new session starts at cycle 1.`)) return;
     send({ action: a });
@@ -544,6 +578,9 @@ const RX_FIELDS = [["rx-least", (r) => r.flexion_deg[0]], ["rx-most", (r) => r.f
   ["rx-sets", (r) => r.sets], ["rx-reps", (r) => r.repetitions], ["rx-rest", (r) => r.rest_s], ["rx-moment", (r) => r.moment_alarm]];
 
 function renderPatient(p) {
+  // a patient without sessions calibrates first unless the therapist unticks it
+  const cal = document.getElementById("start-calibrate");
+  if (cal && !cal.dataset.set) { cal.dataset.set = "1"; cal.checked = p.sessions.length === 0; }
   RX_FIELDS.forEach(([id, get]) => { document.getElementById(id).value = get(p.prescription); });
   document.getElementById("rx-law").value = p.prescription.law;
   const body = document.querySelector("#sessions tbody"); body.replaceChildren();
@@ -553,7 +590,8 @@ function renderPatient(p) {
     tr.appendChild(el("td", {}, String(x.id))); tr.appendChild(st);
     [new Date(x.started_at * 1000).toLocaleString(), x.active ? "running" : (x.ended_at ? new Date(x.ended_at * 1000).toLocaleString() : "–"),
       String(x.cycles), String(x.aborted_cycles), fmt(x.first_max_abs_m_nm, 2), fmt(x.last_max_abs_m_nm, 2),
-      x.cycle_meeting_criterion === null ? "–" : String(x.cycle_meeting_criterion), x.carried_from === null ? "nominal model" : `session ${x.carried_from}`]
+      x.cycle_meeting_criterion === null ? "–" : String(x.cycle_meeting_criterion), x.carried_from === null ? (x.calibration_cycles ? "calibration" : "nominal model") : `session ${x.carried_from}`,
+      !x.calibration ? "–" : x.calibration.fit ? `${fmt(x.calibration.fit.gain_per_newton * 1000, 2)} Nm/deg at 1000 N, R² ${fmt(x.calibration.fit.r_squared, 3)}` : `refused: ${x.calibration.refused}`]
       .forEach((c) => tr.appendChild(el("td", {}, c)));
     body.appendChild(tr);
   });
@@ -600,8 +638,10 @@ async function patientPage() {
     e.preventDefault(); e.stopPropagation();
     const station = document.getElementById("start-station").value;
     try {
-      const r = await api("POST", `/api/stations/${encodeURIComponent(station)}/session`, { patient: pseudonym });
-      say(`session started on ${station}` + (r.warm_start.from === null ? " from the nominal model" : ` from what session ${r.warm_start.from} learned`), true);
+      const calibrate = document.getElementById("start-calibrate").checked;
+      const r = await api("POST", `/api/stations/${encodeURIComponent(station)}/session`, { patient: pseudonym, calibrate });
+      say(`session started on ${station}` + (r.warm_start.calibration ? " with a calibration cycle: ask the patient for a light push"
+        : r.warm_start.from === null ? " from the nominal model" : ` from what session ${r.warm_start.from} learned`), true);
       load(); stations();
     } catch (err) { say(`start refused: ${err.message}`, false); }
   });
