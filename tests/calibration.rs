@@ -13,7 +13,8 @@ use rehab_ilc::model::{FirstOrderChannel, LiftedSystem};
 use rehab_ilc::plant::{Population, SimulationOptions};
 use rehab_ilc::signal::deinterleave;
 use rehab_ilc::study::{
-    cohort, first_input, light_force, CohortOptions, CohortRun, NewPatientOptions, MOMENT_ALARM,
+    calibration_base, cohort, first_input, light_force, CohortOptions, CohortRun,
+    NewPatientOptions, MOMENT_ALARM,
 };
 
 const SAMPLES: usize = 71;
@@ -39,7 +40,7 @@ fn calibration_fit(
     session: SimulationOptions,
 ) -> Result<MomentCalibration, rehab_ilc::law::CalibrationError> {
     let limits = InputLimits::paper();
-    let input = calibration_input(&first_input(SAMPLES, TS, &limits), &limits);
+    let input = calibration_input(&calibration_base(SAMPLES, TS, &limits), &limits);
     let mut patient = rehab_ilc::plant::LegPressPatient::with_parameters(
         m.params.clone(),
         TS,
@@ -72,7 +73,7 @@ proptest! {
             paper.channels()[1],
         ])
         .unwrap();
-        let u = calibration_input(&first_input(SAMPLES, TS, &limits), &limits);
+        let u = calibration_input(&calibration_base(SAMPLES, TS, &limits), &limits);
         prop_assert!(limits.check(&u).is_ok());
         let a = &deinterleave(&u, 2)[0];
         prop_assert!(a.iter().all(|v| v.abs() <= CALIBRATION_TILT + 1e-12));
@@ -90,7 +91,7 @@ proptest! {
 /// per newton to 15 %.
 #[test]
 fn the_fit_finds_each_members_cancelling_tilt() {
-    let (mut worst, mut sum, mut n) = (0.0_f64, 0.0, 0);
+    let (mut worst, mut sum, mut n, mut worst_y) = (0.0_f64, 0.0, 0, 0.0_f64);
     for seed in 2000u64..2100 {
         let (m, fit) = calibrate(seed);
         let cal = fit.unwrap_or_else(|e| panic!("member {seed}: {e}"));
@@ -110,6 +111,16 @@ fn the_fit_finds_each_members_cancelling_tilt() {
             sum += error;
             n += 1;
         }
+        // the plate path: the member's own plate position for each knee angle of the
+        // reference, 20 deg flexion included (beyond the calibration's range)
+        let path = cal
+            .path
+            .unwrap_or_else(|| panic!("member {seed}: no plate path"));
+        for theta in [-20.0, -45.0, -70.0] {
+            let error = (path.y_for(theta) - m.params.y_for_theta(theta)).abs();
+            assert!(error < 0.004, "member {seed}, {theta} deg: {error} m");
+            worst_y = worst_y.max(error);
+        }
         let g = m.params.moment_gain(-45.0, cal.force) / cal.force;
         assert!(
             (cal.gain_per_newton / g - 1.0).abs() < 0.15,
@@ -118,10 +129,36 @@ fn the_fit_finds_each_members_cancelling_tilt() {
         );
     }
     println!(
-        "cancelling tilt: largest error {worst:.3} deg, mean {:.3} deg",
-        sum / n as f64
+        "cancelling tilt: largest error {worst:.3} deg, mean {:.3} deg; plate path: largest \
+         error {:.2} mm",
+        sum / n as f64,
+        worst_y * 1000.0
     );
     assert!(sum / (n as f64) < 0.05);
+}
+
+/// The calibration's plate path keeps every member's knee flexed (members 2000-2099: at
+/// least 5 deg from full extension, where the nominal plate path stretches some to 0 deg);
+/// the flexion it reaches at its extended end is printed.
+#[test]
+fn the_calibration_path_stretches_no_leg_to_full_extension() {
+    let limits = InputLimits::paper();
+    let y = deinterleave(&calibration_base(SAMPLES, TS, &limits), 2).swap_remove(1);
+    let nominal = deinterleave(&first_input(SAMPLES, TS, &limits), 2).swap_remove(1);
+    let lowest = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let (mut least, mut stretched) = (f64::INFINITY, 0);
+    for seed in 2000u64..2100 {
+        let m = Population::default().member(seed);
+        // the static knee angle at the plate's most extended position (None: fully extended)
+        let flexion = |y: f64| m.params.theta(y).map_or(0.0, |t| -t);
+        least = least.min(flexion(lowest(&y)));
+        stretched += usize::from(flexion(lowest(&nominal)) < 5.0);
+    }
+    println!(
+        "calibration path: least flexion {least:.1} deg; the nominal path leaves {stretched} \
+         of 100 members within 5 deg of full extension"
+    );
+    assert!(least >= 5.0, "{least} deg");
 }
 
 #[test]
@@ -160,6 +197,7 @@ fn the_scheduled_model_scales_the_moment_gain_with_the_force() {
         force: 300.0,
         r_squared: 1.0,
         rms_residual: 0.0,
+        path: None,
     };
     let k = at(1500.0, Some(&cal))[2 * (SAMPLES - 1)];
     assert!((k - (-0.005 * 1500.0)).abs() < 1e-6, "{k}");

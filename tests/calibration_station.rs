@@ -78,20 +78,36 @@ fn member(seed: u64) -> LegPressPatient {
     LegPressPatient::with_parameters(m.params, 0.1, m.session)
 }
 
-/// On 20 members (0.5x-3x the model's moment gain, their own noise, force variation and foot
-/// repositioning): the calibration cycle fits, the first loaded cycle starts from it, and the
-/// first loaded cycles reach the issue's goals through the station.
-#[test]
-fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
-    let (mut firsts, mut by_second, mut by_third, mut fitted) = (Vec::new(), 0, 0, 0);
-    let (mut set_up_halts, mut calibrations) = (0_usize, 0_usize);
-    let n = 20_usize;
-    for seed in 4000..4000 + n as u64 {
-        let dir = tempfile::tempdir().unwrap();
-        let mut store = store(&dir.path().join("db"));
-        let mut st = open(&mut store);
-        register(&mut store, "P-1");
-        assert_eq!(start(&mut st, &mut store, "P-1"), WarmStart::Calibration);
+/// A member's session at the station: the calibration (if asked) and `loaded` loaded cycles.
+struct MemberRun {
+    /// The calibration's fit was usable (`None`: no calibration ran to its end).
+    fitted: Option<bool>,
+    /// max |M| of each loaded cycle that ran [Nm].
+    peaks: Vec<f64>,
+    /// The alarm the station halted with, if it did.
+    halted: Option<(AlarmCode, String)>,
+}
+
+/// Runs member `seed` through a station from a new session (with a calibration cycle first
+/// when `calibrate`), checking the calibration's rules on the way, up to `loaded` loaded
+/// cycles or a halt.
+fn station_run(seed: u64, calibrate: bool, loaded: usize) -> MemberRun {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = store(&dir.path().join("db"));
+    let mut st = open(&mut store);
+    register(&mut store, "P-1");
+    let mut start = SessionStart::new("P-1".into(), Prescription::default(), None);
+    start.calibrate = calibrate;
+    st.start_session(&start, "anna", &mut store).unwrap();
+    let mut p = member(seed);
+    let halted = |st: &Station| {
+        (st.status().state == LearningState::Halted).then(|| {
+            let a = &st.status().alarms[0];
+            (a.code, a.message.clone())
+        })
+    };
+    let mut fitted = None;
+    if calibrate {
         let t = st.trajectory();
         assert!(t.calibration && !t.halt && st.status().calibrating);
         assert!(
@@ -99,27 +115,25 @@ fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
             "{:?}",
             t.alpha
         );
-        let mut p = member(seed);
         let cal = run_cycle(&mut p, &t);
         let full = p.params.force;
         let light = cal.force.as_ref().unwrap().iter().sum::<f64>() / cal.m.len() as f64;
-        assert!(light < 0.7 * full, "a light push: {light} N of {full} N");
+        // the member's light push: about 300 N (150-600 N) with its own variation
+        assert!(
+            light < 700.0 && light < full,
+            "a light push: {light} N of {full} N"
+        );
         let next = st.submit(&cal, &mut store).unwrap();
-        if st.status().state == LearningState::Halted {
-            // a member whose leg the nominal plate path stretches beyond full extension halts
-            // on its first cycle, calibration or not (theta_out_of_range): the calibration
-            // stays pending for after the set-up is corrected and the station resumed
-            set_up_halts += 1;
+        if let Some(h) = halted(&st) {
+            // halted on the calibration cycle: it stays pending for after the resume
             assert!(next.halt);
-            let alarms = st.status().alarms;
-            assert!(
-                alarms.iter().all(|a| a.code == AlarmCode::ThetaOutOfRange),
-                "member {seed}: {alarms:?}"
-            );
             st.control(&Control::Resume, "anna", &mut store).unwrap();
             assert!(st.trajectory().calibration, "member {seed}");
-            eprintln!("member {seed}: calibration halted, {}", alarms[0].message);
-            continue;
+            return MemberRun {
+                fitted,
+                peaks: Vec::new(),
+                halted: Some(h),
+            };
         }
         let m = st.accepted()[0].metrics.clone();
         assert_eq!((m.status, m.learned), (CycleStatus::Calibration, false));
@@ -130,65 +144,75 @@ fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
             1,
             "a calibration is no repetition"
         );
-        calibrations += 1;
-        if let Some(fit) = outcome.fit {
-            fitted += 1;
-            assert_eq!(status.calibration, Some(fit));
-            assert!(!next.calibration && next.cycle == 2);
-        } else {
-            assert!(
+        fitted = Some(outcome.fit.is_some());
+        match outcome.fit {
+            Some(fit) => {
+                assert_eq!(status.calibration, Some(fit));
+                assert!(!next.calibration && next.cycle == 2);
+            }
+            None => assert!(
                 status
                     .alarms
                     .iter()
                     .any(|a| a.code == AlarmCode::CalibrationUnusable),
                 "member {seed}: {outcome:?} {:?}",
                 status.alarms
-            );
+            ),
         }
-        let mut peaks = Vec::new();
-        while peaks.len() < 3 {
-            let t = st.trajectory();
-            let c = run_cycle(&mut p, &t);
-            st.submit(&c, &mut store).unwrap();
-            if !t.calibration {
-                peaks.push(peak(&c));
-            }
-            if st.status().state == LearningState::Halted {
-                break;
-            }
+    }
+    let mut peaks = Vec::new();
+    while peaks.len() < loaded {
+        let t = st.trajectory();
+        let c = run_cycle(&mut p, &t);
+        st.submit(&c, &mut store).unwrap();
+        if !t.calibration {
+            peaks.push(peak(&c));
         }
-        if st.status().state == LearningState::Halted {
-            // the same set-up halt as above, on a loaded cycle
-            let alarms = st.status().alarms;
-            assert!(
-                alarms.iter().all(|a| a.code == AlarmCode::ThetaOutOfRange),
-                "member {seed}: {peaks:?} {alarms:?}"
-            );
-            eprintln!("member {seed}: halted, {}", alarms[0].message);
-            set_up_halts += 1;
-            continue;
+        if let Some(h) = halted(&st) {
+            return MemberRun {
+                fitted,
+                peaks,
+                halted: Some(h),
+            };
         }
+    }
+    MemberRun {
+        fitted,
+        peaks,
+        halted: None,
+    }
+}
+
+/// On 20 members (0.5x-3x the model's moment gain, their own leg lengths, noise, force
+/// variation and foot repositioning): the calibration cycle fits, the first loaded cycle
+/// starts from it (the member's own plate path and cancelling tilt), no cycle halts (the
+/// nominal plate path stretches some members' knees to full extension, `theta_out_of_range`;
+/// the calibration's path stops short of it), and the first loaded cycles reach the issue's
+/// goals through the station.
+#[test]
+fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
+    let (mut firsts, mut by_second, mut by_third, mut fitted) = (Vec::new(), 0, 0, 0);
+    let n = 20_usize;
+    for seed in 4000..4000 + n as u64 {
+        let run = station_run(seed, true, 3);
+        fitted += usize::from(run.fitted == Some(true));
+        assert_eq!(run.halted, None, "member {seed}: {:?}", run.peaks);
+        let peaks = run.peaks;
         assert!(
             peaks.iter().all(|m| *m < MOMENT_ALARM),
             "member {seed}: {peaks:?}"
         );
-        assert_ne!(st.status().state, LearningState::Halted, "member {seed}");
         firsts.push(peaks[0]);
         by_second += usize::from(peaks[..2].iter().any(|m| *m < 1.0));
         by_third += usize::from(peaks.iter().any(|m| *m < 1.0));
-        eprintln!(
-            "member {seed}: calibration fit {:?}, first loaded {peaks:.2?}",
-            outcome.fit.map(|f| f.gain_per_newton * 1000.0)
-        );
+        eprintln!("member {seed}: first loaded {peaks:.2?}");
     }
-    assert!(set_up_halts * 4 <= n, "{set_up_halts} set-up halts");
-    let n = n - set_up_halts;
     let within_3 = firsts.iter().filter(|m| **m <= 3.0).count();
     eprintln!(
-        "fitted {fitted}/{calibrations}, set-up halts {set_up_halts}, first loaded <= 3 Nm {within_3}/{n}, < 1 Nm by the 2nd \
+        "fitted {fitted}/{n}, first loaded <= 3 Nm {within_3}/{n}, < 1 Nm by the 2nd \
          {by_second}/{n}, by the 3rd {by_third}/{n}"
     );
-    assert!(fitted + 1 >= calibrations, "fitted {fitted}/{calibrations}");
+    assert!(fitted + 1 >= n, "fitted {fitted}/{n}");
     assert!(
         within_3 * 10 >= n * 8,
         "first loaded <= 3 Nm: {within_3}/{n}"
@@ -198,6 +222,44 @@ fn a_new_patient_calibrates_then_starts_loaded_from_the_fit() {
         "< 1 Nm by the 2nd: {by_second}/{n}"
     );
     assert!(by_third * 10 >= n * 9, "< 1 Nm by the 3rd: {by_third}/{n}");
+}
+
+/// The figures of `docs/reproduction.md` ("At the station"): the cohort's members 1000-1099
+/// through the station, with and without the calibration, 10 loaded cycles each. A
+/// measurement, not a check: `cargo test --test calibration_station -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement: prints the station's figures over 100 members"]
+fn station_figures_over_the_cohort_members() {
+    for calibrate in [false, true] {
+        let (mut above, mut firsts, mut by_second, mut by_third, mut halts) =
+            (0, Vec::new(), 0, 0, std::collections::BTreeMap::new());
+        let (mut fitted, mut calibrations, mut ran) = (0, 0, 0);
+        for seed in 1000..1100 {
+            let run = station_run(seed, calibrate, 10);
+            calibrations += usize::from(run.fitted.is_some());
+            fitted += usize::from(run.fitted == Some(true));
+            above += usize::from(run.peaks.iter().any(|m| *m > MOMENT_ALARM));
+            if let Some((code, _)) = &run.halted {
+                *halts.entry(format!("{code}")).or_insert(0) += 1;
+            }
+            if run.peaks.len() < 3 {
+                continue;
+            }
+            ran += 1;
+            firsts.push(run.peaks[0]);
+            by_second += usize::from(run.peaks[..2].iter().any(|m| *m < 1.0));
+            by_third += usize::from(run.peaks[..3].iter().any(|m| *m < 1.0));
+        }
+        firsts.sort_by(f64::total_cmp);
+        let median = firsts.get(firsts.len() / 2).copied().unwrap_or(f64::NAN);
+        let within_3 = firsts.iter().filter(|m| **m <= 3.0).count();
+        println!(
+            "calibrate {calibrate}: fitted {fitted}/{calibrations}; members with a loaded cycle \
+             above {MOMENT_ALARM} Nm: {above}; halts {halts:?}; of the {ran} with 3 loaded cycles: \
+             first median {median:.2} Nm, first <= 3 Nm {within_3}, < 1 Nm by the 2nd {by_second}, \
+             by the 3rd {by_third}"
+        );
+    }
 }
 
 /// A restart while the calibration is pending sends it again; a restart after it keeps the

@@ -8,7 +8,9 @@ first-order plant (alpha [deg] -> M [Nm], y [m] -> Theta [deg], each channel
 with the trajectory the service answers. One cycle can be broken off mid-way (`--abort-cycle`,
 `--abort-after`), as when a patient stops: it is submitted with `"aborted": true` and only the
 samples that ran. Every cycle carries the force plate's reading of the plate's normal force
-(`"force"` [N], one value per sample).
+(`"force"` [N], one value per sample). A calibration cycle (`"calibration": true`, a new
+patient's first cycle) is run at the light push a therapist asks for; the moment scales with
+the plate force (docs/conventions.md section 4).
 
 Needs the `eclipse-zenoh` package (pip install eclipse-zenoh==1.10.2, the version of the
 service's zenoh crate). Example, against `rehab-ilc serve --zenoh-listen tcp/127.0.0.1:7447`:
@@ -39,6 +41,7 @@ MOMENT_GAIN, M_OFFSET = -8.25, 2.0  # Nm per deg of alpha; the knee's moment at 
 FLEXION_GAIN = -255.0  # deg of Theta per m of y
 Y_OP, THETA_OP = 0.692, -30.0  # operating point: y [m] and the Theta [deg] it gives
 PLATE_FORCE = 1000.0  # the patient pushes the plate with a constant normal force [N]
+LIGHT_FORCE = 300.0  # ... and this lightly during a calibration cycle [N]
 FORCE_NOISE = 2.0  # standard deviation of the force plate's reading [N]
 
 
@@ -55,10 +58,13 @@ def first_order(u, gain, u_op, y_op):
 
 def run_cycle(trajectory):
     """One cycle of the plant on `trajectory`: the measured M [Nm], Theta [deg] and plate
-    normal force [N] (the constant push as the force plate reads it, with its noise)."""
-    m = first_order(trajectory["alpha"], MOMENT_GAIN, 0.0, M_OFFSET)
+    normal force [N] (the constant push as the force plate reads it, with its noise; a light
+    push on a calibration cycle, the moment scaled with it)."""
+    push = LIGHT_FORCE if trajectory.get("calibration") else PLATE_FORCE
+    scale = push / PLATE_FORCE
+    m = first_order(trajectory["alpha"], MOMENT_GAIN * scale, 0.0, M_OFFSET * scale)
     theta = first_order(trajectory["y"], FLEXION_GAIN, Y_OP, THETA_OP)
-    force = [PLATE_FORCE + random.gauss(0.0, FORCE_NOISE) for _ in trajectory["alpha"]]
+    force = [push + random.gauss(0.0, FORCE_NOISE) for _ in trajectory["alpha"]]
     return m, theta, force
 
 

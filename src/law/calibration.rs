@@ -10,8 +10,11 @@
 //! "Force-scheduled model").
 //!
 //! **The calibration cycle** ([`calibration_input`]) is one repetition along the Theta
-//! reference (the documented first input's y) at a light push, with tilt steps of
-//! [`CALIBRATION_TILT`] = 0.5 deg at both ends of the range of motion. **The fit**
+//! reference shortened at its extended end ([`calibration_theta`], the nominal model's plate
+//! path for it) at a light push, with tilt steps of [`CALIBRATION_TILT`] = 0.5 deg at both
+//! ends of the range of motion. Besides the moment it identifies the plate position that
+//! gives each knee angle ([`PlatePath`]), so the first loaded cycle follows the whole
+//! reference. **The fit**
 //! ([`MomentCalibration::identify`]) is the least-squares solution of
 //!
 //! ```text
@@ -38,6 +41,15 @@ use super::{
 
 /// Height of the calibration cycle's tilt steps [deg].
 pub const CALIBRATION_TILT: f64 = 0.5;
+
+/// Flexion [deg] by which the calibration cycle's knee path stops short of the reference's
+/// most extended angle: how far a leg may differ from the nominal model before the nominal
+/// plate path would stretch it to full extension (`theta_out_of_range`), found on the
+/// population (members 1000-1099: the nominal path's 20 deg ranged 0-26 deg flexion).
+pub const CALIBRATION_EXTENSION_MARGIN: f64 = 15.0;
+
+/// Largest RMS residual of a usable plate-path fit [m].
+pub const MAX_PATH_RESIDUAL: f64 = 0.002;
 
 /// The force of the nominal model [N]: the paper's identified -11.45 Nm/deg is taken as the
 /// gain at the paper's 1000 N (OpenSim's calibration force).
@@ -86,10 +98,79 @@ pub struct MomentCalibration {
     pub r_squared: f64,
     /// RMS residual of the fit [Nm].
     pub rms_residual: f64,
+    /// The plate position that gives each knee angle, if it was identified: `null` when its
+    /// fit was refused (the first loaded cycle then runs the nominal plate path).
+    #[serde(default)]
+    pub path: Option<PlatePath>,
 }
 
-/// The calibration cycle's input: the documented first input's y (`first`, lifted, the plate
-/// following the Theta reference) with the tilt stepping `0 -> +0.5 -> -0.5 -> +0.5 -> -0.5
+/// The plate position that gives a knee angle, identified from the calibration cycle: for a
+/// leg of two equal segments `L` the hip-to-plate distance is `2 L cos(phi / 2)` plus the
+/// ankle height, so `y(phi) = c0 + c1 cos(phi / 2)` (`c1 = -2 L`), fitted by least squares to
+/// the plate position of each sample before the flexion it gave.
+#[derive(
+    Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(deny_unknown_fields)]
+pub struct PlatePath {
+    /// `[c0, c1]` [m].
+    pub coefficients: [f64; 2],
+    /// RMS residual of the fit [m].
+    pub rms_residual: f64,
+}
+
+impl PlatePath {
+    /// Fits the path to the pairs (flexion [deg], plate position [m]); `None` when the
+    /// flexion did not change, the segment length `-c1 / 2` lies outside 0.2-0.6 m or the
+    /// residual exceeds [`MAX_PATH_RESIDUAL`].
+    fn fit(pairs: &[(f64, f64)]) -> Option<Self> {
+        let n = pairs.len();
+        if n < 3 {
+            return None;
+        }
+        let rows = DMatrix::from_fn(n, 2, |i, j| {
+            if j == 0 {
+                1.0
+            } else {
+                (pairs[i].0.to_radians() / 2.0).cos()
+            }
+        });
+        let y = DVector::from_iterator(n, pairs.iter().map(|p| p.1));
+        let c = rows.clone().svd(true, true).solve(&y, 1e-12).ok()?;
+        let rms = ((&y - &rows * &c).norm_squared() / n as f64).sqrt();
+        let segment = -c[1] / 2.0;
+        ((0.2..=0.6).contains(&segment) && rms <= MAX_PATH_RESIDUAL).then_some(Self {
+            coefficients: [c[0], c[1]],
+            rms_residual: rms,
+        })
+    }
+
+    /// The plate position [m] that gives knee angle Theta [deg].
+    pub fn y_for(&self, theta_deg: f64) -> f64 {
+        self.coefficients[0] + self.coefficients[1] * ((-theta_deg).to_radians() / 2.0).cos()
+    }
+}
+
+/// The calibration cycle's knee-angle path: the reference `theta` [deg] with its range of
+/// motion shortened at the extended end by [`CALIBRATION_EXTENSION_MARGIN`] (scaled toward
+/// its most flexed angle), so that a leg the nominal model misjudges is not stretched to full
+/// extension before its path is known.
+pub fn calibration_theta(theta: &[f64]) -> Vec<f64> {
+    let flexed = theta.iter().copied().fold(f64::INFINITY, f64::min);
+    let extended = theta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let range = extended - flexed;
+    if range.is_nan() || range <= 0.0 {
+        return theta.to_vec();
+    }
+    let factor = (range - CALIBRATION_EXTENSION_MARGIN).max(0.0) / range;
+    theta
+        .iter()
+        .map(|t| flexed + (t - flexed) * factor)
+        .collect()
+}
+
+/// The calibration cycle's input: the plate path of `first` (lifted: the nominal model's
+/// inverse of [`calibration_theta`], `plant::nominal_first_input`) with the tilt stepping `0 -> +0.5 -> -0.5 -> +0.5 -> -0.5
 /// -> 0` deg in equal parts of the cycle, ramped at the rate limit, within the limits and
 /// holding its last sample.
 pub fn calibration_input(first: &DVector<f64>, limits: &InputLimits) -> DVector<f64> {
@@ -156,12 +237,17 @@ impl MomentCalibration {
             0.0
         };
         let observed_force = force.rows(0, n).mean();
+        // the flexion of sample k is the posture the plate position of k - 1 gave
+        let pairs: Vec<(f64, f64)> = (1..n)
+            .map(|k| (-record.output[2 * k + 1], record.input[2 * (k - 1) + 1]))
+            .collect();
         let cal = Self {
             baseline: [b[0], b[1]],
             gain_per_newton: b[2],
             force: observed_force,
             r_squared,
             rms_residual: (residual.norm_squared() / (n - 1) as f64).sqrt(),
+            path: PlatePath::fit(&pairs),
         };
         cal.check(moment)?;
         Ok(cal)
@@ -206,12 +292,12 @@ impl MomentCalibration {
         self.gain_per_newton * force
     }
 
-    /// The first loaded cycle's input: `first`'s y (the plate position of the calibration
-    /// cycle, so the knee follows the path it followed then) and the tilt cancelling the
-    /// moment along that path one sample ahead (the tilt acts a sample later),
-    /// `alpha(k) = alpha*(Theta(k + 1))`, within the limits and holding its last sample.
-    /// `theta` is the knee angle per sample [deg]: the calibration cycle's measured one
-    /// (`y` was the same), or the reference.
+    /// The first loaded cycle's input along the knee-angle reference `theta` [deg per
+    /// sample]: the plate position that gives it ([`PlatePath::y_for`], or `first`'s y when
+    /// the path was not identified) and the tilt cancelling the moment there, both one sample
+    /// ahead (the flexion and the tilt's moment follow the input of the sample before),
+    /// `y(k) = y(Theta(k + 1))`, `alpha(k) = alpha*(Theta(k + 1))`, within the limits and
+    /// holding its last sample.
     pub fn first_input(
         &self,
         first: &DVector<f64>,
@@ -221,8 +307,11 @@ impl MomentCalibration {
         let mut u = first.clone();
         let n = (u.len() / 2).min(theta.len());
         for k in 0..n {
-            let ahead = (k + 1).min(n - 1);
-            u[2 * k] = self.tilt_for(theta[ahead]);
+            let ahead = theta[(k + 1).min(n - 1)];
+            u[2 * k] = self.tilt_for(ahead);
+            if let Some(path) = &self.path {
+                u[2 * k + 1] = path.y_for(ahead);
+            }
         }
         finish_input(limits, u)
     }

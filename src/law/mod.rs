@@ -16,8 +16,9 @@ mod supervisor;
 
 pub use adaptive::{identify_scale_model, AdaptiveWeight, MOMENT_CRITERION};
 pub use calibration::{
-    calibration_input, scheduled_system, CalibrationError, ForceScheduled, MomentCalibration,
-    CALIBRATION_TILT, MAX_RMS_RESIDUAL, MIN_R_SQUARED, MODEL_FORCE,
+    calibration_input, calibration_theta, scheduled_system, CalibrationError, ForceScheduled,
+    MomentCalibration, PlatePath, CALIBRATION_EXTENSION_MARGIN, CALIBRATION_TILT,
+    MAX_PATH_RESIDUAL, MAX_RMS_RESIDUAL, MIN_R_SQUARED, MODEL_FORCE,
 };
 pub use hoilc::{HigherOrderIlc, LEARNING_ERROR_UNITS};
 pub use name::{LawName, UnknownLaw};

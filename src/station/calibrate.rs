@@ -1,7 +1,8 @@
 //! A new patient's calibration cycle at a station (`docs/conventions.md` section 4): the
 //! session's first cycle runs `law::calibration_input` at a light push the therapist asks
-//! for; its fit (`law::MomentCalibration::identify`) gives the first loaded cycle's tilt
-//! (`MomentCalibration::first_input`, along the knee angle the calibration measured) and the
+//! for, along the reference shortened at its extended end (`law::calibration_theta`); its
+//! fit (`law::MomentCalibration::identify`) gives the first loaded cycle's plate path and tilt
+//! along the session's knee-angle reference (`MomentCalibration::first_input`) and the
 //! moment's gain per newton, on which the law steps from then on (`learner::supervised`).
 //!
 //! A calibration cycle is stored like any cycle (its trajectory says `calibration: true`, its
@@ -16,14 +17,15 @@ use super::alarms::{alarm, measured_alarm, NewAlarm};
 use super::control::{refused, ControlError};
 use super::learner::record;
 use super::safety::SafetyEnvelope;
-use super::station::{nominal_input, trajectory_msg, Station};
+use super::station::{nominal_input, nominal_input_along, trajectory_msg, Station};
 use super::submit::Decision;
 use super::StationConfig;
-use crate::law::{calibration_input, CalibrationError, MomentCalibration};
+use crate::law::{calibration_input, calibration_theta, CalibrationError, MomentCalibration};
 use crate::protocol::{
     AlarmCode, AlarmPriority, CalibrationOutcome, CycleMsg, CycleStatus, LearningState,
     TrajectoryMsg,
 };
+use crate::reference::paper_theta;
 use crate::storage::{AcceptedCycle, AuditAction, AuditEntry, Effect, Store};
 
 /// Calibration cycles in a row whose fit may be refused before the session starts from the
@@ -31,13 +33,15 @@ use crate::storage::{AcceptedCycle, AuditAction, AuditEntry, Effect, Store};
 pub const CALIBRATION_ATTEMPTS: u32 = 2;
 
 /// The calibration trajectory of `config` for `cycle` (`law::calibration_input` on the
-/// documented first input), checked by `envelope`.
+/// nominal plate path of `law::calibration_theta`, the reference shortened at its extended
+/// end), checked by `envelope`.
 pub(super) fn calibration_trajectory(
     config: &StationConfig,
     envelope: &SafetyEnvelope,
     cycle: u64,
 ) -> Result<TrajectoryMsg, String> {
-    let u = calibration_input(&nominal_input(config), &config.limits);
+    let theta = calibration_theta(&paper_theta(config.spec.samples, config.spec.ts));
+    let u = calibration_input(&nominal_input_along(config, &theta), &config.limits);
     let t = TrajectoryMsg {
         calibration: true,
         ..trajectory_msg(config.spec.id.as_str(), cycle, config.spec.ts, &u)
@@ -105,7 +109,7 @@ impl Station {
             let r = record(msg, &self.session.trajectory, self.reference());
             match MomentCalibration::identify(&r, self.config.model[0], ts) {
                 Ok(fit) => {
-                    let theta = self.measured_path(msg);
+                    let theta = self.reference_theta();
                     let u = fit.first_input(&nominal_input(&self.config), &theta, self.limits());
                     let first = trajectory_msg(self.id(), expected + 1, ts, &u);
                     let next = if self.envelope_check(&first, end_pose).is_ok() {
@@ -177,15 +181,13 @@ impl Station {
         }
     }
 
-    /// The knee angle of the calibration cycle per sample [deg]: measured where it ran, the
-    /// reference after an abort.
-    fn measured_path(&self, msg: &CycleMsg) -> Vec<f64> {
-        let r = self.reference();
-        (0..self.config.spec.samples)
-            .map(|k| match msg.theta.get(k) {
-                Some(v) if v.is_finite() => *v,
-                _ => r[2 * k + 1],
-            })
+    /// The knee-angle reference per sample [deg].
+    fn reference_theta(&self) -> Vec<f64> {
+        self.reference()
+            .iter()
+            .skip(1)
+            .step_by(2)
+            .copied()
             .collect()
     }
 

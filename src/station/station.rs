@@ -398,13 +398,12 @@ impl Station {
 /// The documented first input of a session's cycle at `config` (the nominal model's inverse
 /// of the reference, `plant::nominal_first_input`), lifted.
 pub(super) fn nominal_input(config: &StationConfig) -> DVector<f64> {
-    let (samples, ts) = (config.spec.samples, config.spec.ts);
-    nominal_first_input(
-        &paper_theta(samples, ts),
-        config.model[1],
-        config.op,
-        &config.limits,
-    )
+    nominal_input_along(config, &paper_theta(config.spec.samples, config.spec.ts))
+}
+
+/// The nominal model's inverse of the knee-angle path `theta` [deg] at `config`, lifted.
+pub(super) fn nominal_input_along(config: &StationConfig, theta: &[f64]) -> DVector<f64> {
+    nominal_first_input(theta, config.model[1], config.op, &config.limits)
 }
 
 /// The documented first trajectory of a session (cycle 1: [`nominal_input`]), checked by

@@ -19,6 +19,6 @@ pub use identify::{
 
 pub use reproduce::{reproduce, study_laws, ReproduceOptions, StudyResult, PATIENTS};
 pub use simulate::{
-    first_input, simulate, simulate_new_patient, simulate_patient, simulate_patient_with,
-    NewPatient, NewPatientRun, SimCycle,
+    calibration_base, first_input, simulate, simulate_new_patient, simulate_patient,
+    simulate_patient_with, NewPatient, NewPatientRun, SimCycle,
 };

@@ -49,6 +49,18 @@ pub fn first_input(samples: usize, ts: f64, limits: &InputLimits) -> DVector<f64
     )
 }
 
+/// The calibration cycle's plate path: the nominal model's inverse of the reference shortened
+/// at its extended end ([`crate::law::calibration_theta`]), clamped into the limits (the
+/// calibration's tilt steps go on it, [`crate::law::calibration_input`]).
+pub fn calibration_base(samples: usize, ts: f64, limits: &InputLimits) -> DVector<f64> {
+    nominal_first_input(
+        &crate::law::calibration_theta(&paper_theta(samples, ts)),
+        FirstOrderChannel::PAPER_FLEXION,
+        OperatingPoint::leg_press(),
+        limits,
+    )
+}
+
 /// Runs `cycles` cycles of `law` on a named knee with the paper's model, limits and reference
 /// (N + 1 = 71, Ts = 0.1 s).
 pub fn simulate(
@@ -205,7 +217,8 @@ pub fn simulate_new_patient(
     let mut patient = LegPressPatient::with_parameters(params.clone(), ts, options);
     let nominal = setup.first();
     let (input, calibration_cycle, calibration) = if new.calibrate {
-        let cal_input = crate::law::calibration_input(&nominal, limits);
+        let base = calibration_base(setup.system.samples(), ts, limits);
+        let cal_input = crate::law::calibration_input(&base, limits);
         // a fit the quality check refuses is repeated once, as a therapist would
         let mut attempt = None;
         for _ in 0..CALIBRATION_ATTEMPTS {
@@ -228,11 +241,11 @@ pub fn simulate_new_patient(
             }
         }
         let (output, fit, force) = attempt.ok_or(LawError::EmptyHistory)?;
-        // the knee follows the calibration's path again (the same plate positions)
-        let path = deinterleave(&output, 2).swap_remove(1);
+        // the first loaded cycle along the whole reference
+        let theta = deinterleave(reference, 2).swap_remove(1);
         let first = fit.as_ref().map_or_else(
             |_| nominal.clone(),
-            |c| c.first_input(&nominal, &path, limits),
+            |c| c.first_input(&nominal, theta.as_slice(), limits),
         );
         let sim = SimCycle {
             cycle: 0,
