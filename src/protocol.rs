@@ -558,6 +558,26 @@ pub struct StatusMsg {
     /// The session's calibration fit in force, if one was made; `null` otherwise.
     #[serde(default)]
     pub calibration: Option<crate::law::MomentCalibration>,
+    /// Why the station holds its robot at the hold pose (`halt: true` trajectories) though
+    /// nobody halted it: the rest between two sets, or the prescription complete; `null`
+    /// otherwise.
+    #[serde(default)]
+    pub hold: Option<SessionHold>,
+}
+
+/// Why a station in a session holds its robot (`StatusMsg.hold`): the prescription says so.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "reason", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SessionHold {
+    /// The rest between two sets (the prescription's `rest_s`): the station goes on by itself
+    /// at `until`, or at once when a therapist says so (`go_on`).
+    Rest {
+        /// When the rest ends [Unix s].
+        until: f64,
+    },
+    /// Every prescribed repetition ran: a therapist ends the session or adds a set
+    /// (`add_set`).
+    Complete,
 }
 
 #[cfg(test)]

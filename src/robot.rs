@@ -7,7 +7,9 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::plant::{KneeType, LegPressPatient, SimulationOptions};
-use crate::protocol::{CycleMsg, ErrorCode, ErrorMsg, LiveMsg, TrajectoryMsg};
+use crate::protocol::{
+    CycleMsg, ErrorCode, ErrorMsg, LiveMsg, SessionHold, StatusMsg, TrajectoryMsg,
+};
 use crate::service::ZenohSettings;
 use crate::signal::{deinterleave, interleave};
 
@@ -61,6 +63,8 @@ pub struct RobotReport {
     pub accepted: u64,
     /// Submissions sent again because no answer came.
     pub retries: u64,
+    /// The run ended because every prescribed repetition ran (`StatusMsg.hold`: complete).
+    pub prescription_complete: bool,
 }
 
 /// Why a robot run ended early.
@@ -127,6 +131,20 @@ async fn request(
                 .map_err(|e| RobotError::BadAnswer(e.to_string()))
         }
     }
+}
+
+/// What the station's status says holds the robot (`StatusMsg.hold`), if it answers.
+async fn session_hold(session: &zenoh::Session, base: &str) -> Option<SessionHold> {
+    let replies = session
+        .get(format!("{base}/status"))
+        .timeout(REQUEST_TIMEOUT)
+        .await
+        .ok()?;
+    let reply = replies.recv_async().await.ok()?;
+    let sample = reply.result().ok()?;
+    serde_json::from_slice::<StatusMsg>(&sample.payload().to_bytes())
+        .ok()?
+        .hold
 }
 
 /// Tells the options' observer about a trajectory received.
@@ -298,10 +316,22 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
         trajectories: vec![trajectory.clone()],
         accepted: 0,
         retries: 0,
+        prescription_complete: false,
     };
     let mut halted_since: Option<Instant> = None;
     while report.accepted < opts.cycles {
         if trajectory.halt {
+            // a hold the prescription asks for: the rest between sets is waited out, a
+            // complete prescription ends the run; a halt by a person or a hazard is waited
+            // for with patience
+            match session_hold(session, &base).await {
+                Some(SessionHold::Complete) => {
+                    report.prescription_complete = true;
+                    break;
+                }
+                Some(SessionHold::Rest { .. }) => halted_since = None,
+                None => {}
+            }
             let since = *halted_since.get_or_insert_with(Instant::now);
             if since.elapsed() > opts.patience {
                 return Err(RobotError::Halted);

@@ -180,7 +180,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     set_field(&c, "password", PASSWORD).await;
     click(&c, "login").await;
     wait_text(&c, "#card-station-1 .state", "overview", |t| {
-        t == "learning"
+        t == "adapting"
     })
     .await;
     assert!(text(&c, "#card-station-1 .robot").await.contains("offline"));
@@ -412,8 +412,9 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     assert_eq!(other.status.cycle, 1);
     assert_eq!(other.snapshot.limits.alpha, [-2.5, 2.5]);
 
-    // a 0.3 Nm moment is drawn to scale, not flattened by the 40 Nm threshold (drawn at the
-    // edge instead)
+    // a 0.3 Nm moment is drawn to scale: not flattened by the 40 Nm threshold (drawn at the
+    // edge instead, 0.01 of the height), nor blown up to full height (issue #26: the M axis
+    // spans at least +-2 Nm, so 0.6 Nm peak to peak is about 0.13 of it)
     let t2 = trajectory_as(&z, "station-2", "none").await;
     let mut p = LegPressPatient::new(KneeType::Normal, t2.ts, SimulationOptions::default());
     let mut small = run_cycle(&mut p, &t2);
@@ -445,7 +446,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     )
     .unwrap();
     assert!(
-        spread > 0.5,
+        (0.1..0.2).contains(&spread),
         "a 0.3 Nm cycle spans {spread:.2} of the plot's height"
     );
     let m_plot = text(&c, "#plot-m").await;
@@ -514,7 +515,7 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
     // halt from the overview: one click on the station's row
     c.goto(&base).await.unwrap();
     wait_text(&c, "#card-station-2 .state", "overview again", |t| {
-        t == "learning" || t == "converged"
+        t == "adapting" || t == "stable"
     })
     .await;
     c.find(Locator::Css("#card-station-2 button.halt-button"))
@@ -1262,6 +1263,249 @@ async fn every_press_of_halt_on_the_live_overview_halts_the_station() {
     for r in robots {
         r.abort();
     }
+    c.close().await.unwrap();
+    drop(driver);
+    run.stop().await;
+}
+
+/// The ids of the overview's cards, in the order shown.
+async fn card_order(c: &Client) -> Vec<String> {
+    serde_json::from_value(
+        c.execute(
+            "return [...document.querySelectorAll('#cards .card')].map((e) => e.id.slice(5));",
+            vec![],
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap()
+}
+
+/// Clicks the first element matching `css`.
+async fn click_css(c: &Client, css: &str) {
+    c.find(Locator::Css(css))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+/// Whether the element matching `css` is shown (exists and not hidden).
+async fn shown(c: &Client, css: &str) -> bool {
+    c.execute(
+        "const e = document.querySelector(arguments[0]); return !!e && !e.hidden;",
+        vec![json!(css)],
+    )
+    .await
+    .unwrap()
+    .as_bool()
+    .unwrap()
+}
+
+/// The ward, round two (issue #26), in a real browser at 1400x900 and 1024x768: the cards in
+/// order of need (halted with a present alarm, unacknowledged alarms, prescription complete,
+/// running, free), the reason in plain words, Resume and Acknowledge on the card, an alarm
+/// that is over shown as past, a disabled Halt that does not look like one, every Halt in
+/// view at 1024x768, the rest between sets counting down with "Go on now", and a complete
+/// prescription with "Add a set" and "End session". Screenshots `ward-*.png`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| {
+        let mut c = config(dir.path(), port, &["s1", "s2", "s3"]);
+        for s in &mut c.stations {
+            s.patient = None;
+        }
+        c
+    })
+    .await;
+    let (base, port) = (run.base.clone(), run.zenoh_port);
+    let tom = common::dashboard::log_in(&base, "tom", PASSWORD)
+        .await
+        .unwrap();
+    let tom = std::sync::Arc::new(tom);
+    let post = |path: String, body: String| {
+        let (base, tom) = (base.clone(), tom.clone());
+        async move {
+            let (s, v) =
+                common::dashboard::send(reqwest::Method::POST, &base, Some(&*tom), &path, &body)
+                    .await;
+            assert!(s.is_success(), "{path}: {v}");
+        }
+    };
+    for (p, rx, station) in [
+        (
+            "P-701",
+            r#"{"sets": 2, "repetitions": 1, "rest_s": 600}"#,
+            "s1",
+        ),
+        ("P-702", r#"{"sets": 3}"#, "s2"),
+        ("P-703", r#"{"sets": 1, "repetitions": 1}"#, "s3"),
+    ] {
+        post(
+            "/api/patients".into(),
+            format!(r#"{{"pseudonym": "{p}", "prescription": {rx}}}"#),
+        )
+        .await;
+        post(
+            format!("/api/stations/{station}/session"),
+            format!(r#"{{"patient": "{p}", "calibrate": false}}"#),
+        )
+        .await;
+    }
+    // s1 rests after its first set, s3 completes its prescription
+    for s in ["s1", "s3"] {
+        let report = run_robot(&robot(s, KneeType::Normal, 1, 5, port))
+            .await
+            .unwrap();
+        assert_eq!(report.accepted, 1);
+    }
+    // their robots left: the robot_offline alarms are seen (acknowledged), so the hold
+    // decides their order
+    for s in ["s1", "s3"] {
+        let st = common::dashboard::get_json(&base, &*tom, &format!("/api/stations/{s}")).await;
+        for a in st["status"]["alarms"].as_array().unwrap() {
+            post(
+                format!("/api/stations/{s}/control"),
+                format!(r#"{{"action": "acknowledge", "alarm": {}}}"#, a["id"]),
+            )
+            .await;
+        }
+    }
+    // s2: a knee moment above its 40 Nm limit halts it
+    let z = session(port).await;
+    let t2 = trajectory_as(&z, "s2", "none").await;
+    let mut p = LegPressPatient::new(KneeType::Normal, t2.ts, SimulationOptions::default());
+    let mut high = run_cycle(&mut p, &t2);
+    for (k, m) in high.m.iter_mut().enumerate() {
+        *m = 44.0 * (std::f64::consts::PI * k as f64 / 70.0).sin();
+    }
+    let _ = get(
+        &z,
+        "rehab/s2/cycle",
+        Some(serde_json::to_string(&high).unwrap()),
+    )
+    .await;
+    assert_eq!(
+        run.service.station("s2").unwrap().view().status.state,
+        rehab_ilc::protocol::LearningState::Halted
+    );
+
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+    c.set_window_size(1400, 900).await.unwrap();
+    c.goto(&base).await.unwrap();
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    click(&c, "login").await;
+    wait_text(&c, "#card-s2 .reason", "the halt's reason", |t| {
+        t.starts_with("Halted: knee moment") && t.contains("above its 40 Nm limit")
+    })
+    .await;
+    assert_eq!(
+        card_order(&c).await,
+        ["s2", "s3", "s1"],
+        "halted, complete, resting"
+    );
+    assert!(shown(&c, "#card-s2 button.resume").await);
+    assert!(shown(&c, "#card-s2 button.acknowledge").await);
+    assert!(!shown(&c, "#card-s1 button.resume").await);
+    // the disabled Halt of a halted station is not the red of one that acts
+    let look: serde_json::Value = c
+        .execute(
+            "const b = document.querySelector('#card-s2 .halt-button'); \
+             return { disabled: b.disabled, bg: getComputedStyle(b).backgroundColor, label: b.textContent };",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(look["disabled"], true);
+    assert_ne!(look["bg"], "rgb(164, 22, 26)", "{look}");
+    let live = text(&c, "#card-s2 .alarms").await;
+    assert!(
+        live.contains("knee moment 44.0 Nm") && !live.contains("(over)"),
+        "{live}"
+    );
+    assert!(text(&c, "#card-s2 .state").await == "halted");
+    let rest = text(&c, "#card-s1 .progress").await;
+    assert!(
+        rest.starts_with("rest: 9:") && rest.contains("left"),
+        "{rest}"
+    );
+    assert!(shown(&c, "#card-s1 button.go-on").await);
+    assert!(text(&c, "#card-s3 .progress")
+        .await
+        .starts_with("prescription complete"));
+    assert!(
+        shown(&c, "#card-s3 button.add-set").await
+            && shown(&c, "#card-s3 button.end-session").await
+    );
+    screenshot(&c, "ward-1-1400x900").await;
+
+    // a laptop: every card's Halt in view without scrolling
+    c.set_window_size(1024, 768).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let in_view: Vec<bool> = serde_json::from_value(
+        c.execute(
+            "return [...document.querySelectorAll('#cards .halt-button')].map((b) => { \
+               const r = b.getBoundingClientRect(); return r.top >= 0 && r.bottom <= window.innerHeight \
+               && r.right <= window.innerWidth; });",
+            vec![],
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(in_view, [true, true, true]);
+    screenshot(&c, "ward-2-1024x768").await;
+    c.set_window_size(1400, 900).await.unwrap();
+
+    // Resume from the card; the next cycle ends the moment's condition: the alarm is past,
+    // not red, until acknowledged from the card
+    click_css(&c, "#card-s2 button.resume").await;
+    wait_text(&c, "#card-s2 .state", "resumed", |t| t != "halted").await;
+    let t2 = trajectory_as(&z, "s2", "none").await;
+    get(
+        &z,
+        "rehab/s2/cycle",
+        Some(serde_json::to_string(&run_cycle(&mut p, &t2)).unwrap()),
+    )
+    .await
+    .unwrap();
+    wait_text(&c, "#card-s2 .alarms", "the alarm is over", |t| {
+        t.contains("(over)")
+    })
+    .await;
+    let class = c
+        .execute(
+            "return document.getElementById('card-s2').className;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert!(class.as_str().unwrap().contains("alarm-past"), "{class}");
+    screenshot(&c, "ward-3-past-alarm").await;
+    click_css(&c, "#card-s2 button.acknowledge").await;
+    wait_text(&c, "#card-s2 .alarms", "acknowledged", |t| t == "no alarms").await;
+    wait_text(&c, "#card-s3", "complete first now", |_| true).await;
+    assert_eq!(card_order(&c).await[0], "s3");
+
+    // the rest ends at once on "Go on now"; a set is added to the complete one
+    click_css(&c, "#card-s1 button.go-on").await;
+    wait_text(&c, "#card-s1 .progress", "the next set", |t| {
+        t.starts_with("set 2 of 2")
+    })
+    .await;
+    click_css(&c, "#card-s3 button.add-set").await;
+    wait_text(&c, "#card-s3 .progress", "a set added", |t| {
+        t.starts_with("rest:")
+    })
+    .await;
+    screenshot(&c, "ward-4-go-on-and-add-set").await;
+
+    z.close().await.unwrap();
     c.close().await.unwrap();
     drop(driver);
     run.stop().await;

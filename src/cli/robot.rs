@@ -101,8 +101,15 @@ pub fn run(args: &RobotArgs) -> ExitCode {
     match runtime.block_on(run_robot(&opts)) {
         Ok(report) => {
             eprintln!(
-                "robot {}: {} cycles accepted, {} retries",
-                args.station, report.accepted, report.retries
+                "robot {}: {} cycles accepted, {} retries{}",
+                args.station,
+                report.accepted,
+                report.retries,
+                if report.prescription_complete {
+                    "; the prescription is complete"
+                } else {
+                    ""
+                }
             );
             ExitCode::SUCCESS
         }

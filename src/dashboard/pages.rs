@@ -97,7 +97,7 @@ pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Res
         Some((&login.user, login.role)),
         r#"<h2>Stations</h2>
 <div id="cards" class="cards"></div>
-<p class="hint">Updates live. A card takes the colour of its alarm signal (red high, yellow medium, cyan low); a halted station is red like a high alarm. The trace is M of the running cycle as the robot sends it (over the last finished cycle, faded). Halt stops that station's robot at once.</p>"#,
+<p class="hint">Updates live. The stations that need you come first: halted with a present alarm, then unacknowledged alarms, a prescription complete, running, free. A card takes the colour of its present alarm (red high, yellow medium, cyan low); an alarm that is over but not yet acknowledged is muted and marked "past"; a halted station is red like a high alarm. The trace is the knee moment M of the running cycle as the robot sends it (over the last finished cycle, faded), the band the 1 Nm criterion. Halt stops that station's robot at once.</p>"#,
     )
     .into_response()
 }
@@ -126,7 +126,7 @@ pub async fn station_page(
         };
         format!(
             r#"<section id="controls"><h3>Controls</h3>
-<div class="buttons"><button id="btn-end-session" type="button">End session</button><button data-action="pause" id="btn-pause">Pause</button><button data-action="resume" id="btn-resume">Resume</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
+<div class="buttons"><button id="btn-end-session" type="button">End session</button><button data-action="pause" id="btn-pause">Pause</button><button data-action="go_on" id="btn-go-on" title="end the rest between sets now">Go on now</button><button data-action="add_set" id="btn-add-set">Add a set</button><button data-action="reset" id="btn-reset">Reset learning</button><button data-action="release" id="btn-release" title="serve the other robot controller present (or the next to announce itself)">Release robot</button></div>
 <form id="law-form"><label>Law <select id="law">{options}</select></label><button type="submit" id="btn-law">Switch law</button></form>
 {robot}<form id="limits-form"><fieldset><legend>Safety limits (device hard limits in brackets)</legend>
 <label>alpha min [deg] <input id="alpha-min" type="number" step="any"></label><label>alpha max [deg] <input id="alpha-max" type="number" step="any"></label>
@@ -141,7 +141,7 @@ pub async fn station_page(
     };
     // the halt button stays in view: at the top of the page and while scrolling
     let halt = if login.role.can_act() {
-        r#"<div id="halt-bar" class="halt-bar"><button data-action="halt" id="btn-halt" class="danger">Halt</button><span class="hint">stops the robot at once; Resume is in Controls</span></div>"#
+        r#"<div id="halt-bar" class="halt-bar"><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="resume" id="btn-resume">Resume</button><span id="bar-state" class="bar-state"></span><span class="hint">Halt stops the robot at once</span></div>"#
     } else {
         ""
     };

@@ -108,6 +108,8 @@ enum Command {
     Export(oneshot::Sender<Result<SessionExport, ExportError>>),
     /// Ends the task once the commands queued before it are done.
     Stop(oneshot::Sender<()>),
+    /// Time changed what the station sends (the rest between sets is over): publish the view.
+    Refresh,
 }
 
 /// Handle of a running station (its thread).
@@ -140,9 +142,13 @@ fn run_station<S: Store>(
     mut store: S,
     mut rx: mpsc::Receiver<Command>,
     view_tx: &watch::Sender<View>,
+    wake: mpsc::WeakSender<Command>,
 ) {
+    let mut alarm_clock = AlarmClock::default();
+    alarm_clock.arm(&station, &wake);
     while let Some(cmd) = rx.blocking_recv() {
         match cmd {
+            Command::Refresh => publish(view_tx, &station),
             Command::Stop(done) => {
                 drop((station, store));
                 let _ = done.send(());
@@ -204,6 +210,7 @@ fn run_station<S: Store>(
                 });
             }
         }
+        alarm_clock.arm(&station, &wake);
     }
 }
 
@@ -212,11 +219,12 @@ impl StationHandle {
     /// started, every command is answered as if the station had stopped.
     pub fn spawn<S: Store + 'static>(station: Station, store: S) -> Self {
         let (tx, rx) = mpsc::channel::<Command>(256);
+        let wake = tx.downgrade();
         let (view_tx, view) = watch::channel(view_of(&station));
         let id = station.id().to_string();
         let started = std::thread::Builder::new()
             .name("station".into())
-            .spawn(move || run_station(station, store, rx, &view_tx));
+            .spawn(move || run_station(station, store, rx, &view_tx, wake));
         if let Err(e) = started {
             tracing::error!(station = %id, error = %e, "station thread not started");
         }
@@ -469,6 +477,42 @@ fn log_submission(
                 }
             }
         }
+    }
+}
+
+/// Wakes a station's thread when the rest between sets it holds for is over, so that its view
+/// (what the adapters answer from) is published again: one timer per rest.
+#[derive(Default)]
+struct AlarmClock {
+    /// The end of the rest a timer is set for [Unix s].
+    set_for: Option<f64>,
+}
+
+impl AlarmClock {
+    /// Sets a timer for the station's rest, if it holds for one not timed yet (called after
+    /// every command: the command that began the rest published it; the timer publishes its
+    /// end).
+    fn arm(&mut self, station: &Station, wake: &mpsc::WeakSender<Command>) {
+        let Some(crate::protocol::SessionHold::Rest { until }) = station.session_hold() else {
+            return;
+        };
+        if self.set_for == Some(until) {
+            return;
+        }
+        self.set_for = Some(until);
+        let wake = wake.clone();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        let wait = std::time::Duration::from_secs_f64((until - now).max(0.0) + 0.02);
+        let _ = std::thread::Builder::new()
+            .name("station-rest".into())
+            .spawn(move || {
+                std::thread::sleep(wait);
+                if let Some(tx) = wake.upgrade() {
+                    let _ = tx.blocking_send(Command::Refresh);
+                }
+            });
     }
 }
 

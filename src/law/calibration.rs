@@ -48,6 +48,10 @@ pub const CALIBRATION_TILT: f64 = 0.5;
 /// population (members 1000-1099: the nominal path's 20 deg ranged 0-26 deg flexion).
 pub const CALIBRATION_EXTENSION_MARGIN: f64 = 15.0;
 
+/// Smallest range of flexion [deg] a calibration cycle must cover for its plate path to be
+/// identified (the shortened paper path covers 35 deg).
+pub const MIN_PATH_SPAN: f64 = 20.0;
+
 /// Largest RMS residual of a usable plate-path fit [m].
 pub const MAX_PATH_RESIDUAL: f64 = 0.002;
 
@@ -121,11 +125,14 @@ pub struct PlatePath {
 
 impl PlatePath {
     /// Fits the path to the pairs (flexion [deg], plate position [m]); `None` when the
-    /// flexion did not change, the segment length `-c1 / 2` lies outside 0.2-0.6 m or the
+    /// flexion covered less than [`MIN_PATH_SPAN`], the segment length `-c1 / 2` lies outside 0.2-0.6 m or the
     /// residual exceeds [`MAX_PATH_RESIDUAL`].
     fn fit(pairs: &[(f64, f64)]) -> Option<Self> {
         let n = pairs.len();
-        if n < 3 {
+        let flexion = pairs.iter().map(|p| p.0);
+        let span = flexion.clone().fold(f64::NEG_INFINITY, f64::max)
+            - flexion.fold(f64::INFINITY, f64::min);
+        if n < 3 || span.is_nan() || span < MIN_PATH_SPAN {
             return None;
         }
         let rows = DMatrix::from_fn(n, 2, |i, j| {

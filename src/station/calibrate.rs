@@ -17,31 +17,32 @@ use super::alarms::{alarm, measured_alarm, NewAlarm};
 use super::control::{refused, ControlError};
 use super::learner::record;
 use super::safety::SafetyEnvelope;
-use super::station::{nominal_input, nominal_input_along, trajectory_msg, Station};
+use super::station::{nominal_input_along, trajectory_msg, Station};
 use super::submit::Decision;
+use super::validate::deviation;
 use super::StationConfig;
 use crate::law::{calibration_input, calibration_theta, CalibrationError, MomentCalibration};
 use crate::protocol::{
     AlarmCode, AlarmPriority, CalibrationOutcome, CycleMsg, CycleStatus, LearningState,
     TrajectoryMsg,
 };
-use crate::reference::paper_theta;
 use crate::storage::{AcceptedCycle, AuditAction, AuditEntry, Effect, Store};
 
 /// Calibration cycles in a row whose fit may be refused before the session starts from the
 /// nominal model.
 pub const CALIBRATION_ATTEMPTS: u32 = 2;
 
-/// The calibration trajectory of `config` for `cycle` (`law::calibration_input` on the
-/// nominal plate path of `law::calibration_theta`, the reference shortened at its extended
-/// end), checked by `envelope`.
+/// The calibration trajectory of `config` for `cycle`: `law::calibration_input` on the
+/// nominal plate path of the session's knee-angle reference `theta` [deg] shortened at its
+/// extended end (`law::calibration_theta`), checked by `envelope`.
 pub(super) fn calibration_trajectory(
     config: &StationConfig,
     envelope: &SafetyEnvelope,
     cycle: u64,
+    theta: &[f64],
 ) -> Result<TrajectoryMsg, String> {
-    let theta = calibration_theta(&paper_theta(config.spec.samples, config.spec.ts));
-    let u = calibration_input(&nominal_input_along(config, &theta), &config.limits);
+    let base = nominal_input_along(config, &calibration_theta(theta));
+    let u = calibration_input(&base, &config.limits);
     let t = TrajectoryMsg {
         calibration: true,
         ..trajectory_msg(config.spec.id.as_str(), cycle, config.spec.ts, &u)
@@ -72,8 +73,21 @@ pub fn describe_fit(fit: &MomentCalibration) -> String {
 }
 
 impl Station {
+    /// Whether `msg` ran a calibration trajectory: the pending one's flag, or, when it ran the
+    /// trajectory a control replaced (`superseded`), that one's.
+    pub(super) fn ran_calibration(&self, msg: &CycleMsg) -> bool {
+        let pending = &self.session.trajectory;
+        match &self.session.superseded {
+            Some(old) if deviation(msg, pending).is_some() && deviation(msg, old).is_none() => {
+                old.calibration
+            }
+            _ => pending.calibration,
+        }
+    }
+
     /// Decide for a calibration cycle: the measured-data alarms halt as for any cycle (the
-    /// calibration is then run again after a resume); otherwise the fit, and the next
+    /// calibration is then run again after a resume); a paused station, or a cycle that ran
+    /// another input, fits nothing and calibrates again; otherwise the fit, and the next
     /// trajectory it gives (the calibrated first loaded input, the calibration again, or the
     /// nominal first input), checked by the safety envelope. Nothing is learned.
     pub(super) fn decide_calibration(&self, msg: &CycleMsg) -> Decision {
@@ -89,33 +103,57 @@ impl Station {
                 expected,
             ));
         }
-        let again = TrajectoryMsg {
+        let theta = self.reference_theta();
+        let pending = TrajectoryMsg {
             cycle: expected + 1,
             ..self.session.trajectory.clone()
         };
-        let nominal = trajectory_msg(self.id(), expected + 1, ts, &nominal_input(&self.config));
+        // the calibration again, unless a therapist skipped it while this cycle ran
+        let again = if pending.calibration {
+            calibration_trajectory(&self.config, &self.envelope, expected + 1, &theta)
+                .unwrap_or(pending)
+        } else {
+            pending
+        };
+        let nominal_u = nominal_input_along(&self.config, &theta);
+        let nominal = trajectory_msg(self.id(), expected + 1, ts, &nominal_u);
+        let refused = |why: String| CalibrationOutcome {
+            fit: None,
+            refused: Some(why),
+        };
         let mut halt = None;
         let (next, outcome, fit) = if let Some((code, message)) =
             measured_alarm(msg, &self.config.spec.safety, self.moment_alarm())
         {
             halt = Some(format!("{code}: {message}"));
             alarms.push(alarm(AlarmPriority::High, code, message, expected));
-            let outcome = CalibrationOutcome {
-                fit: None,
-                refused: Some(format!("the cycle raised {code}")),
-            };
-            (again, outcome, None)
+            (again, refused(format!("the cycle raised {code}")), None)
+        } else if self.state == LearningState::Paused {
+            // paused: nothing is learned, and nothing is fitted either
+            (again, refused("the station is paused".into()), None)
+        } else if flag.is_some() {
+            (again, refused("the robot ran another input".into()), None)
         } else {
             let r = record(msg, &self.session.trajectory, self.reference());
             match MomentCalibration::identify(&r, self.config.model[0], ts) {
                 Ok(fit) => {
-                    let theta = self.reference_theta();
-                    let u = fit.first_input(&nominal_input(&self.config), &theta, self.limits());
+                    let u = fit.first_input(&nominal_u, &theta, self.limits());
                     let first = trajectory_msg(self.id(), expected + 1, ts, &u);
-                    let next = if self.envelope_check(&first, end_pose).is_ok() {
-                        first
-                    } else {
-                        nominal.clone()
+                    let next = match self.envelope_check(&first, end_pose) {
+                        Ok(()) => first,
+                        Err(e) => {
+                            alarms.push(alarm(
+                                AlarmPriority::Medium,
+                                AlarmCode::CalibrationUnusable,
+                                format!(
+                                    "calibration cycle {expected}: the calibrated first trajectory \
+                                     fails the safety envelope ({e}); the nominal first \
+                                     trajectory instead"
+                                ),
+                                expected,
+                            ));
+                            nominal.clone()
+                        }
                     };
                     let outcome = CalibrationOutcome {
                         fit: Some(fit),
@@ -140,18 +178,10 @@ impl Station {
                         format!("calibration cycle {expected}: {e}; {then}"),
                         expected,
                     ));
-                    let outcome = CalibrationOutcome {
-                        fit: None,
-                        refused: Some(e.to_string()),
-                    };
-                    (if repeat { again } else { nominal.clone() }, outcome, None)
+                    let next = if repeat { again } else { nominal.clone() };
+                    (next, refused(e.to_string()), None)
                 }
             }
-        };
-        let next = if halt.is_none() && self.envelope_check(&next, end_pose).is_err() {
-            nominal
-        } else {
-            next
         };
         if halt.is_none() {
             if let Err(e) = self.envelope_check(&next, end_pose) {
@@ -182,7 +212,7 @@ impl Station {
     }
 
     /// The knee-angle reference per sample [deg].
-    fn reference_theta(&self) -> Vec<f64> {
+    pub(super) fn reference_theta(&self) -> Vec<f64> {
         self.reference()
             .iter()
             .skip(1)
@@ -217,8 +247,9 @@ impl Station {
             };
         }
         let cycle = pending.cycle;
+        let theta = self.reference_theta();
         let next = if calibrate {
-            calibration_trajectory(&self.config, &self.envelope, cycle)
+            calibration_trajectory(&self.config, &self.envelope, cycle, &theta)
                 .map_err(|e| refused("calibrate", e))?
         } else {
             match &self.session.superseded {
@@ -227,7 +258,7 @@ impl Station {
                     self.id(),
                     cycle,
                     self.config.spec.ts,
-                    &nominal_input(&self.config),
+                    &nominal_input_along(&self.config, &theta),
                 ),
             }
         };

@@ -9,12 +9,13 @@ use thiserror::Error;
 use super::alarms::{now, AckRefusal, Ending};
 use super::config::{moment_alarm_in_range, within_device};
 use super::overrides::{Overrides, StoredOverrides};
+use super::prescription::MAX_SETS;
 use super::safety::SafetyEnvelope;
 use super::station::{first_trajectory, stored_state, trajectory_msg, Session, Station};
 use crate::law::LawConfig;
 use crate::limits::InputLimits;
 use crate::problem::{LawName, LawSpec, LimitsSpec};
-use crate::protocol::{LearningState, TrajectoryMsg};
+use crate::protocol::{LearningState, SessionHold, TrajectoryMsg};
 use crate::solver::project_onto_limits;
 use crate::storage::{AuditAction, AuditEntry, Effect, NewSession, Store, StoreError};
 
@@ -94,6 +95,10 @@ pub enum Control {
     /// Skip the pending calibration cycle: the session goes on loaded (from the trajectory the
     /// calibration replaced, or the nominal first one).
     SkipCalibration,
+    /// End the rest between two sets now: the next repetition may start.
+    GoOn,
+    /// Add a set to the active session's prescription (after it completed, say).
+    AddSet,
 }
 
 /// [`Control`] as decoded: serde accepts any other field next to the tag of a unit variant of
@@ -113,6 +118,8 @@ enum ControlWire {
     Robot { robot: Option<String> },
     Calibrate {},
     SkipCalibration {},
+    GoOn {},
+    AddSet {},
 }
 
 impl From<ControlWire> for Control {
@@ -129,6 +136,8 @@ impl From<ControlWire> for Control {
             ControlWire::Robot { robot } => Control::Robot { robot },
             ControlWire::Calibrate {} => Control::Calibrate,
             ControlWire::SkipCalibration {} => Control::SkipCalibration,
+            ControlWire::GoOn {} => Control::GoOn,
+            ControlWire::AddSet {} => Control::AddSet,
         }
     }
 }
@@ -148,6 +157,8 @@ impl Control {
             Control::Robot { .. } => AuditAction::Robot,
             Control::Calibrate => AuditAction::Calibrate,
             Control::SkipCalibration => AuditAction::SkipCalibration,
+            Control::GoOn => AuditAction::GoOn,
+            Control::AddSet => AuditAction::AddSet,
         }
     }
 }
@@ -319,6 +330,7 @@ impl Station {
                     .record_action(&audit(old, "new session at cycle 1".into()), &effects)?
                     .ok_or_else(|| StoreError("no session id returned".into()))?;
                 self.session = Session::start(session, first);
+                self.rest_until = None;
                 self.learner.reset(&self.config.law);
                 self.state = LearningState::Learning;
                 self.alarms.apply(&ended);
@@ -410,6 +422,45 @@ impl Station {
             Control::Robot { robot } => self.expect_robot(robot.as_deref(), user, store),
             Control::Calibrate => self.control_calibration(true, user, store),
             Control::SkipCalibration => self.control_calibration(false, user, store),
+            Control::GoOn => {
+                let Some(SessionHold::Rest { until }) = self.session_hold() else {
+                    return Ok(false);
+                };
+                let left = format!("resting, {:.0} s left", (until - now()).max(0.0));
+                store.record_action(&audit(left, "rest ended".into()), &[])?;
+                self.rest_until = None;
+                Ok(true)
+            }
+            Control::AddSet => {
+                let Some(rx) = self.prescription.as_ref() else {
+                    return Err(refused(
+                        "action",
+                        "the session runs no prescription: there are no sets to add to",
+                    ));
+                };
+                let sets = rx.sets;
+                if sets >= MAX_SETS {
+                    return Err(refused(
+                        "action",
+                        format!("the session has {sets} sets, the most a prescription may have"),
+                    ));
+                }
+                let overrides = StoredOverrides {
+                    extra_sets: Some(self.overrides.stored.extra_sets.unwrap_or(0) + 1),
+                    ..self.overrides.stored.clone()
+                };
+                store.record_action(
+                    &audit(format!("{sets} sets"), format!("{} sets", sets + 1)),
+                    &[Effect::Overrides(&json(&overrides))],
+                )?;
+                self.overrides.stored = overrides;
+                if let Some(rx) = self.prescription.as_mut() {
+                    rx.sets += 1;
+                }
+                // the added set follows the rest between sets, as a restart would hold it
+                self.rest_until = self.rest_after_last();
+                Ok(true)
+            }
         }
     }
 

@@ -175,7 +175,12 @@ impl Station {
         let fit = session_fit(&accepted);
         let learner = Learner::new(system, reference, &config.law, history, fit);
         let expected = overrides.expected_robot(config.spec.robot.as_deref());
-        Ok(Self {
+        // a set added by a therapist this session
+        let prescription = prescription.map(|mut rx| {
+            rx.sets = rx.sets.saturating_add(overrides.extra_sets.unwrap_or(0));
+            rx
+        });
+        let mut station = Self {
             device: device.clone(),
             base,
             patient,
@@ -194,7 +199,11 @@ impl Station {
             },
             state,
             robots: RobotBinding::restored(store.robot_binding(&id)?, expected),
-        })
+            rest_until: None,
+        };
+        // a rest due when the service stopped starts again in full (its start is not stored)
+        station.rest_until = station.rest_after_last();
+        Ok(station)
     }
 }
 

@@ -25,6 +25,9 @@ pub struct StoredOverrides {
         deserialize_with = "present"
     )]
     pub robot: Option<Option<String>>,
+    /// Sets a therapist added to the active session's prescription (`add_set`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extra_sets: Option<u32>,
 }
 
 /// A field that is present (`null` included) is `Some`; an absent one is `None` (serde's

@@ -8,6 +8,9 @@ use super::config::MOMENT_ALARM_RANGE;
 use crate::problem::LawName;
 use crate::signal::interleave;
 
+/// The most sets a session may have (a prescription's, with the sets a therapist added).
+pub const MAX_SETS: u32 = 20;
+
 /// What a patient's sessions train; every field has a default (the paper's cycle).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -76,8 +79,8 @@ impl Prescription {
                 format!("{} must lie in [{dlo}, {dhi}] s", self.duration_s),
             );
         }
-        if !(1..=20).contains(&self.sets) {
-            return bad("sets", format!("{} must lie in 1..=20", self.sets));
+        if !(1..=MAX_SETS).contains(&self.sets) {
+            return bad("sets", format!("{} must lie in 1..={MAX_SETS}", self.sets));
         }
         if !(1..=100).contains(&self.repetitions) {
             return bad(

@@ -37,7 +37,7 @@ impl SessionStart {
     /// A session of `patient` under `prescription`, warm from `carryover` if there is one,
     /// else starting with a calibration cycle.
     pub fn new(patient: String, prescription: Prescription, carryover: Option<Carryover>) -> Self {
-        let calibrate = carryover.is_none();
+        let calibrate = carryover.as_ref().map_or(true, |c| c.last.calibration);
         Self {
             patient,
             prescription,
@@ -110,7 +110,11 @@ impl Station {
             samples,
             config.spec.safety.start_transfer_samples,
         );
-        let carryover = start.carryover.as_ref().filter(|_| !start.calibrate);
+        // a session that ended with a calibration pending carries no trajectory over
+        let carryover = start
+            .carryover
+            .as_ref()
+            .filter(|c| !start.calibrate && !c.last.calibration);
         let carried = carryover.and_then(|c| {
             let before: Prescription = c
                 .prescription
@@ -144,7 +148,7 @@ impl Station {
         let (first, warm) = match carried {
             Some(c) => c,
             None if start.calibrate => (
-                calibration_trajectory(&config, &envelope, 1)
+                calibration_trajectory(&config, &envelope, 1, &reference_theta(rx, samples, ts))
                     .map_err(|e| refused("prescription", e))?,
                 WarmStart::Calibration,
             ),
@@ -161,6 +165,7 @@ impl Station {
         let overrides = StoredOverrides {
             law: None,
             moment_alarm: None,
+            extra_sets: None,
             ..self.overrides.stored.clone()
         };
         let overrides_json = json(&overrides);
@@ -233,6 +238,16 @@ impl Station {
         *self = next;
         Ok(())
     }
+}
+
+/// The knee-angle reference of prescription `rx` per sample [deg].
+fn reference_theta(rx: &Prescription, samples: usize, ts: f64) -> Vec<f64> {
+    rx.reference(samples, ts)
+        .iter()
+        .skip(1)
+        .step_by(2)
+        .copied()
+        .collect()
 }
 
 /// The trajectory `last` learned under prescription `before`, carried over to prescription

@@ -20,7 +20,7 @@ use crate::limits::InputLimits;
 use crate::model::LiftedSystem;
 use crate::plant::nominal_first_input;
 use crate::protocol::{
-    AlarmCode, AlarmPriority, CycleMetrics, LearningState, SessionProgress, StatusMsg,
+    AlarmCode, AlarmPriority, CycleMetrics, LearningState, SessionHold, SessionProgress, StatusMsg,
     TrajectoryMsg,
 };
 use crate::reference::paper_theta;
@@ -188,6 +188,8 @@ pub struct Station {
     pub(super) state: LearningState,
     /// The robot served and the robots present.
     pub(super) robots: RobotBinding,
+    /// The end of the rest between two sets [Unix s], while one is due (`StatusMsg.hold`).
+    pub(super) rest_until: Option<f64>,
 }
 
 /// The learning state as stored: `converged` is a reading of the learning, stored as
@@ -210,13 +212,49 @@ impl Station {
         &self.config
     }
 
-    /// The trajectory to run next (a halt trajectory when halted or idle).
+    /// The trajectory to run next (a halt trajectory when halted or idle, and while the
+    /// prescription holds the robot: [`Station::session_hold`]).
     pub fn trajectory(&self) -> TrajectoryMsg {
-        if matches!(self.state, LearningState::Halted | LearningState::Idle) {
+        if matches!(self.state, LearningState::Halted | LearningState::Idle)
+            || self.session_hold().is_some()
+        {
             self.hold(self.session.trajectory.cycle)
         } else {
             self.session.trajectory.clone()
         }
+    }
+
+    /// Why the prescription holds the robot now: every prescribed repetition ran, or the rest
+    /// between two sets is not over. `None` while halted or idle (those hold anyway) and for a
+    /// session without a prescription.
+    pub fn session_hold(&self) -> Option<SessionHold> {
+        if matches!(self.state, LearningState::Halted | LearningState::Idle) {
+            return None;
+        }
+        let rx = self.prescription.as_ref()?;
+        let progress = SessionProgress::after(self.session.repetitions(), rx.sets, rx.repetitions);
+        if progress.done {
+            return Some(SessionHold::Complete);
+        }
+        self.rest_until
+            .filter(|until| now() < *until)
+            .map(|until| SessionHold::Rest { until })
+    }
+
+    /// The rest due after the last accepted cycle: `rest_s` from now when it completed a set
+    /// of the prescription that is not the last, else none.
+    pub(super) fn rest_after_last(&self) -> Option<f64> {
+        let rx = self.prescription.as_ref()?;
+        let done = self.session.repetitions();
+        let last_counts = self
+            .session
+            .accepted
+            .last()
+            .is_some_and(|c| c.metrics.calibration.is_none());
+        let reps = u64::from(rx.repetitions.max(1));
+        let total = u64::from(rx.sets) * reps;
+        (last_counts && done > 0 && done % reps == 0 && done < total && rx.rest_s > 0.0)
+            .then(|| now() + rx.rest_s)
     }
 
     /// Whether the pending cycle is a calibration cycle (and the station runs it).
@@ -265,6 +303,7 @@ impl Station {
             }),
             calibrating: self.calibrating(),
             calibration: self.learner.calibration().copied(),
+            hold: self.session_hold(),
         }
     }
 

@@ -15,7 +15,7 @@ use super::validate::{check_lengths, deviation, implausible, Refusal};
 use crate::law::{MomentCalibration, StepStatus};
 use crate::protocol::{
     wire_name, AlarmCode, AlarmPriority, CycleMetrics, CycleMsg, CycleStatus, ErrorCode, FaultCode,
-    LearningState, TrajectoryMsg,
+    LearningState, SessionHold, TrajectoryMsg,
 };
 use crate::signal::interleave;
 use crate::storage::{AcceptedCycle, AlarmEvent, AuditAction, AuditEntry, Effect, Store};
@@ -70,7 +70,7 @@ impl Station {
     ) -> Result<TrajectoryMsg, Refusal> {
         let decision = match self.admit(msg)? {
             Admission::Retry => return Ok(self.trajectory()),
-            Admission::New if self.session.trajectory.calibration => self.decide_calibration(msg),
+            Admission::New if self.ran_calibration(msg) => self.decide_calibration(msg),
             Admission::New => self.decide(msg),
             Admission::Implausible(why) => self.decide_implausible(msg, why),
         };
@@ -113,6 +113,25 @@ impl Station {
                 ErrorCode::Halted,
                 "the station is idle: no session; a therapist must start one for a patient".into(),
             ));
+        }
+        match self.session_hold() {
+            Some(SessionHold::Complete) => {
+                return Err(refuse(
+                    ErrorCode::Halted,
+                    "every prescribed repetition ran: a therapist ends the session or adds a set"
+                        .into(),
+                ))
+            }
+            Some(SessionHold::Rest { until }) => {
+                return Err(refuse(
+                    ErrorCode::Halted,
+                    format!(
+                        "the patient rests between sets for {:.0} s more",
+                        (until - now()).max(0.0)
+                    ),
+                ))
+            }
+            None => {}
         }
         if msg.cycle != expected {
             return Err(refuse(
@@ -330,7 +349,14 @@ impl Station {
                 *theta = r[2 * k + 1];
             }
         }
-        let metrics = self.metrics(&finite, &next, CycleStatus::Implausible, None, 0.0, false);
+        let mut metrics = self.metrics(&finite, &next, CycleStatus::Implausible, None, 0.0, false);
+        if self.ran_calibration(msg) {
+            // a calibration cycle stays one (no repetition), with nothing fitted
+            metrics.calibration = Some(crate::protocol::CalibrationOutcome {
+                fit: None,
+                refused: Some(format!("implausible measurement: {why}")),
+            });
+        }
         Decision {
             accepted: AcceptedCycle {
                 msg: msg.clone(),
@@ -411,6 +437,7 @@ impl Station {
             self.learner.calibrate(fit, &self.config.law);
         }
         self.session.push(d.accepted, d.next);
+        self.rest_until = self.rest_after_last();
         self.learner.trim();
         self.alarms.apply(alarms);
     }

@@ -186,6 +186,10 @@ pub enum AuditAction {
     Calibrate,
     /// The pending calibration cycle skipped: the session starts loaded.
     SkipCalibration,
+    /// The rest between two sets ended early by a therapist.
+    GoOn,
+    /// A set added to the active session's prescription.
+    AddSet,
 }
 
 impl AuditAction {
@@ -579,6 +583,8 @@ mod tests {
             (AuditAction::Prescription, "prescription"),
             (AuditAction::Calibrate, "calibrate"),
             (AuditAction::SkipCalibration, "skip_calibration"),
+            (AuditAction::GoOn, "go_on"),
+            (AuditAction::AddSet, "add_set"),
         ] {
             assert_eq!(a.as_str(), name);
         }

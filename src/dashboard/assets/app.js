@@ -53,19 +53,23 @@ function plot(svg, spec) {
   add("text", { x: 58, y: 15, class: "title" }, spec.title);
   if (!xs.length) { add("text", { x: W / 2 - 40, y: H / 2 }, "no data yet"); return; }
   let [x0, x1] = [Math.min(...xs), Math.max(...xs)], [y0, y1] = [Math.min(...ys), Math.max(...ys)];
+  // spec.yFloor [lo, hi]: the axis spans at least this (a little noise is not full height);
+  // spec.yZero: the axis starts at 0 (figures that are never negative)
+  if (spec.yFloor) { y0 = Math.min(y0, spec.yFloor[0]); y1 = Math.max(y1, spec.yFloor[1]); }
+  if (spec.yZero) { y0 = Math.min(0, y0); }
   if (x0 === x1) { x0 -= 1; x1 += 1; }
   // room at both ends: a cycle's first and last samples (an end-of-cycle step in alpha or y)
   // are drawn inside the frame, not on its border
   const xpad = (x1 - x0) * 0.015; x0 -= xpad; x1 += xpad;
   if (y0 === y1) { y0 -= 1; y1 += 1; }
-  const pad = (y1 - y0) * 0.06; y0 -= pad; y1 += pad;
+  const pad = (y1 - y0) * 0.06; y0 -= spec.yZero && y0 === 0 ? 0 : pad; y1 += pad;
   // the legend (labelled series and lines) gets a band of its own between the title and the
   // plot frame, so it never covers data
   for (const h of spec.hlines || []) {
     const off = h.y > y1 ? "above" : h.y < y0 ? "below" : null;
     if (off && h.label) h.label = `${h.label} (${off} the scale)`;
   }
-  const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label));
+  const items = spec.series.filter((s) => s.label).concat((spec.hlines || []).filter((h) => h.label)).concat(spec.band && spec.band.label ? [{ label: spec.band.label, color: spec.band.color }] : []);
   const itemWidth = (it) => 30 + 6.2 * it.label.length;
   const place = [];
   let row = 0, cx = 58;
@@ -100,6 +104,14 @@ function plot(svg, spec) {
   for (const s of spec.series) {
     const pts = s.x.map((x, i) => (Number.isFinite(x) && Number.isFinite(s.y[i]) ? `${X(x).toFixed(1)},${Y(s.y[i]).toFixed(1)}` : null)).filter(Boolean);
     add("polyline", { points: pts.join(" "), fill: "none", stroke: s.color, "stroke-width": s.width || 1.5, "stroke-opacity": s.opacity === undefined ? 1 : s.opacity, "stroke-dasharray": s.dash || "none" });
+    // a lone point (one session, a first cycle) is drawn as a dot, not lost
+    if (pts.length === 1 && s.color !== "none") { const [px, py] = pts[0].split(","); add("circle", { cx: px, cy: py, r: 3.5, fill: s.color, class: "point" }); }
+  }
+  // spec.band {lo, hi, color, label}: a shaded band (the moment criterion)
+  if (spec.band && spec.band.hi > y0 && spec.band.lo < y1) {
+    const top = Y(Math.min(spec.band.hi, y1)), bottom = Y(Math.max(spec.band.lo, y0));
+    const r = add("rect", { x: m.l, y: top, width: W - m.l - m.r, height: Math.max(0, bottom - top), fill: spec.band.color, "fill-opacity": 0.12, class: "band" });
+    svg.insertBefore(r, g.nextSibling);
   }
   // legend: in its band above the frame
   items.forEach((it, i) => {
@@ -111,21 +123,78 @@ function plot(svg, spec) {
 
 // ---- overview ---------------------------------------------------------------------------
 
-// A row takes the colour of its alarm signal (the highest unacknowledged priority: IEC
-// 60601-1-8 red, yellow, cyan); acknowledged alarms alone leave it grey.
+// A card takes the colour of its alarm signal (the highest unacknowledged priority: IEC
+// 60601-1-8 red, yellow, cyan) while an alarm's condition is present; alarms whose condition
+// ended (shown until acknowledged) leave it in a muted "past" style, acknowledged ones grey.
 function alarmClass(status) {
-  if (status.alarm_signal) return "alarm-" + status.alarm_signal;
+  const open = status.alarms.filter((a) => !a.acknowledged_by);
+  const live = open.filter((a) => a.active);
+  if (live.length) return "alarm-" + live[0].priority;
+  if (open.length) return "alarm-past";
   return status.alarms.length ? "alarm-acknowledged" : "";
 }
 
+// A therapist's words for the states and the alarms (the codes stay in the API and on hover).
+const STATE_WORDS = { learning: "adapting", converged: "stable", paused: "paused", halted: "halted", idle: "free" };
+const ALARM_WORDS = {
+  moment_above_threshold: "knee moment above its limit",
+  theta_out_of_range: "knee angle outside its safe range",
+  implausible_jump: "a reading jumped more than a leg can",
+  implausible_measurement: "a sensor reading that cannot be right",
+  input_deviation: "the robot ran another trajectory than the one sent",
+  robot_offline: "the robot is not connected",
+  overrides_dropped: "the therapist's settings no longer apply (configuration changed)",
+  trajectory_reissued: "the planned movement was adjusted to new limits",
+  law_failed: "the learning step failed", law_panicked: "the learning step crashed",
+  law_deadline: "the learning step took too long",
+  unsafe_trajectory: "the learning step proposed an unsafe movement",
+  no_safe_trajectory: "no safe movement can be sent",
+  station_busy: "a second robot controller announced itself",
+  learning_backed_off: "the moment grew after a step: learning went back to the best movement",
+  repeated_aborts: "the patient broke off several repetitions in a row",
+  calibration_unusable: "the calibration gave no usable result",
+};
+function ago(at) {
+  const s = Math.max(0, Date.now() / 1000 - at);
+  if (s < 60) return `${Math.round(s)} s ago`;
+  if (s < 3600) return `${Math.round(s / 60)} min ago`;
+  return `${Math.round(s / 3600)} h ago`;
+}
+// "max |M| 14.20 Nm exceeds the alarm threshold 5.00 Nm" -> the figures in plain words
+function alarmDetail(a) {
+  const m = /max \|M\| ([\d.]+) Nm exceeds the alarm threshold ([\d.]+) Nm/.exec(a.message);
+  if (m) return `knee moment ${Number(m[1]).toFixed(1)} Nm, above its ${Number(m[2]).toFixed(0)} Nm limit`;
+  return ALARM_WORDS[a.code] || a.code;
+}
 function alarmText(a) {
-  return `${a.priority}: ${a.code}` + (a.acknowledged_by ? " (acknowledged)" : "") + (a.active ? "" : " (ended)");
+  return alarmDetail(a) + (a.active ? "" : " (over)") + (a.acknowledged_by ? ` · seen by ${a.acknowledged_by}` : "") + ` · ${ago(a.raised_at)}`;
+}
+
+// Why a card needs a therapist, in words, and how urgently (0 first): halted with a present
+// alarm, unacknowledged alarms, the prescription complete, running, free.
+function need(s) {
+  const open = s.alarms.filter((a) => !a.acknowledged_by);
+  if (s.state === "halted") {
+    const live = s.alarms.find((a) => a.active && a.priority === "high") || s.alarms.find((a) => a.active);
+    return { rank: live ? 0 : 1, reason: live ? `Halted: ${alarmDetail(live)} · ${ago(live.raised_at)}` : "Halted: Resume when the patient is ready" };
+  }
+  if (open.length) return { rank: 1, reason: `${open.length === 1 ? "Alarm" : open.length + " alarms"}: ${alarmDetail(open[0])} · ${ago(open[0].raised_at)}` };
+  if (s.hold && s.hold.reason === "complete") return { rank: 2, reason: "Prescription complete: end the session or add a set" };
+  if (s.hold && s.hold.reason === "rest") return { rank: 3, reason: `Rest between sets: ${restLeft(s.hold.until)} left` };
+  if (s.state === "idle") return { rank: 4, reason: "" };
+  return { rank: 3, reason: "" };
+}
+function restLeft(until) {
+  const left = Math.max(0, Math.ceil(until - Date.now() / 1000));
+  return `${Math.floor(left / 60)}:${String(left % 60).padStart(2, "0")}`;
 }
 
 function progressText(s) {
   if (!s.patient) return "idle: no session";
   const p = s.progress;
   if (!p) return `cycle ${s.cycle}`;
+  if (s.hold && s.hold.reason === "complete") return `prescription complete: ${p.sets} of ${p.sets} sets`;
+  if (s.hold && s.hold.reason === "rest") return `rest: ${restLeft(s.hold.until)} left · then set ${p.set} of ${p.sets}`;
   if (p.done) return `done: ${p.sets} of ${p.sets} sets`;
   return `set ${p.set} of ${p.sets} · repetition ${p.repetition} of ${p.repetitions}`;
 }
@@ -134,7 +203,7 @@ function progressText(s) {
 // finished cycle (faded); the finished cycle alone between cycles.
 function trace(svg, d) {
   const span = { x: [0, (d.samples - 1) * d.ts], y: [null, null], color: "none" };
-  const hlines = [{ y: 0, color: COLORS.ref, dash: "4 3" }, { y: d.moment_alarm, color: "#a4161a", edge: true }, { y: -d.moment_alarm, color: "#a4161a", edge: true }];
+  const hlines = [{ y: d.moment_alarm, color: "#a4161a", edge: true, label: `alarm ±${d.moment_alarm} Nm` }, { y: -d.moment_alarm, color: "#a4161a", edge: true }];
   if (!d.live && !(d.m && d.m.length)) { plot(svg, { title: "M: no cycle yet", xlabel: "t [s]", ylabel: "M [Nm]", series: [] }); return; }
   const series = [span];
   if (d.m && d.m.length) series.push({ x: d.m.map((_, k) => k * d.ts), y: d.m, color: COLORS.m, width: d.live ? 1 : 2, opacity: d.live ? 0.3 : 1 });
@@ -143,8 +212,11 @@ function trace(svg, d) {
     series.push({ x: d.live.m.map((_, k) => k * d.ts), y: d.live.m, color: COLORS.m, width: 2 });
     title = `M, cycle ${d.live.cycle} (running)`;
   } else if (d.m && d.m.length) title = `M, cycle ${d.m_cycle}` + (d.m_aborted ? " (aborted)" : "");
-  plot(svg, { title, xlabel: "t [s]", ylabel: "M [Nm]", series, hlines });
+  plot(svg, { title, xlabel: "t [s]", ylabel: "M [Nm]", series, hlines, yFloor: [-2, 2], band: MOMENT_BAND });
 }
+
+// The moment criterion (|M| < 1 Nm), drawn as a band on every plot of M.
+const MOMENT_BAND = { lo: -1, hi: 1, color: "#2a9d8f", label: "criterion ±1 Nm" };
 
 // One card per station: patient, session progress, the M trace of the running cycle, state
 // and alarms in colour (a halt as visible as a high alarm), and the controls. A card is built
@@ -153,12 +225,29 @@ function trace(svg, d) {
 // element a person may be pressing (a click counts only when press and release land on the
 // same element, and the cards update dozens of times a second; issue #30).
 function overviewCard(station) {
-  const p = { station, controls: [] };
+  const p = { station, controls: [], actions: [] };
   p.card = el("div", { id: "card-" + station, class: "card" });
   const head = p.card.appendChild(el("div", { class: "card-head" }));
   head.appendChild(el("a", { href: "/stations/" + encodeURIComponent(station), class: "station" }, station));
   p.state = head.appendChild(el("span", { class: "state badge" }));
   p.robot = head.appendChild(el("span", { class: "robot badge" }));
+  // why the station needs a therapist, in words
+  p.reason = p.card.appendChild(el("p", { class: "reason", role: "status" }));
+  // Halt first, in view at the top of the card; then what a therapist does next
+  if (me && me.role !== "viewer") {
+    for (const spec of CARD_CONTROLS) {
+      const b = p.card.appendChild(el("button", { type: "button", class: spec.class, "data-station": station }, spec.label({ state: "" })));
+      p.controls.push(cardControl(p, b, spec));
+    }
+    // what became of the last press, at once (role status: read out by screen readers)
+    p.pressStatus = p.card.appendChild(el("p", { class: "press-status", role: "status", "aria-live": "assertive" }));
+    const row = p.card.appendChild(el("div", { class: "card-actions" }));
+    for (const a of CARD_ACTIONS) {
+      const b = row.appendChild(el("button", { type: "button", class: "card-action " + a.class, hidden: "" }, a.label));
+      b.addEventListener("click", () => a.run(p, b));
+      p.actions.push({ spec: a, button: b });
+    }
+  }
   // the patient's link and the idle text: one shows, the other is hidden and empty
   p.patient = p.card.appendChild(el("div", { class: "patient" }));
   p.patientLink = p.patient.appendChild(el("a", { href: "/patients" }));
@@ -174,16 +263,36 @@ function overviewCard(station) {
   figures.appendChild(el("span", {}, " Nm"));
   p.svg = p.card.appendChild(document.createElementNS(SVG, "svg"));
   p.svg.setAttribute("class", "plot trace");
-  p.alarms = p.card.appendChild(el("div", { class: "alarms" }));
-  if (me && me.role !== "viewer") {
-    for (const spec of CARD_CONTROLS) {
-      const b = p.card.appendChild(el("button", { type: "button", class: spec.class, "data-station": station }, spec.label({ state: "" })));
-      p.controls.push(cardControl(p, b, spec));
-    }
-    // what became of the last press, at once (role status: read out by screen readers)
-    p.pressStatus = p.card.appendChild(el("p", { class: "press-status", role: "status", "aria-live": "assertive" }));
-  }
+  p.alarms = p.card.appendChild(el("ul", { class: "alarms" }));
   return p;
+}
+
+// What a therapist does next from a card (acts on click: none of these is an emergency).
+// `shown(s)` says when the button is offered.
+const CARD_ACTIONS = [
+  { action: "resume", class: "resume", label: "Resume", shown: (s) => s.state === "halted" || s.state === "paused",
+    run: (p) => cardCommand(p, { action: "resume" }, "Resumed") },
+  { action: "acknowledge", class: "acknowledge", label: "Acknowledge alarms", shown: (s) => s.alarms.some((a) => !a.acknowledged_by),
+    run: async (p) => {
+      for (const a of p.data.status.alarms.filter((x) => !x.acknowledged_by)) await cardCommand(p, { action: "acknowledge", alarm: a.id }, "Acknowledged");
+    } },
+  { action: "go_on", class: "go-on", label: "Go on now", shown: (s) => !!(s.hold && s.hold.reason === "rest"),
+    run: (p) => cardCommand(p, { action: "go_on" }, "The rest is over") },
+  { action: "add_set", class: "add-set", label: "Add a set", shown: (s) => !!(s.hold && s.hold.reason === "complete"),
+    run: (p) => cardCommand(p, { action: "add_set" }, "A set was added") },
+  { action: "end", class: "end-session", label: "End session", shown: (s) => !!(s.hold && s.hold.reason === "complete"),
+    run: async (p) => {
+      if (!confirm(`End the session on station ${p.station}? The station becomes free.`)) return;
+      try { await api("POST", `/api/stations/${encodeURIComponent(p.station)}/session/end`); say(p, "delivered", "Session ended"); }
+      catch (e) { say(p, "refused", `End session refused: ${e.message}`); }
+    } },
+];
+function say(p, kind, text) { setClass(p.pressStatus, "press-status " + kind); setText(p.pressStatus, text); }
+async function cardCommand(p, body, done) {
+  try {
+    await api("POST", `/api/stations/${encodeURIComponent(p.station)}/control`, body);
+    say(p, "delivered", done);
+  } catch (e) { say(p, "refused", `${body.action} refused: ${e.message}`); }
 }
 
 // Writes only what changed: the same text is not set again (no node churn under a pointer).
@@ -193,10 +302,13 @@ function setClass(e, cls) { if (e.getAttribute("class") !== cls) e.setAttribute(
 function updateCard(p, d) {
   const s = d.status, last = s.last || {};
   p.data = d;
-  setClass(p.card, "card " + alarmClass(s) + (s.state === "halted" ? " halted" : ""));
-  setText(p.state, s.state); setClass(p.state, "state badge " + s.state);
+  p.need = need(s);
+  setClass(p.card, "card " + alarmClass(s) + (s.state === "halted" ? " halted" : "") + (s.hold ? " hold-" + s.hold.reason : ""));
+  setText(p.state, STATE_WORDS[s.state] || s.state); setClass(p.state, "state badge " + s.state);
+  if (p.state.title !== s.state) p.state.title = s.state;
   const online = s.robot_online ? "online" : "offline";
   setText(p.robot, online); setClass(p.robot, "robot badge " + online);
+  setText(p.reason, p.need.reason);
   p.patientLink.hidden = !s.patient;
   setText(p.patientLink, s.patient || "");
   const href = s.patient ? "/patients/" + encodeURIComponent(s.patient) : "/patients";
@@ -207,8 +319,16 @@ function updateCard(p, d) {
   setText(p.law, String(s.law));
   setText(p.maxM, fmt(last.max_abs_m, 2));
   trace(p.svg, d); // redrawn inside the same <svg> (nothing on it is pressable)
-  setText(p.alarms, s.alarms.map(alarmText).join("; ") || "no alarms");
+  // one item per alarm, present ones first; an alarm that is over reads as past
+  const items = s.alarms.map((a) => ({ cls: `${a.priority} ${a.active ? "present" : "past"}${a.acknowledged_by ? " acknowledged" : ""}`, text: alarmText(a), title: `${a.code}: ${a.message}` }));
+  if (!items.length) items.push({ cls: "none", text: "no alarms", title: "" });
+  while (p.alarms.children.length > items.length) p.alarms.lastChild.remove();
+  items.forEach((it, i) => {
+    const li = p.alarms.children[i] || p.alarms.appendChild(el("li"));
+    setClass(li, it.cls); setText(li, it.text); if (li.title !== it.title) li.title = it.title;
+  });
   for (const c of p.controls) c.update(s);
+  for (const a of p.actions) a.button.hidden = !a.spec.shown(s);
 }
 
 // The controls on a card. Each acts on the press (not on the release) and is delivered until
@@ -326,12 +446,21 @@ function cardControl(p, button, spec) {
 async function overviewPage() {
   const cards = document.getElementById("cards");
   const shown = new Map(); // station -> its card's parts
+  // the cards in order of need (ties by station id); a card is moved only when the order
+  // changes, not on every update
+  const order = () => {
+    const sorted = [...shown.values()].sort((a, b) => a.need.rank - b.need.rank || (a.station < b.station ? -1 : 1));
+    sorted.forEach((p, i) => { if (cards.children[i] !== p.card) cards.insertBefore(p.card, cards.children[i] || null); });
+  };
   const put = (d) => {
     const id = d.status.station;
     let p = shown.get(id);
     if (!p) { p = overviewCard(id); shown.set(id, p); cards.appendChild(p.card); }
     updateCard(p, d);
+    order();
   };
+  // the rest countdowns and the "ago" times tick without a new status
+  setInterval(() => { for (const p of shown.values()) if (p.data) { setText(p.reason, need(p.data.status).reason); setText(p.progress, progressText(p.data.status)); } }, 1000);
   (await api("GET", "/api/overview")).forEach(put);
   const es = new EventSource("/api/overview/events");
   es.addEventListener("card", (e) => put(JSON.parse(e.data)));
@@ -348,17 +477,29 @@ function cyclePlot(svgId, title, ylabel, recent, key, ts, extra) {
     opacity: i === n - 1 ? 1 : 0.12 + (0.45 * (i + 1)) / n, width: i === n - 1 ? 2 : 1,
     label: i === n - 1 ? `cycle ${c.cycle}${c.aborted ? ` (aborted after ${c[key].length} samples)` : ""}` : (i === 0 && n > 1 ? `cycles ${recent[0].cycle}–${recent[n - 2].cycle}` : undefined),
   }));
-  plot(document.getElementById(svgId), { title, xlabel: "time [s]", ylabel, series: (extra.series || []).concat(series), hlines: extra.hlines || [] });
+  plot(document.getElementById(svgId), { title, xlabel: "time [s]", ylabel, series: (extra.series || []).concat(series), hlines: extra.hlines || [], yFloor: extra.yFloor, band: extra.band });
 }
 
 function renderStation(d) {
   const s = d.status, snap = d.snapshot, ts = snap.ts;
   const state = document.getElementById("state");
-  state.textContent = s.state; state.className = "badge " + s.state;
+  state.textContent = STATE_WORDS[s.state] || s.state; state.className = "badge " + s.state; state.title = s.state;
+  // next to Halt: the state in words and why, Resume only when it can act
+  const barState = document.getElementById("bar-state");
+  if (barState) { barState.textContent = need(s).reason || `State: ${STATE_WORDS[s.state] || s.state}`; barState.className = "bar-state " + s.state; }
+  const resume = document.getElementById("btn-resume");
+  if (resume) resume.disabled = !(s.state === "halted" || s.state === "paused");
+  const halt = document.getElementById("btn-halt");
+  if (halt) halt.disabled = s.state === "halted" || s.state === "idle";
+  const goOn = document.getElementById("btn-go-on");
+  if (goOn) goOn.hidden = !(s.hold && s.hold.reason === "rest");
+  const addSet = document.getElementById("btn-add-set");
+  if (addSet) addSet.hidden = !(s.hold && s.hold.reason === "complete");
   const robot = document.getElementById("robot");
   robot.textContent = "robot " + (s.robot_online ? "online" : "offline") + (s.robot ? ` (${s.robot})` : ""); robot.className = "badge " + (s.robot_online ? "online" : "offline");
   document.getElementById("summary").textContent =
-    (s.patient ? `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` : "Idle: no session; start one from a patient's page") + (d.trajectory.halt ? " · next trajectory: HALT" : "");
+    (s.patient ? `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` : "Idle: no session; start one from a patient's page") +
+    (s.patient && s.progress ? ` · ${progressText(s)}` : "") + (d.trajectory.halt ? " · next trajectory: HALT" : "");
   const alarms = document.getElementById("alarms"); alarms.replaceChildren();
   s.alarms.forEach((a) => {
     const li = el("li", { id: "alarm-" + a.id, class: `${a.priority} ${a.acknowledged_by ? "acknowledged" : "unacknowledged"} ${a.active ? "present" : "ended"}` });
@@ -375,8 +516,9 @@ function renderStation(d) {
   cyclePlot("plot-m", "Knee adduction moment M", "M [Nm]", recent, "m", ts, {
     hlines: [{ y: snap.moment_alarm, color: "#a4161a", edge: true, label: `alarm ±${snap.moment_alarm} Nm` }, { y: -snap.moment_alarm, color: "#a4161a", edge: true }],
     series: [{ x: tRef, y: snap.reference_m, color: COLORS.ref, dash: "4 3", label: "reference" }],
+    yFloor: [-2, 2], band: MOMENT_BAND,
   });
-  cyclePlot("plot-theta", "Knee flexion Θ", "Θ [deg]", recent, "theta", ts, {
+  cyclePlot("plot-theta", "Knee angle Θ (Θ = −flexion: 20° flexion is −20°)", "Θ [deg]", recent, "theta", ts, {
     series: [{ x: tRef, y: snap.reference_theta, color: COLORS.ref, dash: "4 3", label: "reference" }],
   });
   const next = d.trajectory;
@@ -390,9 +532,9 @@ function renderStation(d) {
     series: nextSeries("y"),
   });
   const cyc = snap.metrics.map((mm) => mm.cycle);
-  plot(document.getElementById("plot-rmse-m"), { title: "Convergence: RMSE of M per cycle", xlabel: "cycle", ylabel: "RMSE M [Nm]",
+  plot(document.getElementById("plot-rmse-m"), { title: "Convergence: RMSE of M per cycle", xlabel: "cycle", ylabel: "RMSE M [Nm]", yZero: true, integerX: true,
     series: [{ x: cyc, y: snap.metrics.map((mm) => mm.rmse_m), color: COLORS.m, width: 2, label: "RMSE M" }] });
-  plot(document.getElementById("plot-rmse-theta"), { title: "Convergence: RMSE of Θ per cycle", xlabel: "cycle", ylabel: "RMSE Θ [deg]",
+  plot(document.getElementById("plot-rmse-theta"), { title: "Convergence: RMSE of Θ per cycle", xlabel: "cycle", ylabel: "RMSE Θ [deg]", yZero: true, integerX: true,
     series: [{ x: cyc, y: snap.metrics.map((mm) => mm.rmse_theta), color: COLORS.theta, width: 2, label: "RMSE Θ" }] });
 
   const D = snap.device;
@@ -602,9 +744,9 @@ function renderPatient(p) {
     series.push({ x: xs, y: x.max_abs_m_nm, color: i % 2 ? COLORS.theta : COLORS.m, width: 2, label: `session ${x.id}` + (x.carried_from === null ? "" : " (warm start)") });
     offset += x.max_abs_m_nm.length;
   });
-  plot(document.getElementById("plot-progress"), { title: "max |M| per cycle across sessions", xlabel: "cycle (all sessions)", ylabel: "max |M| [Nm]", series, hlines: [{ y: 1, color: COLORS.ref, label: "criterion 1 Nm" }] });
+  plot(document.getElementById("plot-progress"), { title: "max |M| per cycle across sessions", xlabel: "cycle (all sessions)", ylabel: "max |M| [Nm]", series, yZero: true, hlines: [{ y: 1, color: COLORS.ref, label: "criterion 1 Nm" }] });
   const n = p.sessions.map((_, i) => i + 1);
-  plot(document.getElementById("plot-sessions"), { title: "per session", xlabel: "session", integerX: true, ylabel: "max |M| [Nm] / cycles", series: [
+  plot(document.getElementById("plot-sessions"), { title: "per session", xlabel: "session", integerX: true, yZero: true, ylabel: "max |M| [Nm] / cycles", series: [
     { x: n, y: p.sessions.map((x) => x.first_max_abs_m_nm), color: COLORS.m, width: 2, label: "first-cycle max |M|" },
     { x: n, y: p.sessions.map((x) => x.last_max_abs_m_nm), color: COLORS.theta, width: 2, label: "last-cycle max |M|" },
     { x: n, y: p.sessions.map((x) => x.cycle_meeting_criterion), color: COLORS.limit, dash: "6 4", label: "cycles to < 1 Nm" },
