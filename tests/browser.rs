@@ -1510,3 +1510,107 @@ async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
     drop(driver);
     run.stop().await;
 }
+
+/// The value of the input `id`.
+async fn value(c: &Client, id: &str) -> String {
+    c.execute(
+        "return document.getElementById(arguments[0]).value;",
+        vec![json!(id)],
+    )
+    .await
+    .unwrap()
+    .as_str()
+    .unwrap()
+    .to_string()
+}
+
+/// Forms that help (issue #26): a name, or a name with a birth year, is refused as a
+/// pseudonym with the rule in words; an emptied field and a negative count are named and
+/// nothing is saved; a value the service refuses keeps what was typed. Screenshots
+/// `forms-*.png` at 1400x900 and 1024x768.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_forms_say_what_is_wrong_and_keep_what_was_typed() {
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "tom", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| {
+        let mut c = config(dir.path(), port, &["s1"]);
+        c.stations[0].patient = None;
+        c
+    })
+    .await;
+    let base = run.base.clone();
+    let driver = start_driver();
+    let c = browser(&driver, &dir.path().join("chromium-profile")).await;
+    c.set_window_size(1400, 900).await.unwrap();
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    set_field(&c, "name", "tom").await;
+    set_field(&c, "password", PASSWORD).await;
+    click(&c, "login").await;
+    c.goto(&format!("{base}/patients")).await.unwrap();
+    for name in ["Anna Schmidt", "Anna-Schmidt-1950"] {
+        set_field(&c, "new-pseudonym", name).await;
+        click(&c, "btn-add-patient").await;
+        let m = wait_text(&c, "#patient-message", "refused", |t| t.contains(name)).await;
+        assert!(m.contains("one or two capital letters, a hyphen"), "{m}");
+        assert_eq!(
+            value(&c, "new-pseudonym").await,
+            name,
+            "what was typed stays"
+        );
+    }
+    screenshot(&c, "forms-1-pseudonym-refused").await;
+    set_field(&c, "new-pseudonym", "P-0042").await;
+    click(&c, "btn-add-patient").await;
+    wait_text(&c, "#patient-P-0042", "registered", |t| t.contains("20–70")).await;
+
+    c.set_window_size(1024, 768).await.unwrap();
+    c.goto(&format!("{base}/patients/P-0042")).await.unwrap();
+    wait_text(&c, "#start-station", "page loaded", |t| t.contains("s1")).await;
+    let saved = || async {
+        let tom = common::dashboard::log_in(&base, "tom", PASSWORD)
+            .await
+            .unwrap();
+        common::dashboard::get_json(&base, &tom, "/api/patients/P-0042").await["prescription"]
+            .clone()
+    };
+    let before = saved().await;
+    // an emptied field: named, nothing saved (never a silent 0)
+    set_field(&c, "rx-rest", "").await;
+    click(&c, "btn-rx").await;
+    wait_text(&c, "#patient-message", "empty field", |t| {
+        t.contains("rest between sets: enter a value")
+    })
+    .await;
+    assert_eq!(saved().await, before);
+    // a negative count: named in words
+    set_field(&c, "rx-rest", "45").await;
+    set_field(&c, "rx-reps", "-3").await;
+    click(&c, "btn-rx").await;
+    wait_text(&c, "#patient-message", "negative count", |t| {
+        t.contains("repetitions: a whole number from 1, not -3")
+    })
+    .await;
+    assert_eq!(value(&c, "rx-reps").await, "-3");
+    assert_eq!(saved().await, before);
+    screenshot(&c, "forms-2-field-named-1024x768").await;
+    // refused by the service: the form keeps what was typed
+    set_field(&c, "rx-reps", "12").await;
+    set_field(&c, "rx-moment", "1000").await;
+    click(&c, "btn-rx").await;
+    let m = wait_text(&c, "#patient-message", "refused", |t| {
+        t.starts_with("not saved")
+    })
+    .await;
+    assert!(
+        m.contains("moment_alarm") && m.contains("keeps what you typed"),
+        "{m}"
+    );
+    assert_eq!(value(&c, "rx-moment").await, "1000");
+    assert_eq!(value(&c, "rx-reps").await, "12");
+    assert_eq!(saved().await, before);
+    screenshot(&c, "forms-3-refused-keeps-input").await;
+
+    c.close().await.unwrap();
+    drop(driver);
+    run.stop().await;
+}

@@ -74,14 +74,15 @@ async fn the_demo_says_what_to_do_and_its_robots_survive_a_halt() {
         |port| config_file(&path, port, &["s1", "s2"]),
     );
     // what to open, which account, that the password is shown once, how to stop
-    let open = line_with(&served, "Open http://");
+    let open = line_with(&served, "dashboard on http://");
     let base = open
-        .trim_start_matches("Open ")
+        .trim_start_matches("dashboard on ")
         .split_whitespace()
         .next()
         .unwrap()
         .trim_end_matches('/')
         .to_string();
+    assert!(open.contains("open it in a browser"), "{open}");
     let account = line_with(&served, "demo account: user demo, password ");
     let password = account
         .split("password ")
@@ -127,6 +128,33 @@ async fn the_demo_says_what_to_do_and_its_robots_survive_a_halt() {
             .iter()
             .any(|l| l.contains("s1") && l.contains("halted")),
         "the halt is shown: {lines:#?}"
+    );
+    // off a terminal (issue #26): no colour codes in the output nor in the log, the address
+    // once, no "0 alarms" next to a signal, and one line on stopping
+    let mut served = served;
+    served.signal("INT");
+    assert!(served.wait_exit(Duration::from_secs(20)).is_some());
+    let lines = served.output();
+    assert!(lines.iter().all(|l| !l.contains('\u{1b}')), "{lines:#?}");
+    let log: String = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "log"))
+        .map(|e| std::fs::read_to_string(e.path()).unwrap_or_default())
+        .collect();
+    assert!(!log.is_empty() && !log.contains('\u{1b}'), "{log}");
+    let urls = lines.iter().filter(|l| l.contains("http://")).count();
+    assert_eq!(urls, 1, "{lines:#?}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| !(l.contains("alarms: 0 present, 0") && l.contains("signal"))),
+        "{lines:#?}"
+    );
+    assert_eq!(
+        lines.last().map(String::as_str),
+        Some("stopped; nothing acknowledged is lost"),
+        "{lines:#?}"
     );
 }
 

@@ -7,37 +7,57 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rehab_ilc::protocol::StatusMsg;
+use rehab_ilc::protocol::{wire_name, LearningState, SessionHold, StatusMsg};
 
 /// How often a station's line is printed at most, off a terminal, while nothing changes but
 /// the cycle.
 pub const QUIET_PERIOD: Duration = Duration::from_secs(10);
 
-/// One station's summary: state, cycle, last max |M|, robot, alarms.
+/// One station's summary: state (in the dashboard's words), cycle, last max |M|, robot,
+/// alarms (how many are present, how many await acknowledgement, and the signal they give).
 pub fn summary(s: &StatusMsg) -> String {
     let m = s
         .last
         .as_ref()
         .map_or("-".to_string(), |m| format!("{:.2} Nm", m.max_abs_m));
-    let alarms = s.alarms.iter().filter(|a| a.active).count();
-    let signal = s.alarm_signal.map_or(String::new(), |p| {
-        format!(
-            " ({})",
-            serde_json::to_string(&p)
-                .unwrap_or_default()
-                .trim_matches('"')
-        )
-    });
+    let present = s.alarms.iter().filter(|a| a.active).count();
+    let unacknowledged = s
+        .alarms
+        .iter()
+        .filter(|a| a.acknowledged_by.is_none())
+        .count();
+    let alarms = if s.alarms.is_empty() {
+        "no alarms".to_string()
+    } else {
+        let signal = s
+            .alarm_signal
+            .map_or(String::new(), |p| format!(", signal {}", wire_name(&p)));
+        format!("alarms: {present} present, {unacknowledged} to acknowledge{signal}")
+    };
+    let hold = match s.hold {
+        Some(SessionHold::Rest { .. }) => " (rest between sets)",
+        Some(SessionHold::Complete) => " (prescription complete)",
+        None => "",
+    };
     format!(
-        "{:>8}  {:<10} cycle {:>4}  max|M| {:>9}  robot {:<7}  alarms {alarms}{signal}",
+        "{:>8}  {:<9} cycle {:>4}  max|M| {:>9}  robot {:<7}  {alarms}{hold}",
         s.station,
-        serde_json::to_string(&s.state)
-            .unwrap_or_default()
-            .trim_matches('"'),
+        state_word(s.state),
         s.cycle,
         m,
         if s.robot_online { "online" } else { "offline" },
     )
+}
+
+/// A station's state as the dashboard says it.
+fn state_word(s: LearningState) -> &'static str {
+    match s {
+        LearningState::Learning => "adapting",
+        LearningState::Converged => "stable",
+        LearningState::Paused => "paused",
+        LearningState::Halted => "halted",
+        LearningState::Idle => "free",
+    }
 }
 
 /// The live summary of every station.

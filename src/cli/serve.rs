@@ -42,9 +42,11 @@ pub struct ServeArgs {
 fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rehab_ilc=info"));
+    // colour codes only for a person at a terminal, never into a log (journald, a file)
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }
 
@@ -130,7 +132,10 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             let addr = listener
                 .local_addr()
                 .map_or(config.dashboard.listen.clone(), |a| a.to_string());
-            println!("dashboard on http://{addr}/");
+            // the address once (the demo's welcome names it)
+            if !args.demo {
+                println!("dashboard on http://{addr}/");
+            }
             if args.demo {
                 demo_welcome(&config, &addr);
                 demo_patients(&config);
@@ -164,6 +169,8 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         }
         shutdown_signal().await;
         service.close().await;
+        // every cycle acknowledged to a robot was committed before its answer
+        println!("stopped; nothing acknowledged is lost");
         ExitCode::SUCCESS
     })
 }
@@ -179,7 +186,7 @@ fn in_use(message: &str) -> bool {
 /// `demo` (admin) with a random password and prints it, once.
 fn demo_welcome(config: &ServeConfig, addr: &str) {
     use rehab_ilc::storage::AccountStore;
-    println!("Open http://{addr}/ in a browser.");
+    println!("dashboard on http://{addr}/ (open it in a browser)");
     let Ok(mut store) = open_store(config) else {
         return;
     };

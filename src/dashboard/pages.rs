@@ -181,7 +181,7 @@ pub async fn patients_page(State(state): State<Dashboard>, headers: HeaderMap) -
         return Redirect::to("/login").into_response();
     };
     let form = if login.role.can_act() {
-        r#"<form id="patient-form"><h3>Register a patient</h3><label>Pseudonym (never a name, e.g. P-017) <input id="new-pseudonym" required></label><button type="submit" id="btn-add-patient">Register</button><p class="hint">The prescription starts at the paper's cycle (20-70 deg, 7 s); edit it on the patient's page.</p></form>"#
+        r#"<form id="patient-form"><h3>Register a patient</h3><label>Pseudonym: one or two capital letters, a hyphen and 1-8 digits, e.g. P-0042 (never a name or a birth date) <input id="new-pseudonym" required></label><button type="submit" id="btn-add-patient">Register</button><p class="hint">The prescription starts at the paper's cycle (20-70 deg, 7 s); edit it on the patient's page.</p></form>"#
     } else {
         ""
     };

@@ -2,7 +2,7 @@
 //! [`PatientStore`]: the dashboard and `rehab-ilc patient` both go through them.
 
 use super::control::{refused, ControlError};
-use super::{check_pseudonym, Prescription};
+use super::{check_new_pseudonym, Prescription};
 use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore};
 
 fn checked(rx: &Prescription) -> Result<String, ControlError> {
@@ -20,7 +20,7 @@ pub fn register_patient(
     rx: &Prescription,
     by: &str,
 ) -> Result<(), ControlError> {
-    check_pseudonym(pseudonym).map_err(|m| refused("pseudonym", m))?;
+    check_new_pseudonym(pseudonym).map_err(|m| refused("pseudonym", m))?;
     let text = checked(rx)?;
     if store.patient(pseudonym)?.is_some() {
         return Err(refused(

@@ -723,8 +723,14 @@ function renderPatient(p) {
   // a patient without sessions calibrates first unless the therapist unticks it
   const cal = document.getElementById("start-calibrate");
   if (cal && !cal.dataset.set) { cal.dataset.set = "1"; cal.checked = p.sessions.length === 0; }
-  RX_FIELDS.forEach(([id, get]) => { document.getElementById(id).value = get(p.prescription); });
-  document.getElementById("rx-law").value = p.prescription.law;
+  // the form shows the saved prescription, but a field the therapist changed (its value is
+  // not the one last shown) keeps what was typed
+  const show = (input, v) => {
+    if (input.dataset.shown === undefined || input.value === input.dataset.shown) input.value = v;
+    input.dataset.shown = String(v);
+  };
+  RX_FIELDS.forEach(([id, get]) => show(document.getElementById(id), get(p.prescription)));
+  show(document.getElementById("rx-law"), p.prescription.law);
   const body = document.querySelector("#sessions tbody"); body.replaceChildren();
   p.sessions.forEach((x) => {
     const tr = el("tr", { id: "session-" + x.id });
@@ -766,14 +772,35 @@ async function patientPage() {
     sel.replaceChildren(...idle.map((s) => el("option", { value: s.station }, s.station)));
     if (idle.some((s) => s.station === chosen)) sel.value = chosen;
   };
+  // the prescription form: an emptied field or a count that is not a whole number is named
+  // here and nothing is sent; a refusal keeps what was typed
+  const RX_LABELS = { "rx-least": "flexion from", "rx-most": "flexion to", "rx-duration": "cycle duration", "rx-sets": "sets",
+    "rx-reps": "repetitions", "rx-rest": "rest between sets", "rx-moment": "moment alarm" };
   document.getElementById("rx-form").addEventListener("submit", async (e) => {
     e.preventDefault();
-    const v = (i) => Number(document.getElementById(i).value);
+    document.querySelectorAll("#rx-form input").forEach((i) => i.classList.remove("invalid"));
+    const problems = [];
+    const v = (id, whole) => {
+      const input = document.getElementById(id), text = input.value.trim(), n = Number(text);
+      if (text === "") problems.push([input, `${RX_LABELS[id]}: enter a value`]);
+      else if (!Number.isFinite(n)) problems.push([input, `${RX_LABELS[id]}: ${text} is not a number`]);
+      else if (whole && !(Number.isInteger(n) && n >= 1)) problems.push([input, `${RX_LABELS[id]}: a whole number from 1, not ${text}`]);
+      return n;
+    };
+    const body = { flexion_deg: [v("rx-least"), v("rx-most")], duration_s: v("rx-duration"), sets: v("rx-sets", true),
+      repetitions: v("rx-reps", true), rest_s: v("rx-rest"), moment_alarm: v("rx-moment"), law: document.getElementById("rx-law").value };
+    if (problems.length) {
+      problems.forEach(([input]) => input.classList.add("invalid"));
+      problems[0][0].focus();
+      say(`not saved: ${problems.map((p) => p[1]).join("; ")}`, false);
+      return;
+    }
     try {
-      await api("PUT", `${path}/prescription`, { flexion_deg: [v("rx-least"), v("rx-most")], duration_s: v("rx-duration"), sets: v("rx-sets"),
-        repetitions: v("rx-reps"), rest_s: v("rx-rest"), moment_alarm: v("rx-moment"), law: document.getElementById("rx-law").value });
+      await api("PUT", `${path}/prescription`, body);
+      // what was saved is what the form shows now
+      document.querySelectorAll("#rx-form input, #rx-form select").forEach((i) => { i.dataset.shown = i.value; });
       say("prescription saved: it applies from the next session", true); load();
-    } catch (err) { say(`refused: ${err.message}`, false); load(); }
+    } catch (err) { say(`not saved: ${err.message} (the form keeps what you typed)`, false); }
   });
   const start = document.getElementById("start-form");
   if (start) start.addEventListener("submit", async (e) => {
