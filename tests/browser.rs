@@ -1505,6 +1505,46 @@ async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
     .await;
     screenshot(&c, "ward-4-go-on-and-add-set").await;
 
+    // the station page: Resume beside Halt, the audit trail in sentences, the technical
+    // figures behind a toggle; the robot's long id on hover only
+    c.goto(&format!("{base}/stations/s2")).await.unwrap();
+    let audit = wait_text(&c, "#audit tbody", "audit sentences", |t| {
+        t.contains("Halted by the system") && t.contains("Resumed by tom")
+    })
+    .await;
+    assert!(audit.contains("Alarm acknowledged by tom"), "{audit}");
+    assert!(
+        audit.contains("knee moment") || audit.contains("max |M|"),
+        "{audit}"
+    );
+    let bar: serde_json::Value = c
+        .execute(
+            "const h = document.getElementById('btn-halt').getBoundingClientRect(),                r = document.getElementById('btn-resume').getBoundingClientRect();              return { same_row: Math.abs(h.top - r.top) < 5, in_view: r.bottom <= window.innerHeight,                details_open: document.getElementById('details').open };",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        bar,
+        json!({"same_row": true, "in_view": true, "details_open": false})
+    );
+    screenshot(&c, "ward-5-station-page").await;
+    // the glossary says what the words mean
+    c.goto(&format!("{base}/glossary")).await.unwrap();
+    let words = wait_text(&c, "#glossary", "glossary", |t| {
+        t.contains("Reset learning")
+    })
+    .await;
+    for term in [
+        "adapting",
+        "stable",
+        "Pause, Halt, End session",
+        "Calibration",
+        "past",
+    ] {
+        assert!(words.contains(term), "{term}");
+    }
+
     z.close().await.unwrap();
     c.close().await.unwrap();
     drop(driver);

@@ -298,3 +298,59 @@ async fn an_unregistered_pseudonym_says_so_and_offers_to_register_it() {
     assert!(html.contains(r#"id="rx-form""#) && !html.contains("is not registered"));
     run.stop().await;
 }
+
+/// A clinic's own pseudonym form (`[dashboard.pseudonym]`, issue #26): registrations follow
+/// it, the refusal says it in words; a pattern that does not compile stops the configuration.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_clinic_configures_the_form_of_its_pseudonyms() {
+    let toml = r#"
+[dashboard.pseudonym]
+pattern = "^RH[0-9]{5}$"
+hint = "RH and five digits, e.g. RH00042"
+"#;
+    let parsed = rehab_ilc::app::ServeConfig::from_toml(toml).unwrap();
+    let broken = toml.replace("^RH[0-9]{5}$", "(");
+    let e = rehab_ilc::app::ServeConfig::from_toml(&broken).unwrap_err();
+    assert!(e.contains("pseudonym pattern"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    add_account(dir.path(), "anna", Role::Therapist, PASSWORD);
+    let run = Running::start(|port| {
+        let mut c = config(dir.path(), port, &["s1"]);
+        c.stations[0].patient = None;
+        c.dashboard.pseudonym = parsed.dashboard.pseudonym.clone();
+        c
+    })
+    .await;
+    let anna = log_in(&run.base, "anna", PASSWORD).await.unwrap();
+    let (s, v) = send(
+        Method::POST,
+        &run.base,
+        Some(&anna),
+        "/api/patients",
+        r#"{"pseudonym": "P-0042"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(
+        v["message"]
+            .as_str()
+            .unwrap()
+            .contains("RH and five digits"),
+        "{v}"
+    );
+    let (s, v) = send(
+        Method::POST,
+        &run.base,
+        Some(&anna),
+        "/api/patients",
+        r#"{"pseudonym": "RH00042"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let page = get_page(&run.base, &anna, "/patients").await;
+    assert!(
+        page.contains("RH and five digits"),
+        "the form says the rule"
+    );
+    run.stop().await;
+}

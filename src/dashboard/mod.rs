@@ -46,6 +46,10 @@ pub struct DashboardSettings {
     /// `http://10.0.0.11:8080`. Default: `http://<listen>` when `listen` names an address
     /// and port (not `0.0.0.0` or port 0).
     pub advertise: Option<String>,
+    /// The form of the pseudonyms registered from the dashboard (`[dashboard.pseudonym]`
+    /// `pattern`, a regular expression, and `hint`, the same in words; default one or two
+    /// capital letters, a hyphen and one to eight digits, `station::PseudonymRule`).
+    pub pseudonym: crate::station::PseudonymRule,
 }
 
 impl Default for DashboardSettings {
@@ -56,6 +60,7 @@ impl Default for DashboardSettings {
             secure_cookie: false,
             trust_forwarded_for: false,
             advertise: None,
+            pseudonym: crate::station::PseudonymRule::default(),
         }
     }
 }
@@ -95,6 +100,8 @@ pub struct Dashboard {
     secure_cookie: bool,
     trust_forwarded_for: bool,
     peers: Option<forward::Peers>,
+    /// The form of new pseudonyms.
+    pseudonym: Arc<crate::station::PseudonymRule>,
 }
 
 impl Dashboard {
@@ -131,6 +138,7 @@ impl Dashboard {
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
             peers: None,
+            pseudonym: Arc::new(settings.pseudonym.clone()),
         }
     }
 
@@ -154,6 +162,7 @@ impl Dashboard {
             .route("/stations/{id}", get(pages::station_page))
             .route("/admin", get(pages::admin_page))
             .route("/patients", get(pages::patients_page))
+            .route("/glossary", get(pages::glossary_page))
             .route("/patients/{pseudonym}", get(pages::patient_page))
             .route("/assets/app.js", get(pages::app_js))
             .route("/assets/style.css", get(pages::style_css))

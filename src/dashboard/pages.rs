@@ -41,7 +41,7 @@ pub fn escape(s: &str) -> String {
 fn page(title: &str, body_attrs: &str, user: Option<(&str, Role)>, main: &str) -> Html<String> {
     let who = match user {
         Some((name, role)) => format!(
-            r#"<nav><a href="/">Stations</a><a href="/patients" id="nav-patients">Patients</a>{admin}<span class="who">{name} ({role})</span><button id="logout" type="button">Log out</button></nav>"#,
+            r#"<nav><a href="/">Stations</a><a href="/patients" id="nav-patients">Patients</a><a href="/glossary" id="nav-glossary">Glossary</a>{admin}<span class="who">{name} ({role})</span><button id="logout" type="button">Log out</button></nav>"#,
             admin = if role == Role::Admin {
                 r#"<a href="/admin">Accounts</a>"#
             } else {
@@ -164,11 +164,11 @@ pub async fn station_page(
 {halt}
 <p id="summary"></p><ul id="alarms" class="alarms"></ul>
 {calibration}
-<div class="plots"><svg id="plot-m" class="plot"></svg><svg id="plot-theta" class="plot"></svg><svg id="plot-alpha" class="plot"></svg><svg id="plot-y" class="plot"></svg><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div>
+<div class="plots"><svg id="plot-m" class="plot"></svg><svg id="plot-theta" class="plot"></svg><svg id="plot-alpha" class="plot"></svg><svg id="plot-y" class="plot"></svg></div>
 <section><h3>Limits in force</h3><table id="limits" class="grid"></table></section>
-<section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section>
+<details id="details"><summary>Technical details: convergence (RMSE per cycle) and law diagnostics (lambda, step status, solve time)</summary><div class="plots"><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div><section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section></details>
 {controls}
-<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Action</th><th>Change (field: old -> new)</th></tr></thead><tbody></tbody></table>
+<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>What happened</th><th>Action (technical)</th></tr></thead><tbody></tbody></table>
 <p><a href="/api/stations/{id}/audit.csv" id="audit-csv">Audit trail (CSV)</a> · <a href="/api/stations/{id}/export.csv" id="export-csv">Session cycles (CSV)</a> · <a href="/api/stations/{id}/export.json" id="export-json">Session cycles (JSON)</a></p></section>"#
         ),
     )
@@ -180,10 +180,14 @@ pub async fn patients_page(State(state): State<Dashboard>, headers: HeaderMap) -
     let Ok(Some(login)) = login_of(&state, &headers).await else {
         return Redirect::to("/login").into_response();
     };
+    // the clinic's pseudonym rule in words (`[dashboard.pseudonym]`)
+    let hint = escape(state.pseudonym.hint());
     let form = if login.role.can_act() {
-        r#"<form id="patient-form"><h3>Register a patient</h3><label>Pseudonym: one or two capital letters, a hyphen and 1-8 digits, e.g. P-0042 (never a name or a birth date) <input id="new-pseudonym" required></label><button type="submit" id="btn-add-patient">Register</button><p class="hint">The prescription starts at the paper's cycle (20-70 deg, 7 s); edit it on the patient's page.</p></form>"#
+        format!(
+            r#"<form id="patient-form"><h3>Register a patient</h3><label>Pseudonym: {hint} (never a name or a birth date) <input id="new-pseudonym" required></label><button type="submit" id="btn-add-patient">Register</button><p class="hint">The prescription starts at the paper's cycle (20-70 deg, 7 s); edit it on the patient's page.</p></form>"#
+        )
     } else {
-        ""
+        String::new()
     };
     page(
         "Patients",
@@ -314,3 +318,34 @@ pub async fn admin_page(State(state): State<Dashboard>, headers: HeaderMap) -> R
     )
     .into_response()
 }
+
+/// `GET /glossary`: the words of the dashboard, for a therapist (states, the controls and what
+/// each keeps or discards, alarms, calibration, sets).
+pub async fn glossary_page(State(state): State<Dashboard>, headers: HeaderMap) -> Response {
+    let Ok(Some(login)) = login_of(&state, &headers).await else {
+        return Redirect::to("/login").into_response();
+    };
+    page(
+        "Glossary",
+        r#"data-page="glossary""#,
+        Some((&login.user, login.role)),
+        GLOSSARY,
+    )
+    .into_response()
+}
+
+const GLOSSARY: &str = r#"<h2>Glossary</h2>
+<dl id="glossary" class="glossary">
+<dt>adapting</dt><dd>The station learns from every repetition: each one adjusts the plate's tilt and position to bring the knee moment toward 0 and the knee angle along the prescribed path (technical state <code>learning</code>).</dd>
+<dt>stable</dt><dd>The movement changes by less than 0.01 deg of tilt from one repetition to the next: learning has settled; it goes on adapting if the patient changes (<code>converged</code>).</dd>
+<dt>paused</dt><dd>The robot repeats the last movement; nothing is learned until Resume.</dd>
+<dt>halted</dt><dd>The robot holds still. Halted by a therapist (Halt) or by the system when a reading is dangerous or implausible; only a therapist's Resume goes on.</dd>
+<dt>free</dt><dd>No session: the station waits for a therapist to start one from a patient's page (<code>idle</code>).</dd>
+<dt>Pause, Halt, End session</dt><dd><b>Pause</b> keeps moving the same way and stops learning. <b>Halt</b> stops the robot at once; the session and everything learned stay. <b>End session</b> closes the session: what it learned carries over to the patient's next session, on any station.</dd>
+<dt>Reset learning</dt><dd>Starts a new session of the same patient from cycle 1 and the nominal model: this session's learning is no longer used (its cycles stay in the record).</dd>
+<dt>Calibration</dt><dd>A new patient's first repetition, at a light push (about 300 N): the plate tilts by at most 0.5 deg while the system measures how the knee moment answers the tilt and where the plate must be for each knee angle. The first loaded repetition starts from it. Calibrate again or Skip are on the station page.</dd>
+<dt>Rest, Go on now, Add a set</dt><dd>After each set the robot holds for the prescribed rest, with a countdown; <b>Go on now</b> ends the rest early. After the last set the prescription is complete: <b>Add a set</b> or <b>End session</b>.</dd>
+<dt>Alarms: present, past, acknowledged</dt><dd>A <b>present</b> alarm's condition still holds (coloured red, yellow or cyan by priority). A <b>past</b> alarm's condition is over but nobody has acknowledged it yet (muted). <b>Acknowledge</b> records that you saw it; an acknowledged past alarm disappears.</dd>
+<dt>Knee moment M, criterion</dt><dd>The external knee adduction moment [Nm]; the goal is to keep it within 1 Nm of 0 (the band on the plots). The moment alarm (default 40 Nm) halts the station.</dd>
+<dt>Knee angle Θ</dt><dd>The plots show Θ = −flexion: 20 deg of flexion is Θ = −20 deg; the prescription's "flexion 20 → 70 deg" is the same range.</dd>
+</dl>"#;

@@ -87,8 +87,9 @@ pub async fn add_patient(
     let p: NewPatient = parse(&body)?;
     let mut store = state.store.clone();
     let (pseudonym, rx) = (p.pseudonym.clone(), p.prescription.clone());
+    let rule = state.pseudonym.clone();
     blocking(move || {
-        register_patient(&mut store, &pseudonym, &rx, &login.user).map_err(control_error)
+        register_patient(&mut store, &pseudonym, &rx, &login.user, &rule).map_err(control_error)
     })
     .await?;
     Ok((

@@ -49,8 +49,9 @@ pub const CALIBRATION_TILT: f64 = 0.5;
 pub const CALIBRATION_EXTENSION_MARGIN: f64 = 15.0;
 
 /// Smallest range of flexion [deg] a calibration cycle must cover for its plate path to be
-/// identified (the shortened paper path covers 35 deg).
-pub const MIN_PATH_SPAN: f64 = 20.0;
+/// identified (the shortened paper path covers about 35 deg, less on a long leg; an aborted
+/// calibration may cover too little).
+pub const MIN_PATH_SPAN: f64 = 10.0;
 
 /// Largest RMS residual of a usable plate-path fit [m].
 pub const MAX_PATH_RESIDUAL: f64 = 0.002;

@@ -283,26 +283,6 @@ pub fn check_pseudonym(p: &str) -> Result<(), String> {
     }
 }
 
-/// The form of a pseudonym registered from now on: one or two capital letters, a hyphen and
-/// one to eight digits (`P-0042`, `KH-17`), a form that cannot hold a name or a birth date
-/// with a name (`Anna-Schmidt-1950` passes [`check_pseudonym`], not this). Patients
-/// registered before under the wider form keep their pseudonyms.
-pub fn check_new_pseudonym(p: &str) -> Result<(), String> {
-    let (letters, digits) = p.split_once('-').unwrap_or(("", ""));
-    let ok = (1..=2).contains(&letters.len())
-        && letters.bytes().all(|b| b.is_ascii_uppercase())
-        && (1..=8).contains(&digits.len())
-        && digits.bytes().all(|b| b.is_ascii_digit());
-    if ok {
-        Ok(())
-    } else {
-        Err(format!(
-            "{p:?} is not a pseudonym: use one or two capital letters, a hyphen and one to \
-             eight digits, e.g. P-0042 (never a name or a birth date)"
-        ))
-    }
-}
-
 impl StationConfig {
     /// Validates a spec against the device's hard limits.
     pub fn new(spec: StationSpec, device: &InputLimits) -> Result<Self, ConfigError> {

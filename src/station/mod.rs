@@ -12,6 +12,7 @@ mod open;
 mod overrides;
 mod patients;
 mod prescription;
+mod pseudonym;
 mod robots;
 mod safety;
 mod session;
@@ -23,8 +24,8 @@ mod validate;
 
 pub use calibrate::{describe_fit, CALIBRATION_ATTEMPTS};
 pub use config::{
-    check_new_pseudonym, check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec,
-    StationConfig, StationSpec, MOMENT_ALARM_RANGE,
+    check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig,
+    StationSpec, MOMENT_ALARM_RANGE,
 };
 pub use control::{Control, ControlError, LimitsOverride};
 pub use guard::{LawFault, LawInput, LawRunner};
@@ -33,6 +34,7 @@ pub use learner::KEEP_HISTORY;
 pub use overrides::StoredOverrides;
 pub use patients::{change_prescription, prescription_of, register_configured, register_patient};
 pub use prescription::{path_phase, Prescription, DURATION_RANGE, FLEXION_RANGE};
+pub use pseudonym::{PseudonymRule, DEFAULT_PSEUDONYM_HINT, DEFAULT_PSEUDONYM_PATTERN};
 pub use robots::{admit_robot, check_robot_id, MAX_ROBOT_ID};
 pub use safety::SafetyEnvelope;
 pub use session::{carry_over, SessionStart, WarmStart};

@@ -2,7 +2,7 @@
 //! [`PatientStore`]: the dashboard and `rehab-ilc patient` both go through them.
 
 use super::control::{refused, ControlError};
-use super::{check_new_pseudonym, Prescription};
+use super::{Prescription, PseudonymRule};
 use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore};
 
 fn checked(rx: &Prescription) -> Result<String, ControlError> {
@@ -19,8 +19,9 @@ pub fn register_patient(
     pseudonym: &str,
     rx: &Prescription,
     by: &str,
+    rule: &PseudonymRule,
 ) -> Result<(), ControlError> {
-    check_new_pseudonym(pseudonym).map_err(|m| refused("pseudonym", m))?;
+    rule.check(pseudonym).map_err(|m| refused("pseudonym", m))?;
     let text = checked(rx)?;
     if store.patient(pseudonym)?.is_some() {
         return Err(refused(
@@ -68,7 +69,10 @@ pub fn register_configured(
     if store.patient(pseudonym)?.is_some() {
         return Ok(false);
     }
-    register_patient(store, pseudonym, &prescription_of(spec), by)?;
+    // the configuration file's patient was checked with it (the base form: it may predate
+    // the clinic's pattern)
+    let any = PseudonymRule::new(".", "the base form").map_err(|m| refused("pseudonym", m))?;
+    register_patient(store, pseudonym, &prescription_of(spec), by, &any)?;
     Ok(true)
 }
 

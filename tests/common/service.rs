@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 use super::{ports, station};
 use rehab_ilc::accounts::{self, Role};
 use rehab_ilc::app::{App, ServeConfig, DATABASE};
-use rehab_ilc::dashboard::DashboardSettings;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{ErrorCode, ErrorMsg, TrajectoryMsg};
 use rehab_ilc::robot::{run_cycle, RobotOptions};
@@ -241,7 +240,7 @@ impl Running {
     async fn with(service: App, config: ServeConfig) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
-        let dashboard = service.dashboard(&DashboardSettings::default()).await;
+        let dashboard = service.dashboard(&config.dashboard).await;
         let dashboard = tokio::spawn(async move {
             dashboard.serve(listener).await.unwrap();
         });

@@ -134,6 +134,12 @@ function alarmClass(status) {
   return status.alarms.length ? "alarm-acknowledged" : "";
 }
 
+// A therapist's words for the laws (the technical name on hover).
+const LAW_WORDS = {
+  ptype: "simple learning (P-type)", hoilc: "learning from several cycles (HOILC)", noilc: "optimal learning (NOILC)",
+  roilc: "robust learning (ROILC)", aoilc: "self-tuning robust learning (AOILC)", "aoilc-n": "self-tuning robust learning per channel (AOILC-N)",
+};
+
 // A therapist's words for the states and the alarms (the codes stay in the API and on hover).
 const STATE_WORDS = { learning: "adapting", converged: "stable", paused: "paused", halted: "halted", idle: "free" };
 const ALARM_WORDS = {
@@ -316,7 +322,8 @@ function updateCard(p, d) {
   setText(p.idle, s.patient ? "" : "– (idle)");
   setText(p.progress, progressText(s));
   setText(p.cycle, String(s.cycle));
-  setText(p.law, String(s.law));
+  setText(p.law, LAW_WORDS[s.law] || String(s.law));
+  if (p.law.title !== s.law) p.law.title = s.law;
   setText(p.maxM, fmt(last.max_abs_m, 2));
   trace(p.svg, d); // redrawn inside the same <svg> (nothing on it is pressable)
   // one item per alarm, present ones first; an alarm that is over reads as past
@@ -496,7 +503,8 @@ function renderStation(d) {
   const addSet = document.getElementById("btn-add-set");
   if (addSet) addSet.hidden = !(s.hold && s.hold.reason === "complete");
   const robot = document.getElementById("robot");
-  robot.textContent = "robot " + (s.robot_online ? "online" : "offline") + (s.robot ? ` (${s.robot})` : ""); robot.className = "badge " + (s.robot_online ? "online" : "offline");
+  // the robot's id (often long: station@host) on hover, not in the badge
+  robot.textContent = "robot " + (s.robot_online ? "online" : "offline"); robot.title = s.robot ? `robot ${s.robot}` : "no robot has announced itself"; robot.className = "badge " + (s.robot_online ? "online" : "offline");
   document.getElementById("summary").textContent =
     (s.patient ? `Patient ${s.patient} · session ${snap.session} · law ${s.law} · next cycle ${s.cycle}` : "Idle: no session; start one from a patient's page") +
     (s.patient && s.progress ? ` · ${progressText(s)}` : "") + (d.trajectory.halt ? " · next trajectory: HALT" : "");
@@ -626,12 +634,44 @@ function auditChange(oldText, newText, action) {
   return changed.length ? changed.map((k) => `${k}: ${show(fo[k])} -> ${show(fn[k])}`).join("; ") : "no change";
 }
 
+// An audit entry as a sentence a clinic reads ("Halted by tom", "Refused: ..."); the field
+// changes of a limits override in plain names.
+const FIELD_WORDS = { "limits.alpha": "tilt limits [deg]", "limits.y": "plate position limits [m]", "limits.alpha_rate": "tilt rate [deg/sample]",
+  "limits.y_rate": "plate rate [m/sample]", moment_alarm: "moment alarm [Nm]" };
+function auditSentence(a) {
+  const by = a.user === "system" ? "by the system" : `by ${a.user}`;
+  const changed = () => auditChange(a.old, a.new, a.action).split("; ").map((c) => {
+    const [field, rest] = c.split(": ");
+    return rest === undefined ? c : `${FIELD_WORDS[field] || field} ${rest.replace(" -> ", " → ")}`;
+  }).join("; ");
+  switch (a.action) {
+    case "halt": return `Halted ${by}` + (a.user === "system" ? `: ${a.new.replace(/^halted at cycle \d+: /, "")}` : "");
+    case "resume": return `Resumed ${by}`;
+    case "pause": return `Paused ${by}`;
+    case "reset": return `Learning reset ${by}: a new session from cycle 1 (${a.old} discarded from the learning)`;
+    case "law": return `Law switched ${by}: ${LAW_WORDS[a.old] || a.old} → ${LAW_WORDS[a.new] || a.new}`;
+    case "limits": return `Limits changed ${by}: ${changed()}`;
+    case "acknowledge": return `Alarm acknowledged ${by}: ${a.old}`;
+    case "release": return `Robot released ${by}: ${a.old} → ${a.new}`;
+    case "robot": return `Robot set ${by}: ${a.old} → ${a.new}`;
+    case "refused": return `Refused (${a.user} tried ${a.old}): ${a.new.replace(/^[a-z_]+: /, "")}`;
+    case "session_start": return `Session started ${by}: ${a.new.replace(/, prescription .*$/, "")}`;
+    case "session_end": return `Session ended ${by}: ${a.old}`;
+    case "calibrate": return `Calibration asked for ${by}: ${a.new}`;
+    case "skip_calibration": return `Calibration skipped ${by}: ${a.new}`;
+    case "go_on": return `Rest ended early ${by} (${a.old})`;
+    case "add_set": return `Set added ${by}: ${a.old} → ${a.new}`;
+    case "prescription": return `Prescription ${by}: ${a.new}`;
+    default: return `${a.action} ${by}: ${auditChange(a.old, a.new, a.action)}`;
+  }
+}
+
 async function refreshAudit(id) {
   const rows = await api("GET", `/api/stations/${encodeURIComponent(id)}/audit`);
   const body = document.querySelector("#audit tbody"); body.replaceChildren();
   rows.slice().reverse().forEach((a) => {
     const tr = el("tr");
-    [new Date(a.at * 1000).toLocaleString(), a.user, a.action, auditChange(a.old, a.new, a.action)].forEach((c) => tr.appendChild(el("td", {}, c)));
+    [new Date(a.at * 1000).toLocaleString(), a.user, auditSentence(a), a.action].forEach((c, i) => tr.appendChild(el("td", i === 3 ? { class: "technical" } : {}, c)));
     body.appendChild(tr);
   });
 }
@@ -691,6 +731,9 @@ async function stationPage() {
   const es = new EventSource(`/api/stations/${encodeURIComponent(id)}/events`);
   es.addEventListener("station", (e) => renderStation(JSON.parse(e.data)));
   window.addEventListener("resize", async () => renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)));
+  // the technical plots are drawn at their size once shown
+  const details = document.getElementById("details");
+  if (details) details.addEventListener("toggle", async () => renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)));
 }
 
 // ---- patients -------------------------------------------------------------------------------
@@ -735,10 +778,11 @@ function renderPatient(p) {
   p.sessions.forEach((x) => {
     const tr = el("tr", { id: "session-" + x.id });
     const st = el("td"); st.appendChild(el("a", { href: "/stations/" + encodeURIComponent(x.station) }, x.station));
-    tr.appendChild(el("td", {}, String(x.id))); tr.appendChild(st);
+    // the patient's own session number (the database's id on hover)
+    tr.appendChild(el("td", { title: `session id ${x.id}` }, String(p.sessions.indexOf(x) + 1))); tr.appendChild(st);
     [new Date(x.started_at * 1000).toLocaleString(), x.active ? "running" : (x.ended_at ? new Date(x.ended_at * 1000).toLocaleString() : "–"),
       String(x.cycles), String(x.aborted_cycles), fmt(x.first_max_abs_m_nm, 2), fmt(x.last_max_abs_m_nm, 2),
-      x.cycle_meeting_criterion === null ? "–" : String(x.cycle_meeting_criterion), x.carried_from === null ? (x.calibration_cycles ? "calibration" : "nominal model") : `session ${x.carried_from}`,
+      x.cycle_meeting_criterion === null ? "–" : String(x.cycle_meeting_criterion), x.carried_from === null ? (x.calibration_cycles ? "calibration" : "nominal model") : `session ${1 + p.sessions.findIndex((y) => y.id === x.carried_from) || x.carried_from}`,
       !x.calibration ? "–" : x.calibration.fit ? `${fmt(x.calibration.fit.gain_per_newton * 1000, 2)} Nm/deg at 1000 N, R² ${fmt(x.calibration.fit.r_squared, 3)}` : `refused: ${x.calibration.refused}`]
       .forEach((c) => tr.appendChild(el("td", {}, c)));
     body.appendChild(tr);
@@ -747,7 +791,7 @@ function renderPatient(p) {
   const series = []; let offset = 0;
   p.sessions.forEach((x, i) => {
     const xs = x.max_abs_m_nm.map((_, k) => offset + k + 1);
-    series.push({ x: xs, y: x.max_abs_m_nm, color: i % 2 ? COLORS.theta : COLORS.m, width: 2, label: `session ${x.id}` + (x.carried_from === null ? "" : " (warm start)") });
+    series.push({ x: xs, y: x.max_abs_m_nm, color: i % 2 ? COLORS.theta : COLORS.m, width: 2, label: `session ${i + 1}` + (x.carried_from === null ? "" : " (warm start)") });
     offset += x.max_abs_m_nm.length;
   });
   plot(document.getElementById("plot-progress"), { title: "max |M| per cycle across sessions", xlabel: "cycle (all sessions)", ylabel: "max |M| [Nm]", series, yZero: true, hlines: [{ y: 1, color: COLORS.ref, label: "criterion 1 Nm" }] });
