@@ -133,6 +133,13 @@ async fn request(
     }
 }
 
+/// Wall-clock time [Unix s], as the station's `StatusMsg.hold` uses.
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// What the station's status says holds the robot (`StatusMsg.hold`), if it answers.
 async fn session_hold(session: &zenoh::Session, base: &str) -> Option<SessionHold> {
     let replies = session
@@ -329,7 +336,9 @@ async fn drive(session: &zenoh::Session, opts: &RobotOptions) -> Result<RobotRep
                     report.prescription_complete = true;
                     break;
                 }
-                Some(SessionHold::Rest { .. }) => halted_since = None,
+                // a rest resets the patience while it lasts, not after its end
+                Some(SessionHold::Rest { until }) if unix_now() < until => halted_since = None,
+                Some(SessionHold::Rest { .. }) => {}
                 None => {}
             }
             let since = *halted_since.get_or_insert_with(Instant::now);

@@ -256,9 +256,9 @@ async fn a_therapist_supervises_tightens_and_halts_in_a_real_browser() {
         t == "[-0.4, 0.4]"
     })
     .await;
-    // the trail reads "field: old -> new"
+    // the trail reads as a sentence: "Limits changed by tom: tilt limits [deg] old → new"
     wait_text(&c, "#audit tbody tr:first-child", "audited", |t| {
-        t.contains("tom") && t.contains("limits.alpha: [-2.5, 2.5] -> [-0.4, 0.4]")
+        t.contains("Limits changed by tom: tilt limits [deg] [-2.5, 2.5] → [-0.4, 0.4]")
     })
     .await;
     wait_text(&c, "#plot-alpha", "limit lines", |t| {
@@ -1489,7 +1489,17 @@ async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
     screenshot(&c, "ward-3-past-alarm").await;
     click_css(&c, "#card-s2 button.acknowledge").await;
     wait_text(&c, "#card-s2 .alarms", "acknowledged", |t| t == "no alarms").await;
-    wait_text(&c, "#card-s3", "complete first now", |_| true).await;
+    // the cards keep their places while the pointer is on them (a press lands where it was
+    // aimed): still s2 first; once the pointer has left, the complete one comes first
+    assert_eq!(card_order(&c).await[0], "s2", "no move under the pointer");
+    c.execute(
+        "document.activeElement.blur(); \
+         document.getElementById('cards').dispatchEvent(new PointerEvent('pointerleave'));",
+        vec![],
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
     assert_eq!(card_order(&c).await[0], "s3");
 
     // the rest ends at once on "Go on now"; a set is added to the complete one
@@ -1638,7 +1648,7 @@ async fn the_forms_say_what_is_wrong_and_keep_what_was_typed() {
     set_field(&c, "rx-moment", "1000").await;
     click(&c, "btn-rx").await;
     let m = wait_text(&c, "#patient-message", "refused", |t| {
-        t.starts_with("not saved")
+        t.contains("keeps what you typed")
     })
     .await;
     assert!(

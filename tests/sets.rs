@@ -188,3 +188,22 @@ async fn a_robot_waits_out_the_rest_and_stops_at_the_end_of_the_prescription() {
     assert_eq!(st.hold, Some(SessionHold::Complete));
     run.stop().await;
 }
+
+/// A reset after a set was added keeps the sets in force, also after a restart (the added
+/// set is not counted twice).
+#[test]
+fn a_reset_keeps_the_added_set_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = SqliteStore::open(&dir.path().join("db")).unwrap();
+    let mut st = open(&mut store);
+    start(&mut st, &mut store, prescription(1, 1, 0.0));
+    let mut p = LegPressPatient::new(KneeType::Normal, 0.1, SimulationOptions::default());
+    cycle(&mut st, &mut store, &mut p);
+    assert_eq!(st.status().hold, Some(SessionHold::Complete));
+    assert!(st.control(&Control::AddSet, "anna", &mut store).unwrap());
+    assert!(st.control(&Control::Reset, "anna", &mut store).unwrap());
+    assert_eq!(st.status().progress.unwrap().sets, 2);
+    drop(st);
+    let st = open(&mut store);
+    assert_eq!(st.status().progress.unwrap().sets, 2);
+}

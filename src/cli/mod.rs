@@ -12,6 +12,18 @@ pub mod user;
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use rehab_ilc::law::LawName;
 
+/// The service configuration at `path` (embedded defaults without one).
+pub fn service_config(
+    path: Option<&std::path::Path>,
+) -> Result<rehab_ilc::app::ServeConfig, String> {
+    match path {
+        None => Ok(rehab_ilc::app::ServeConfig::default()),
+        Some(path) => std::fs::read_to_string(path)
+            .map_err(|e| format!("{}: {e}", path.display()))
+            .and_then(|t| rehab_ilc::app::ServeConfig::from_toml(&t)),
+    }
+}
+
 /// The service database of the configuration at `path` (embedded defaults without one) and
 /// the name CLI changes are audited under (`cli:<user>`).
 pub fn service_store(

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
 use rehab_ilc::problem::LawName;
-use rehab_ilc::station::{change_prescription, register_patient, Prescription, PseudonymRule};
+use rehab_ilc::station::{change_prescription, register_patient, Prescription};
 use rehab_ilc::storage::PatientStore;
 
 /// Arguments of `rehab-ilc patient`.
@@ -119,8 +119,11 @@ fn run_inner(args: &PatientArgs) -> Result<(), String> {
     match &args.command {
         PatientCommand::Add { pseudonym, rx } => {
             let rx = rx.over(Prescription::default());
-            register_patient(&mut store, pseudonym, &rx, &by, &PseudonymRule::default())
-                .map_err(|e| e.to_string())?;
+            // the clinic's form of pseudonyms, as the dashboard applies it
+            let rule = super::service_config(args.config.as_deref())?
+                .dashboard
+                .pseudonym;
+            register_patient(&mut store, pseudonym, &rx, &by, &rule).map_err(|e| e.to_string())?;
             println!("patient {pseudonym} registered: {}", describe(&rx));
         }
         PatientCommand::Prescribe { pseudonym, rx } => {

@@ -148,7 +148,11 @@ fn run_station<S: Store>(
     alarm_clock.arm(&station, &wake);
     while let Some(cmd) = rx.blocking_recv() {
         match cmd {
-            Command::Refresh => publish(view_tx, &station),
+            Command::Refresh => {
+                publish(view_tx, &station);
+                // still resting (the wall clock stepped back): time it again
+                alarm_clock.set_for = None;
+            }
             Command::Stop(done) => {
                 drop((station, store));
                 let _ = done.send(());
@@ -499,13 +503,12 @@ impl AlarmClock {
         if self.set_for == Some(until) {
             return;
         }
-        self.set_for = Some(until);
         let wake = wake.clone();
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
         let wait = std::time::Duration::from_secs_f64((until - now).max(0.0) + 0.02);
-        let _ = std::thread::Builder::new()
+        let timer = std::thread::Builder::new()
             .name("station-rest".into())
             .spawn(move || {
                 std::thread::sleep(wait);
@@ -513,6 +516,10 @@ impl AlarmClock {
                     let _ = tx.blocking_send(Command::Refresh);
                 }
             });
+        // timed only if the timer runs (else the next command tries again)
+        if timer.is_ok() {
+            self.set_for = Some(until);
+        }
     }
 }
 

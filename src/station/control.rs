@@ -316,6 +316,13 @@ impl Station {
                     .transpose()
                     .map_err(|e| refused("reset", e.to_string()))?;
                 let patient = self.patient.clone().unwrap_or_default();
+                // the new session stores the sets in force (a set added included): the added
+                // sets are not counted again on top of them
+                let overrides = StoredOverrides {
+                    extra_sets: None,
+                    ..self.overrides.stored.clone()
+                };
+                let overrides_json = json(&overrides);
                 let mut effects = vec![
                     Effect::NewSession(NewSession {
                         patient: &patient,
@@ -324,12 +331,14 @@ impl Station {
                         carried_from: None,
                     }),
                     Effect::State(LearningState::Learning),
+                    Effect::Overrides(&overrides_json),
                 ];
                 effects.extend(ended.iter().map(Effect::Alarm));
                 let session = store
                     .record_action(&audit(old, "new session at cycle 1".into()), &effects)?
                     .ok_or_else(|| StoreError("no session id returned".into()))?;
                 self.session = Session::start(session, first);
+                self.overrides.stored = overrides;
                 self.rest_until = None;
                 self.learner.reset(&self.config.law);
                 self.state = LearningState::Learning;
@@ -457,8 +466,11 @@ impl Station {
                 if let Some(rx) = self.prescription.as_mut() {
                     rx.sets += 1;
                 }
-                // the added set follows the rest between sets, as a restart would hold it
-                self.rest_until = self.rest_after_last();
+                // after a complete prescription the added set follows the rest between sets,
+                // as a restart would hold it; a rest already running goes on as it is
+                if !self.rest_until.is_some_and(|until| until > now()) {
+                    self.rest_until = self.rest_after_last();
+                }
                 Ok(true)
             }
         }

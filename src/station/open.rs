@@ -177,7 +177,10 @@ impl Station {
         let expected = overrides.expected_robot(config.spec.robot.as_deref());
         // a set added by a therapist this session
         let prescription = prescription.map(|mut rx| {
-            rx.sets = rx.sets.saturating_add(overrides.extra_sets.unwrap_or(0));
+            rx.sets = rx
+                .sets
+                .saturating_add(overrides.extra_sets.unwrap_or(0))
+                .min(super::prescription::MAX_SETS);
             rx
         });
         let mut station = Self {

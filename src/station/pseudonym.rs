@@ -23,10 +23,12 @@ pub struct PseudonymRule {
 }
 
 impl PseudonymRule {
-    /// The rule of `pattern` (a regular expression, anchored by the clinic) described as
-    /// `hint`; refused if it does not compile.
+    /// The rule of `pattern` (a regular expression the whole pseudonym must match) described
+    /// as `hint`; refused if it does not compile.
     pub fn new(pattern: &str, hint: &str) -> Result<Self, String> {
-        let pattern = regex::Regex::new(pattern).map_err(|e| format!("pseudonym pattern: {e}"))?;
+        // the whole pseudonym must match, whether the clinic anchored its pattern or not
+        let pattern = regex::Regex::new(&format!("^(?:{pattern})$"))
+            .map_err(|e| format!("pseudonym pattern: {e}"))?;
         Ok(Self {
             pattern,
             hint: hint.to_string(),
@@ -54,7 +56,8 @@ impl PseudonymRule {
 impl Default for PseudonymRule {
     fn default() -> Self {
         Self {
-            pattern: regex::Regex::new(DEFAULT_PSEUDONYM_PATTERN).expect("the default compiles"),
+            pattern: regex::Regex::new(&format!("^(?:{DEFAULT_PSEUDONYM_PATTERN})$"))
+                .expect("the default compiles"),
             hint: DEFAULT_PSEUDONYM_HINT.into(),
         }
     }
@@ -76,8 +79,13 @@ struct RuleText {
 
 impl Serialize for PseudonymRule {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let anchored = self.pattern.as_str();
+        let pattern = anchored
+            .strip_prefix("^(?:")
+            .and_then(|p| p.strip_suffix(")$"))
+            .unwrap_or(anchored);
         RuleText {
-            pattern: self.pattern.as_str().to_string(),
+            pattern: pattern.to_string(),
             hint: self.hint.clone(),
         }
         .serialize(s)
@@ -114,6 +122,9 @@ mod tests {
         }
         let clinic = PseudonymRule::new("^RH[0-9]{5}$", "RH and five digits").unwrap();
         assert!(clinic.check("RH12345").is_ok());
+        // a pattern the clinic did not anchor still matches the whole pseudonym
+        let loose = PseudonymRule::new("RH[0-9]{5}", "RH and five digits").unwrap();
+        assert!(loose.check("RH12345").is_ok() && loose.check("RH123456").is_err());
         assert!(clinic
             .check("P-0042")
             .unwrap_err()

@@ -454,8 +454,15 @@ async function overviewPage() {
   const cards = document.getElementById("cards");
   const shown = new Map(); // station -> its card's parts
   // the cards in order of need (ties by station id); a card is moved only when the order
-  // changes, not on every update
+  // changes, never while the pointer is over the cards or one of their buttons has the focus
+  // (a press must land on the station it was aimed at): then once the pointer has left
+  let holdOrder = false;
+  const busy = () => holdOrder || (cards.contains(document.activeElement) && document.activeElement.tagName === "BUTTON");
+  cards.addEventListener("pointerenter", () => { holdOrder = true; });
+  cards.addEventListener("pointerleave", () => { holdOrder = false; order(); });
+  cards.addEventListener("focusout", () => setTimeout(order, 0));
   const order = () => {
+    if (busy()) return;
     const sorted = [...shown.values()].sort((a, b) => a.need.rank - b.need.rank || (a.station < b.station ? -1 : 1));
     sorted.forEach((p, i) => { if (cards.children[i] !== p.card) cards.insertBefore(p.card, cards.children[i] || null); });
   };
