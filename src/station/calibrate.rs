@@ -17,7 +17,7 @@ use super::alarms::{alarm, measured_alarm, NewAlarm};
 use super::control::{refused, ControlError};
 use super::learner::record;
 use super::safety::SafetyEnvelope;
-use super::station::{nominal_input_along, trajectory_msg, Station};
+use super::station::{end_pose, nominal_input_along, trajectory_msg, Station};
 use super::submit::Decision;
 use super::validate::deviation;
 use super::StationConfig;
@@ -293,12 +293,4 @@ impl Station {
         self.session.superseded = Some(std::mem::replace(&mut self.session.trajectory, next));
         Ok(true)
     }
-}
-
-/// Where the robot rests after `msg`: its last applied sample.
-pub(super) fn end_pose(msg: &CycleMsg) -> (f64, f64) {
-    (
-        msg.alpha.last().copied().unwrap_or(f64::NAN),
-        msg.y.last().copied().unwrap_or(f64::NAN),
-    )
 }

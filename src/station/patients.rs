@@ -71,7 +71,7 @@ pub fn register_configured(
     }
     // the configuration file's patient was checked with it (the base form: it may predate
     // the clinic's pattern)
-    let any = PseudonymRule::new(".", "the base form").map_err(|m| refused("pseudonym", m))?;
+    let any = PseudonymRule::new(".*", "the base form").map_err(|m| refused("pseudonym", m))?;
     register_patient(store, pseudonym, &prescription_of(spec), by, &any)?;
     Ok(true)
 }

@@ -132,6 +132,7 @@ mod tests {
         // the base form holds under any pattern: no spaces, a digit
         let wide = PseudonymRule::new(".*", "anything").unwrap();
         assert!(wide.check("Anna Schmidt").is_err());
+        assert!(wide.check("station-7_b").is_ok(), "the base form alone");
         assert!(PseudonymRule::new("(", "broken").is_err());
     }
 }

@@ -476,3 +476,11 @@ pub fn trajectory_msg(station: &str, cycle: u64, ts: f64, input: &DVector<f64>) 
         calibration: false,
     }
 }
+
+/// Where the robot rests after `msg`: its last applied sample.
+pub(super) fn end_pose(msg: &crate::protocol::CycleMsg) -> (f64, f64) {
+    (
+        msg.alpha.last().copied().unwrap_or(f64::NAN),
+        msg.y.last().copied().unwrap_or(f64::NAN),
+    )
+}

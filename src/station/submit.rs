@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use super::alarms::{alarm, measured_alarm, now, Ending, NewAlarm};
-use super::calibrate::end_pose;
+use super::station::end_pose;
 use super::config::FaultPolicy;
 use super::learner::record;
 use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
