@@ -7,9 +7,9 @@
 use std::time::Duration;
 
 use super::alarms::{alarm, measured_alarm, now, Ending, NewAlarm};
-use super::station::end_pose;
 use super::config::FaultPolicy;
 use super::learner::record;
+use super::station::end_pose;
 use super::station::{stored_state, trajectory_msg, Station, CONVERGED_ALPHA_CHANGE};
 use super::validate::{check_lengths, deviation, implausible, Refusal};
 use crate::law::{MomentCalibration, StepStatus};
