@@ -1539,6 +1539,16 @@ async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
         json!({"same_row": true, "in_view": true, "details_open": false})
     );
     screenshot(&c, "ward-5-station-page").await;
+    // s3 rests after its added set: the countdown beside Halt ticks
+    c.goto(&format!("{base}/stations/s3")).await.unwrap();
+    let first = wait_text(&c, "#bar-state", "rest beside Halt", |t| {
+        t.starts_with("Rest between sets:")
+    })
+    .await;
+    wait_text(&c, "#bar-state", "the countdown ticks", |t| {
+        t.starts_with("Rest between sets:") && t != first
+    })
+    .await;
     // the glossary says what the words mean
     c.goto(&format!("{base}/glossary")).await.unwrap();
     let words = wait_text(&c, "#glossary", "glossary", |t| {

@@ -494,8 +494,12 @@ function cyclePlot(svgId, title, ylabel, recent, key, ts, extra) {
   plot(document.getElementById(svgId), { title, xlabel: "time [s]", ylabel, series: (extra.series || []).concat(series), hlines: extra.hlines || [], yFloor: extra.yFloor, band: extra.band });
 }
 
+// The station page's last status (its countdown ticks from it).
+let lastStatus = null;
+
 function renderStation(d) {
   const s = d.status, snap = d.snapshot, ts = snap.ts;
+  lastStatus = s;
   const state = document.getElementById("state");
   state.textContent = STATE_WORDS[s.state] || s.state; state.className = "badge " + s.state; state.title = s.state;
   // next to Halt: the state in words and why, Resume only when it can act
@@ -737,6 +741,11 @@ async function stationPage() {
   await refreshAudit(id);
   const es = new EventSource(`/api/stations/${encodeURIComponent(id)}/events`);
   es.addEventListener("station", (e) => renderStation(JSON.parse(e.data)));
+  // the rest's countdown beside Halt ticks between updates
+  setInterval(() => {
+    const bar = document.getElementById("bar-state");
+    if (bar && lastStatus && lastStatus.hold) bar.textContent = need(lastStatus).reason;
+  }, 1000);
   window.addEventListener("resize", async () => renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`)));
   // the technical plots are drawn at their size once shown
   const details = document.getElementById("details");
