@@ -184,14 +184,9 @@ impl Station {
             }
         };
         if halt.is_none() {
-            if let Err(e) = self.envelope_check(&next, end_pose) {
-                halt = Some(format!("no safe trajectory: {e}"));
-                alarms.push(alarm(
-                    AlarmPriority::High,
-                    AlarmCode::NoSafeTrajectory,
-                    e,
-                    expected,
-                ));
+            if let Some((why, a)) = self.no_safe_trajectory(&next, end_pose, expected) {
+                halt = Some(why);
+                alarms.push(a);
             }
         }
         let mut metrics = self.metrics(msg, &next, CycleStatus::Calibration, None, 0.0, false);

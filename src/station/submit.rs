@@ -288,15 +288,10 @@ impl Station {
             alarms.push(alarm(AlarmPriority::High, code.alarm(), message, expected));
         }
         if fell_back && halt.is_none() {
-            if let Err(e) = self.envelope_check(&next, end_pose) {
-                // not even the last trajectory may be sent from here: stop
-                halt = Some(format!("no safe trajectory: {e}"));
-                alarms.push(alarm(
-                    AlarmPriority::High,
-                    AlarmCode::NoSafeTrajectory,
-                    e,
-                    expected,
-                ));
+            // not even the last trajectory may be sent from here: stop
+            if let Some((why, a)) = self.no_safe_trajectory(&next, end_pose, expected) {
+                halt = Some(why);
+                alarms.push(a);
             }
         }
         let metrics = self.metrics(msg, &next, status, lambda, seconds, stepped);
@@ -440,6 +435,21 @@ impl Station {
         self.rest_until = self.rest_after_last();
         self.learner.trim();
         self.alarms.apply(alarms);
+    }
+
+    /// When `next` fails the safety envelope from `pose`, the halt it calls for (its reason)
+    /// and the high alarm `no_safe_trajectory` of cycle `cycle`.
+    pub(super) fn no_safe_trajectory(
+        &self,
+        next: &TrajectoryMsg,
+        pose: (f64, f64),
+        cycle: u64,
+    ) -> Option<(String, NewAlarm)> {
+        let e = self.envelope_check(next, pose).err()?;
+        Some((
+            format!("no safe trajectory: {e}"),
+            alarm(AlarmPriority::High, AlarmCode::NoSafeTrajectory, e, cycle),
+        ))
     }
 
     /// The safety envelope's verdict on `t` sent to a robot resting at `pose`.
