@@ -94,7 +94,7 @@ const RULES: &[Rule] = &[
             "src/main.rs",
             "src/robot.rs",
             "src/problem.rs",
-            "src/protocol.rs",
+            "src/protocol/",
             "src/study/",
             "src/plant/",
         ],

@@ -10,6 +10,10 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Deserializer, Serialize};
 use thiserror::Error;
 
+mod objects;
+
+pub use objects::ObjectsOnly;
+
 /// The trajectory the robot runs next (reply of `<prefix>/<station>/trajectory` and of a
 /// successful `<prefix>/<station>/cycle`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -143,7 +147,9 @@ pub struct DecodeError {
 }
 
 /// Decodes exactly one JSON value of type `T` from `bytes`, the one decoder of every JSON
-/// interface (Zenoh cycle messages, dashboard request bodies, `step` problems): anything but
+/// interface (Zenoh cycle messages, dashboard request bodies, `step` problems): an array
+/// where an object is expected is refused ([`ObjectsOnly`]: serde would take a struct's
+/// fields by position); anything but
 /// whitespace after the value is refused ("trailing data"), so two concatenated documents
 /// never run as one; unknown fields are refused by the types (`deny_unknown_fields`). The
 /// error names the JSON path of the offending value where there is one.
@@ -151,15 +157,18 @@ pub fn decode_strict<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError
     let mut de = serde_json::Deserializer::from_slice(bytes);
     // the plain decoder first (the path tracking costs a third of the decoding time); it
     // accepts exactly what the tracked one accepts, which runs again only to name the path
-    if let Ok(value) = T::deserialize(&mut de) {
+    if let Ok(value) = T::deserialize(ObjectsOnly::root(&mut de)) {
         return finish(de).map(|()| value);
     }
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
+    let mut track = serde_path_to_error::Track::new();
+    let tracked = serde_path_to_error::Deserializer::new(&mut de, &mut track);
+    let decoded = T::deserialize(ObjectsOnly::root(tracked));
+    let value = decoded.map_err(|e| {
+        let path = track.path().to_string();
         DecodeError {
             path: if path == "." { String::new() } else { path },
-            message: e.into_inner().to_string(),
+            message: e.to_string(),
         }
     })?;
     finish(de).map(|()| value)
