@@ -62,7 +62,7 @@ fn register<S: Store + PatientStore>(store: &mut S, pseudonym: &str) {
 /// exactly when the patient has no learned session).
 fn start<S: Store + PatientStore>(st: &mut Station, store: &mut S, patient: &str) -> WarmStart {
     let start = SessionStart::new(
-        patient.into(),
+        patient,
         Prescription::default(),
         store.carryover(patient, KEEP_HISTORY).unwrap(),
     );
@@ -96,7 +96,7 @@ fn station_run(seed: u64, calibrate: bool, loaded: usize) -> MemberRun {
     let mut store = store(&dir.path().join("db"));
     let mut st = open(&mut store);
     register(&mut store, "P-1");
-    let mut start = SessionStart::new("P-1".into(), Prescription::default(), None);
+    let mut start = SessionStart::new("P-1", Prescription::default(), None);
     start.calibrate = calibrate;
     st.start_session(&start, "anna", &mut store).unwrap();
     let mut p = member(seed);
@@ -322,7 +322,7 @@ fn an_unusable_calibration_falls_back_to_the_nominal_model() {
         let mut s = store(&d.path().join("db"));
         let mut st = open(&mut s);
         register(&mut s, "P-3");
-        let mut start = SessionStart::new("P-3".into(), Prescription::default(), None);
+        let mut start = SessionStart::new("P-3", Prescription::default(), None);
         start.calibrate = false;
         assert_eq!(
             st.start_session(&start, "anna", &mut s).unwrap(),

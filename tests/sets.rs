@@ -42,7 +42,7 @@ fn prescription(sets: u32, repetitions: u32, rest_s: f64) -> Prescription {
 }
 
 fn start(st: &mut Station, store: &mut SqliteStore, rx: Prescription) {
-    let mut start = SessionStart::new("P-1".into(), rx, None);
+    let mut start = SessionStart::new("P-1", rx, None);
     start.calibrate = false;
     st.start_session(&start, "anna", store).unwrap();
 }

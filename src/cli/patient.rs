@@ -6,7 +6,9 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
 use rehab_ilc::problem::LawName;
-use rehab_ilc::station::{change_prescription, register_patient, Prescription};
+use rehab_ilc::station::{
+    canonical_pseudonym, change_prescription, register_patient, Prescription,
+};
 use rehab_ilc::storage::PatientStore;
 
 /// Arguments of `rehab-ilc patient`.
@@ -118,6 +120,7 @@ fn run_inner(args: &PatientArgs) -> Result<(), String> {
     let parse = |text: &str| serde_json::from_str::<Prescription>(text).map_err(|e| e.to_string());
     match &args.command {
         PatientCommand::Add { pseudonym, rx } => {
+            let pseudonym = &canonical_pseudonym(pseudonym);
             let rx = rx.over(Prescription::default());
             // the clinic's form of pseudonyms, as the dashboard applies it
             let rule = super::service_config(args.config.as_deref())?
@@ -127,6 +130,7 @@ fn run_inner(args: &PatientArgs) -> Result<(), String> {
             println!("patient {pseudonym} registered: {}", describe(&rx));
         }
         PatientCommand::Prescribe { pseudonym, rx } => {
+            let pseudonym = &canonical_pseudonym(pseudonym);
             let old = store
                 .patient(pseudonym)
                 .map_err(|e| e.to_string())?
@@ -141,6 +145,7 @@ fn run_inner(args: &PatientArgs) -> Result<(), String> {
             }
         }
         PatientCommand::Show { pseudonym } => {
+            let pseudonym = &canonical_pseudonym(pseudonym);
             let p = store
                 .patient(pseudonym)
                 .map_err(|e| e.to_string())?

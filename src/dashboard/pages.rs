@@ -214,7 +214,7 @@ pub async fn patient_page(
     };
     let p = escape(&pseudonym);
     let mut store = state.store.clone();
-    let lookup = pseudonym.clone();
+    let lookup = crate::station::canonical_pseudonym(&pseudonym);
     let registered = super::auth::blocking(move || {
         use crate::storage::PatientStore;
         Ok(store.patient(&lookup)?.is_some())

@@ -15,7 +15,8 @@ use super::Dashboard;
 use crate::law::MOMENT_CRITERION;
 use crate::protocol::CycleMetrics;
 use crate::station::{
-    change_prescription, register_patient, Prescription, SessionStart, WarmStart,
+    canonical_pseudonym, change_prescription, register_patient, Prescription, SessionStart,
+    WarmStart,
 };
 use crate::storage::{PatientRecord, PatientStore, SessionSummary};
 
@@ -94,7 +95,9 @@ pub async fn add_patient(
     .await?;
     Ok((
         StatusCode::CREATED,
-        Json(json!({ "pseudonym": p.pseudonym, "prescription": p.prescription })),
+        Json(
+            json!({ "pseudonym": canonical_pseudonym(&p.pseudonym), "prescription": p.prescription }),
+        ),
     ))
 }
 
@@ -104,6 +107,7 @@ pub async fn patient(
     _: Caller,
     Path(pseudonym): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
+    let pseudonym = canonical_pseudonym(&pseudonym);
     let mut store = state.store.clone();
     let (record, sessions) = blocking(move || {
         let Some(r) = store.patient(&pseudonym)? else {
@@ -172,7 +176,7 @@ pub async fn start_session(
     may_act(&login, &headers)?;
     let req: StartRequest = parse(&body)?;
     let mut store = state.store.clone();
-    let patient = req.patient.clone();
+    let patient = canonical_pseudonym(&req.patient);
     let (record, carryover) = blocking(move || {
         let Some(r) = store.patient(&patient)? else {
             return Err(ApiError::Refused {
@@ -184,7 +188,7 @@ pub async fn start_session(
         Ok((r, c))
     })
     .await?;
-    let mut start = SessionStart::new(req.patient, prescription_of(&record)?, carryover);
+    let mut start = SessionStart::new(&req.patient, prescription_of(&record)?, carryover);
     if let Some(calibrate) = req.calibrate {
         start.calibrate = calibrate;
     }

@@ -268,6 +268,13 @@ pub fn within_device(limits: &InputLimits, device: &InputLimits) -> Result<(), P
     Ok(())
 }
 
+/// The one form of a pseudonym: ASCII capitals (`p-100` is `P-100`). Every registration and
+/// look-up of a patient goes through it, so two spellings never name two patients (the
+/// database was brought to it by schema version 2).
+pub fn canonical_pseudonym(p: &str) -> String {
+    p.to_ascii_uppercase()
+}
+
 /// A patient pseudonym is 1-32 characters of `[A-Za-z0-9_-]` containing at least one digit
 /// (e.g. `P-017`), so that a plain name cannot be entered by mistake.
 pub fn check_pseudonym(p: &str) -> Result<(), String> {
@@ -285,8 +292,9 @@ pub fn check_pseudonym(p: &str) -> Result<(), String> {
 
 impl StationConfig {
     /// Validates a spec against the device's hard limits.
-    pub fn new(spec: StationSpec, device: &InputLimits) -> Result<Self, ConfigError> {
+    pub fn new(mut spec: StationSpec, device: &InputLimits) -> Result<Self, ConfigError> {
         let id = spec.id.clone();
+        spec.patient = spec.patient.as_deref().map(canonical_pseudonym);
         if let Some(Err(why)) = spec.patient.as_deref().map(check_pseudonym) {
             return Err(field(&id, "patient", why));
         }

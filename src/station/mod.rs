@@ -24,8 +24,8 @@ mod validate;
 
 pub use calibrate::{describe_fit, CALIBRATION_ATTEMPTS};
 pub use config::{
-    check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec, StationConfig,
-    StationSpec, MOMENT_ALARM_RANGE,
+    canonical_pseudonym, check_pseudonym, within_device, ConfigError, FaultPolicy, SafetySpec,
+    StationConfig, StationSpec, MOMENT_ALARM_RANGE,
 };
 pub use control::{Control, ControlError, LimitsOverride};
 pub use guard::{LawFault, LawInput, LawRunner};

@@ -2,7 +2,7 @@
 //! [`PatientStore`]: the dashboard and `rehab-ilc patient` both go through them.
 
 use super::control::{refused, ControlError};
-use super::{Prescription, PseudonymRule};
+use super::{canonical_pseudonym, Prescription, PseudonymRule};
 use crate::storage::{AuditAction, AuditEntry, PatientRecord, PatientStore};
 
 fn checked(rx: &Prescription) -> Result<String, ControlError> {
@@ -11,7 +11,8 @@ fn checked(rx: &Prescription) -> Result<String, ControlError> {
     serde_json::to_string(rx).map_err(|e| ControlError::Internal(e.to_string()))
 }
 
-/// Registers `pseudonym` with `rx` on behalf of `by` (audited as `prescription`). Refused
+/// Registers `pseudonym` (in its canonical form, [`canonical_pseudonym`]) with `rx` on behalf
+/// of `by` (audited as `prescription`). Refused
 /// (`pseudonym`) for a name that is no pseudonym or one registered already, and
 /// (`prescription.<field>`) for a value out of range; nothing changes then.
 pub fn register_patient(
@@ -21,6 +22,7 @@ pub fn register_patient(
     by: &str,
     rule: &PseudonymRule,
 ) -> Result<(), ControlError> {
+    let pseudonym = &canonical_pseudonym(pseudonym);
     rule.check(pseudonym).map_err(|m| refused("pseudonym", m))?;
     let text = checked(rx)?;
     if store.patient(pseudonym)?.is_some() {
@@ -84,6 +86,7 @@ pub fn change_prescription(
     rx: &Prescription,
     by: &str,
 ) -> Result<bool, ControlError> {
+    let pseudonym = &canonical_pseudonym(pseudonym);
     let text = checked(rx)?;
     let Some(old) = store.patient(pseudonym)? else {
         return Ok(false);

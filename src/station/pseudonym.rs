@@ -15,6 +15,14 @@ pub const DEFAULT_PSEUDONYM_PATTERN: &str = "^[A-Z]{1,2}-[0-9]{1,8}$";
 pub const DEFAULT_PSEUDONYM_HINT: &str =
     "one or two capital letters, a hyphen and one to eight digits, e.g. P-0042";
 
+/// `pattern` matching whole pseudonyms, whatever their case: pseudonyms are registered in
+/// their canonical form ([`super::canonical_pseudonym`]), so `p-0042` is `P-0042`.
+fn anchored(pattern: &str) -> Result<regex::Regex, regex::Error> {
+    regex::RegexBuilder::new(&format!("^(?:{pattern})$"))
+        .case_insensitive(true)
+        .build()
+}
+
 /// A pseudonym pattern and its description, checked when a patient is registered.
 #[derive(Debug, Clone)]
 pub struct PseudonymRule {
@@ -27,8 +35,7 @@ impl PseudonymRule {
     /// as `hint`; refused if it does not compile.
     pub fn new(pattern: &str, hint: &str) -> Result<Self, String> {
         // the whole pseudonym must match, whether the clinic anchored its pattern or not
-        let pattern = regex::Regex::new(&format!("^(?:{pattern})$"))
-            .map_err(|e| format!("pseudonym pattern: {e}"))?;
+        let pattern = anchored(pattern).map_err(|e| format!("pseudonym pattern: {e}"))?;
         Ok(Self {
             pattern,
             hint: hint.to_string(),
@@ -56,8 +63,7 @@ impl PseudonymRule {
 impl Default for PseudonymRule {
     fn default() -> Self {
         Self {
-            pattern: regex::Regex::new(&format!("^(?:{DEFAULT_PSEUDONYM_PATTERN})$"))
-                .expect("the default compiles"),
+            pattern: anchored(DEFAULT_PSEUDONYM_PATTERN).expect("the default compiles"),
             hint: DEFAULT_PSEUDONYM_HINT.into(),
         }
     }
@@ -106,14 +112,14 @@ mod tests {
     #[test]
     fn the_default_refuses_names_and_a_clinic_pattern_applies() {
         let rule = PseudonymRule::default();
-        for ok in ["P-0042", "KH-17", "P-1"] {
+        // any case: `p-0042` is registered as `P-0042`
+        for ok in ["P-0042", "KH-17", "P-1", "p-0042"] {
             assert!(rule.check(ok).is_ok(), "{ok}");
         }
         for bad in [
             "Anna Schmidt",
             "Anna-Schmidt-1950",
             "ANNA-1950",
-            "p-0042",
             "P0042",
             "",
         ] {

@@ -34,12 +34,13 @@ pub struct SessionStart {
 }
 
 impl SessionStart {
-    /// A session of `patient` under `prescription`, warm from `carryover` if there is one,
-    /// else starting with a calibration cycle.
-    pub fn new(patient: String, prescription: Prescription, carryover: Option<Carryover>) -> Self {
+    /// A session of `patient` (in its canonical form, [`super::canonical_pseudonym`]) under
+    /// `prescription`, warm from `carryover` if there is one, else starting with a
+    /// calibration cycle.
+    pub fn new(patient: &str, prescription: Prescription, carryover: Option<Carryover>) -> Self {
         let calibrate = carryover.as_ref().map_or(true, |c| c.last.calibration);
         Self {
-            patient,
+            patient: super::canonical_pseudonym(patient),
             prescription,
             carryover,
             calibrate,
@@ -100,6 +101,10 @@ impl Station {
             ));
         }
         check_pseudonym(&start.patient).map_err(|m| refused("patient", m))?;
+        let start = &SessionStart {
+            patient: super::canonical_pseudonym(&start.patient),
+            ..start.clone()
+        };
         let rx = &start.prescription;
         let mut config: StationConfig = self.base.clone();
         apply_prescription(&mut config, rx).map_err(|m| refused("prescription", m))?;

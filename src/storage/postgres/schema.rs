@@ -153,6 +153,16 @@ CREATE TABLE instances (
     seen_at DOUBLE PRECISION NOT NULL
 );
 ",
+    // 3: pseudonyms in their one canonical form, ASCII capitals (SQLite's version 2)
+    "
+DO $$ BEGIN
+    IF EXISTS (SELECT 1 FROM patients GROUP BY upper(pseudonym) HAVING count(*) > 1) THEN
+        RAISE EXCEPTION 'two patients'' pseudonyms differ only by case: rename one in the database first';
+    END IF;
+END $$;
+UPDATE patients SET pseudonym = upper(pseudonym);
+UPDATE sessions SET patient = upper(patient);
+",
 ];
 
 /// The schema version this code writes.

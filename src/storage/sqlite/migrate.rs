@@ -20,7 +20,20 @@ const MIGRATIONS: &[&str] = &[
     ALTER TABLE sessions ADD COLUMN ended_at REAL;
     ALTER TABLE sessions ADD COLUMN carried_from INTEGER REFERENCES sessions(id);
     CREATE INDEX sessions_patient ON sessions (patient, id);",
+    // 2: pseudonyms in their one canonical form, ASCII capitals (`station::canonical_pseudonym`,
+    // issue #31); two patients whose pseudonyms differ only by case stop the migration (the
+    // primary key), since which of them is whom is for the clinic to say
+    "UPDATE patients SET pseudonym = upper(pseudonym);
+    UPDATE sessions SET patient = upper(patient);",
 ];
+
+/// What a failed migration most likely means, by the version it brings the database to.
+fn hint(version: usize) -> &'static str {
+    match version {
+        2 => " (two patients' pseudonyms differ only by case: rename one in the database first)",
+        _ => "",
+    }
+}
 
 /// The schema version this code writes.
 pub const VERSION: usize = MIGRATIONS.len();
@@ -65,8 +78,9 @@ fn step(conn: &Connection) -> Result<bool, StoreError> {
     conn.execute_batch(&format!("{sql}; PRAGMA user_version = {};", version + 1))
         .map_err(|e| {
             StoreError(format!(
-                "migrating the schema to version {}: {e}",
-                version + 1
+                "migrating the schema to version {}: {e}{}",
+                version + 1,
+                hint(version + 1)
             ))
         })?;
     Ok(false)
