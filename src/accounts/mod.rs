@@ -44,9 +44,32 @@ pub enum AccountError {
     /// Name or password wrong (deliberately not saying which).
     #[error("wrong user name or password")]
     BadCredentials,
+    /// The change would leave no admin: the last admin keeps the role and the account.
+    #[error("{0} is the last admin: make another account admin first")]
+    LastAdmin(String),
     /// Storage failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+}
+
+/// Refuses a change that takes the role `admin` from `name` (a new role, or `None`: the
+/// account deleted) when it is the last account holding it, so some admin always remains to
+/// manage accounts and read the whole audit trail.
+fn keeps_an_admin(
+    store: &mut dyn AccountStore,
+    name: &str,
+    role: Option<Role>,
+) -> Result<(), AccountError> {
+    if role == Some(Role::Admin) {
+        return Ok(());
+    }
+    let users = store.users()?;
+    let is_admin = |u: &UserRecord| u.role == Role::Admin;
+    let losing = users.iter().any(|u| u.name == name && is_admin(u));
+    if losing && users.iter().filter(|u| is_admin(u)).count() == 1 {
+        return Err(AccountError::LastAdmin(name.to_string()));
+    }
+    Ok(())
 }
 
 /// A logged-in account.
@@ -137,7 +160,8 @@ fn verify(password: &str, hash: &str) -> bool {
         .unwrap_or(false)
 }
 
-/// Creates or replaces an account (audited as done by `by`).
+/// Creates or replaces an account (audited as done by `by`); the last admin keeps the role
+/// ([`AccountError::LastAdmin`]).
 pub fn add_user(
     store: &mut dyn AccountStore,
     name: &str,
@@ -146,6 +170,7 @@ pub fn add_user(
     by: &str,
 ) -> Result<(), AccountError> {
     check_name(name)?;
+    keeps_an_admin(store, name, Some(role))?;
     let password_hash = hash_password(password)?;
     let old = store.user(name)?.map_or("none", |u| u.role.as_str());
     store.put_user(
@@ -165,12 +190,14 @@ pub fn add_user(
     Ok(())
 }
 
-/// Deletes an account and ends its logins (audited); `false` if there was none.
+/// Deletes an account and ends its logins (audited); `false` if there was none. The last
+/// admin is not deleted ([`AccountError::LastAdmin`]).
 pub fn delete_user(
     store: &mut dyn AccountStore,
     name: &str,
     by: &str,
 ) -> Result<bool, AccountError> {
+    keeps_an_admin(store, name, None)?;
     let old = store.user(name)?.map_or("", |u| u.role.as_str());
     Ok(store.delete_user(
         name,

@@ -349,6 +349,10 @@ fn account_error(e: AccountError) -> ApiError {
             field: "password".into(),
             message: e.to_string(),
         },
+        AccountError::LastAdmin(_) => ApiError::Refused {
+            field: "role".into(),
+            message: e.to_string(),
+        },
         other => ApiError::Storage(other.to_string()),
     }
 }

@@ -11,6 +11,7 @@ use super::api::{audit_of, handle};
 use super::auth::{blocking, ApiError, Caller};
 use super::Dashboard;
 use crate::host::{ExportError, SessionExport};
+use crate::station::canonical_pseudonym;
 use crate::storage::{AcceptedCycle, PatientStore, SessionSummary};
 
 fn download(body: String, mime: &'static str, name: String) -> Response {
@@ -40,16 +41,16 @@ pub fn session_csv_text(station: &str, s: &SessionExport, ts: f64) -> String {
     let mut out = String::from(
         "station,session,patient,cycle,sample,t_s,alpha_deg,y_m,m_nm,theta_deg,learned,flag,rmse_m_nm,rmse_theta_deg,max_abs_m_nm,status,lambda\n",
     );
+    let (station, patient) = (csv_text(station), csv_text(&s.patient));
     for c in &s.cycles {
         let m = &c.metrics;
-        let flag = c.flag.as_deref().unwrap_or("").replace(['"', ','], " ");
+        let flag = csv_text(c.flag.as_deref().unwrap_or(""));
         let lambda = m.lambda.map(|l| l.to_string()).unwrap_or_default();
         for k in 0..c.msg.alpha.len() {
             let _ = writeln!(
                 out,
-                "{station},{},{},{},{k},{:.3},{},{},{},{},{},{flag},{},{},{},{},{lambda}",
+                "{station},{},{patient},{},{k},{:.3},{},{},{},{},{},{flag},{},{},{},{},{lambda}",
                 s.session,
-                s.patient,
                 c.msg.cycle,
                 k as f64 * ts,
                 c.msg.alpha[k],
@@ -110,6 +111,7 @@ async fn patient_sessions(
     state: &Dashboard,
     pseudonym: String,
 ) -> Result<Vec<(SessionSummary, SessionExport, f64)>, ApiError> {
+    let pseudonym = canonical_pseudonym(&pseudonym);
     let mut store = state.store.clone();
     let p = pseudonym.clone();
     let sessions = blocking(move || {
@@ -195,8 +197,16 @@ pub async fn patient_json(
     ))
 }
 
-fn csv_field(s: &str) -> String {
-    format!("\"{}\"", s.replace('"', "\"\""))
+/// A CSV text cell: quoted (RFC 4180), and neutralised where a spreadsheet would run it as a
+/// formula (OWASP, "CSV injection"): a cell starting with `= + - @`, a tab or a carriage
+/// return gets a leading apostrophe. Numbers are written as numbers, never through here.
+fn csv_text(s: &str) -> String {
+    let guard = if s.starts_with(['=', '+', '-', '@', '\t', '\r']) {
+        "'"
+    } else {
+        ""
+    };
+    format!("\"{guard}{}\"", s.replace('"', "\"\""))
 }
 
 /// `GET /api/stations/{id}/audit.csv`.
@@ -212,11 +222,11 @@ pub async fn station_audit_csv(
             out,
             "{:.3},{},{},{},{},{}",
             a.at,
-            csv_field(&a.user),
-            csv_field(&a.station),
-            csv_field(&a.action.as_str()),
-            csv_field(&a.old),
-            csv_field(&a.new)
+            csv_text(&a.user),
+            csv_text(&a.station),
+            csv_text(&a.action.as_str()),
+            csv_text(&a.old),
+            csv_text(&a.new)
         );
     }
     Ok(download(out, "text/csv", format!("{id}-audit.csv")))

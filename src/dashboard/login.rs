@@ -35,14 +35,53 @@ enum Attempt {
     Refused(String),
 }
 
+/// Whether a login form was sent from the dashboard's own pages (login CSRF: another site's
+/// page must not log a browser into an account of the attacker's choosing). A browser names
+/// the page's origin in `Origin` on every form POST: it must be this dashboard's scheme-less
+/// host (`Host`, or `X-Forwarded-Host` behind a trusted proxy); `null` (an opaque origin) is
+/// refused. Without `Origin` (no browser, or a very old one) `Sec-Fetch-Site: cross-site`
+/// is refused; a request with neither (a script) is let through: it has no victim's browser.
+fn same_origin(headers: &HeaderMap, trust_forwarded: bool) -> Result<(), String> {
+    let text = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
+    let host = trust_forwarded
+        .then(|| text("x-forwarded-host"))
+        .flatten()
+        .or_else(|| text("host"));
+    match text("origin") {
+        Some(origin) => {
+            let authority = origin
+                .strip_prefix("https://")
+                .or_else(|| origin.strip_prefix("http://"));
+            match (authority, host) {
+                (Some(a), Some(h)) if a.eq_ignore_ascii_case(h) => Ok(()),
+                _ => Err(format!(
+                    "the login form came from {origin:?}, not from this dashboard"
+                )),
+            }
+        }
+        None if text("sec-fetch-site") == Some("cross-site") => {
+            Err("the login form came from another site".into())
+        }
+        None => Ok(()),
+    }
+}
+
 /// `POST /login`: checks the password (rate-limited per name and per client address) and
-/// sets the session cookie.
+/// sets the session cookie. A form sent from another site is refused (403) before anything
+/// else ([`same_origin`]).
 pub async fn login(
     State(state): State<Dashboard>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     headers: HeaderMap,
     Form(form): Form<LoginForm>,
 ) -> Response {
+    let trusted_proxy = state.trust_forwarded_for && peer.ip().is_loopback();
+    if let Err(why) = same_origin(&headers, trusted_proxy) {
+        tracing::warn!(client = %peer.ip(), %why, "cross-site login refused");
+        let mut r = pages::login_html(Some(&format!("Refused: {why}."))).into_response();
+        *r.status_mut() = StatusCode::FORBIDDEN;
+        return r;
+    }
     let forwarded = headers
         .get("x-forwarded-for")
         .and_then(|v| v.to_str().ok())

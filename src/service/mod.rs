@@ -391,11 +391,25 @@ async fn token_still_declared(session: &zenoh::Session, key: &str) -> bool {
     false
 }
 
-/// The robot a query names (its attachment, UTF-8), if any.
-fn robot_named(query: &Query) -> Option<String> {
-    query
-        .attachment()
-        .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok())
+/// The robot a query names (its attachment), if any: a robot id
+/// ([`crate::station::check_robot_id`]), else the query is refused as `malformed` before the
+/// station sees it (an id that is no id is never bound, shown or audited).
+fn robot_named(query: &Query) -> Result<Option<String>, ErrorMsg> {
+    let Some(a) = query.attachment() else {
+        return Ok(None);
+    };
+    let bytes = a.to_bytes();
+    let text = std::str::from_utf8(&bytes).map_err(|_| ErrorMsg {
+        code: ErrorCode::Malformed,
+        message: "the query's attachment (the robot id) is not UTF-8".into(),
+        expected_cycle: None,
+    })?;
+    crate::station::check_robot_id(text).map_err(|why| ErrorMsg {
+        code: ErrorCode::Malformed,
+        message: format!("the query's attachment: {why}"),
+        expected_cycle: None,
+    })?;
+    Ok(Some(text.to_string()))
 }
 
 /// What a query asks for, decided without waiting.
@@ -421,11 +435,12 @@ fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked
             expected_cycle: None,
         }));
     };
+    let robot = match robot_named(query) {
+        Ok(robot) => robot,
+        Err(e) => return Asked::Now(Err(e)),
+    };
     match kind {
-        Kind::Trajectory => Asked::Now(
-            h.trajectory_for(robot_named(query).as_deref())
-                .and_then(|t| json(&t)),
-        ),
+        Kind::Trajectory => Asked::Now(h.trajectory_for(robot.as_deref()).and_then(|t| json(&t))),
         Kind::Status => Asked::Now(json(&h.view().status)),
         Kind::Cycle => {
             let size = query.payload().map_or(0, |p| p.len());
@@ -445,7 +460,7 @@ fn ask(query: &Query, kind: Kind, prefix: &str, stations: &StationHost) -> Asked
                     message: format!("not a cycle message: {e}"),
                     expected_cycle: Some(h.view().trajectory.cycle),
                 })),
-                Ok(msg) => Asked::Submit(h, msg, robot_named(query)),
+                Ok(msg) => Asked::Submit(h, msg, robot),
             }
         }
     }
