@@ -30,3 +30,9 @@ pub fn open(spec: StationSpec, db: &Path) -> (Station, impl Store + AccountStore
     let station = open_on(spec, &mut store);
     (station, store)
 }
+
+/// The store at `db` (created if missing) with its patients' interface too, for tests that
+/// start and end the clinic's sessions.
+pub fn clinic_store(db: &Path) -> impl Store + rehab_ilc::storage::PatientStore + 'static {
+    SqliteStore::open(db).unwrap()
+}
