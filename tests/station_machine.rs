@@ -57,7 +57,7 @@ use rehab_ilc::station::{
 use rehab_ilc::storage::{AlarmChange, AuditAction, AuditEntry, PatientStore, Store};
 
 /// Sequences per CI run (about a minute on the 2-core machine, see README "Tests").
-const CI_CASES: u32 = 250;
+const CI_CASES: u32 = 500;
 /// Sequences of the on-demand run.
 const ON_DEMAND_CASES: u32 = 10_000;
 /// The station's id.
@@ -153,6 +153,8 @@ struct Override {
 #[derive(Debug, Clone)]
 enum Step {
     Submit(Who, Reading),
+    /// The robot the station serves runs this many cycles as it is sent them.
+    Run(u8),
     /// The robot sends its last acknowledged submission again (altered: with other data).
     Retry {
         altered: bool,
@@ -181,6 +183,7 @@ impl Step {
                 let name = format!("{r:?}");
                 format!("submit {}", name.split('(').next().unwrap_or(&name))
             }
+            Step::Run(_) => "run".into(),
             Step::Retry { altered: false } => "retry".into(),
             Step::Retry { altered: true } => "retry altered".into(),
             Step::Control(Act::Law(_)) => "control law".into(),
@@ -254,7 +257,7 @@ fn hazard() -> impl Strategy<Value = Hazard> {
 
 fn reading() -> impl Strategy<Value = Reading> {
     prop_oneof![
-        8 => Just(Reading::Good),
+        12 => Just(Reading::Good),
         1 => (0u8..100).prop_map(Reading::Deviating),
         2 => (1u8..100).prop_map(Reading::Aborted),
         1 => Just(Reading::BadLength),
@@ -268,13 +271,13 @@ fn reading() -> impl Strategy<Value = Reading> {
 fn act() -> impl Strategy<Value = Act> {
     prop_oneof![
         1 => Just(Act::Pause),
-        6 => Just(Act::Resume),
+        10 => Just(Act::Resume),
         1 => Just(Act::Halt),
         1 => Just(Act::Reset),
         1 => prop::sample::select(LawName::ALL.to_vec()).prop_map(Act::Law),
-        2 => (0usize..4).prop_map(Act::Acknowledge),
-        1 => Just(Act::GoOn),
-        1 => Just(Act::AddSet),
+        2 => (0usize..3).prop_map(Act::Acknowledge),
+        2 => Just(Act::GoOn),
+        2 => Just(Act::AddSet),
         1 => Just(Act::Calibrate),
         1 => Just(Act::SkipCalibration),
     ]
@@ -310,13 +313,14 @@ fn limits_override() -> impl Strategy<Value = Override> {
 fn step() -> impl Strategy<Value = Step> {
     prop_oneof![
         10 => (who(), reading()).prop_map(|(w, r)| Step::Submit(w, r)),
+        2 => (1u8..5).prop_map(Step::Run),
         3 => prop::bool::weighted(0.25).prop_map(|altered| Step::Retry { altered }),
         6 => act().prop_map(Step::Control),
         2 => limits_override().prop_map(Step::Limits),
         1 => Just(Step::Release),
         2 => (0..ROBOTS.len()).prop_map(Step::Join),
         1 => (0..ROBOTS.len()).prop_map(Step::Leave),
-        3 => (0..PATIENTS.len(), 0..prescriptions().len(), any::<bool>())
+        6 => (0..PATIENTS.len(), 0..prescriptions().len(), any::<bool>())
             .prop_map(|(patient, rx, calibrate)| Step::StartSession { patient, rx, calibrate }),
         1 => Just(Step::EndSession),
         2 => Just(Step::Restart),
@@ -337,9 +341,14 @@ struct Model {
     idle: bool,
     halted: bool,
     paused: bool,
-    /// The active session's id (0 while idle) and its prescription.
+    /// The active session's id (0 while idle), its patient and its prescription.
     session: i64,
+    patient: Option<String>,
     rx: Option<Prescription>,
+    /// The law in force, and the one a therapist switched to (stored with the overrides,
+    /// cleared by a session start).
+    law: LawName,
+    stored_law: Option<LawName>,
     /// Every session seen, with the cycles acknowledged in it, in order.
     sessions: Vec<(i64, Vec<CycleMsg>)>,
     /// Aborted cycles acknowledged in the active session.
@@ -663,7 +672,10 @@ impl Harness {
             halted: false,
             paused: false,
             session,
+            patient: Some(PATIENTS[0].to_string()),
             rx: None,
+            law: LawName::Aoilc,
+            stored_law: None,
             sessions: vec![(session, Vec::new())],
             aborted: 0,
             last_ack: None,
@@ -747,6 +759,12 @@ impl Harness {
             Step::Submit(who, reading) => {
                 neutral = None;
                 self.submit(*who, *reading)?;
+            }
+            Step::Run(n) => {
+                neutral = None;
+                for _ in 0..*n {
+                    self.submit(Who::Bound, Reading::Good)?;
+                }
             }
             Step::Retry { altered } => {
                 neutral = None;
@@ -1008,7 +1026,11 @@ impl Harness {
                 prop_assert!(same_all(&self.stored_cycles()?, &stored), "a retry stored");
                 self.audited(trail, 0, "", AuditAction::Halt)?;
                 self.check_offered(&answer)?;
-                self.tally.outcome("retry answered");
+                self.tally.outcome(if msg.aborted {
+                    "retry of an aborted cycle answered"
+                } else {
+                    "retry answered"
+                });
             }
             (Expect::New(codes), Ok(answer)) => {
                 self.accepted(&msg, &answer, codes, &pending, clean, plain)?;
@@ -1171,11 +1193,12 @@ impl Harness {
                 }
             }
         }
-        self.tally.outcome(if msg.aborted {
-            "accepted aborted"
-        } else {
-            "accepted"
-        });
+        self.tally
+            .outcome(match (pending.calibration, msg.aborted) {
+                (true, _) => "accepted calibration cycle",
+                (false, true) => "accepted aborted",
+                (false, false) => "accepted",
+            });
         Ok(())
     }
 
@@ -1215,7 +1238,7 @@ impl Harness {
             Act::Resume => Some(Ok(m.paused || m.halted)),
             Act::Halt => Some(Ok(!m.halted)),
             Act::Reset => Some(Ok(true)),
-            Act::Law(_) => None,
+            Act::Law(law) => Some(Ok(law != m.law)),
             Act::Acknowledge(k) => Some(match before.alarms.get(k) {
                 Some(a) if a.acknowledged_by.is_none() => Ok(true),
                 _ => Err("alarm"),
@@ -1327,7 +1350,11 @@ impl Harness {
                 prop_assert_eq!(status.hold, None);
                 self.model.went_on = true;
             }
-            Act::Law(_) | Act::Calibrate | Act::SkipCalibration => {}
+            Act::Law(law) => {
+                self.model.law = law;
+                self.model.stored_law = Some(law);
+            }
+            Act::Calibrate | Act::SkipCalibration => {}
         }
         Ok(matches!(act, Act::Acknowledge(_)))
     }
@@ -1517,6 +1544,9 @@ impl Harness {
             (true, Ok(_)) => {
                 let id = self.station.snapshot().session;
                 self.model.moment_alarm = rx.moment_alarm;
+                self.model.law = rx.law;
+                self.model.stored_law = None;
+                self.model.patient = Some(PATIENTS[patient].to_string());
                 self.model.stored_moment = None;
                 self.model.new_session(id, Some(rx))?;
                 let status = self.status();
@@ -1555,6 +1585,8 @@ impl Harness {
             m.superseded = None;
             m.went_on = false;
             m.moment_alarm = m.stored_moment.unwrap_or(CONFIG_MOMENT_ALARM);
+            m.law = m.stored_law.unwrap_or(LawName::Aoilc);
+            m.patient = None;
             self.tally.outcome("session ended");
         }
         Ok(())
@@ -1686,6 +1718,18 @@ impl Harness {
             "moment alarm in force"
         );
         self.check_offered(&t)?;
+        // the session: its patient, law and prescription
+        prop_assert_eq!(&status.patient, &m.patient, "patient");
+        prop_assert_eq!(status.law, m.law, "law in force");
+        match (&m.rx, status.progress) {
+            (Some(rx), Some(p)) => prop_assert_eq!(
+                (p.sets, p.repetitions),
+                (rx.sets, rx.repetitions),
+                "the prescription's sets"
+            ),
+            (None, None) => {}
+            (rx, p) => return Err(fail(format!("prescription {rx:?}, progress {p:?}"))),
+        }
         // (4) the state; halted, idle or holding: only the hold pose
         prop_assert_eq!(
             status.state == LearningState::Idle,
@@ -1718,7 +1762,7 @@ impl Harness {
         let stored = self.stored_cycles()?;
         if m.idle {
             prop_assert!(self.store.active_session(STATION).map_err(fail)?.is_none());
-            prop_assert_eq!(status.patient, None);
+            prop_assert_eq!(&status.patient, &None);
         } else {
             prop_assert!(
                 same_all(&stored, m.acked()),
@@ -1974,10 +2018,11 @@ fn one_robot_is_served_across_restarts_and_a_release() {
     );
 }
 
-/// Defect, found by the property test (shrunk, `STATION_MACHINE_STRICT=pause`): a therapist's
-/// Pause takes a halted station out of its halt. After a non-finite reading halted it, Pause
-/// sets it `paused`: `trajectory()` is the moving trajectory again and new cycles are
-/// accepted, though nobody resumed it. The product promises the halt trajectory "and so is
+/// Defect, found by the property test (`STATION_MACHINE_STRICT=pause`; proptest shrinks it
+/// to `[Control(Halt), Control(Pause)]`, first found as a hazard then a pause): a therapist's
+/// Pause takes a halted station out of its halt. Halted by a therapist or by a non-finite
+/// reading, the station is `paused` after Pause: `trajectory()` is the moving trajectory
+/// again and new cycles are accepted, though nobody resumed it. The product promises the halt trajectory "and so is
 /// every `trajectory` fetch until a therapist resumes" (`proto/README.md`, hazards), "Only a
 /// therapist resumes" (README), `Control::Halt` "submissions are refused until resumed"; the
 /// station page's Pause button stays enabled while halted.
@@ -1986,6 +2031,7 @@ fn one_robot_is_served_across_restarts_and_a_release() {
             without a resume (src/station/control.rs, Pause | Resume | Halt)"]
 fn pausing_a_halted_station_keeps_it_halted() {
     use Step::*;
+    replay(&[Control(Act::Halt), Control(Act::Pause)], Strict::ALL);
     replay(
         &[
             Submit(Who::Bound, Reading::Hazard(Hazard::NotFinite, 0)),
@@ -1995,8 +2041,9 @@ fn pausing_a_halted_station_keeps_it_halted() {
     );
 }
 
-/// Defect, found by the property test (shrunk by hand from proptest's 7 steps,
-/// `STATION_MACHINE_STRICT=rest`): a rest a therapist ended with `go_on` (audited, answered
+/// Defect, found by the property test (`STATION_MACHINE_STRICT=rest`; proptest shrinks it to
+/// `[EndSession, StartSession { rx: 1 }, Submit(Good) x3, Control(GoOn)]` and the restart
+/// that ends every sequence; shrunk further by hand here): a rest a therapist ended with `go_on` (audited, answered
 /// `changed: true`) starts again in full after a restart, because `Station::open` re-arms
 /// the rest due after the last accepted cycle (`rest_after_last`) without looking at the
 /// `go_on`. The robot, sent a moving trajectory before the restart, gets the hold pose for a
