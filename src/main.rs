@@ -36,6 +36,9 @@ enum Command {
     Patient(cli::patient::PatientArgs),
     /// Write the JSON Schemas of the interfaces (what `proto/` holds).
     Schema(cli::schema::SchemaArgs),
+    /// Walk the tamper-evident record (audit trail and cycles) and name the first entry of
+    /// each chain that was altered, deleted or inserted.
+    Verify(cli::verify::VerifyArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,5 +54,6 @@ fn main() -> ExitCode {
         Command::Identify(args) => cli::study::run_identify(&args),
         Command::Reproduce(args) => cli::study::run_reproduce(&args),
         Command::Cohort(args) => cli::study::run_cohort(&args),
+        Command::Verify(args) => cli::verify::run(&args),
     }
 }

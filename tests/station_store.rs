@@ -6,6 +6,7 @@ mod common;
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::station::Station;
+use rehab_ilc::storage::chain::{ChainHead, ChainRow};
 use rehab_ilc::storage::{
     AcceptedCycle, AlarmEvent, AuditEntry, Effect, NewSession, Store, StoreError, StoredSession,
 };
@@ -38,6 +39,12 @@ impl<S: Store> Store for Flaky<S> {
     }
     fn audit_trail(&mut self, s: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.inner.audit_trail(s)
+    }
+    fn chain_rows(
+        &mut self,
+        c: Option<&str>,
+    ) -> Result<(Vec<ChainRow>, Vec<ChainHead>), StoreError> {
+        self.inner.chain_rows(c)
     }
     fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
         self.inner.record_system(station, effects)

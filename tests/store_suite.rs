@@ -380,9 +380,55 @@ fn a_patient_carries_learning_over(open: Opener) -> Outcome {
     issued
 }
 
+/// The tamper-evident record on this backend: a station's cycles and controls, and accounts
+/// added from two connections at once (two instances' dashboards), are links of intact
+/// chains (`storage::chain`), each entry once.
+fn the_record_is_an_intact_chain(open: Opener) -> Outcome {
+    let mut store = open();
+    let mut st = open_station(spec("s1", Some("P-001")), &mut store);
+    let mut p = patient(3);
+    let mut issued = vec![st.trajectory()];
+    for cycle in 1..=4 {
+        if cycle == 2 {
+            st.control(&Control::Pause, "anna", &mut store).unwrap();
+            st.control(&Control::Resume, "anna", &mut store).unwrap();
+        }
+        let c = rehab_ilc::robot::run_cycle(&mut p, &st.trajectory());
+        issued.push(st.submit(&c, &mut store).unwrap());
+    }
+    std::thread::scope(|scope| {
+        for (who, mut store) in [("a", open()), ("b", open())] {
+            scope.spawn(move || {
+                for i in 0..10 {
+                    let name = format!("{who}{i}");
+                    rehab_ilc::accounts::add_user(
+                        &mut store,
+                        &name,
+                        Role::Viewer,
+                        "correct horse battery",
+                        "ada",
+                    )
+                    .unwrap();
+                }
+            });
+        }
+    });
+    let (rows, heads) = store.chain_rows(None).unwrap();
+    let reports = rehab_ilc::storage::chain::verify(rows, &heads);
+    assert!(reports.iter().all(|r| r.broken.is_none()), "{reports:?}");
+    let entries = |chain: &str| reports.iter().find(|r| r.chain == chain).unwrap().entries;
+    assert_eq!(entries(""), 20, "{reports:?}");
+    assert!(entries("s1") >= 4 + 2, "{reports:?}");
+    issued
+}
+
 type Check = fn(Opener) -> Outcome;
 
 const SUITE: &[(&str, Check)] = &[
+    (
+        "the_record_is_an_intact_chain",
+        the_record_is_an_intact_chain,
+    ),
     ("a_session_survives_a_restart", a_session_survives_a_restart),
     (
         "a_failed_commit_changes_nothing",

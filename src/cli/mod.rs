@@ -8,6 +8,7 @@ pub mod serve;
 pub mod step;
 pub mod study;
 pub mod user;
+pub mod verify;
 
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use rehab_ilc::law::LawName;

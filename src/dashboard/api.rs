@@ -305,6 +305,54 @@ pub async fn all_audit(
     Ok(Json(audit_of(&state, None).await?))
 }
 
+/// The state of the hash chains (`chain`: one; `None`: all), verified now.
+async fn chains_of(
+    state: &Dashboard,
+    chain: Option<String>,
+) -> Result<Vec<crate::storage::chain::ChainReport>, ApiError> {
+    let mut store = state.store.clone();
+    blocking(move || {
+        let (rows, heads) = store.chain_rows(chain.as_deref())?;
+        Ok(crate::storage::chain::verify(rows, &heads))
+    })
+    .await
+}
+
+/// `GET /api/stations/{id}/chain`: the station's tamper-evident record (its audit entries and
+/// cycles, `storage::chain`) verified now: entries, head, and the first entry found altered,
+/// deleted or inserted (`broken`, `null` when intact).
+pub async fn station_chain(
+    State(state): State<Dashboard>,
+    _: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    handle(&state, &id)?;
+    let report = chains_of(&state, Some(id.clone())).await?.pop();
+    Ok(Json(json!(report.unwrap_or(
+        crate::storage::chain::ChainReport {
+            chain: id,
+            entries: 0,
+            head_seq: 0,
+            head: String::new(),
+            broken: None,
+        }
+    ))))
+}
+
+/// `GET /api/chains` (admin): every chain (each station's, and `""`: accounts and patients)
+/// verified now.
+pub async fn all_chains(
+    State(state): State<Dashboard>,
+    Caller(login): Caller,
+) -> Result<Json<Value>, ApiError> {
+    if login.role != Role::Admin {
+        return Err(ApiError::Forbidden(
+            "only admins read the whole record".into(),
+        ));
+    }
+    Ok(Json(json!(chains_of(&state, None).await?)))
+}
+
 #[derive(Serialize)]
 struct UserView {
     name: String,

@@ -176,6 +176,7 @@ impl Dashboard {
             .route("/api/stations/{id}/events", get(api::station_events))
             .route("/api/stations/{id}/control", post(api::control))
             .route("/api/stations/{id}/audit", get(api::station_audit))
+            .route("/api/stations/{id}/chain", get(api::station_chain))
             .route(
                 "/api/stations/{id}/audit.csv",
                 get(export::station_audit_csv),
@@ -205,6 +206,7 @@ impl Dashboard {
                 post(patients::end_session),
             )
             .route("/api/audit", get(api::all_audit))
+            .route("/api/chains", get(api::all_chains))
             .route("/api/users", get(api::users).post(api::add_user))
             .route("/api/users/{name}", delete(api::delete_user))
             .layer(axum::middleware::from_fn_with_state(

@@ -168,7 +168,7 @@ pub async fn station_page(
 <section><h3>Limits in force</h3><table id="limits" class="grid"></table></section>
 <details id="details"><summary>Technical details: convergence (RMSE per cycle) and law diagnostics (lambda, step status, solve time)</summary><div class="plots"><svg id="plot-rmse-m" class="plot"></svg><svg id="plot-rmse-theta" class="plot"></svg></div><section><h3>Law diagnostics</h3><table id="diagnostics" class="grid"></table></section></details>
 {controls}
-<section><h3>Audit trail</h3><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>What happened</th><th>Action (technical)</th></tr></thead><tbody></tbody></table>
+<section><h3>Audit trail</h3><p id="chain-state" class="chain">Checking the record…</p><table id="audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>What happened</th><th>Action (technical)</th></tr></thead><tbody></tbody></table>
 <p><a href="/api/stations/{id}/audit.csv" id="audit-csv">Audit trail (CSV)</a> · <a href="/api/stations/{id}/export.csv" id="export-csv">Session cycles (CSV)</a> · <a href="/api/stations/{id}/export.json" id="export-json">Session cycles (JSON)</a></p></section>"#
         ),
     )
@@ -314,6 +314,7 @@ pub async fn admin_page(State(state): State<Dashboard>, headers: HeaderMap) -> R
 <label>Role <select id="new-role"><option>viewer</option><option>therapist</option><option>admin</option></select></label>
 <label>Password <input id="new-password" type="password" required></label><button type="submit">Save</button></form>
 <p id="user-message" role="status"></p>
+<h3>Tamper-evident record</h3><table id="chains" class="grid"><thead><tr><th>Chain</th><th>Entries</th><th>State</th><th>Head</th></tr></thead><tbody></tbody></table>
 <h3>Audit trail (all)</h3><table id="all-audit" class="grid"><thead><tr><th>When</th><th>Who</th><th>Station</th><th>Action</th><th>Change (field: old -> new)</th></tr></thead><tbody></tbody></table>"#,
     )
     .into_response()

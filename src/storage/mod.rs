@@ -8,6 +8,7 @@
 //! before the service replies.
 
 mod accounts;
+pub mod chain;
 mod commit_queue;
 mod lease;
 mod patients;
@@ -261,6 +262,12 @@ pub trait Store: Send {
     fn alarm_log(&mut self, station: &str) -> Result<Vec<AlarmEvent>, StoreError>;
     /// The audit trail, oldest first; of one station, or all of it.
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError>;
+    /// Every row of the hash chain `chain` (every chain: `None`) and the chains' heads, for
+    /// [`chain::verify`].
+    fn chain_rows(
+        &mut self,
+        chain: Option<&str>,
+    ) -> Result<(Vec<chain::ChainRow>, Vec<chain::ChainHead>), StoreError>;
     /// The active session, if any.
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError>;
     /// Whether the station ever had a session.
@@ -447,6 +454,12 @@ impl Store for SharedStore {
     }
     fn audit_trail(&mut self, station: Option<&str>) -> Result<Vec<AuditEntry>, StoreError> {
         self.with(|s| s.audit_trail(station))
+    }
+    fn chain_rows(
+        &mut self,
+        chain: Option<&str>,
+    ) -> Result<(Vec<chain::ChainRow>, Vec<chain::ChainHead>), StoreError> {
+        self.with(|s| s.chain_rows(chain))
     }
     fn record_system(&mut self, station: &str, effects: &[Effect<'_>]) -> Result<(), StoreError> {
         self.with(|s| s.record_system(station, effects))

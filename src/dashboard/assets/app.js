@@ -677,7 +677,26 @@ function auditSentence(a) {
   }
 }
 
+// A chain's state in words: intact with its entries and head, or where it broke.
+function chainWords(c) {
+  if (!c.broken) return `Record intact: ${c.entries} entries, each hashed with the one before (head ${c.head_seq}, ${c.head.slice(0, 12)}…).`;
+  const b = c.broken;
+  const what = { altered: "was altered", deleted: "follows a deleted entry", inserted: "was inserted or moved" }[b.kind] || b.kind;
+  return `Record BROKEN: ${b.entry} ${what} (link ${b.seq ?? "none"}). Tell the clinic's IT and keep this database as evidence.`;
+}
+
+async function refreshChain(id) {
+  const p = document.getElementById("chain-state");
+  if (!p) return;
+  try {
+    const c = await api("GET", `/api/stations/${encodeURIComponent(id)}/chain`);
+    p.textContent = chainWords(c);
+    p.classList.toggle("broken", !!c.broken);
+  } catch (e) { p.textContent = `Record not checked: ${e.message}`; }
+}
+
 async function refreshAudit(id) {
+  refreshChain(id);
   const rows = await api("GET", `/api/stations/${encodeURIComponent(id)}/audit`);
   const body = document.querySelector("#audit tbody"); body.replaceChildren();
   rows.slice().reverse().forEach((a) => {
@@ -907,6 +926,12 @@ async function adminPage() {
       const td = el("td"), b = el("button", { type: "button" }, "Delete");
       b.addEventListener("click", async () => { try { await api("DELETE", "/api/users/" + encodeURIComponent(u.name)); msg.textContent = `deleted ${u.name}`; load(); } catch (e) { msg.textContent = e.message; } });
       td.appendChild(b); tr.appendChild(td); body.appendChild(tr);
+    }
+    const chains = document.querySelector("#chains tbody"); chains.replaceChildren();
+    for (const c of await api("GET", "/api/chains")) {
+      const tr = el("tr", c.broken ? { class: "broken" } : {});
+      [c.chain === "" ? "accounts and patients" : `station ${c.chain}`, String(c.entries), c.broken ? chainWords(c) : "intact", `${c.head_seq} ${c.head.slice(0, 12)}…`].forEach((t) => tr.appendChild(el("td", {}, t)));
+      chains.appendChild(tr);
     }
     const audit = document.querySelector("#all-audit tbody"); audit.replaceChildren();
     (await api("GET", "/api/audit")).slice().reverse().forEach((a) => {

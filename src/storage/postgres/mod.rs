@@ -10,6 +10,7 @@
 //! stations recover when it returns.
 
 mod accounts;
+mod chain;
 mod leases;
 mod patients;
 mod schema;
@@ -211,17 +212,21 @@ fn check_session_lease(
     check_lease(tx, fence, &station)
 }
 
-/// Appends an audit entry inside `tx`.
+/// Appends an audit entry inside `tx`, linked into its station's chain (the clinic's chain
+/// for an entry of no station).
 fn insert_audit(tx: &mut impl GenericClient, a: &AuditEntry) -> Result<(), StoreError> {
+    let at = now();
+    let action = a.action.as_str();
+    let content = super::chain::audit_content(at, &a.user, &a.station, &action, &a.old, &a.new);
+    let (l, _) = chain::lock_head(tx, &a.station)?.append(&content);
     tx.execute(
-        "INSERT INTO audit (at, actor, station, action, old, new) VALUES ($1, $2, $3, $4, $5, $6)",
+        &format!(
+            "{}INSERT INTO audit (at, actor, station, action, old, new, chain_seq, chain_prev, hash)
+             VALUES ($4, $5, $1, $6, $7, $8, $2, $9, $3)",
+            chain::MOVE_HEAD
+        ),
         &[
-            &now(),
-            &a.user,
-            &a.station,
-            &a.action.as_str(),
-            &a.old,
-            &a.new,
+            &a.station, &l.seq, &l.hash, &at, &a.user, &action, &a.old, &a.new, &l.prev,
         ],
     )
     .map(|_| ())
@@ -254,20 +259,40 @@ fn insert_cycle(
     json: &CycleJson,
 ) -> Result<(), StoreError> {
     let epoch = check_session_lease(tx, fence, session)?;
+    let (at, number) = (now(), cycle.msg.cycle as i64);
+    let content = super::chain::cycle_content(
+        session,
+        number,
+        at,
+        &json.cycle,
+        cycle.learned,
+        cycle.flag.as_deref(),
+        &json.metrics,
+    );
+    // the chain of the station the trajectory is for: the session's
+    let (l, _) = chain::lock_head(tx, &next.station)?.append(&content);
     tx.execute(
-        "INSERT INTO cycles
-         (session, cycle, at, payload, learned, flag, metrics, instance, epoch)
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+        &format!(
+            "{}INSERT INTO cycles
+             (session, cycle, at, payload, learned, flag, metrics, instance, epoch,
+              chain_seq, chain_prev, hash)
+             VALUES ($4, $5, $6, $7, $8, $9, $10, $11, $12, $2, $13, $3)",
+            chain::MOVE_HEAD
+        ),
         &[
+            &next.station,
+            &l.seq,
+            &l.hash,
             &session,
-            &(cycle.msg.cycle as i64),
-            &now(),
+            &number,
+            &at,
             &json.cycle,
             &cycle.learned,
             &cycle.flag,
             &json.metrics,
             &fence.map(Fence::instance),
             &epoch,
+            &l.prev,
         ],
     )
     .map_err(err)?;
@@ -592,6 +617,17 @@ impl Store for PgStore {
                     })
                 })
                 .collect()
+        })
+    }
+
+    fn chain_rows(
+        &mut self,
+        chain: Option<&str>,
+    ) -> Result<(Vec<super::chain::ChainRow>, Vec<super::chain::ChainHead>), StoreError> {
+        self.transaction(|tx, _| {
+            tx.batch_execute("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ")
+                .map_err(err)?;
+            chain::rows(tx, chain)
         })
     }
 

@@ -163,7 +163,22 @@ END $$;
 UPDATE patients SET pseudonym = upper(pseudonym);
 UPDATE sessions SET patient = upper(patient);
 ",
+    // 4: the tamper-evident record (SQLite's version 3): the chain columns; the rows written
+    // before are chained by the migration (`chain::backfill`, the audit trail's append-only
+    // trigger disabled for it alone)
+    "
+ALTER TABLE audit ADD COLUMN chain_seq BIGINT, ADD COLUMN chain_prev TEXT, ADD COLUMN hash TEXT;
+ALTER TABLE cycles ADD COLUMN chain_seq BIGINT, ADD COLUMN chain_prev TEXT, ADD COLUMN hash TEXT;
+CREATE TABLE chain_heads (
+    chain TEXT PRIMARY KEY,
+    seq BIGINT NOT NULL,
+    hash TEXT NOT NULL
+);
+",
 ];
+
+/// The schema version whose rows are chained by `chain::backfill` after its SQL.
+const CHAINED: usize = 4;
 
 /// The schema version this code writes.
 pub const VERSION: usize = MIGRATIONS.len();
@@ -190,8 +205,16 @@ pub fn migrate(client: &mut Client) -> Result<(), StoreError> {
         )));
     }
     for (i, sql) in MIGRATIONS.iter().enumerate().skip(version) {
-        tx.batch_execute(sql)
-            .map_err(|e| StoreError(format!("migrating the schema to version {}: {e}", i + 1)))?;
+        let to = i + 1;
+        let failed = |e: String| StoreError(format!("migrating the schema to version {to}: {e}"));
+        tx.batch_execute(sql).map_err(|e| failed(e.to_string()))?;
+        if to == CHAINED {
+            tx.batch_execute("ALTER TABLE audit DISABLE TRIGGER audit_append_only")
+                .map_err(|e| failed(e.to_string()))?;
+            super::chain::backfill(&mut tx).map_err(|e| failed(e.0))?;
+            tx.batch_execute("ALTER TABLE audit ENABLE TRIGGER audit_append_only")
+                .map_err(|e| failed(e.to_string()))?;
+        }
     }
     let current = i32::try_from(VERSION).map_err(err)?;
     tx.execute("DELETE FROM schema_version", &[]).map_err(err)?;

@@ -25,7 +25,26 @@ const MIGRATIONS: &[&str] = &[
     // primary key), since which of them is whom is for the clinic to say
     "UPDATE patients SET pseudonym = upper(pseudonym);
     UPDATE sessions SET patient = upper(patient);",
+    // 3: the tamper-evident record (`storage::chain`, issue #31): every audit entry and cycle
+    // a link of its station's hash chain; the rows written before are chained by the
+    // migration ([`super::chain::backfill`], with the audit trail's append-only triggers
+    // lifted for it alone)
+    "ALTER TABLE audit ADD COLUMN chain_seq INTEGER;
+    ALTER TABLE audit ADD COLUMN chain_prev TEXT;
+    ALTER TABLE audit ADD COLUMN hash TEXT;
+    ALTER TABLE cycles ADD COLUMN chain_seq INTEGER;
+    ALTER TABLE cycles ADD COLUMN chain_prev TEXT;
+    ALTER TABLE cycles ADD COLUMN hash TEXT;
+    CREATE TABLE chain_heads (
+        chain TEXT PRIMARY KEY,
+        seq INTEGER NOT NULL,
+        hash TEXT NOT NULL
+    );
+    DROP TRIGGER audit_no_update;",
 ];
+
+/// The schema version whose rows are chained by [`super::chain::backfill`] after its SQL.
+const CHAINED: usize = 3;
 
 /// What a failed migration most likely means, by the version it brings the database to.
 fn hint(version: usize) -> &'static str {
@@ -34,6 +53,10 @@ fn hint(version: usize) -> &'static str {
         _ => "",
     }
 }
+
+/// The audit trail's guard against UPDATE (the schema's own), put back after the backfill.
+const AUDIT_NO_UPDATE: &str = "CREATE TRIGGER audit_no_update BEFORE UPDATE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit trail is append-only'); END;";
 
 /// The schema version this code writes.
 pub const VERSION: usize = MIGRATIONS.len();
@@ -75,7 +98,21 @@ fn step(conn: &Connection) -> Result<bool, StoreError> {
     let Some(sql) = MIGRATIONS.get(version) else {
         return Ok(true);
     };
-    conn.execute_batch(&format!("{sql}; PRAGMA user_version = {};", version + 1))
+    let chained = || {
+        if version + 1 != CHAINED {
+            return Ok(());
+        }
+        super::chain::backfill(conn)?;
+        conn.execute_batch(AUDIT_NO_UPDATE)
+            .map_err(|e| StoreError(e.to_string()))
+    };
+    conn.execute_batch(sql)
+        .map_err(|e| StoreError(e.to_string()))
+        .and_then(|()| chained())
+        .and_then(|()| {
+            conn.execute_batch(&format!("PRAGMA user_version = {};", version + 1))
+                .map_err(|e| StoreError(e.to_string()))
+        })
         .map_err(|e| {
             StoreError(format!(
                 "migrating the schema to version {}: {e}{}",

@@ -7,6 +7,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rusqlite::{params, Connection, OptionalExtension};
 
 mod accounts;
+mod chain;
 mod migrate;
 mod patients;
 
@@ -143,11 +144,18 @@ fn in_savepoint(
     }
 }
 
-/// Appends an audit entry inside `tx`.
+/// Appends an audit entry inside `tx`, linked into its station's chain (the clinic's chain
+/// for an entry of no station).
 fn insert_audit(tx: &Connection, a: &AuditEntry) -> Result<(), StoreError> {
-    tx.execute(
-        "INSERT INTO audit (at, user, station, action, old, new) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-        params![now(), a.user, a.station, a.action.as_str(), a.old, a.new],
+    let at = now();
+    let action = a.action.as_str();
+    let content = super::chain::audit_content(at, &a.user, &a.station, &action, &a.old, &a.new);
+    let l = chain::append(tx, &a.station, &content)?;
+    execute_cached(
+        tx,
+        "INSERT INTO audit (at, user, station, action, old, new, chain_seq, chain_prev, hash)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        params![at, a.user, a.station, action, a.old, a.new, l.seq, l.prev, l.hash],
     )
     .map(|_| ())
     .map_err(err)
@@ -177,18 +185,35 @@ fn insert_cycle(
     alarms: &[AlarmEvent],
     json: &CycleJson,
 ) -> Result<(), StoreError> {
+    let at = now();
+    let number = cycle.msg.cycle as i64;
+    let content = super::chain::cycle_content(
+        session,
+        number,
+        at,
+        &json.cycle,
+        cycle.learned,
+        cycle.flag.as_deref(),
+        &json.metrics,
+    );
+    // the chain of the station the trajectory is for: the session's
+    let l = chain::append(tx, &next.station, &content)?;
     execute_cached(
         tx,
-        "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        "INSERT INTO cycles (session, cycle, at, payload, learned, flag, metrics,
+                             chain_seq, chain_prev, hash)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
         params![
             session,
-            cycle.msg.cycle as i64,
-            now(),
+            number,
+            at,
             json.cycle,
             cycle.learned,
             cycle.flag,
             json.metrics,
+            l.seq,
+            l.prev,
+            l.hash,
         ],
     )
     .map_err(err)?;
@@ -493,6 +518,13 @@ impl Store for SqliteStore {
             })
             .map_err(err)?;
         rows.collect::<Result<_, _>>().map_err(err)
+    }
+
+    fn chain_rows(
+        &mut self,
+        chain: Option<&str>,
+    ) -> Result<(Vec<super::chain::ChainRow>, Vec<super::chain::ChainHead>), StoreError> {
+        chain::rows(&self.conn, chain)
     }
 
     fn active_session(&mut self, station: &str) -> Result<Option<StoredSession>, StoreError> {
