@@ -31,12 +31,17 @@ const STATIONS: [&str; 4] = ["s1", "s2", "s3", "s4"];
 const PERIOD: Duration = Duration::from_millis(200);
 
 /// The configuration of instance `name` (`data_dir` unused on PostgreSQL).
+/// The key the test's instances share (`[storage] instance_key_file`).
+const INSTANCE_KEY: &str = "4f1c0b7e2a9d8c6b5a4f3e2d1c0b9a8f7e6d5c4b3a29181706f5e4d3c2b1a090";
+
 fn instance_config(dir: &Path, name: &str, router: &str, db: &PgSettings, port: u16) -> PathBuf {
     let password = dir.join("pg-password");
     std::fs::write(&password, db.password.as_deref().unwrap_or_default()).unwrap();
+    let key = dir.join("instance.key");
+    std::fs::write(&key, format!("{INSTANCE_KEY}\n")).unwrap();
     let mut text = format!(
         "instance = {name:?}\ndata_dir = {:?}\n\
-         [storage]\npostgres = {:?}\npassword_file = {password:?}\n\
+         [storage]\npostgres = {:?}\npassword_file = {password:?}\ninstance_key_file = {key:?}\n\
          [zenoh]\nmode = \"client\"\nlisten = []\nconnect = [{router:?}]\n\
          [dashboard]\nlisten = \"127.0.0.1:{port}\"\n",
         dir.join(name),
@@ -545,6 +550,7 @@ fn ids_of(list: &serde_json::Value, key: &str) -> Vec<String> {
 fn either_dashboard_shows_and_controls_every_station() {
     use common::dashboard::{get_json, http, log_in, send};
     use rehab_ilc::accounts::{self, Role};
+    use rehab_ilc::dashboard::instance_key::{InstanceKey, SignedParts};
     use rehab_ilc::host::ownership::preferred;
     use rehab_ilc::storage::PgStore;
     const PASSWORD: &str = "correct horse battery";
@@ -624,11 +630,79 @@ fn either_dashboard_shows_and_controls_every_station() {
             .await
             .unwrap();
         assert_eq!(refused.status(), reqwest::StatusCode::FORBIDDEN);
+        // a client posing as an instance (it reaches b's dashboard port and has a login):
+        // a claim to be forwarded without the instances' signature, with a signature of
+        // another key, or with a replayed signature, is refused and not applied
+        let key = dir.path().join("instance.key");
+        let ours = InstanceKey::read(&key).unwrap();
+        let theirs = dir.path().join("forger.key");
+        std::fs::write(&theirs, "f".repeat(64)).unwrap();
+        let forger = InstanceKey::read(&theirs).unwrap();
+        let body = r#"{"action":"resume"}"#;
+        let now = || {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_secs()
+        };
+        let signed = |k: &InstanceKey, method: &str, path: &str, body: &str| {
+            k.sign(
+                &SignedParts {
+                    method,
+                    path,
+                    body: body.as_bytes(),
+                    cookie: &login.cookie,
+                    csrf: &login.csrf,
+                },
+                now(),
+            )
+        };
+        let claim = |signature: Option<String>| {
+            let mut r = http()
+                .post(format!("{base_b}{path}"))
+                .header("cookie", &login.cookie)
+                .header("x-csrf-token", &login.csrf)
+                .header("content-type", "application/json")
+                .header("x-rehab-ilc-forwarded", "a")
+                .body(body);
+            if let Some(s) = signature {
+                r = r.header("x-rehab-ilc-signature", s);
+            }
+            r.send()
+        };
+        for signature in [
+            None,
+            Some(signed(&forger, "POST", &path, body)),
+            Some(signed(&ours, "POST", &path, r#"{"action":"halt"}"#)),
+            Some("t=1,n=00,s=00".to_string()),
+        ] {
+            let r = claim(signature.clone()).await.unwrap();
+            assert_eq!(r.status(), reqwest::StatusCode::FORBIDDEN, "{signature:?}");
+        }
+        let at_b = get_json(&base_b, &login, &format!("/api/stations/{on_b}")).await;
+        assert_eq!(
+            at_b["status"]["state"], "paused",
+            "no forged request applied"
+        );
+        // the instances' own signature is good once; its replay is refused
+        let good = signed(&ours, "POST", &path, body);
+        let r = claim(Some(good.clone())).await.unwrap();
+        assert_eq!(r.status(), reqwest::StatusCode::OK);
+        let r = claim(Some(good)).await.unwrap();
+        assert_eq!(r.status(), reqwest::StatusCode::FORBIDDEN, "a replay");
+        let log = std::fs::read_to_string(dir.path().join("b.log")).unwrap_or_default();
+        assert!(
+            log.contains("claiming to be forwarded"),
+            "b logs the refusals: {log}"
+        );
         // a forwarded request is never forwarded again: a does not host b's station
+        let station = format!("/api/stations/{on_b}");
         let hop = http()
-            .get(format!("{base_a}/api/stations/{on_b}"))
+            .get(format!("{base_a}{station}"))
             .header("cookie", &login.cookie)
-            .header("x-rehab-ilc-forwarded", "1")
+            .header("x-csrf-token", &login.csrf)
+            .header("x-rehab-ilc-forwarded", "b")
+            .header("x-rehab-ilc-signature", signed(&ours, "GET", &station, ""))
             .send()
             .await
             .unwrap();
@@ -669,7 +743,7 @@ fn either_dashboard_shows_and_controls_every_station() {
         )
         .unwrap();
     let actions: Vec<String> = rows.iter().map(|r| r.get(0)).collect();
-    assert_eq!(actions, ["pause"], "the audit trail of {on_b}");
+    assert_eq!(actions, ["pause", "resume"], "the audit trail of {on_b}");
     drop((a, b));
 }
 

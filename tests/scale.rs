@@ -48,8 +48,10 @@ fn config(dir: &Path, name: &str, router: &str, db: Option<&PgSettings>) -> Path
     if let Some(db) = db {
         let password = dir.join("pg-password");
         std::fs::write(&password, db.password.as_deref().unwrap_or_default()).unwrap();
+        let key = dir.join("instance.key");
+        std::fs::write(&key, "0123456789abcdef".repeat(4)).unwrap();
         text.push_str(&format!(
-            "[storage]\npostgres = {:?}\npassword_file = {password:?}\n",
+            "[storage]\npostgres = {:?}\npassword_file = {password:?}\ninstance_key_file = {key:?}\n",
             db.conninfo
         ));
     }

@@ -67,6 +67,12 @@ pub struct StorageSettings {
     /// flushes concurrent commits of different stations together.
     #[serde(default = "default_connections")]
     pub connections: usize,
+    /// File holding the key the instances on one PostgreSQL database share (at least 32
+    /// bytes, e.g. `openssl rand -hex 32`; required with `postgres`): the dashboard requests
+    /// they forward to each other are signed with it, and a request claiming to be forwarded
+    /// without its signature is refused (`deploy/ha.md`).
+    #[serde(default)]
+    pub instance_key_file: Option<PathBuf>,
 }
 
 /// The environment variable of the PostgreSQL password.
@@ -90,6 +96,7 @@ impl Default for StorageSettings {
             lease_ms: default_lease_ms(),
             renew_ms: default_renew_ms(),
             connections: default_connections(),
+            instance_key_file: None,
         }
     }
 }

@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use crate::dashboard::instance_key::InstanceKey;
 use crate::dashboard::{Dashboard, DashboardSettings};
 use crate::host::ownership::{LeaseSettings, Ownership};
 use crate::host::{HostError, StationHandle, StationHost};
@@ -67,6 +68,10 @@ pub struct App {
     host: StationHost,
     service: Service,
     ownership: Option<Arc<Ownership>>,
+    /// The instances' shared key (several instances on one database).
+    instance_key: Option<InstanceKey>,
+    /// This instance's name.
+    instance: String,
 }
 
 impl App {
@@ -84,6 +89,8 @@ impl App {
                 host,
                 service,
                 ownership: None,
+                instance_key: None,
+                instance: config.instance.clone(),
             });
         };
         let fence = Fence::new(&config.instance);
@@ -105,6 +112,15 @@ impl App {
             .map_err(|e| StartError::Config(e.to_string()))??
         };
         let (store, leases, writers) = opened;
+        let key =
+            match &config.storage.instance_key_file {
+                Some(path) => InstanceKey::read(path).map_err(StartError::Config)?,
+                None => return Err(StartError::Config(
+                    "[storage] instance_key_file is required with postgres: the instances sign \
+                     the dashboard requests they forward to each other with it (deploy/ha.md)"
+                        .into(),
+                )),
+            };
         let host = StationHost::shared(&config.stations, &device, SharedStore::new(store))?
             .with_writers(writers);
         let settings = LeaseSettings {
@@ -131,6 +147,8 @@ impl App {
             host,
             service,
             ownership: Some(ownership),
+            instance_key: Some(key),
+            instance: config.instance.clone(),
         })
     }
 
@@ -153,9 +171,11 @@ impl App {
     /// database, over the other instances' stations).
     pub async fn dashboard(&self, settings: &DashboardSettings) -> Dashboard {
         let dashboard = Dashboard::new(self.host.clone(), settings).await;
-        match &self.ownership {
-            Some(o) => dashboard.with_peers(o.directory()),
-            None => dashboard,
+        match (&self.ownership, &self.instance_key) {
+            (Some(o), Some(key)) => {
+                dashboard.with_peers(o.directory(), key.clone(), &self.instance)
+            }
+            _ => dashboard,
         }
     }
 

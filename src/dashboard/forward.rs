@@ -4,8 +4,9 @@
 //! every instance) and applies and audits the request itself, once. The lists and streams of
 //! the overview merge every owner's stations.
 //!
-//! A forwarded request carries [`FORWARDED`]; an instance never forwards such a request
-//! again (an owner that has just given the station away answers `503 unavailable`), so a
+//! A forwarded request carries [`FORWARDED`] (the sending instance's name) and a signature
+//! with the instances' shared key (`instance_key.rs`); [`authenticated`] refuses a claim to be
+//! forwarded without a valid one. An instance never forwards such a request again (an owner that has just given the station away answers `503 unavailable`), so a
 //! request crosses at most one hop. A control whose owner fails mid-request is answered
 //! `503 unavailable` and not resent: it may or may not have been applied, and the station's
 //! audit trail tells.
@@ -25,6 +26,7 @@ use serde_json::Value;
 use tokio::sync::watch;
 
 use super::auth::{ApiError, CSRF_HEADER};
+use super::instance_key::{InstanceKey, SignedParts, SIGNATURE};
 use super::{Dashboard, MAX_BODY_BYTES};
 use crate::host::ownership::Directory;
 
@@ -42,17 +44,28 @@ const KEPT: [HeaderName; 3] = [header::COOKIE, header::CONTENT_TYPE, header::ACC
 pub(super) struct Peers {
     directory: watch::Receiver<Directory>,
     client: reqwest::Client,
+    key: InstanceKey,
+    instance: String,
 }
 
 impl Peers {
-    pub(super) fn new(directory: watch::Receiver<Directory>) -> Option<Self> {
+    pub(super) fn new(
+        directory: watch::Receiver<Directory>,
+        key: InstanceKey,
+        instance: &str,
+    ) -> Option<Self> {
         let client = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(2))
             .redirect(reqwest::redirect::Policy::none())
             .build()
             .map_err(|e| tracing::error!(error = %e, "no HTTP client: other instances' stations are not shown"))
             .ok()?;
-        Some(Self { directory, client })
+        Some(Self {
+            directory,
+            client,
+            key,
+            instance: instance.to_string(),
+        })
     }
 
     fn owner(&self, station: &str) -> Option<String> {
@@ -64,20 +77,107 @@ impl Peers {
             .flatten()
     }
 
+    /// `method base + path` with `body`, the caller's headers that are kept, and this
+    /// instance's signature over them.
     fn request(
         &self,
         method: reqwest::Method,
-        url: String,
+        base: &str,
+        path: &str,
         headers: &HeaderMap,
+        body: axum::body::Bytes,
     ) -> reqwest::RequestBuilder {
-        let mut r = self.client.request(method, url).header(FORWARDED, "1");
+        let text = |name: &str| {
+            headers
+                .get(name)
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or_default()
+        };
+        let signature = self.key.sign(
+            &SignedParts {
+                method: method.as_str(),
+                path,
+                body: &body,
+                cookie: text(header::COOKIE.as_str()),
+                csrf: text(CSRF_HEADER),
+            },
+            unix_now(),
+        );
+        let mut r = self
+            .client
+            .request(method, format!("{base}{path}"))
+            .header(FORWARDED, &self.instance)
+            .header(SIGNATURE, signature);
         for name in KEPT.iter().chain([&HeaderName::from_static(CSRF_HEADER)]) {
             if let Some(v) = headers.get(name) {
                 r = r.header(name, v);
             }
         }
-        r
+        r.body(body)
     }
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// Middleware, outermost: a request that claims to be forwarded by another instance
+/// ([`FORWARDED`]) is served only with a valid signature of the instances' key (fresh, its
+/// nonce unused, over this very request and caller); anything else is refused (403) and
+/// logged. Requests that claim nothing pass unchanged.
+pub(super) async fn authenticated(
+    State(state): State<Dashboard>,
+    axum::extract::ConnectInfo(peer): axum::extract::ConnectInfo<std::net::SocketAddr>,
+    req: Request,
+    next: Next,
+) -> Response {
+    let Some(claimed) = req.headers().get(FORWARDED).cloned() else {
+        return next.run(req).await;
+    };
+    let (parts, body) = req.into_parts();
+    let Ok(body) = axum::body::to_bytes(body, MAX_BODY_BYTES).await else {
+        return ApiError::Malformed("request body too large".into()).into_response();
+    };
+    let text = |name: &str| {
+        parts
+            .headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or_default()
+    };
+    let path = parts.uri.path_and_query().map_or("/", |p| p.as_str());
+    let checked = match (&state.instance_key, parts.headers.get(SIGNATURE)) {
+        (None, _) => {
+            Err("this instance has no instance key: it accepts no forwarded request".into())
+        }
+        (Some(_), None) => Err("no signature".to_string()),
+        (Some(key), Some(signature)) => key.check(
+            signature.to_str().unwrap_or_default(),
+            &SignedParts {
+                method: parts.method.as_str(),
+                path,
+                body: &body,
+                cookie: text(header::COOKIE.as_str()),
+                csrf: text(CSRF_HEADER),
+            },
+            unix_now(),
+            &state.nonces,
+        ),
+    };
+    if let Err(why) = checked {
+        tracing::warn!(
+            client = %peer,
+            claimed = %String::from_utf8_lossy(claimed.as_bytes()),
+            path,
+            %why,
+            "a request claiming to be forwarded by another instance was refused"
+        );
+        return ApiError::Forbidden(format!("not a forwarded request of an instance: {why}"))
+            .into_response();
+    }
+    next.run(Request::from_parts(parts, Body::from(body))).await
 }
 
 /// The station a path names: `/api/stations/{id}` and everything under it.
@@ -116,9 +216,7 @@ pub(super) async fn to_owner(State(state): State<Dashboard>, req: Request, next:
         return ApiError::Malformed("request body too large".into()).into_response();
     };
     let path = parts.uri.path_and_query().map_or("/", |p| p.as_str());
-    let mut request = peers
-        .request(parts.method, format!("{owner}{path}"), &parts.headers)
-        .body(body);
+    let mut request = peers.request(parts.method.clone(), &owner, path, &parts.headers, body);
     if !path.contains("/events") {
         request = request.timeout(REQUEST_TIMEOUT);
     }
@@ -161,7 +259,13 @@ pub(super) async fn remote_lists(peers: &Peers, headers: &HeaderMap, path: &str)
     let mut all = Vec::new();
     for base in dashboards {
         let answer = peers
-            .request(reqwest::Method::GET, format!("{base}{path}"), headers)
+            .request(
+                reqwest::Method::GET,
+                &base,
+                path,
+                headers,
+                Default::default(),
+            )
             .timeout(REQUEST_TIMEOUT)
             .send()
             .await
@@ -202,7 +306,13 @@ pub(super) async fn remote_events(peers: &Peers, headers: &HeaderMap, path: &str
     let mut streams: Vec<Events> = Vec::new();
     for base in dashboards {
         let answer = peers
-            .request(reqwest::Method::GET, format!("{base}{path}"), headers)
+            .request(
+                reqwest::Method::GET,
+                &base,
+                path,
+                headers,
+                Default::default(),
+            )
             .send()
             .await
             .and_then(reqwest::Response::error_for_status);

@@ -9,6 +9,7 @@ mod api;
 mod auth;
 mod export;
 mod forward;
+pub mod instance_key;
 mod login;
 mod pages;
 mod patients;
@@ -100,6 +101,10 @@ pub struct Dashboard {
     secure_cookie: bool,
     trust_forwarded_for: bool,
     peers: Option<forward::Peers>,
+    /// The key of the instances sharing the database: forwarded requests are signed with it.
+    instance_key: Option<instance_key::InstanceKey>,
+    /// The signed requests' nonces seen (replays are refused).
+    nonces: instance_key::SeenNonces,
     /// The form of new pseudonyms.
     pseudonym: Arc<crate::station::PseudonymRule>,
 }
@@ -138,15 +143,25 @@ impl Dashboard {
             secure_cookie: settings.secure_cookie,
             trust_forwarded_for: settings.trust_forwarded_for,
             peers: None,
+            instance_key: None,
+            nonces: instance_key::SeenNonces::default(),
             pseudonym: Arc::new(settings.pseudonym.clone()),
         }
     }
 
     /// Shows and controls the stations other instances own too (several instances on one
     /// database): requests for them are forwarded to their owner's dashboard, which
-    /// authenticates the caller from the shared database and applies and audits them.
-    pub fn with_peers(mut self, directory: tokio::sync::watch::Receiver<Directory>) -> Self {
-        self.peers = forward::Peers::new(directory);
+    /// authenticates the caller from the shared database and applies and audits them. The
+    /// requests are signed with `key`, the key the instances share, and this instance (named
+    /// `instance`) accepts forwarded requests signed with it only.
+    pub fn with_peers(
+        mut self,
+        directory: tokio::sync::watch::Receiver<Directory>,
+        key: instance_key::InstanceKey,
+        instance: &str,
+    ) -> Self {
+        self.peers = forward::Peers::new(directory, key.clone(), instance);
+        self.instance_key = Some(key);
         self
     }
 
@@ -212,6 +227,10 @@ impl Dashboard {
             .layer(axum::middleware::from_fn_with_state(
                 self.clone(),
                 forward::to_owner,
+            ))
+            .layer(axum::middleware::from_fn_with_state(
+                self.clone(),
+                forward::authenticated,
             ))
             .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
             .layer(axum::middleware::map_response(security_headers))
