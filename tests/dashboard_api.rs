@@ -876,11 +876,19 @@ async fn trailing_data_concatenated_controls_and_unknown_fields_are_refused_and_
         let message = v["message"].as_str().unwrap_or_default();
         assert!(message.contains("trailing data"), "{body}: {v}");
     }
-    // whitespace after the value is not data
+    // whitespace after the value is not data (a pause of the halted station is refused:
+    // only a resume ends a halt, and the refusal is audited)
     let (s, v) = send("{\"action\": \"pause\"}  \n").await;
+    assert_eq!(
+        (s, v["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("action")),
+        "{v}"
+    );
+    assert_eq!(audit_rows(dir.path()), 1, "a refusal is no change");
+    let (s, v) = send("{\"action\": \"resume\"}  \n").await;
     assert_eq!(s, StatusCode::OK, "{v}");
     let paused = run.service.station("s1").unwrap().view();
-    assert_eq!(paused.status.state, LearningState::Paused);
+    assert_eq!(paused.status.state, LearningState::Learning);
     assert_eq!(audit_rows(dir.path()), 2);
 
     // a field the action does not have: refused, naming it (unit actions included)

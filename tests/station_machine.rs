@@ -35,8 +35,8 @@
 //! station is audited (one entry, by whom), nothing else is; the patient, law, prescription
 //! and state (learning, paused, halted, idle) are the ones the steps leave.
 //!
-//! The model tolerates two defects it found (the ignored tests at the end);
-//! `STATION_MACHINE_STRICT=pause,rest` holds the product to the rules they break.
+//! It found two defects, fixed since and kept as regression tests at the end (a Pause took a
+//! halted station out of its halt; a rest ended by `go_on` came back after a restart).
 //! `STATION_MACHINE_CASES` sets the number of sequences (default [`CI_CASES`]); the ignored
 //! test runs 10^4. A failing sequence is shrunk by proptest and its seed kept in
 //! `tests/station_machine.proptest-regressions`.
@@ -635,12 +635,14 @@ impl Strict {
         rest: true,
     };
 
+    /// Both defects are fixed (issue #31): the model holds the product to both rules unless
+    /// `STATION_MACHINE_STRICT=0` asks it to tolerate them again (to see what the
+    /// tolerance was).
     fn from_env() -> Self {
-        let v = std::env::var("STATION_MACHINE_STRICT").unwrap_or_default();
-        let all = v == "1";
-        Strict {
-            pause: all || v.contains("pause"),
-            rest: all || v.contains("rest"),
+        if std::env::var("STATION_MACHINE_STRICT").as_deref() == Ok("0") {
+            Strict::default()
+        } else {
+            Strict::ALL
         }
     }
 }
@@ -2036,7 +2038,7 @@ fn one_robot_is_served_across_restarts_and_a_release() {
     );
 }
 
-/// Defect, found by the property test (`STATION_MACHINE_STRICT=pause`; proptest shrinks it
+/// Defect (fixed: Pause on a halted station is refused), found by the property test; proptest shrinks it
 /// to `[Control(Halt), Control(Pause)]`, first found as a hazard then a pause): a therapist's
 /// Pause takes a halted station out of its halt. Halted by a therapist or by a non-finite
 /// reading, the station is `paused` after Pause: `trajectory()` is the moving trajectory
@@ -2045,8 +2047,6 @@ fn one_robot_is_served_across_restarts_and_a_release() {
 /// therapist resumes" (README), `Control::Halt` "submissions are refused until resumed"; the
 /// station page's Pause button stays enabled while halted.
 #[test]
-#[ignore = "defect: Control::Pause on a halted station makes it paused, so it moves again \
-            without a resume (src/station/control.rs, Pause | Resume | Halt)"]
 fn pausing_a_halted_station_keeps_it_halted() {
     use Step::*;
     replay(&[Control(Act::Halt), Control(Act::Pause)], Strict::ALL);
@@ -2059,7 +2059,7 @@ fn pausing_a_halted_station_keeps_it_halted() {
     );
 }
 
-/// Defect, found by the property test (`STATION_MACHINE_STRICT=rest`; proptest shrinks it to
+/// Defect (fixed: `go_on` stores `rest_ended_after`), found by the property test; proptest shrinks it to
 /// `[EndSession, StartSession { rx: 1 }, Submit(Good) x3, Control(GoOn)]` and the restart
 /// that ends every sequence; shrunk further by hand here): a rest a therapist ended with `go_on` (audited, answered
 /// `changed: true`) starts again in full after a restart, because `Station::open` re-arms
@@ -2070,8 +2070,6 @@ fn pausing_a_halted_station_keeps_it_halted() {
 /// as it was ("`trajectory` returns exactly what was issued before"); only "a restart
 /// *during* a rest starts the rest again in full" (README).
 #[test]
-#[ignore = "defect: a rest ended by go_on comes back after a restart (src/station/open.rs \
-            rest_after_last; the go_on is not stored with the session)"]
 fn a_rest_ended_by_go_on_stays_ended_after_a_restart() {
     use Step::*;
     replay(

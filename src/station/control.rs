@@ -276,6 +276,10 @@ impl Station {
             ));
         }
         match command {
+            Control::Pause if self.state == LearningState::Halted => Err(refused(
+                "action",
+                "the station is halted: only Resume ends a halt (Pause would let it move again)",
+            )),
             Control::Pause | Control::Resume | Control::Halt => {
                 let target = match command {
                     Control::Pause => LearningState::Paused,
@@ -320,6 +324,7 @@ impl Station {
                 // sets are not counted again on top of them
                 let overrides = StoredOverrides {
                     extra_sets: None,
+                    rest_ended_after: None,
                     ..self.overrides.stored.clone()
                 };
                 let overrides_json = json(&overrides);
@@ -436,7 +441,16 @@ impl Station {
                     return Ok(false);
                 };
                 let left = format!("resting, {:.0} s left", (until - now()).max(0.0));
-                store.record_action(&audit(left, "rest ended".into()), &[])?;
+                // stored, so that a restart does not start the ended rest again
+                let overrides = StoredOverrides {
+                    rest_ended_after: Some(self.session.repetitions()),
+                    ..self.overrides.stored.clone()
+                };
+                store.record_action(
+                    &audit(left, "rest ended".into()),
+                    &[Effect::Overrides(&json(&overrides))],
+                )?;
+                self.overrides.stored = overrides;
                 self.rest_until = None;
                 Ok(true)
             }

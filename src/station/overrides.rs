@@ -28,6 +28,10 @@ pub struct StoredOverrides {
     /// Sets a therapist added to the active session's prescription (`add_set`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub extra_sets: Option<u32>,
+    /// The repetitions done when a therapist ended the rest after them (`go_on`): the rest
+    /// due after those repetitions stays ended across a restart.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rest_ended_after: Option<u64>,
 }
 
 /// A field that is present (`null` included) is `Some`; an absent one is `None` (serde's

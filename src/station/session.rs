@@ -171,6 +171,7 @@ impl Station {
             law: None,
             moment_alarm: None,
             extra_sets: None,
+            rest_ended_after: None,
             ..self.overrides.stored.clone()
         };
         let overrides_json = json(&overrides);

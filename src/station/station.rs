@@ -242,10 +242,14 @@ impl Station {
     }
 
     /// The rest due after the last accepted cycle: `rest_s` from now when it completed a set
-    /// of the prescription that is not the last, else none.
+    /// of the prescription that is not the last, else none (also when a therapist ended
+    /// that rest, `go_on`, before a restart).
     pub(super) fn rest_after_last(&self) -> Option<f64> {
         let rx = self.prescription.as_ref()?;
         let done = self.session.repetitions();
+        if self.overrides.stored.rest_ended_after == Some(done) {
+            return None;
+        }
         let last_counts = self
             .session
             .accepted

@@ -509,6 +509,9 @@ function renderStation(d) {
   if (resume) resume.disabled = !(s.state === "halted" || s.state === "paused");
   const halt = document.getElementById("btn-halt");
   if (halt) halt.disabled = s.state === "halted" || s.state === "idle";
+  // only Resume ends a halt: Pause is refused then, and not offered
+  const pause = document.getElementById("btn-pause");
+  if (pause) pause.disabled = s.state === "halted" || s.state === "paused" || s.state === "idle";
   const goOn = document.getElementById("btn-go-on");
   if (goOn) goOn.hidden = !(s.hold && s.hold.reason === "rest");
   const addSet = document.getElementById("btn-add-set");
