@@ -430,6 +430,10 @@ pub enum AlarmCode {
     /// A calibration cycle gave no usable fit (no measured force, a poor or implausible fit):
     /// the calibration is repeated once, then the session starts from the nominal model.
     CalibrationUnusable,
+    /// A submitted cycle could not be stored (a full disk, a database gone): the robot's
+    /// cycles are refused with `storage` and retried; nothing is accepted until storing works
+    /// again, which ends it. Shown at once; stored with the first commit that works.
+    StorageFailed,
 }
 
 /// Why a law gave no usable answer (a fault of the learning step).
@@ -663,6 +667,7 @@ mod tests {
             (AlarmCode::LearningBackedOff, "learning_backed_off"),
             (AlarmCode::RepeatedAborts, "repeated_aborts"),
             (AlarmCode::CalibrationUnusable, "calibration_unusable"),
+            (AlarmCode::StorageFailed, "storage_failed"),
         ]);
         pin(&[
             (CycleStatus::Solved, "solved"),

@@ -53,12 +53,15 @@ pub(super) enum Ending {
     /// A one-off event (the configuration dropped the overrides, a trajectory was clamped):
     /// over once raised, so it is latched to be seen.
     AtOnce,
+    /// Storing failed: ends with the next cycle stored.
+    StorageBack,
 }
 
 /// How the condition of `code` ends.
 pub(super) fn ending(code: AlarmCode) -> Ending {
     match code {
         AlarmCode::RobotOffline => Ending::RobotBack,
+        AlarmCode::StorageFailed => Ending::StorageBack,
         AlarmCode::StationBusy => Ending::SecondRobotGone,
         AlarmCode::OverridesDropped
         | AlarmCode::TrajectoryReissued

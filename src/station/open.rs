@@ -203,6 +203,7 @@ impl Station {
             state,
             robots: RobotBinding::restored(store.robot_binding(&id)?, expected),
             rest_until: None,
+            unstored_alarms: Vec::new(),
         };
         // a rest due when the service stopped starts again in full (its start is not stored)
         station.rest_until = station.rest_after_last();

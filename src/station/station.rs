@@ -190,6 +190,9 @@ pub struct Station {
     pub(super) robots: RobotBinding,
     /// The end of the rest between two sets [Unix s], while one is due (`StatusMsg.hold`).
     pub(super) rest_until: Option<f64>,
+    /// Alarm events shown but not stored yet (storing failed): stored with the next commit
+    /// that works.
+    pub(super) unstored_alarms: Vec<AlarmEvent>,
 }
 
 /// The learning state as stored: `converged` is a reading of the learning, stored as

@@ -74,10 +74,48 @@ impl Station {
             Admission::New => self.decide(msg),
             Admission::Implausible(why) => self.decide_implausible(msg, why),
         };
-        let events = self.alarm_events(&decision);
-        self.commit(&decision, &events, store)?;
+        let mut events = self.alarm_events(&decision);
+        // storing works again: the storage alarm ends, and what was shown unstored is stored
+        events.extend(self.alarms.end(
+            Ending::StorageBack,
+            &[],
+            decision.accepted.msg.cycle,
+            now(),
+        ));
+        let stored: Vec<AlarmEvent> = self
+            .unstored_alarms
+            .iter()
+            .chain(&events)
+            .cloned()
+            .collect();
+        if let Err(r) = self.commit(&decision, &stored, store) {
+            if r.code == ErrorCode::Storage {
+                self.storage_failed(msg.cycle, &r.message);
+            }
+            return Err(r);
+        }
+        self.unstored_alarms.clear();
         self.apply(decision, &events);
         Ok(self.trajectory())
+    }
+
+    /// A cycle could not be stored: the ward sees the medium alarm `storage_failed` at once
+    /// (shown, not stored: storing is what fails; stored with the first commit that works).
+    fn storage_failed(&mut self, cycle: u64, why: &str) {
+        if self.alarms.present(AlarmCode::StorageFailed) {
+            return;
+        }
+        let raised = self.alarms.raise(
+            &[alarm(
+                AlarmPriority::Medium,
+                AlarmCode::StorageFailed,
+                format!("cycle {cycle} could not be stored: {why}"),
+                cycle,
+            )],
+            now(),
+        );
+        self.alarms.apply(&raised);
+        self.unstored_alarms.extend(raised);
     }
 
     /// Validate: the cycle number (retry, duplicate, out of order), the station's state and

@@ -21,6 +21,8 @@ pub struct PgCluster {
     bin: PathBuf,
     run_as: Option<&'static str>,
     port: u16,
+    /// Server options beyond the defaults (`-c name=value ...`).
+    options: String,
 }
 
 /// The directory of `initdb` and `pg_ctl`.
@@ -65,16 +67,26 @@ fn is_root() -> bool {
 impl PgCluster {
     /// Creates and starts a cluster.
     pub fn start() -> Self {
-        let dir = tempfile::Builder::new()
-            .prefix("rehab-pg-")
-            .tempdir()
-            .expect("temp dir");
+        Self::start_on(None, None)
+    }
+
+    /// Creates and starts a cluster whose directory is made in `parent` (default: the temp
+    /// dir), with its WAL in `waldir` if given (1 MiB segments then, for small disks).
+    pub fn start_on(parent: Option<&Path>, waldir: Option<&Path>) -> Self {
+        let mut builder = tempfile::Builder::new();
+        builder.prefix("rehab-pg-");
+        let dir = match parent {
+            Some(p) => builder.tempdir_in(p),
+            None => builder.tempdir(),
+        }
+        .expect("temp dir");
         let run_as = is_root().then_some("postgres");
         std::fs::write(dir.path().join("pw"), PASSWORD).unwrap();
         if let Some(user) = run_as {
             let ok = Command::new("chown")
                 .args(["-R", user])
                 .arg(dir.path())
+                .args(waldir)
                 .status()
                 .map(|s| s.success())
                 .unwrap_or(false);
@@ -88,25 +100,33 @@ impl PgCluster {
             bin: bindir(),
             run_as,
             port: 0,
+            // a WAL on a small disk: checkpoints often, few segments kept
+            options: if waldir.is_some() {
+                "-c max_wal_size=8MB -c min_wal_size=2MB".into()
+            } else {
+                String::new()
+            },
         };
         let data = cluster.data();
         let pw = cluster.dir.path().join("pw");
-        cluster.run(
-            "initdb",
-            &[
-                "-D",
-                path(&data),
-                "-U",
-                USER,
-                "--pwfile",
-                path(&pw),
-                "--auth-host=scram-sha-256",
-                "--auth-local=trust",
-                "-E",
-                "UTF8",
-                "--no-sync",
-            ],
-        );
+        let mut args = vec![
+            "-D",
+            path(&data),
+            "-U",
+            USER,
+            "--pwfile",
+            path(&pw),
+            "--auth-host=scram-sha-256",
+            "--auth-local=trust",
+            "-E",
+            "UTF8",
+            "--no-sync",
+        ];
+        let wal = waldir.map(|w| w.join("pg_wal"));
+        if let Some(w) = &wal {
+            args.extend(["--waldir", path(w), "--wal-segsize=1"]);
+        }
+        cluster.run("initdb", &args);
         for _ in 0..ports::ATTEMPTS {
             cluster.port = ports::port();
             if cluster.try_start() {
@@ -148,9 +168,10 @@ impl PgCluster {
 
     fn try_start(&self) -> bool {
         let opts = format!(
-            "-p {} -k {} -c listen_addresses=127.0.0.1 -c max_connections=200",
+            "-p {} -k {} -c listen_addresses=127.0.0.1 -c max_connections=200 {}",
             self.port,
-            self.dir.path().display()
+            self.dir.path().display(),
+            self.options
         );
         let log = self.dir.path().join("log");
         self.command("pg_ctl")

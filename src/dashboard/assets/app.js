@@ -159,6 +159,7 @@ const ALARM_WORDS = {
   learning_backed_off: "the moment grew after a step: learning went back to the best movement",
   repeated_aborts: "the patient broke off several repetitions in a row",
   calibration_unusable: "the calibration gave no usable result",
+  storage_failed: "cycles cannot be stored (disk full or database gone): nothing new is accepted",
 };
 function ago(at) {
   const s = Math.max(0, Date.now() / 1000 - at);

@@ -100,6 +100,21 @@ struct Connection {
     client: Option<Client>,
 }
 
+/// The synchronous client runs a runtime of its own, which may not be entered from an
+/// asynchronous task: a connection dropped on one (the service's tasks, cancelled at shutdown,
+/// hold the last store) closes its client on a thread of its own, else the process aborts.
+impl Drop for Connection {
+    fn drop(&mut self) {
+        if let Some(client) = self.client.take() {
+            if tokio::runtime::Handle::try_current().is_ok() {
+                let _ = std::thread::Builder::new()
+                    .name("pg-close".into())
+                    .spawn(move || drop(client));
+            }
+        }
+    }
+}
+
 impl Connection {
     fn open(settings: &PgSettings) -> Result<Self, StoreError> {
         Ok(Self {
