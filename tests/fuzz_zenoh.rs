@@ -26,8 +26,10 @@
 //! trajectory says halt) and its alarms acknowledged. At every 1000th new cycle of a station,
 //! and at the end, the cycles stored for it are counted against the new cycles it
 //! acknowledged; at the end every station must still accept a valid cycle. A hang, a crash
-//! or a wrong answer fails the campaign; a defect already kept as an ignored regression test
-//! below is counted as `KNOWN DEFECT` instead (and so is the input that triggers it).
+//! or a wrong answer fails the campaign. The one defect the 10^6 campaign found (a huge
+//! finite reading whose figures overflowed to infinity, sent and stored as `null`) is fixed
+//! (`src/station/submit.rs`, `FIGURE_BOUND`) and kept as a regression test below; the
+//! campaign's `KNOWN DEFECT` class (a defect kept as an ignored test) is empty since.
 //!
 //! `cargo test --test fuzz_zenoh` runs a few thousand inputs (`FUZZ_ZENOH_INPUTS`,
 //! `FUZZ_ZENOH_SEED`); `cargo test --test fuzz_zenoh -- --ignored --nocapture` the on-demand
@@ -1235,15 +1237,15 @@ async fn a_million_inputs_over_zenoh_and_the_step_format() {
     judge(&t, inputs);
 }
 
-/// Found by the campaign (seed 1, 3000 inputs): a finite reading too large to square
+/// Found by the campaign (seed 1, 3000 inputs), fixed since (the figures of an implausible
+/// cycle are computed from readings bounded by `FIGURE_BOUND`): a finite reading too large
+/// to square
 /// (`m[k] = 1e308`; here `1e155` at one sample) is a hazard and halts the station, as it
 /// should, but the cycle's figures overflow (`rmse_m` infinite), JSON has no infinity, so the
 /// figures go out and are stored as `null`: the status reply is no `StatusMsg`, and the
 /// service no longer starts on that database (`storage: invalid type: null, expected f64`),
 /// none of its stations.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "defect: a huge finite reading (m[0] = 1e155) makes rmse_m infinite, sent and stored \
-            as null: the status is no StatusMsg and the service no longer starts on its database"]
 async fn a_huge_finite_reading_keeps_the_status_decodable_and_the_station_restartable() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = None;

@@ -59,6 +59,10 @@ fn cycle_status(s: StepStatus) -> CycleStatus {
     }
 }
 
+/// The largest reading an implausible cycle's figures are computed from (its magnitude);
+/// beyond any plausible value and far below where a sum of squares overflows.
+const FIGURE_BOUND: f64 = 1e9;
+
 impl Station {
     /// Handles a finished cycle: validates it, learns from it, checks the next trajectory
     /// against the safety envelope, commits both to `store` and returns the next trajectory.
@@ -370,17 +374,34 @@ impl Station {
             cycle: expected + 1,
             ..self.session.trajectory.clone()
         };
+        // the figures of the evidence: non-finite readings as the reference, finite ones
+        // bounded so that no sum of squares overflows (`1e155` squared is infinite, which no
+        // JSON can hold: the status and the stored cycle would not decode)
         let mut finite = msg.clone();
         let r = self.reference();
+        let bound = |v: &mut f64| *v = v.clamp(-FIGURE_BOUND, FIGURE_BOUND);
         for (k, m) in finite.m.iter_mut().enumerate() {
             if !m.is_finite() {
                 *m = r[2 * k];
             }
+            bound(m);
         }
         for (k, theta) in finite.theta.iter_mut().enumerate() {
             if !theta.is_finite() {
                 *theta = r[2 * k + 1];
             }
+            bound(theta);
+        }
+        for v in finite
+            .alpha
+            .iter_mut()
+            .chain(finite.y.iter_mut())
+            .chain(finite.force.iter_mut().flatten())
+        {
+            if !v.is_finite() {
+                *v = 0.0;
+            }
+            bound(v);
         }
         let mut metrics = self.metrics(&finite, &next, CycleStatus::Implausible, None, 0.0, false);
         if self.ran_calibration(msg) {
