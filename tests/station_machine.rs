@@ -844,9 +844,7 @@ impl Harness {
         if before.state == LearningState::Halted
             && !matches!(
                 step,
-                Step::Control(Act::Resume | Act::Reset | Act::Pause)
-                    | Step::StartSession { .. }
-                    | Step::EndSession
+                Step::Control(Act::Resume) | Step::StartSession { .. } | Step::EndSession
             )
         {
             prop_assert_eq!(self.status().state, LearningState::Halted, "left halted");
@@ -1253,7 +1251,8 @@ impl Harness {
                 Some(Err("action"))
             }
             // strict: a halted station stays halted until resumed, whatever pause answers
-            Act::Pause if m.halted && self.strict.pause => None,
+            // only a resume ends a halt: pause and reset are refused then
+            Act::Pause | Act::Reset if m.halted && self.strict.pause => Some(Err("action")),
             Act::Pause => Some(Ok(!m.paused || m.halted)),
             Act::Resume => Some(Ok(m.paused || m.halted)),
             Act::Halt => Some(Ok(!m.halted)),

@@ -276,9 +276,10 @@ impl Station {
             ));
         }
         match command {
-            Control::Pause if self.state == LearningState::Halted => Err(refused(
+            Control::Pause | Control::Reset if self.state == LearningState::Halted => Err(refused(
                 "action",
-                "the station is halted: only Resume ends a halt (Pause would let it move again)",
+                "the station is halted: only Resume ends a halt (Pause or Reset would let it \
+                 move again without one)",
             )),
             Control::Pause | Control::Resume | Control::Halt => {
                 let target = match command {

@@ -513,6 +513,8 @@ function renderStation(d) {
   // only Resume ends a halt: Pause is refused then, and not offered
   const pause = document.getElementById("btn-pause");
   if (pause) pause.disabled = s.state === "halted" || s.state === "paused" || s.state === "idle";
+  const reset = document.getElementById("btn-reset");
+  if (reset) reset.disabled = s.state === "halted" || s.state === "idle";
   const goOn = document.getElementById("btn-go-on");
   if (goOn) goOn.hidden = !(s.hold && s.hold.reason === "rest");
   const addSet = document.getElementById("btn-add-set");
@@ -700,7 +702,6 @@ async function refreshChain(id) {
 }
 
 async function refreshAudit(id) {
-  refreshChain(id);
   const rows = await api("GET", `/api/stations/${encodeURIComponent(id)}/audit`);
   const body = document.querySelector("#audit tbody"); body.replaceChildren();
   rows.slice().reverse().forEach((a) => {
@@ -762,6 +763,8 @@ async function stationPage() {
   });
   renderStation(await api("GET", `/api/stations/${encodeURIComponent(id)}`));
   await refreshAudit(id);
+  // the record's chain once per page load: verifying reads the station's whole history
+  refreshChain(id);
   const es = new EventSource(`/api/stations/${encodeURIComponent(id)}/events`);
   es.addEventListener("station", (e) => renderStation(JSON.parse(e.data)));
   // the rest's countdown beside Halt ticks between updates
