@@ -208,7 +208,14 @@ fn the_migration_brings_pseudonyms_to_their_canonical_form() {
             [patients[0]],
         )
         .unwrap();
-        c.execute_batch("PRAGMA user_version = 1").unwrap();
+        // back to schema version 1: without what versions 2 and 3 added
+        c.execute_batch(
+            "ALTER TABLE audit DROP COLUMN chain_seq; ALTER TABLE audit DROP COLUMN chain_prev;
+             ALTER TABLE audit DROP COLUMN hash; ALTER TABLE cycles DROP COLUMN chain_seq;
+             ALTER TABLE cycles DROP COLUMN chain_prev; ALTER TABLE cycles DROP COLUMN hash;
+             DROP TABLE chain_heads; PRAGMA user_version = 1;",
+        )
+        .unwrap();
         db
     };
     let db = make("one.sqlite", &["p-7", "KH-8"]);

@@ -16,6 +16,13 @@
 //!   through `deserialize_any`;
 //! - below the root, self-describing positions (`deserialize_any`: an untagged enum such as
 //!   "a number or a list") keep their arrays.
+//!
+//! Its limit: serde decodes an internally tagged or untagged enum (and `flatten`) by
+//! buffering the value and reading it through a deserializer of its own, which this adapter
+//! does not reach. A struct nested inside such a variant, or such an enum below the root,
+//! would take an array again. No type the interfaces decode has either today (`Control`'s
+//! variants hold numbers, names and lists; `PerChannel` is a number or a list); a new one
+//! must be decoded through a plain struct or come with a test.
 
 use std::fmt;
 

@@ -199,6 +199,9 @@ impl Alarms {
     /// Applies stored events; an alarm no longer to be shown is dropped.
     pub(super) fn apply(&mut self, events: &[AlarmEvent]) {
         for e in events {
+            // past every number seen, not only raised ones: an acknowledgement may be stored
+            // before the raise it answers (a raise shown while storing failed)
+            self.next = self.next.max(e.alarm + 1);
             match &e.change {
                 AlarmChange::Raised {
                     priority,

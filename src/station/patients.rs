@@ -65,9 +65,10 @@ pub fn register_configured(
     spec: &super::StationSpec,
     by: &str,
 ) -> Result<bool, ControlError> {
-    let Some(pseudonym) = spec.patient.as_deref() else {
+    let Some(pseudonym) = spec.patient.as_deref().map(canonical_pseudonym) else {
         return Ok(false);
     };
+    let pseudonym = pseudonym.as_str();
     if store.patient(pseudonym)?.is_some() {
         return Ok(false);
     }

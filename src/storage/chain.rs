@@ -9,9 +9,12 @@
 //! What the chain shows: a value changed, a row deleted, two rows reordered, a row inserted
 //! with SQL behind the service's back: [`verify`] names the first such entry of each chain.
 //! What it cannot show: somebody with write access who recomputes every hash from the
-//! altered entry on, and the head. The head's hash is shown on the dashboard and printed by
-//! `rehab-ilc verify`; a copy kept elsewhere (a printout, another system) tells such a
-//! rewrite too. Rows written before the chain existed (schema version 3 brought it) were
+//! altered entry on, and the head, or who cuts the tail off and sets the head back to the
+//! last kept entry (the hash is keyed by nothing outside the database). The head's hash is
+//! shown on the dashboard and printed by `rehab-ilc verify`; a copy kept elsewhere (a
+//! printout, another system) tells such a rewrite too. What is chained: audit entries and
+//! cycles; not the sessions table (which patient a session was for), the issued
+//! trajectories, the alarm log or the overrides. Rows written before the chain existed (schema version 3 brought it) were
 //! chained by the migration, in the order of their time stamps: the record is evidence from
 //! the migration on.
 

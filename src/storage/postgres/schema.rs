@@ -156,12 +156,12 @@ CREATE TABLE instances (
     // 3: pseudonyms in their one canonical form, ASCII capitals (SQLite's version 2)
     "
 DO $$ BEGIN
-    IF EXISTS (SELECT 1 FROM patients GROUP BY upper(pseudonym) HAVING count(*) > 1) THEN
+    IF EXISTS (SELECT 1 FROM patients GROUP BY upper(pseudonym COLLATE \"C\") HAVING count(*) > 1) THEN
         RAISE EXCEPTION 'two patients'' pseudonyms differ only by case: rename one in the database first';
     END IF;
 END $$;
-UPDATE patients SET pseudonym = upper(pseudonym);
-UPDATE sessions SET patient = upper(patient);
+UPDATE patients SET pseudonym = upper(pseudonym COLLATE \"C\");
+UPDATE sessions SET patient = upper(patient COLLATE \"C\");
 ",
     // 4: the tamper-evident record (SQLite's version 3): the chain columns; the rows written
     // before are chained by the migration (`chain::backfill`, the audit trail's append-only

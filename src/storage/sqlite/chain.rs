@@ -129,6 +129,10 @@ pub(super) fn rows(
     conn: &Connection,
     chain: Option<&str>,
 ) -> Result<(Vec<ChainRow>, Vec<ChainHead>), StoreError> {
+    // one snapshot (WAL): an entry committed meanwhile is in both the rows and the heads, or
+    // in neither
+    let snapshot = conn.unchecked_transaction().map_err(err)?;
+    let conn: &Connection = &snapshot;
     let mut out = Vec::new();
     let mut stmt = conn
         .prepare(
