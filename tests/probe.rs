@@ -424,6 +424,10 @@ async fn a_login_form_from_another_site_is_refused() {
         vec![("origin", "http://evil.example".to_string())],
         vec![("origin", format!("http://{host}.evil.example"))],
         vec![("origin", "null".to_string())],
+        vec![
+            ("origin", "null".to_string()),
+            ("sec-fetch-site", "cross-site".to_string()),
+        ],
         vec![("sec-fetch-site", "cross-site".to_string())],
     ] {
         assert_eq!(
@@ -435,6 +439,11 @@ async fn a_login_form_from_another_site_is_refused() {
     for headers in [
         vec![("origin", format!("http://{host}"))],
         vec![("sec-fetch-site", "same-origin".to_string())],
+        // what a browser sends for a page whose referrer policy hides the origin
+        vec![
+            ("origin", "null".to_string()),
+            ("sec-fetch-site", "same-origin".to_string()),
+        ],
         vec![],
     ] {
         assert_eq!(

@@ -38,9 +38,11 @@ enum Attempt {
 /// Whether a login form was sent from the dashboard's own pages (login CSRF: another site's
 /// page must not log a browser into an account of the attacker's choosing). A browser names
 /// the page's origin in `Origin` on every form POST: it must be this dashboard's scheme-less
-/// host (`Host`, or `X-Forwarded-Host` behind a trusted proxy); `null` (an opaque origin) is
-/// refused. Without `Origin` (no browser, or a very old one) `Sec-Fetch-Site: cross-site`
-/// is refused; a request with neither (a script) is let through: it has no victim's browser.
+/// host (`Host`, or `X-Forwarded-Host` behind a trusted proxy). `null` is what a browser
+/// sends when it hides the origin (a sandboxed frame, or a page whose referrer policy is
+/// `no-referrer`): then only `Sec-Fetch-Site: same-origin` lets it through. Without `Origin`
+/// (no browser, or a very old one) `Sec-Fetch-Site: cross-site` is refused; a request with
+/// neither (a script) is let through: it has no victim's browser.
 fn same_origin(headers: &HeaderMap, trust_forwarded: bool) -> Result<(), String> {
     let text = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
     let host = trust_forwarded
@@ -48,6 +50,7 @@ fn same_origin(headers: &HeaderMap, trust_forwarded: bool) -> Result<(), String>
         .flatten()
         .or_else(|| text("host"));
     match text("origin") {
+        Some("null") if text("sec-fetch-site") == Some("same-origin") => Ok(()),
         Some(origin) => {
             let authority = origin
                 .strip_prefix("https://")

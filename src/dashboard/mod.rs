@@ -259,7 +259,9 @@ async fn security_headers(mut r: axum::response::Response) -> axum::response::Re
         ),
         (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
         (header::X_FRAME_OPTIONS, "DENY"),
-        (header::REFERRER_POLICY, "no-referrer"),
+        // no referrer to other sites; this dashboard's own forms keep their `Origin` (which
+        // `no-referrer` would hide as `null`), checked by the login
+        (header::REFERRER_POLICY, "same-origin"),
         (header::CACHE_CONTROL, "no-store"),
     ] {
         h.insert(name, HeaderValue::from_static(value));
