@@ -22,8 +22,9 @@ pub fn register_patient(
     by: &str,
     rule: &PseudonymRule,
 ) -> Result<(), ControlError> {
-    let pseudonym = &canonical_pseudonym(pseudonym);
+    // the rule matches any case; a refusal names what was typed
     rule.check(pseudonym).map_err(|m| refused("pseudonym", m))?;
+    let pseudonym = &canonical_pseudonym(pseudonym);
     let text = checked(rx)?;
     if store.patient(pseudonym)?.is_some() {
         return Err(refused(
