@@ -149,6 +149,7 @@ async fn through_a_full_disk(
     app: &App,
     port: u16,
     fill: impl FnOnce() -> PathBuf,
+    supervise: impl Fn(),
 ) -> (Vec<u64>, Duration) {
     let z = session(port).await;
     let first = common::service::trajectory(&z, "s1").await;
@@ -178,12 +179,17 @@ async fn through_a_full_disk(
     // space comes back: the robot's retry goes through within seconds, the alarm ends
     std::fs::remove_file(filler).unwrap();
     let freed = Instant::now();
+    // the database's supervisor does its part (PostgreSQL stops when it cannot write its WAL)
+    supervise();
     loop {
         let (fate, _) = robot.offer(&z, Some(&refused)).await;
         if fate == Fate::Acknowledged {
             break;
         }
-        assert!(freed.elapsed() < Duration::from_secs(10), "no recovery");
+        assert!(
+            freed.elapsed() < Duration::from_secs(30),
+            "no recovery within 30 s"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     let recovery = freed.elapsed();
@@ -203,7 +209,7 @@ async fn sqlite_on_a_full_disk_refuses_keeps_everything_and_recovers() {
     };
     let data = disk.path().to_path_buf();
     let (app, port) = start(|port| config(&data, port, &["s1"])).await;
-    let (acknowledged, recovery) = through_a_full_disk(&app, port, || disk.fill()).await;
+    let (acknowledged, recovery) = through_a_full_disk(&app, port, || disk.fill(), || {}).await;
     println!(
         "full disk (SQLite): {} cycles acknowledged, recovered {:.2} s after space came back",
         acknowledged.len(),
@@ -279,21 +285,41 @@ async fn on_postgres(
     (app, port, settings)
 }
 
-/// What PostgreSQL holds of station `s1` after the test: its cycle numbers, and whether its
-/// tables pass `amcheck`'s checks where the extension is available.
+/// What PostgreSQL holds of station `s1` after the test: its cycle numbers, once its tables
+/// and indexes pass `amcheck`'s checks.
 fn stored_on_postgres(settings: &rehab_ilc::storage::PgSettings) -> Vec<u64> {
     let mut c = settings.connect().unwrap();
-    // the tables can be read through (a scan of each): no page is damaged
+    // PostgreSQL's own integrity check (`amcheck`, in Debian's package): every table's heap
+    // (`verify_heapam` reports no damaged tuple) and every B-tree index (`bt_index_check`)
+    c.batch_execute("CREATE EXTENSION IF NOT EXISTS amcheck")
+        .unwrap();
     for table in [
         "cycles",
         "trajectories",
         "alarm_log",
         "audit",
         "chain_heads",
+        "sessions",
     ] {
-        c.batch_execute(&format!("SELECT count(*) FROM {table}"))
+        let damaged = c
+            .query(&format!("SELECT * FROM verify_heapam('{table}')"), &[])
             .unwrap();
+        assert!(
+            damaged.is_empty(),
+            "{table}: {} damaged tuples",
+            damaged.len()
+        );
     }
+    let indexes = c
+        .query(
+            "SELECT bt_index_check(i.indexrelid) FROM pg_index i
+             JOIN pg_class c ON c.oid = i.indexrelid JOIN pg_am am ON am.oid = c.relam
+             JOIN pg_namespace n ON n.oid = c.relnamespace
+             WHERE am.amname = 'btree' AND n.nspname = 'public'",
+            &[],
+        )
+        .unwrap();
+    assert!(!indexes.is_empty(), "the B-tree indexes were checked");
     let mut cycles: Vec<u64> = c
         .query("SELECT cycle FROM cycles ORDER BY cycle", &[])
         .unwrap()
@@ -313,7 +339,17 @@ async fn postgres_with_its_data_on_a_full_disk_refuses_keeps_everything_and_reco
     let cluster = common::postgres::PgCluster::start_on(Some(disk.path()), None);
     let dir = tempfile::tempdir().unwrap();
     let (app, port, settings) = on_postgres(dir.path(), &cluster, "full_data").await;
-    let (acknowledged, recovery) = through_a_full_disk(&app, port, || disk.fill()).await;
+    let (acknowledged, recovery) = through_a_full_disk(
+        &app,
+        port,
+        || disk.fill(),
+        || {
+            if cluster.restart_if_down() {
+                println!("postgres had stopped; restarted as its supervisor would");
+            }
+        },
+    )
+    .await;
     println!(
         "full disk (PostgreSQL data): {} cycles acknowledged, recovered {:.2} s after space came back",
         acknowledged.len(),
@@ -326,6 +362,17 @@ async fn postgres_with_its_data_on_a_full_disk_refuses_keeps_everything_and_reco
     drop(disk);
 }
 
+/// Prints the server's log when the test fails.
+struct LogOnPanic<'a>(&'a common::postgres::PgCluster);
+
+impl Drop for LogOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("postgres log:\n{}", self.0.log());
+        }
+    }
+}
+
 /// PostgreSQL with only its WAL directory on a small disk.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_with_its_wal_on_a_full_disk_refuses_keeps_everything_and_recovers() {
@@ -333,9 +380,20 @@ async fn postgres_with_its_wal_on_a_full_disk_refuses_keeps_everything_and_recov
         return;
     };
     let cluster = common::postgres::PgCluster::start_on(None, Some(disk.path()));
+    let _log = LogOnPanic(&cluster);
     let dir = tempfile::tempdir().unwrap();
     let (app, port, settings) = on_postgres(dir.path(), &cluster, "full_wal").await;
-    let (acknowledged, recovery) = through_a_full_disk(&app, port, || disk.fill()).await;
+    let (acknowledged, recovery) = through_a_full_disk(
+        &app,
+        port,
+        || disk.fill(),
+        || {
+            if cluster.restart_if_down() {
+                println!("postgres had stopped; restarted as its supervisor would");
+            }
+        },
+    )
+    .await;
     println!(
         "full disk (PostgreSQL WAL): {} cycles acknowledged, recovered {:.2} s after space came back",
         acknowledged.len(),
@@ -344,6 +402,7 @@ async fn postgres_with_its_wal_on_a_full_disk_refuses_keeps_everything_and_recov
     app.close().await;
     let stored = tokio::task::block_in_place(|| stored_on_postgres(&settings));
     assert_eq!(stored, acknowledged);
+    drop(_log);
     drop(cluster);
     drop(disk);
 }

@@ -182,6 +182,24 @@ impl PgCluster {
             .unwrap_or(false)
     }
 
+    /// Starts the server again on its port if it stopped (what a supervisor such as systemd's
+    /// `Restart=on-failure` does: PostgreSQL shuts down when it cannot write its WAL);
+    /// whether it had stopped.
+    #[allow(dead_code)]
+    pub fn restart_if_down(&self) -> bool {
+        let running = self
+            .command("pg_ctl")
+            .args(["-D", path(&self.data()), "status"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false);
+        if running {
+            return false;
+        }
+        assert!(self.try_start(), "postgres did not restart: {}", self.log());
+        true
+    }
+
     /// The server's log so far.
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.path().join("log")).unwrap_or_default()
