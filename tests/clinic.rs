@@ -269,7 +269,7 @@ fn a_database_of_the_previous_version_opens_with_all_its_history() {
     assert_eq!(before, (2, 9));
     for _ in 0..2 {
         let mut store = SqliteStore::open(&db).unwrap();
-        assert_eq!(version(&db), 2);
+        assert_eq!(version(&db), 3);
         let s1 = open(common::station::spec("s1", "P-001"), &mut store);
         assert_eq!(s1.trajectory().cycle, 7, "6 cycles were accepted on s1");
         assert_eq!(s1.accepted().len(), 6);

@@ -4,7 +4,7 @@
 mod common;
 
 use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
-use rehab_ilc::protocol::{CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
+use rehab_ilc::protocol::{AlarmCode, CycleMsg, ErrorCode, LearningState, TrajectoryMsg};
 use rehab_ilc::station::Station;
 use rehab_ilc::storage::chain::{ChainHead, ChainRow};
 use rehab_ilc::storage::{
@@ -110,11 +110,22 @@ fn a_failed_commit_changes_nothing() {
             let before = flaky.status();
             let err = flaky.submit(&m1, &mut store).unwrap_err();
             assert_eq!(err.code, ErrorCode::Storage);
-            assert_eq!(flaky.status(), before);
+            // nothing changed but the ward's alarm, shown at once
+            let mut after = flaky.status();
+            let shown: Vec<AlarmCode> = after.alarms.iter().map(|a| a.code).collect();
+            assert_eq!(shown, [AlarmCode::StorageFailed]);
+            (after.alarms, after.alarm_signal) = (Vec::new(), None);
+            assert_eq!(after, before);
             assert_eq!(flaky.trajectory(), t1);
             store.fail = false;
         }
         t1 = flaky.submit(&m1, &mut store).unwrap();
+        if cycle == 2 {
+            // storing works again: the alarm ends, and its raise and end are on the record
+            assert!(flaky.status().alarms.is_empty(), "{:?}", flaky.status());
+            let log = store.alarm_log("s").unwrap();
+            assert_eq!(log.len(), 2, "{log:?}");
+        }
         t2 = steady.submit(&m2, &mut store2).unwrap();
         assert_eq!(t1, t2, "cycle {cycle}");
     }
