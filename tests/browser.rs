@@ -1365,7 +1365,20 @@ async fn the_ward_overview_sorts_by_need_and_speaks_plainly() {
     // their robots left: the robot_offline alarms are seen (acknowledged), so the hold
     // decides their order
     for s in ["s1", "s3"] {
-        let st = common::dashboard::get_json(&base, &*tom, &format!("/api/stations/{s}")).await;
+        // the robot's token goes after its last answer: wait for its alarm, then see it
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let st = loop {
+            let st = common::dashboard::get_json(&base, &*tom, &format!("/api/stations/{s}")).await;
+            let offline = st["status"]["alarms"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|a| a["code"] == "robot_offline");
+            if offline || Instant::now() > deadline {
+                break st;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
         for a in st["status"]["alarms"].as_array().unwrap() {
             post(
                 format!("/api/stations/{s}/control"),
