@@ -43,7 +43,7 @@ impl SmallDisk {
             .prefix("rehab-full-")
             .tempdir()
             .unwrap();
-        let ok = Command::new("mount")
+        let out = Command::new("mount")
             .args([
                 "-t",
                 "tmpfs",
@@ -52,10 +52,18 @@ impl SmallDisk {
                 "tmpfs",
             ])
             .arg(dir.path())
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok, "mount -t tmpfs failed");
+            .output()
+            .unwrap();
+        if !out.status.success() {
+            let why = String::from_utf8_lossy(&out.stderr).to_lowercase();
+            // a container without the right to mount: say so loudly, run nothing
+            let denied = ["permission denied", "not permitted", "superuser"]
+                .iter()
+                .any(|w| why.contains(w));
+            assert!(denied, "mount -t tmpfs failed: {why}");
+            eprintln!("full_disk: SKIPPED, this machine may not mount a tmpfs: {why}");
+            return None;
+        }
         Some(Self { dir })
     }
 
