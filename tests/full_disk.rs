@@ -338,15 +338,32 @@ fn stored_on_postgres(settings: &rehab_ilc::storage::PgSettings) -> Vec<u64> {
     cycles
 }
 
-/// PostgreSQL with its whole data directory on a small disk.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn postgres_with_its_data_on_a_full_disk_refuses_keeps_everything_and_recovers() {
-    let Some(disk) = SmallDisk::mount("96m") else {
+/// Where the small disk goes under PostgreSQL.
+#[derive(Clone, Copy)]
+enum OnTheSmallDisk {
+    /// The whole data directory.
+    Data,
+    /// Only the WAL directory.
+    Wal,
+}
+
+/// A service on PostgreSQL through a full disk (`what` on a tmpfs of `size`): refused, kept,
+/// recovered; the stored cycles are exactly the acknowledged ones and pass `amcheck`.
+async fn postgres_through_a_full_disk(what: OnTheSmallDisk, size: &str) {
+    let Some(disk) = SmallDisk::mount(size) else {
         return;
     };
-    let cluster = common::postgres::PgCluster::start_on(Some(disk.path()), None);
+    let cluster = match what {
+        OnTheSmallDisk::Data => common::postgres::PgCluster::start_on(Some(disk.path()), None),
+        OnTheSmallDisk::Wal => common::postgres::PgCluster::start_on(None, Some(disk.path())),
+    };
+    let log = LogOnPanic(&cluster);
     let dir = tempfile::tempdir().unwrap();
-    let (app, port, settings) = on_postgres(dir.path(), &cluster, "full_data").await;
+    let (name, db) = match what {
+        OnTheSmallDisk::Data => ("data", "full_data"),
+        OnTheSmallDisk::Wal => ("WAL", "full_wal"),
+    };
+    let (app, port, settings) = on_postgres(dir.path(), &cluster, db).await;
     let (acknowledged, recovery) = through_a_full_disk(
         &app,
         port,
@@ -359,13 +376,14 @@ async fn postgres_with_its_data_on_a_full_disk_refuses_keeps_everything_and_reco
     )
     .await;
     println!(
-        "full disk (PostgreSQL data): {} cycles acknowledged, recovered {:.2} s after space came back",
+        "full disk (PostgreSQL {name}): {} cycles acknowledged, recovered {:.2} s after space came back",
         acknowledged.len(),
         recovery.as_secs_f64()
     );
     app.close().await;
     let stored = tokio::task::block_in_place(|| stored_on_postgres(&settings));
     assert_eq!(stored, acknowledged);
+    drop(log);
     drop(cluster);
     drop(disk);
 }
@@ -381,36 +399,14 @@ impl Drop for LogOnPanic<'_> {
     }
 }
 
+/// PostgreSQL with its whole data directory on a small disk.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_with_its_data_on_a_full_disk_refuses_keeps_everything_and_recovers() {
+    postgres_through_a_full_disk(OnTheSmallDisk::Data, "96m").await;
+}
+
 /// PostgreSQL with only its WAL directory on a small disk.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_with_its_wal_on_a_full_disk_refuses_keeps_everything_and_recovers() {
-    let Some(disk) = SmallDisk::mount("32m") else {
-        return;
-    };
-    let cluster = common::postgres::PgCluster::start_on(None, Some(disk.path()));
-    let _log = LogOnPanic(&cluster);
-    let dir = tempfile::tempdir().unwrap();
-    let (app, port, settings) = on_postgres(dir.path(), &cluster, "full_wal").await;
-    let (acknowledged, recovery) = through_a_full_disk(
-        &app,
-        port,
-        || disk.fill(),
-        || {
-            if cluster.restart_if_down() {
-                println!("postgres had stopped; restarted as its supervisor would");
-            }
-        },
-    )
-    .await;
-    println!(
-        "full disk (PostgreSQL WAL): {} cycles acknowledged, recovered {:.2} s after space came back",
-        acknowledged.len(),
-        recovery.as_secs_f64()
-    );
-    app.close().await;
-    let stored = tokio::task::block_in_place(|| stored_on_postgres(&settings));
-    assert_eq!(stored, acknowledged);
-    drop(_log);
-    drop(cluster);
-    drop(disk);
+    postgres_through_a_full_disk(OnTheSmallDisk::Wal, "32m").await;
 }

@@ -87,12 +87,7 @@ impl Peers {
         headers: &HeaderMap,
         body: axum::body::Bytes,
     ) -> reqwest::RequestBuilder {
-        let text = |name: &str| {
-            headers
-                .get(name)
-                .and_then(|v| v.to_str().ok())
-                .unwrap_or_default()
-        };
+        let text = |name: &str| header_text(headers, name);
         let signature = self.key.sign(
             &SignedParts {
                 method: method.as_str(),
@@ -115,6 +110,25 @@ impl Peers {
         }
         r.body(body)
     }
+
+    /// `GET base + path` on behalf of the caller of `headers`, signed.
+    fn get(&self, base: &str, path: &str, headers: &HeaderMap) -> reqwest::RequestBuilder {
+        self.request(
+            reqwest::Method::GET,
+            base,
+            path,
+            headers,
+            Default::default(),
+        )
+    }
+}
+
+/// The text of header `name` (empty if absent or not text).
+fn header_text<'a>(headers: &'a HeaderMap, name: &str) -> &'a str {
+    headers
+        .get(name)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or_default()
 }
 
 fn unix_now() -> u64 {
@@ -140,13 +154,7 @@ pub(super) async fn authenticated(
     let Ok(body) = axum::body::to_bytes(body, MAX_BODY_BYTES).await else {
         return ApiError::Malformed("request body too large".into()).into_response();
     };
-    let text = |name: &str| {
-        parts
-            .headers
-            .get(name)
-            .and_then(|v| v.to_str().ok())
-            .unwrap_or_default()
-    };
+    let text = |name: &str| header_text(&parts.headers, name);
     let path = parts.uri.path_and_query().map_or("/", |p| p.as_str());
     let checked = match (&state.instance_key, parts.headers.get(SIGNATURE)) {
         (None, _) => {
@@ -259,13 +267,7 @@ pub(super) async fn remote_lists(peers: &Peers, headers: &HeaderMap, path: &str)
     let mut all = Vec::new();
     for base in dashboards {
         let answer = peers
-            .request(
-                reqwest::Method::GET,
-                &base,
-                path,
-                headers,
-                Default::default(),
-            )
+            .get(&base, path, headers)
             .timeout(REQUEST_TIMEOUT)
             .send()
             .await
@@ -306,13 +308,7 @@ pub(super) async fn remote_events(peers: &Peers, headers: &HeaderMap, path: &str
     let mut streams: Vec<Events> = Vec::new();
     for base in dashboards {
         let answer = peers
-            .request(
-                reqwest::Method::GET,
-                &base,
-                path,
-                headers,
-                Default::default(),
-            )
+            .get(&base, path, headers)
             .send()
             .await
             .and_then(reqwest::Response::error_for_status);
