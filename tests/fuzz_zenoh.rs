@@ -42,6 +42,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::fuzz::{arbitrary_or_framed, mutated, structured, STEP_SITES};
 use common::service::{config, session, start, trajectory};
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
@@ -73,232 +74,11 @@ const TIMEOUT: Duration = Duration::from_secs(10);
 const CLI_EVERY: u64 = 1000;
 
 // ---------------------------------------------------------------------------------------
-// Inputs (the strategies of tests/fuzz.rs)
-
-/// One field of a valid document made wrong, or not.
-#[derive(Debug, Clone)]
-enum Edit {
-    /// The valid document as it is.
-    Keep,
-    /// A number nudged by a relative amount (an integer by a whole step): mostly still valid.
-    Nudge(f64),
-    /// The field replaced by a hostile value.
-    Set(Value),
-    /// The field removed (an array loses that element).
-    Remove,
-    /// An unknown field added beside it.
-    Unknown,
-}
-
-fn hostile() -> impl Strategy<Value = Value> {
-    prop_oneof![
-        Just(Value::Null),
-        Just(json!("x")),
-        Just(json!([])),
-        Just(json!({})),
-        Just(json!(true)),
-        Just(json!(1e308)),
-        Just(json!(-1e308)),
-        Just(json!(0)),
-        Just(json!(-1)),
-        Just(json!(1e-300)),
-        Just(json!(4294967297u64)),
-        Just(json!(u64::MAX)),
-        Just(json!(-0.0)),
-        Just(json!(900.0)),
-        Just(json!(6000.5)),
-        Just(json!([1.0])),
-        // plausible, but a measured-data alarm in M or Theta (threshold, range, jump)
-        Just(json!(45.0)),
-        Just(json!(-120.0)),
-        Just(json!(20.0)),
-    ]
-}
-
-fn edit() -> impl Strategy<Value = Edit> {
-    prop_oneof![
-        2 => Just(Edit::Keep),
-        3 => (-0.02..0.02f64).prop_map(Edit::Nudge),
-        4 => hostile().prop_map(Edit::Set),
-        1 => Just(Edit::Remove),
-        1 => Just(Edit::Unknown),
-    ]
-}
-
-/// `path` with every `*` replaced by an index into the array found there (from `pick`).
-fn resolve(doc: &Value, path: &str, mut pick: usize) -> String {
-    let mut at = doc;
-    let mut out = String::new();
-    for seg in path.split('/').skip(1) {
-        let seg = match (seg, at) {
-            ("*", Value::Array(a)) if !a.is_empty() => {
-                let i = pick % a.len();
-                pick /= a.len().max(2);
-                i.to_string()
-            }
-            _ => seg.to_string(),
-        };
-        at = match at {
-            Value::Array(a) => seg.parse::<usize>().ok().and_then(|i| a.get(i)),
-            Value::Object(o) => o.get(&seg),
-            _ => None,
-        }
-        .unwrap_or(&Value::Null);
-        out.push('/');
-        out.push_str(&seg);
-    }
-    out
-}
-
-/// Applies `edit` at `path` of `doc`.
-fn apply(doc: &mut Value, path: &str, edit: &Edit) {
-    let (parent, last) = path.rsplit_once('/').unwrap_or(("", path));
-    match edit {
-        Edit::Keep => {}
-        Edit::Nudge(by) => {
-            if let Some(v) = doc.pointer_mut(path) {
-                if let Some(n) = v.as_u64() {
-                    *v = json!(n + 1);
-                } else if let Some(x) = v.as_f64() {
-                    *v = json!(x * (1.0 + by) + by * 1e-3);
-                }
-            }
-        }
-        Edit::Set(value) => {
-            if let Some(v) = doc.pointer_mut(path) {
-                *v = value.clone();
-            } else if let Some(Value::Object(o)) = doc.pointer_mut(parent) {
-                // a field the document leaves out (`aborted`)
-                o.insert(last.to_string(), value.clone());
-            }
-        }
-        Edit::Remove => match doc.pointer_mut(parent) {
-            Some(Value::Object(o)) => {
-                o.remove(last);
-            }
-            Some(Value::Array(a)) => {
-                if let Ok(i) = last.parse::<usize>() {
-                    if i < a.len() {
-                        a.remove(i);
-                    }
-                }
-            }
-            _ => {}
-        },
-        Edit::Unknown => {
-            if let Some(Value::Object(o)) = doc.pointer_mut(parent) {
-                o.insert("surplus".into(), json!(1));
-            } else if let Value::Object(o) = doc {
-                o.insert("surplus".into(), json!(1));
-            }
-        }
-    }
-}
-
-/// Structure-aware inputs: `base` with one edit at one of `sites` (JSON pointers, `*` for
-/// any element of an array), as JSON.
-fn structured(base: Value, sites: &'static [&'static str]) -> impl Strategy<Value = String> {
-    (0..sites.len(), any::<usize>(), edit()).prop_map(move |(site, pick, edit)| {
-        let mut doc = base.clone();
-        let path = resolve(&doc, sites[site], pick);
-        apply(&mut doc, &path, &edit);
-        doc.to_string()
-    })
-}
-
-/// Mutations of a valid document: byte flips, insertions, deletions, truncation, and
-/// replacement of numbers by extreme values; a quarter of the documents are left unedited.
-fn mutated(base: String) -> impl Strategy<Value = Vec<u8>> {
-    let len = base.len();
-    let edits = prop_oneof![
-        1 => Just(Vec::new()),
-        3 => proptest::collection::vec((0..len, 0u8..=255, 0usize..5), 1..8),
-    ];
-    let extremes = prop_oneof![
-        Just("1e308"),
-        Just("-1e308"),
-        Just("null"),
-        Just("NaN"),
-        Just("\"x\""),
-        Just("[]"),
-        Just("{}"),
-        Just("-0"),
-        Just("99999999999999999999"),
-        Just("4294967297"),
-    ];
-    (edits, proptest::option::of((0..len, extremes))).prop_map(move |(edits, extreme)| {
-        let mut b = base.clone().into_bytes();
-        if let Some((at, v)) = extreme {
-            // replace the number starting at or after `at`
-            if let Some(start) = b[at..]
-                .iter()
-                .position(|c| c.is_ascii_digit() || *c == b'-')
-            {
-                let start = at + start;
-                let end = b[start..]
-                    .iter()
-                    .position(|c| !(c.is_ascii_digit() || b".-+eE".contains(c)))
-                    .map_or(b.len(), |e| start + e);
-                b.splice(start..end, v.bytes());
-            }
-        }
-        for (at, byte, kind) in edits {
-            let at = at.min(b.len().saturating_sub(1));
-            match kind {
-                0 if !b.is_empty() => b[at] = byte,
-                1 => b.insert(at, byte),
-                2 if !b.is_empty() => {
-                    b.remove(at);
-                }
-                3 => b.truncate(at),
-                _ => {}
-            }
-        }
-        b
-    })
-}
-
-/// Mostly arbitrary bytes; one input in four is `valid` framed by JSON white space (which
-/// must be accepted).
-fn arbitrary_or_framed(valid: String) -> impl Strategy<Value = Vec<u8>> {
-    let ws = || proptest::collection::vec(prop_oneof![Just(b' '), Just(b'\n'), Just(b'\t')], 0..8);
-    prop_oneof![
-        3 => proptest::collection::vec(any::<u8>(), 0..4096),
-        1 => (ws(), ws()).prop_map(move |(before, after)| {
-            [before, valid.clone().into_bytes(), after].concat()
-        }),
-    ]
-}
+// Inputs: the sites of the shared strategies (`common::fuzz`)
 
 const CYCLE_SITES: &[&str] = &[
     "/cycle", "/alpha/*", "/y/*", "/m/*", "/theta/*", "/force/*", "/alpha", "/y", "/m", "/theta",
     "/force", "/aborted",
-];
-
-const STEP_SITES: &[&str] = &[
-    "/samples",
-    "/ts",
-    "/law/kind",
-    "/law/q_delta/*",
-    "/law/q_e/*",
-    "/law/uncertainty/scale_model",
-    "/limits/alpha/*",
-    "/limits/alpha_rate",
-    "/limits/y/*",
-    "/limits/y_rate",
-    "/model/alpha_to_m/gain",
-    "/model/alpha_to_m/tau",
-    "/model/y_to_theta/gain",
-    "/model/y_to_theta/tau",
-    "/history/*/alpha/*",
-    "/history/*/y/*",
-    "/history/*/m/*",
-    "/history/*/theta/*",
-    "/history/*",
-    "/history",
-    "/law",
-    "/model",
-    "/limits",
 ];
 
 // ---------------------------------------------------------------------------------------
@@ -570,7 +350,7 @@ impl Worker {
         let doc = serde_json::to_value(&valid).unwrap();
         let r = self.rng.random_range(0..1000);
         match r {
-            0..450 => self.draw(structured(doc, CYCLE_SITES)).into_bytes(),
+            0..450 => self.draw(structured(doc, CYCLE_SITES)).1.into_bytes(),
             450..600 => self.draw(mutated(text)),
             600..680 => self.draw(arbitrary_or_framed(text)),
             680..790 => text.into_bytes(),
@@ -593,7 +373,7 @@ impl Worker {
                 // a retry of the last accepted cycle, as it was sent, or with a field changed
                 Some(last) if r < 920 => last,
                 Some(last) => match serde_json::from_slice::<Value>(&last) {
-                    Ok(doc) => self.draw(structured(doc, CYCLE_SITES)).into_bytes(),
+                    Ok(doc) => self.draw(structured(doc, CYCLE_SITES)).1.into_bytes(),
                     Err(_) => self.draw(mutated(String::from_utf8_lossy(&last).into())),
                 },
                 None => text.into_bytes(),
@@ -930,7 +710,7 @@ impl Worker {
         let doc: Value = serde_json::from_str(EXAMPLE).unwrap();
         let compact = doc.to_string();
         let bytes = match self.rng.random_range(0..4) {
-            0 | 1 => self.draw(structured(doc, STEP_SITES)).into_bytes(),
+            0 | 1 => self.draw(structured(doc, STEP_SITES)).1.into_bytes(),
             2 => self.draw(mutated(compact)),
             _ => match self.rng.random_range(0..4) {
                 0 => format!(" \n{EXAMPLE}\t").into_bytes(),

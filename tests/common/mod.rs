@@ -1,11 +1,12 @@
 //! Shared helpers of the integration tests: loopback ports ([`ports`]), the dashboard's API as
-//! a client ([`dashboard`]), stations and their
+//! a client ([`dashboard`]), the fuzz campaigns' inputs ([`fuzz`]), stations and their
 //! store ([`station`]), the service in-process ([`service`]) and as a child process
 //! ([`serve`]), test certificates and the deploy/ TLS configurations ([`pki`]), the paper's
 //! set-up and closed-loop runs (here). Each test binary uses a part of them.
 #![allow(dead_code)]
 
 pub mod dashboard;
+pub mod fuzz;
 pub mod pki;
 pub mod ports;
 pub mod postgres;
