@@ -19,14 +19,6 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::protocol::{AlarmCode, ErrorCode, TrajectoryMsg};
 use rehab_ilc::robot::run_cycle;
 
-fn is_root() -> bool {
-    Command::new("id")
-        .arg("-u")
-        .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
-        .unwrap_or(false)
-}
-
 /// A tmpfs of `size` mounted on a fresh directory, unmounted when dropped.
 pub struct SmallDisk {
     dir: tempfile::TempDir,
@@ -35,7 +27,7 @@ pub struct SmallDisk {
 impl SmallDisk {
     /// Mounts it; `None` (and a note) when the tests do not run as root.
     pub fn mount(size: &str) -> Option<Self> {
-        if !is_root() {
+        if !common::postgres::is_root() {
             eprintln!("full_disk: skipped, mounting a tmpfs needs root (CI runs as root)");
             return None;
         }

@@ -370,6 +370,20 @@ pub(crate) struct CycleJson {
 }
 
 impl CycleJson {
+    /// The hashed content of `cycle` of `session` stored at `at` as these columns
+    /// ([`chain::cycle_content`]), the same on every backend.
+    pub(crate) fn chain_content(&self, session: i64, cycle: &AcceptedCycle, at: f64) -> String {
+        chain::cycle_content(
+            session,
+            cycle.msg.cycle as i64,
+            at,
+            &self.cycle,
+            cycle.learned,
+            cycle.flag.as_deref(),
+            &self.metrics,
+        )
+    }
+
     /// Encodes the rows of `cycle` and of `next`.
     pub(crate) fn encode(cycle: &AcceptedCycle, next: &TrajectoryMsg) -> Result<Self, StoreError> {
         let json = |e: serde_json::Result<String>| e.map_err(|e| StoreError(e.to_string()));

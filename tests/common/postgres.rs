@@ -56,7 +56,8 @@ fn bindir() -> PathBuf {
         )
 }
 
-fn is_root() -> bool {
+/// Whether the tests run as root.
+pub fn is_root() -> bool {
     Command::new("id")
         .arg("-u")
         .output()

@@ -275,15 +275,7 @@ fn insert_cycle(
 ) -> Result<(), StoreError> {
     let epoch = check_session_lease(tx, fence, session)?;
     let (at, number) = (now(), cycle.msg.cycle as i64);
-    let content = super::chain::cycle_content(
-        session,
-        number,
-        at,
-        &json.cycle,
-        cycle.learned,
-        cycle.flag.as_deref(),
-        &json.metrics,
-    );
+    let content = json.chain_content(session, cycle, at);
     // the chain of the station the trajectory is for: the session's
     let (l, _) = chain::lock_head(tx, &next.station)?.append(&content);
     tx.execute(

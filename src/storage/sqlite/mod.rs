@@ -187,15 +187,7 @@ fn insert_cycle(
 ) -> Result<(), StoreError> {
     let at = now();
     let number = cycle.msg.cycle as i64;
-    let content = super::chain::cycle_content(
-        session,
-        number,
-        at,
-        &json.cycle,
-        cycle.learned,
-        cycle.flag.as_deref(),
-        &json.metrics,
-    );
+    let content = json.chain_content(session, cycle, at);
     // the chain of the station the trajectory is for: the session's
     let l = chain::append(tx, &next.station, &content)?;
     execute_cached(
