@@ -20,6 +20,7 @@ pub mod problem;
 pub mod protocol;
 pub mod reference;
 pub mod robot;
+pub mod ros2;
 pub mod schema;
 pub mod service;
 pub mod signal;

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::dashboard::DashboardSettings;
 use crate::limits::InputLimits;
 use crate::problem::LimitsSpec;
-use crate::service::ZenohSettings;
+use crate::service::{Ros2Settings, ZenohSettings};
 use crate::station::{StationId, StationSpec};
 use crate::storage::PgSettings;
 
@@ -30,6 +30,10 @@ pub struct ServeConfig {
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohSettings,
+    /// The stations as ROS 2 services over the same Zenoh session (`[ros2]`; off unless
+    /// present; `docs/ros2.md`).
+    #[serde(default)]
+    pub ros2: Option<Ros2Settings>,
     /// The device's hard limits; station limits must lie within them (default Tab. B.1).
     #[serde(default)]
     pub device: Option<LimitsSpec>,
@@ -167,6 +171,7 @@ impl Default for ServeConfig {
             data_dir: default_data_dir(),
             storage: StorageSettings::default(),
             zenoh: ZenohSettings::default(),
+            ros2: None,
             device: None,
             dashboard: DashboardSettings::default(),
             stations,

@@ -82,9 +82,12 @@ impl App {
         let device = config.device_limits().map_err(StartError::Config)?;
         let Some(pg) = config.storage.postgres().map_err(StartError::Config)? else {
             let host = StationHost::open(&config.stations, &device, open_store(config)?)?;
-            let service =
+            let mut service =
                 Service::start(&config.zenoh, &config.prefix, &config.instance, &host, None)
                     .await?;
+            if let Some(ros2) = &config.ros2 {
+                service.serve_ros2(ros2, &host).await?;
+            }
             return Ok(Self {
                 host,
                 service,
@@ -135,7 +138,7 @@ impl App {
             tokio::runtime::Handle::current(),
             config.dashboard.advertised().as_deref(),
         ));
-        let service = Service::start(
+        let mut service = Service::start(
             &config.zenoh,
             &config.prefix,
             &config.instance,
@@ -143,6 +146,9 @@ impl App {
             Some(ownership.clone()),
         )
         .await?;
+        if let Some(ros2) = &config.ros2 {
+            service.serve_ros2(ros2, &host).await?;
+        }
         Ok(Self {
             host,
             service,

@@ -10,8 +10,10 @@
 //! `<prefix>/service/<instance>` (this service).
 
 mod config;
+pub mod ros2;
 
 pub use config::ZenohSettings;
+pub use ros2::Ros2Settings;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -89,11 +91,27 @@ impl Service {
         // the stations hosted at the start have their own queryables before `start` returns,
         // so that no query of a client opened after it is answered by both queryables
         let (declared_first, first_pass) = tokio::sync::oneshot::channel();
-        tasks.push(tokio::spawn(follow_hosted(
+        // each hosted station's own queryables, `complete` so that Zenoh routes its queries
+        // to its one owner, and its status; while they are declared the catch-all stays
+        // silent for it, and when it leaves the catch-all answers again first (two answers
+        // are harmless, none is not)
+        let (s, p, st, answered) = (
             session.clone(),
             prefix.clone(),
             stations.clone(),
-            declared,
+            declared.clone(),
+        );
+        tasks.push(tokio::spawn(follow_hosted(
+            stations.clone(),
+            move |id: String| {
+                let (s, p, st, answered) = (s.clone(), p.clone(), st.clone(), answered.clone());
+                async move { declare_station(&s, &p, &id, &st, &answered).await }
+            },
+            move |id: &str| {
+                if let Ok(mut a) = declared.write() {
+                    a.remove(id);
+                }
+            },
             declared_first,
         )));
         let _ = first_pass.await;
@@ -183,6 +201,19 @@ impl Service {
         Ok(Self { session, tasks })
     }
 
+    /// Serves the stations over ROS 2 as well (`[ros2]`, [`ros2`]), on the same session:
+    /// their services, status topics and liveliness tokens, following the stations hosted
+    /// here as the plain keys do.
+    pub async fn serve_ros2(
+        &mut self,
+        settings: &Ros2Settings,
+        host: &StationHost,
+    ) -> Result<(), ServiceError> {
+        let tasks = ros2::start(&self.session, settings, host).await?;
+        self.tasks.extend(tasks);
+        Ok(())
+    }
+
     /// Stops the tasks and closes the Zenoh session.
     pub async fn close(self) {
         for t in &self.tasks {
@@ -228,17 +259,19 @@ fn catch_all(
     answer_in_place(query, kind, prefix, stations, runtime);
 }
 
-/// Declares the queryables of every station hosted here, `complete` so that Zenoh routes a
-/// station's queries to its one owner, and publishes its status on every change; undeclares
-/// them when the station leaves. Sends `first_pass` once the stations hosted when it starts
-/// are declared.
-async fn follow_hosted(
-    session: zenoh::Session,
-    prefix: String,
+/// Keeps one declaration per hosted station in step with the stations hosted here:
+/// `declare` when a station comes; when it leaves, `left`, then its tasks are aborted
+/// (which undeclares what they hold). Sends `first_pass` once the stations hosted when it
+/// starts are declared. Shared by the plain keys and ROS 2 ([`ros2`]).
+async fn follow_hosted<D, F>(
     stations: StationHost,
-    answered: Declared,
+    mut declare: D,
+    left: impl Fn(&str),
     first_pass: tokio::sync::oneshot::Sender<()>,
-) {
+) where
+    D: FnMut(String) -> F,
+    F: std::future::Future<Output = Result<Vec<JoinHandle<()>>, ServiceError>>,
+{
     let mut first_pass = Some(first_pass);
     let mut hosted = stations.watch_hosted();
     let mut declared: BTreeMap<String, Vec<JoinHandle<()>>> = BTreeMap::new();
@@ -247,10 +280,7 @@ async fn follow_hosted(
         declared.retain(|id, tasks| {
             let keep = now.contains(id);
             if !keep {
-                // the catch-all answers again first (two answers are harmless, none is not)
-                if let Ok(mut a) = answered.write() {
-                    a.remove(id);
-                }
+                left(id);
                 tasks.iter().for_each(JoinHandle::abort);
             }
             keep
@@ -259,15 +289,13 @@ async fn follow_hosted(
             if declared.contains_key(&id) {
                 continue;
             }
-            match declare_station(&session, &prefix, &id, &stations, &answered).await {
+            match declare(id.clone()).await {
                 Ok(tasks) => {
                     declared.insert(id, tasks);
                 }
                 Err(e) => {
-                    if let Ok(mut a) = answered.write() {
-                        a.remove(&id);
-                    }
-                    tracing::error!(station = %id, error = %e, "queryables not declared");
+                    left(&id);
+                    tracing::error!(station = %id, error = %e, "station not declared");
                 }
             }
         }
