@@ -62,7 +62,11 @@ impl Service {
         ownership: Option<Arc<Ownership>>,
     ) -> Result<Self, ServiceError> {
         let stations = host.clone();
-        let zcfg = zenoh.to_zenoh().map_err(ServiceError::Config)?;
+        let mut zcfg = zenoh.to_zenoh().map_err(ServiceError::Config)?;
+        // the session stamps what it publishes (its HLC), as rmw_zenoh's sessions do: the
+        // latched ROS 2 status (zenoh-ext's cache) orders its samples by these stamps
+        zcfg.insert_json5("timestamping/enabled", "true")
+            .map_err(|e| ServiceError::Config(format!("zenoh timestamping: {e}")))?;
         let session = zenoh::open(zcfg).await.map_err(zerr)?;
         let prefix = prefix.to_string();
         let mut tasks = Vec::new();

@@ -257,7 +257,8 @@ async fn follow_clients(
     }))
 }
 
-/// Declares one station's services, status topic and their tokens.
+/// Declares one station's services, status topic and their tokens (all of them or, on an
+/// error, none).
 async fn declare_station(
     session: &zenoh::Session,
     ros: &Arc<Ros2>,
@@ -267,9 +268,25 @@ async fn declare_station(
     let Some(handle) = stations.hosted(id) else {
         return Ok(Vec::new());
     };
+    let mut tasks = Vec::new();
+    match declare_into(&mut tasks, session, ros, &handle, id).await {
+        Ok(()) => Ok(tasks),
+        Err(e) => {
+            tasks.iter().for_each(JoinHandle::abort);
+            Err(e)
+        }
+    }
+}
+
+async fn declare_into(
+    tasks: &mut Vec<JoinHandle<()>>,
+    session: &zenoh::Session,
+    ros: &Arc<Ros2>,
+    handle: &StationHandle,
+    id: &str,
+) -> Result<(), ServiceError> {
     let names = StationNames::new(&ros.namespace, id).map_err(ServiceError::Config)?;
     let i = &ros.interfaces;
-    let mut tasks = Vec::new();
     for (name, ros_type, kind) in [
         (&names.submit_cycle, &i.submit_cycle, Call::Submit),
         (&names.get_trajectory, &i.get_trajectory, Call::Trajectory),
@@ -318,7 +335,7 @@ async fn declare_station(
             }
         }
     }));
-    Ok(tasks)
+    Ok(())
 }
 
 async fn keep_token(session: &zenoh::Session, key: String) -> Result<JoinHandle<()>, ServiceError> {

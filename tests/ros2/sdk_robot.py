@@ -12,6 +12,7 @@ hazard (a NaN moment).
 import argparse
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -199,4 +200,16 @@ def late_status(args, base, status_sub):
 
 
 if __name__ == "__main__":
-    main()
+    code = 0
+    try:
+        main()
+    except SystemExit as e:
+        print(f"sdk_robot.py: {e}", file=sys.stderr)
+        code = 1
+    except Exception:
+        import traceback
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)  # without waiting for the Zenoh session's threads
