@@ -2,7 +2,9 @@
 //! (`cargo bench --bench service`). NOILC, N + 1 = 71, every cycle committed to SQLite
 //! (WAL, synchronous = FULL) before the reply. Prints median and p99 per station count, and
 //! the same for a bare Zenoh query with the same payloads and for a bare commit of the same
-//! rows (the two floors under the round trip).
+//! rows (the two floors under the round trip). The one-station case runs a second time over
+//! ROS 2 (`[ros2]`: the CDR service calls of `docs/ros2.md`, queried as rmw_zenoh queries) and
+//! prints the ratio of the two medians.
 
 use std::net::TcpListener;
 use std::time::{Duration, Instant};
@@ -13,7 +15,13 @@ use rehab_ilc::plant::{KneeType, LegPressPatient, SimulationOptions};
 use rehab_ilc::problem::{LawName, LawSpec};
 use rehab_ilc::protocol::TrajectoryMsg;
 use rehab_ilc::robot::run_cycle;
-use rehab_ilc::service::ZenohSettings;
+use rehab_ilc::ros2::attachment::Attachment;
+use rehab_ilc::ros2::interfaces::{
+    decode_reply, encode_submit_request, encode_trajectory_request, Interfaces,
+};
+use rehab_ilc::ros2::names::data_key;
+use rehab_ilc::service::ros2::StationNames;
+use rehab_ilc::service::{Ros2Settings, ZenohSettings};
 use rehab_ilc::station::{Station, StationConfig, StationId, StationSpec};
 use rehab_ilc::storage::{SharedStore, SqliteStore, Store};
 
@@ -30,6 +38,72 @@ async fn ask(s: &zenoh::Session, key: &str, payload: Option<String>) -> Trajecto
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+}
+
+/// A ROS 2 service call as rmw_zenoh makes it (target ALL_COMPLETE, consolidation NONE, the
+/// 33-byte attachment); the response's trajectory.
+async fn ros_call(s: &zenoh::Session, key: &str, payload: Vec<u8>, sequence: i64) -> TrajectoryMsg {
+    use zenoh::query::{ConsolidationMode, QueryTarget};
+    let attachment = Attachment {
+        sequence,
+        timestamp_ns: 0,
+        gid: [7; 16],
+    };
+    loop {
+        let replies = s
+            .get(key)
+            .payload(payload.clone())
+            .attachment(attachment.to_bytes())
+            .target(QueryTarget::AllComplete)
+            .consolidation(ConsolidationMode::None)
+            .timeout(Duration::from_secs(10))
+            .await
+            .unwrap();
+        if let Ok(r) = replies.recv_async().await {
+            let bytes = r.result().expect("an error reply").payload().to_bytes();
+            return decode_reply(&bytes).unwrap().expect("refused");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// One station's ROS 2 robot (station `id`, namespace `/rehab`, domain 0) for `cycles`
+/// cycles: the latency of each `submit_cycle` call [s].
+async fn ros2_station_loop(s: zenoh::Session, id: String, cycles: usize) -> Vec<f64> {
+    let i = Interfaces::load().unwrap();
+    let names = StationNames::new("/rehab", &id).unwrap();
+    let get = data_key(
+        0,
+        &names.get_trajectory,
+        &i.get_trajectory.name,
+        &i.get_trajectory.hash,
+    );
+    let submit = data_key(
+        0,
+        &names.submit_cycle,
+        &i.submit_cycle.name,
+        &i.submit_cycle.hash,
+    );
+    let mut t = ros_call(&s, &get, encode_trajectory_request("bench"), 1).await;
+    let mut patient = LegPressPatient::new(KneeType::Normal, t.ts, SimulationOptions::default());
+    let mut lat = Vec::with_capacity(cycles);
+    for k in 0..cycles {
+        let msg = run_cycle(&mut patient, &t);
+        let start = Instant::now();
+        let payload = encode_submit_request("bench", &msg);
+        t = ros_call(&s, &submit, payload, k as i64 + 2).await;
+        lat.push(start.elapsed().as_secs_f64());
+    }
+    lat
+}
+
+/// How the robots talk to the stations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Via {
+    /// The plain keys (JSON).
+    Plain,
+    /// ROS 2 services (CDR).
+    Ros2,
 }
 
 /// One station's robot for `cycles` cycles: the latency of each submission [s], and the
@@ -207,9 +281,9 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
 }
 
-/// `stations` robots for `cycles` cycles each; returns the last cycle and trajectory (JSON)
-/// of one of them.
-async fn run(stations: usize, cycles: usize) -> (String, String) {
+/// `stations` robots for `cycles` cycles each, `via` the plain keys or ROS 2; returns the
+/// median latency [s] and the last cycle and trajectory (JSON) of one of them (plain only).
+async fn run(stations: usize, cycles: usize, via: Via) -> (f64, Option<(String, String)>) {
     let dir = tempfile::tempdir().unwrap();
     let port = loopback_port();
     let mut cfg = ServeConfig {
@@ -219,6 +293,7 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
             ..ZenohSettings::default()
         },
         stations: Vec::new(),
+        ros2: (via == Via::Ros2).then(Ros2Settings::default),
         ..ServeConfig::default()
     };
     for i in 0..stations {
@@ -238,7 +313,15 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
     let start = Instant::now();
     let cpu_start = cpu_seconds();
     let tasks: Vec<_> = (0..stations)
-        .map(|i| tokio::spawn(station_loop(session.clone(), format!("s{i}"), cycles)))
+        .map(|i| {
+            let (s, id) = (session.clone(), format!("s{i}"));
+            tokio::spawn(async move {
+                match via {
+                    Via::Plain => station_loop(s, id, cycles).await,
+                    Via::Ros2 => (ros2_station_loop(s, id, cycles).await, None),
+                }
+            })
+        })
         .collect();
     let mut all = Vec::new();
     let mut payloads = None;
@@ -250,8 +333,9 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
     let wall = start.elapsed().as_secs_f64();
     let cpu = cpu_seconds() - cpu_start;
     all.sort_by(f64::total_cmp);
+    let label = if via == Via::Ros2 { " (ROS 2)" } else { "" };
     println!(
-        "stations {stations:>3}: {} cycles, latency median {:.2} ms, p99 {:.2} ms, throughput {:.0} cycles/s, \
+        "stations {stations:>3}{label}: {} cycles, latency median {:.2} ms, p99 {:.2} ms, throughput {:.0} cycles/s, \
          CPU {:.2} of the machine's cores busy ({:.2} ms of CPU per cycle, robots included)",
         all.len(),
         percentile(&all, 0.5) * 1e3,
@@ -262,7 +346,7 @@ async fn run(stations: usize, cycles: usize) -> (String, String) {
     );
     session.close().await.unwrap();
     service.close().await;
-    payloads.expect("at least one cycle")
+    (percentile(&all, 0.5), payloads)
 }
 
 fn main() {
@@ -278,21 +362,29 @@ fn main() {
         .unwrap();
     rt.block_on(async {
         if quick {
-            let (cycle, trajectory) = run(2, 3).await;
+            let (_, last) = run(2, 3, Via::Plain).await;
+            let (cycle, trajectory) = last.expect("at least one cycle");
+            run(1, 3, Via::Ros2).await;
             bare_zenoh(5, cycle, trajectory).await;
             bare_commit(5);
             return;
         }
         if wanted(1) {
-            let (cycle, trajectory) = run(1, 1000).await;
+            let (plain, last) = run(1, 1000, Via::Plain).await;
+            let (ros2, _) = run(1, 1000, Via::Ros2).await;
+            println!(
+                "ROS 2 round trip / plain round trip (medians, this run): {:.2}",
+                ros2 / plain
+            );
+            let (cycle, trajectory) = last.expect("at least one cycle");
             bare_zenoh(1000, cycle, trajectory).await;
             bare_commit(1000);
         }
         if wanted(10) {
-            run(10, 100).await;
+            run(10, 100, Via::Plain).await;
         }
         if wanted(100) {
-            run(100, 60).await;
+            run(100, 60, Via::Plain).await;
         }
     });
 }

@@ -48,6 +48,14 @@ const RULES: &[Rule] = &[
         names: &[],
     },
     Rule {
+        // the ROS 2 encodings: pure, what the adapter in src/service/ros2.rs puts on the wire
+        layer: "ROS 2 encodings",
+        scope: &["src/ros2/"],
+        modules: &["station", "host", "service", "dashboard", "storage", "app"],
+        crates: &["zenoh", "axum", "tokio", "rusqlite"],
+        names: &[],
+    },
+    Rule {
         layer: "station logic",
         scope: &["src/station/"],
         modules: &["storage::sqlite", "host", "service", "dashboard", "app"],

@@ -107,6 +107,23 @@ fn the_router_admits_a_robot_for_every_example_station() {
             .unwrap();
     let cfg = ServeConfig::from_toml(&text).unwrap();
     admits_every_station(&cfg, &router, "deploy/zenohd.json5");
+    // and its robot over ROS 2: the station's data keys (domain 0, namespace /rehab) and the
+    // policy that gives them to the station's certificate
+    for spec in &cfg.stations {
+        let id = spec.id.as_str();
+        let ros = rehab_ilc::ros2::names::station_ros_name(id).unwrap();
+        for needle in [
+            format!("key_exprs: [\"0/rehab/{ros}/**\"]"),
+            format!(
+                "{{ rules: [\"{id}-ros2-in\", \"{id}-ros2-out\"], subjects: [\"robot-{id}\"] }}"
+            ),
+        ] {
+            assert!(
+                router.contains(&needle),
+                "deploy/zenohd.json5 lacks {needle}"
+            );
+        }
+    }
 }
 
 #[test]

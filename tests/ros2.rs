@@ -76,8 +76,15 @@ fn type_hashes_match_rosidls_generator() {
     // 2 messages, 2 services x (service, request, response, event), Time, ServiceEventInfo
     assert_eq!(compared, 12, "{official:?}");
     let i = Interfaces::load().unwrap();
+    let docs = std::fs::read_to_string(root().join("docs/ros2.md")).unwrap();
     for t in [&i.submit_cycle, &i.get_trajectory, &i.status] {
         assert_eq!(Some(&Value::from(t.hash.clone())), official.get(&t.name));
+        // the integrator's guide lists them
+        assert!(
+            docs.contains(&format!("| `{}` | `{}` |", t.name, t.hash)),
+            "docs/ros2.md: {}",
+            t.name
+        );
     }
 }
 
