@@ -33,6 +33,7 @@ fn python(script: &str, args: &[&str], stdin: &str) -> Value {
     let mut child = Command::new("python3")
         .arg(root().join("tests/ros2").join(script))
         .args(args)
+        .env("CYDR_CACHE_DIR", cydr_cache())
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -51,6 +52,11 @@ fn python(script: &str, args: &[&str], stdin: &str) -> Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// Where cydr keeps the codecs it compiles (by default `./.cydr_cache`, in the checkout).
+fn cydr_cache() -> &'static str {
+    concat!(env!("CARGO_TARGET_TMPDIR"), "/cydr")
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -266,6 +272,8 @@ fn a_ros2_robot_runs_a_session_through_the_services() {
     let served = common::serve::serve(&[], |port| ros2_config(dir.path(), port));
     let child = Command::new("python3")
         .arg(root().join("tests/ros2/sdk_robot.py"))
+        .env("CYDR_CACHE_DIR", cydr_cache())
+        .current_dir(dir.path())
         .args(["--port", &served.port.to_string(), "--cycles", "10"])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
