@@ -113,7 +113,7 @@ fn the_router_admits_a_robot_for_every_example_station() {
         let id = spec.id.as_str();
         let ros = rehab_ilc::ros2::names::station_ros_name(id).unwrap();
         for needle in [
-            format!("key_exprs: [\"0/rehab/{ros}/**\"]"),
+            format!("key_exprs: [\"0/rehab/{ros}/**\", \"0/rehab/{ros}/**/@adv/**\"]"),
             format!(
                 "{{ rules: [\"{id}-ros2-in\", \"{id}-ros2-out\"], subjects: [\"robot-{id}\"] }}"
             ),

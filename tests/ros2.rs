@@ -7,7 +7,9 @@
 //! - End to end: `rehab-ilc serve` with `[ros2]`, and a robot written with zenoh-ros2-sdk
 //!   (PyPI), which computes the hashes from the package's files itself and queries with
 //!   target ALL_COMPLETE and consolidation NONE: the services in the ROS graph, a session of
-//!   10 cycles, a wrong cycle, a second robot, the status topic live and latched, a hazard.
+//!   10 cycles, a wrong cycle, a second robot, the status topic live and latched, a hazard;
+//!   and the same robot with its certificate through a real `zenohd` running
+//!   `deploy/zenohd.json5`, confined to its station by the access control.
 //!
 //! The Python packages are those of `tests/ros2/requirements.txt` (`.ci/run` installs them).
 
@@ -269,7 +271,7 @@ fn ros2_config(dir: &Path, port: u16) -> PathBuf {
 #[test]
 fn a_ros2_robot_runs_a_session_through_the_services() {
     let dir = tempfile::tempdir().unwrap();
-    let served = common::serve::serve(&[], |port| ros2_config(dir.path(), port));
+    let served = common::serve::serve(&["--no-dashboard"], |port| ros2_config(dir.path(), port));
     let child = Command::new("python3")
         .arg(root().join("tests/ros2/sdk_robot.py"))
         .env("CYDR_CACHE_DIR", cydr_cache())
@@ -384,4 +386,127 @@ fn a_ros2_robot_runs_a_session_through_the_services() {
         );
     }
     drop(served);
+}
+
+/// The clinic layout: the service and a ROS 2 robot (zenoh-ros2-sdk with the robot's
+/// certificate) connect to a real `zenohd` running `deploy/zenohd.json5` over mutual TLS. The
+/// robot of station-1 runs its cycles over ROS 2; its call of station-2's service is dropped
+/// by the router's access control.
+#[test]
+fn the_router_gives_a_ros2_robot_its_own_station_only() {
+    use common::pki::{clinic, deploy_config};
+    let dir = tempfile::tempdir().unwrap();
+    let tls = clinic(
+        dir.path(),
+        &[
+            ("router", "zenohd"),
+            ("service", "rehab-service"),
+            ("robot-station-1", "robot-station-1"),
+        ],
+    );
+    let port = common::ports::port();
+    let router_cfg = dir.path().join("zenohd.json5");
+    std::fs::write(&router_cfg, deploy_config("zenohd.json5", &tls, port, "")).unwrap();
+    let router_log = dir.path().join("zenohd.log");
+    let log_file = std::fs::File::create(&router_log).unwrap();
+    let mut router = Command::new(common::zenohd::binary())
+        .arg("-c")
+        .arg(&router_cfg)
+        .env(
+            "RUST_LOG",
+            std::env::var("ZENOHD_LOG").unwrap_or_else(|_| "info".into()),
+        )
+        .stdout(log_file.try_clone().unwrap())
+        .stderr(log_file)
+        .spawn()
+        .unwrap();
+    let up = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            std::time::Instant::now() < up,
+            "zenohd did not listen on {port}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let service_zenoh = dir.path().join("service.json5");
+    std::fs::write(
+        &service_zenoh,
+        deploy_config("zenoh-service-router.json5", &tls, port, ""),
+    )
+    .unwrap();
+    let served = common::serve::serve(&["--no-dashboard"], |_| {
+        let text = format!(
+            "data_dir = {:?}\n[zenoh]\nmode = \"client\"\nlisten = []\n\
+             connect = [\"tls/localhost:{port}\"]\nconfig_file = {service_zenoh:?}\n\
+             [ros2]\n\
+             [[station]]\nid = \"station-1\"\npatient = \"P-001\"\n\
+             [[station]]\nid = \"station-2\"\npatient = \"P-002\"\n",
+            dir.path()
+        );
+        let path = dir.path().join("rehab-ilc.toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    });
+    // the robot's session: deploy/zenoh-robot-tls.json5 with its certificate (the SDK reads
+    // the file, then its own connect endpoint, then the override)
+    let robot_zenoh = dir.path().join("robot.json5");
+    std::fs::write(
+        &robot_zenoh,
+        deploy_config("zenoh-robot-tls.json5", &tls, port, "robot-station-1"),
+    )
+    .unwrap();
+    let child = Command::new("python3")
+        .arg(root().join("tests/ros2/sdk_robot.py"))
+        .args(["--port", &port.to_string(), "--cycles", "2"])
+        .args(["--robot", "robot_station_1", "--station", "station_1"])
+        .args(["--confined", "station_2"])
+        .env("ZENOH_SESSION_CONFIG_URI", &robot_zenoh)
+        .env(
+            "ZENOH_CONFIG_OVERRIDE",
+            format!("connect/endpoints=[\"tls/localhost:{port}\"]"),
+        )
+        .env("CYDR_CACHE_DIR", cydr_cache())
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 on PATH");
+    let out = within(child, std::time::Duration::from_secs(120));
+    let _ = router.kill();
+    let _ = router.wait();
+    drop(served);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let service_log = std::fs::read_to_string(dir.path().join("rehab-ilc.log")).unwrap_or_default();
+    let log = std::fs::read_to_string(&router_log).unwrap_or_default();
+    // all of it when ZENOHD_LOG asks for more than the default
+    let keep = if std::env::var_os("ZENOHD_LOG").is_some() {
+        usize::MAX
+    } else {
+        40
+    };
+    let tail: String = log.lines().rev().take(keep).collect::<Vec<_>>().join("\n");
+    assert!(
+        out.status.success(),
+        "sdk_robot.py failed:\n{stdout}\n{}\nzenohd (last lines, newest first):\n{tail}\n\
+         rehab-ilc serve:\n{service_log}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let steps: Vec<Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let cycles: Vec<&Value> = steps.iter().filter(|s| s["step"] == "cycle").collect();
+    assert_eq!(cycles.len(), 2, "{stdout}");
+    for (k, c) in cycles.iter().enumerate() {
+        assert_eq!(
+            (c["accepted"].clone(), c["next"].clone()),
+            (json!(true), json!(k + 2)),
+            "{c}"
+        );
+    }
+    let other = steps.iter().find(|s| s["step"] == "other_station").unwrap();
+    assert_eq!(
+        other["answered"], false,
+        "station-2's service answered station-1's robot"
+    );
 }

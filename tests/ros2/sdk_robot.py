@@ -56,6 +56,17 @@ class Robot:
     def trajectory(self):
         return reply(self.get.call(robot=self.node))
 
+    def first_trajectory(self, deadline):
+        """The first trajectory, once the station serves this robot (its client token takes a
+        moment to reach the station; a call before the service is known gets no answer)."""
+        while True:
+            r = self.get.call(robot=self.node)
+            if r is not None and r.accepted:
+                return reply(r)
+            if time.time() > deadline:
+                return reply(r)
+            time.sleep(0.2)
+
     def send(self, cycle, m, theta, alpha, y, force, aborted=False):
         r = self.submit.call(robot=self.node, cycle=cycle, aborted=aborted,
                              **arrays(alpha=alpha, y=y, m=m, theta=theta, force=force))
@@ -64,6 +75,19 @@ class Robot:
     def close(self):
         self.get.close()
         self.submit.close()
+
+
+def wait_for_service(args, name, deadline):
+    """The services of the ROS graph once `name` is among them (or the deadline passed), as
+    `ros2 service list` finds them: by the servers' liveliness tokens."""
+    services = {}
+    while time.time() < deadline:
+        services = dict(get_service_names_and_types(router_ip=args.host, router_port=args.port,
+                                                    domain_id=args.domain))
+        if name in services:
+            break
+        time.sleep(0.2)
+    return services
 
 
 def reply(r):
@@ -87,7 +111,14 @@ def main():
     p.add_argument("--namespace", default="/rehab")
     p.add_argument("--station", default="station_1")
     p.add_argument("--cycles", type=int, default=10)
+    p.add_argument("--robot", default="kuka_1")
+    p.add_argument("--confined", metavar="OTHER_STATION",
+                   help="run the cycles, then call OTHER_STATION's get_trajectory, which the "
+                        "router's access control must not let through")
     args = p.parse_args()
+    if args.confined:
+        get_registry(str(ROOT / "ros2"))
+        return confined(args)
     # the interface package's own files (the SDK reads <dir>/<package>/{msg,srv}/...)
     get_registry(str(ROOT / "ros2"))
     base = f"{args.namespace.rstrip('/')}/{args.station}"
@@ -104,23 +135,12 @@ def main():
                                 router_port=args.port, domain_id=args.domain)
     robot = Robot(args, "kuka_1")
 
-    deadline = time.time() + 20
-    services = {}
-    while time.time() < deadline:
-        services = dict(get_service_names_and_types(router_ip=args.host, router_port=args.port,
-                                                    domain_id=args.domain))
-        if f"{base}/submit_cycle" in services:
-            break
-        time.sleep(0.2)
+    deadline = time.time() + 30
+    services = wait_for_service(args, f"{base}/submit_cycle", deadline)
     emit("graph", services={k: v for k, v in services.items() if k.startswith(base)})
 
     # the robot's client token reaches the station: it serves kuka_1
-    first = None
-    while time.time() < deadline:
-        first = robot.trajectory()
-        if first["accepted"]:
-            break
-        time.sleep(0.2)
+    first = robot.first_trajectory(deadline)
     emit("first", **first)
 
     t = first["trajectory"]
@@ -169,6 +189,27 @@ def main():
     emit("after_hazard", accepted=halted["accepted"], halt=halted["trajectory"]["halt"])
     robot.close()
     status_sub.close()
+
+
+def confined(args):
+    """Cycles on the robot's own station, then a call of another station's service (through
+    the clinic's router: its access control drops it, so no response comes)."""
+    robot = Robot(args, args.robot)
+    deadline = time.time() + 30
+    base = f"{args.namespace.rstrip('/')}/{args.station}"
+    wait_for_service(args, f"{base}/get_trajectory", deadline)
+    t = robot.first_trajectory(deadline)["trajectory"]
+    for _ in range(args.cycles):
+        m, theta, force = run_cycle(t)
+        answer = robot.send(t["cycle"], m, theta, t["alpha"], t["y"], force)
+        emit("cycle", cycle=t["cycle"], accepted=answer["accepted"],
+             next=answer["trajectory"]["cycle"])
+        t = answer["trajectory"]
+    other = ROS2ServiceClient(
+        f"{args.namespace.rstrip('/')}/{args.confined}/get_trajectory",
+        f"{PKG}/srv/GetTrajectory", node_name=args.robot, router_ip=args.host,
+        router_port=args.port, domain_id=args.domain, timeout=3.0)
+    emit("other_station", answered=other.call(robot=args.robot) is not None)
 
 
 def late_status(args, base, status_sub):
