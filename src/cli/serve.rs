@@ -35,24 +35,47 @@ pub struct ServeArgs {
     /// Do not serve the dashboard.
     #[arg(long)]
     pub no_dashboard: bool,
+    /// How log events are written to stderr: `text` (for a person) or `json` (one object per
+    /// line, for journald, Loki or ELK).
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// The format of the log on stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// One line per event for a person (colours only at a terminal).
+    Text,
+    /// One JSON object per line: `timestamp` (RFC 3339, UTC), `level`, `target`, `message`
+    /// and the event's fields at the top level (`station`, `robot`, `cycle`, `code`, ...).
+    Json,
 }
 
 /// Log events (refusals, alarms, controls, robot presence; Zenoh's own) go to stderr through
 /// `tracing`; `RUST_LOG` selects them (default: `info` for rehab-ilc, `warn` for the rest).
-fn init_logging() {
+fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rehab_ilc=info"));
-    // colour codes only for a person at a terminal, never into a log (journald, a file)
-    let _ = tracing_subscriber::fmt()
+    let log = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
+        .with_writer(std::io::stderr);
+    let _ = match format {
+        // colour codes only for a person at a terminal, never into a log (journald, a file)
+        LogFormat::Text => log
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .try_init(),
+        LogFormat::Json => log
+            .json()
+            .flatten_event(true)
+            .with_current_span(false)
+            .with_span_list(false)
+            .try_init(),
+    };
 }
 
 /// Exit codes: 0 after Ctrl-C or SIGTERM, 1 if the service cannot start.
 pub fn run(args: &ServeArgs) -> ExitCode {
-    init_logging();
+    init_logging(args.log_format);
     let mut config = match &args.config {
         None => ServeConfig::default(),
         Some(path) => match std::fs::read_to_string(path)
