@@ -39,6 +39,10 @@ enum Command {
     /// Walk the tamper-evident record (audit trail and cycles) and name the first entry of
     /// each chain that was altered, deleted or inserted.
     Verify(cli::verify::VerifyArgs),
+    /// Copy the SQLite database while `serve` runs (consistent, checked).
+    Backup(cli::backup::BackupArgs),
+    /// Check a backup and install it as the database (with the service stopped).
+    Restore(cli::backup::RestoreArgs),
 }
 
 fn main() -> ExitCode {
@@ -55,5 +59,7 @@ fn main() -> ExitCode {
         Command::Reproduce(args) => cli::study::run_reproduce(&args),
         Command::Cohort(args) => cli::study::run_cohort(&args),
         Command::Verify(args) => cli::verify::run(&args),
+        Command::Backup(args) => cli::backup::backup(&args),
+        Command::Restore(args) => cli::backup::restore(&args),
     }
 }

@@ -1,5 +1,6 @@
 //! Subcommands: thin adapters from the command line to the library.
 
+pub mod backup;
 mod console;
 pub mod patient;
 pub mod robot;

@@ -19,7 +19,7 @@ pub use self::postgres::{PgLeases, PgSettings, PgStore};
 pub use accounts::{AccountStore, LoginRecord, Role, UserRecord};
 pub use lease::{Fence, Lease, LeaseStore};
 pub use patients::{Carryover, PatientRecord, PatientStore, SessionSummary};
-pub use sqlite::SqliteStore;
+pub use sqlite::{backup as sqlite_backup, SqliteStore};
 
 use std::sync::{Arc, Mutex};
 

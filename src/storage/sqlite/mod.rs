@@ -7,6 +7,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use rusqlite::{params, Connection, OptionalExtension};
 
 mod accounts;
+pub mod backup;
 mod chain;
 mod migrate;
 mod patients;
