@@ -176,7 +176,9 @@ impl App {
     /// The therapists' dashboard over the same stations and database (and, on a shared
     /// database, over the other instances' stations).
     pub async fn dashboard(&self, settings: &DashboardSettings) -> Dashboard {
-        let dashboard = Dashboard::new(self.host.clone(), settings).await;
+        let dashboard = Dashboard::new(self.host.clone(), settings)
+            .await
+            .with_zenoh_probe(std::sync::Arc::new(self.service.session_probe()));
         match (&self.ownership, &self.instance_key) {
             (Some(o), Some(key)) => {
                 dashboard.with_peers(o.directory(), key.clone(), &self.instance)

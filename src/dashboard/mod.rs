@@ -9,6 +9,7 @@ mod api;
 mod auth;
 mod export;
 mod forward;
+pub mod health;
 pub mod instance_key;
 mod login;
 mod pages;
@@ -107,6 +108,8 @@ pub struct Dashboard {
     nonces: instance_key::SeenNonces,
     /// The form of new pseudonyms.
     pseudonym: Arc<crate::station::PseudonymRule>,
+    /// Whether the Zenoh session is open, for `/readyz`.
+    zenoh_up: Option<health::ZenohProbe>,
 }
 
 impl Dashboard {
@@ -146,7 +149,14 @@ impl Dashboard {
             instance_key: None,
             nonces: instance_key::SeenNonces::default(),
             pseudonym: Arc::new(settings.pseudonym.clone()),
+            zenoh_up: None,
         }
+    }
+
+    /// Lets `/readyz` see whether the Zenoh session is open.
+    pub fn with_zenoh_probe(mut self, up: health::ZenohProbe) -> Self {
+        self.zenoh_up = Some(up);
+        self
     }
 
     /// Shows and controls the stations other instances own too (several instances on one
@@ -173,6 +183,8 @@ impl Dashboard {
     pub fn router(self) -> Router {
         Router::new()
             .route("/", get(pages::overview))
+            .route("/healthz", get(health::healthz))
+            .route("/readyz", get(health::readyz))
             .route("/login", get(pages::login_page).post(login::login))
             .route("/stations/{id}", get(pages::station_page))
             .route("/admin", get(pages::admin_page))

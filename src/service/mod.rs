@@ -218,6 +218,12 @@ impl Service {
         Ok(())
     }
 
+    /// Whether the service's Zenoh session is still open (for a readiness probe).
+    pub fn session_probe(&self) -> impl Fn() -> bool + Send + Sync + 'static {
+        let session = self.session.clone();
+        move || !session.is_closed()
+    }
+
     /// Stops the tasks and closes the Zenoh session.
     pub async fn close(self) {
         for t in &self.tasks {
