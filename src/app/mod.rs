@@ -158,6 +158,11 @@ impl App {
         })
     }
 
+    /// Whether the Zenoh session is still open (for readiness and systemd's watchdog).
+    pub fn zenoh_probe(&self) -> impl Fn() -> bool + Send + Sync + 'static {
+        self.service.session_probe()
+    }
+
     /// The hosted stations.
     pub fn host(&self) -> &StationHost {
         &self.host
@@ -178,7 +183,7 @@ impl App {
     pub async fn dashboard(&self, settings: &DashboardSettings) -> Dashboard {
         let dashboard = Dashboard::new(self.host.clone(), settings)
             .await
-            .with_zenoh_probe(std::sync::Arc::new(self.service.session_probe()));
+            .with_zenoh_probe(std::sync::Arc::new(self.zenoh_probe()));
         match (&self.ownership, &self.instance_key) {
             (Some(o), Some(key)) => {
                 dashboard.with_peers(o.directory(), key.clone(), &self.instance)

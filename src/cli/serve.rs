@@ -190,7 +190,9 @@ pub fn run(args: &ServeArgs) -> ExitCode {
                 });
             }
         }
+        notify_systemd(&service);
         shutdown_signal().await;
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         service.close().await;
         // every cycle acknowledged to a robot was committed before its answer
         println!("stopped; nothing acknowledged is lost");
@@ -293,6 +295,35 @@ fn start_demo_robots(config: &ServeConfig, speedup: f64) {
 }
 
 /// Ctrl-C or SIGTERM (what systemd sends on stop).
+/// systemd (`Type=notify`, `deploy/rehab-ilc.service`): `READY=1` once the service serves;
+/// with `WatchdogSec`, `WATCHDOG=1` at half its interval while the instance is well (its Zenoh
+/// session open, its database answering a read within the interval), so that a hung service
+/// is restarted. Without systemd (no `NOTIFY_SOCKET`) nothing is sent.
+fn notify_systemd(service: &App) {
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    let Some(interval) = sd_notify::watchdog_enabled() else {
+        return;
+    };
+    let zenoh_up = service.zenoh_probe();
+    let store = service.host().store();
+    let probe_station = service.station_ids().into_iter().next().unwrap_or_default();
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(interval / 2);
+        loop {
+            tick.tick().await;
+            let mut store = store.clone();
+            let station = probe_station.clone();
+            let read = tokio::task::spawn_blocking(move || {
+                rehab_ilc::storage::Store::state(&mut store, &station).is_ok()
+            });
+            let database = matches!(tokio::time::timeout(interval / 2, read).await, Ok(Ok(true)));
+            if database && zenoh_up() {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+        }
+    });
+}
+
 async fn shutdown_signal() {
     #[cfg(unix)]
     {

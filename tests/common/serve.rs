@@ -41,17 +41,32 @@ pub struct Served {
     pub port: u16,
     args: Vec<String>,
     config: PathBuf,
+    /// Environment variables set for it.
+    envs: Vec<(String, String)>,
 }
 
 /// Starts `rehab-ilc serve <args> --config <make(port)>` on a fresh port; `make` writes the
 /// configuration for a port and returns its path. Returns once the service serves.
-pub fn serve(args: &[&str], mut make: impl FnMut(u16) -> PathBuf) -> Served {
+pub fn serve(args: &[&str], make: impl FnMut(u16) -> PathBuf) -> Served {
+    serve_with_env(args, &[], make)
+}
+
+/// [`serve`] with the environment variables `envs` set for the service.
+pub fn serve_with_env(
+    args: &[&str],
+    envs: &[(&str, &str)],
+    mut make: impl FnMut(u16) -> PathBuf,
+) -> Served {
     let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+    let envs: Vec<(String, String)> = envs
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
     let mut last = String::new();
     for _ in 0..ports::ATTEMPTS {
         let port = ports::port();
         let config = make(port);
-        match spawn(&args, &config) {
+        match spawn(&args, &envs, &config) {
             Ok((child, output)) => {
                 return Served {
                     child: Some(child),
@@ -59,6 +74,7 @@ pub fn serve(args: &[&str], mut make: impl FnMut(u16) -> PathBuf) -> Served {
                     port,
                     args,
                     config,
+                    envs,
                 }
             }
             Err(e) if ports::in_use(&e) => last = e,
@@ -126,7 +142,7 @@ impl Served {
         self.kill();
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
-            match spawn(&self.args, &self.config) {
+            match spawn(&self.args, &self.envs, &self.config) {
                 Ok((child, output)) => {
                     self.child = Some(child);
                     self.output = output;
@@ -151,10 +167,15 @@ impl Drop for Served {
 }
 
 /// Spawns the child and waits for its "serving" line; `Err(stderr)` if it exits first.
-fn spawn(args: &[String], config: &Path) -> Result<(Child, Output), String> {
+fn spawn(
+    args: &[String],
+    envs: &[(String, String)],
+    config: &Path,
+) -> Result<(Child, Output), String> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_rehab-ilc"))
         .arg("serve")
         .args(args)
+        .envs(envs.iter().map(|(k, v)| (k, v)))
         .arg("--config")
         .arg(config)
         .stdout(Stdio::piped())
