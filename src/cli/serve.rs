@@ -305,17 +305,13 @@ fn notify_systemd(service: &App) {
         return;
     };
     let zenoh_up = service.zenoh_probe();
-    let store = service.host().store();
-    let probe_station = service.station_ids().into_iter().next().unwrap_or_default();
+    let host = service.host().clone();
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(interval / 2);
         loop {
             tick.tick().await;
-            let mut store = store.clone();
-            let station = probe_station.clone();
-            let read = tokio::task::spawn_blocking(move || {
-                rehab_ilc::storage::Store::state(&mut store, &station).is_ok()
-            });
+            let host = host.clone();
+            let read = tokio::task::spawn_blocking(move || host.database_answers());
             let database = matches!(tokio::time::timeout(interval / 2, read).await, Ok(Ok(true)));
             if database && zenoh_up() {
                 let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);

@@ -13,7 +13,6 @@ use axum::Json;
 use serde::Serialize;
 
 use super::Dashboard;
-use crate::storage::Store;
 
 /// Whether the Zenoh session is open (given by the composition root, which holds it).
 pub type ZenohProbe = std::sync::Arc<dyn Fn() -> bool + Send + Sync>;
@@ -51,9 +50,8 @@ pub async fn healthz() -> Json<serde_json::Value> {
 
 /// `GET /readyz`.
 pub async fn readyz(State(d): State<Dashboard>) -> Response {
-    let mut store = d.store.clone();
-    let probe_station = d.station_ids().into_iter().next().unwrap_or_default();
-    let database = tokio::task::spawn_blocking(move || store.state(&probe_station).is_ok())
+    let host = d.stations.clone();
+    let database = tokio::task::spawn_blocking(move || host.database_answers())
         .await
         .unwrap_or(false);
     let zenoh = d.zenoh_up.as_ref().map(|up| up());

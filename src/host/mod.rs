@@ -211,4 +211,12 @@ impl StationHost {
     pub fn store(&self) -> SharedStore {
         self.store.clone()
     }
+
+    /// Whether the database answers a read (a station's stored state): what readiness and
+    /// systemd's watchdog ask. Blocks; call it off the async threads.
+    pub fn database_answers(&self) -> bool {
+        use crate::storage::Store;
+        let station = self.configs.keys().next().cloned().unwrap_or_default();
+        self.store.clone().state(&station).is_ok()
+    }
 }

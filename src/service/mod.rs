@@ -192,16 +192,7 @@ impl Service {
                 }
             }));
         }
-        let token = session
-            .liveliness()
-            .declare_token(format!("{prefix}/service/{instance}"))
-            .await
-            .map_err(zerr)?;
-        tasks.push(tokio::spawn(async move {
-            // keep the token alive as long as the service runs
-            let _token = token;
-            std::future::pending::<()>().await;
-        }));
+        tasks.push(hold_token(&session, format!("{prefix}/service/{instance}")).await?);
         Ok(Self { session, tasks })
     }
 
@@ -246,6 +237,20 @@ fn hold(queryable: zenoh::query::Queryable<()>) -> JoinHandle<()> {
         let _declared = queryable;
         std::future::pending::<()>().await
     })
+}
+
+/// Declares the liveliness token `key` and keeps it while the returned task lives (aborting
+/// the task undeclares it).
+async fn hold_token(session: &zenoh::Session, key: String) -> Result<JoinHandle<()>, ServiceError> {
+    let token = session
+        .liveliness()
+        .declare_token(key)
+        .await
+        .map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        let _token = token;
+        std::future::pending::<()>().await
+    }))
 }
 
 /// The stations whose own queryables this session has declared.

@@ -28,7 +28,7 @@ use zenoh::sample::SampleKind;
 use zenoh::Wait;
 use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig};
 
-use super::{hold, zerr, ServiceError};
+use super::{hold, hold_token, zerr, ServiceError};
 use crate::host::{StationHandle, StationHost};
 use crate::protocol::{ErrorCode, ErrorMsg, TrajectoryMsg, MAX_CYCLE_BYTES};
 use crate::ros2::attachment::{gid_of, Attachment};
@@ -180,16 +180,7 @@ pub(super) async fn start(
         node,
         next_entity: AtomicU64::new(1),
     });
-    let mut tasks = Vec::new();
-    let node_token = session
-        .liveliness()
-        .declare_token(ros.node.key())
-        .await
-        .map_err(zerr)?;
-    tasks.push(tokio::spawn(async move {
-        let _token = node_token;
-        std::future::pending::<()>().await
-    }));
+    let mut tasks = vec![hold_token(session, ros.node.key()).await?];
     tasks.push(follow_clients(session, Arc::clone(&ros), stations.clone()).await?);
     let (first, first_pass) = tokio::sync::oneshot::channel();
     let (session2, ros2, stations2) = (session.clone(), Arc::clone(&ros), stations.clone());
@@ -300,12 +291,12 @@ async fn declare_into(
             .map_err(zerr)?;
         tasks.push(hold(queryable));
         let token = ros.entity(EntityKind::Service, name, ros_type, SERVICE_QOS);
-        tasks.push(keep_token(session, token.key()).await?);
+        tasks.push(hold_token(session, token.key()).await?);
     }
     // the status, latched: a late subscriber (durability transient_local) gets the last one
     let status = ros.entity(EntityKind::Publisher, &names.status, &i.status, LATCHED_QOS);
     let gid = gid_of(&status.key());
-    tasks.push(keep_token(session, status.key()).await?);
+    tasks.push(hold_token(session, status.key()).await?);
     let publisher = session
         .declare_publisher(ros.key(&names.status, &i.status))
         .cache(CacheConfig::default().max_samples(1))
@@ -336,18 +327,6 @@ async fn declare_into(
         }
     }));
     Ok(())
-}
-
-async fn keep_token(session: &zenoh::Session, key: String) -> Result<JoinHandle<()>, ServiceError> {
-    let token = session
-        .liveliness()
-        .declare_token(key)
-        .await
-        .map_err(zerr)?;
-    Ok(tokio::spawn(async move {
-        let _token = token;
-        std::future::pending::<()>().await
-    }))
 }
 
 #[derive(Debug, Clone, Copy)]
