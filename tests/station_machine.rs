@@ -619,8 +619,8 @@ impl<S: Store + PatientStore> StoreAll for S {
     }
 }
 
-/// The known defects the model holds the product to (`STATION_MACHINE_STRICT`: `pause`,
-/// `rest`, or `1` for both; for checking a fix), rather than tolerating them.
+/// The two defects the property test found and that are fixed: the model holds the product
+/// to both rules unless `STATION_MACHINE_STRICT=0` asks it to tolerate them again.
 #[derive(Debug, Clone, Copy, Default)]
 struct Strict {
     /// A halted station stays halted through a pause.
@@ -656,8 +656,8 @@ struct Harness {
     /// Whether the documented causes alone changed the pending trajectory since the last
     /// acknowledgement: then a retry must get the same answer.
     answer_kept: bool,
-    /// Which of the rules the product breaks (the ignored tests at the end) the model holds
-    /// it to, instead of tolerating what it does.
+    /// Which of the two rules the product once broke (the regression tests at the end) the
+    /// model holds it to, instead of tolerating what it did.
     strict: Strict,
     tally: Tally,
 }
@@ -1321,8 +1321,8 @@ impl Harness {
             Act::Pause if self.model.halted && self.strict.pause => {}
             Act::Pause => {
                 if self.model.halted {
-                    // the product makes a halted station paused: it moves again without a
-                    // resume (the ignored test `pausing_a_halted_station_keeps_it_halted`)
+                    // tolerated on request only: the product once made a halted station
+                    // paused (the regression test `pausing_a_halted_station_keeps_it_halted`)
                     self.tally
                         .outcome("known defect: pause took a halted station out of its halt");
                 }
@@ -1636,8 +1636,8 @@ impl Harness {
             && was.hold.is_none()
             && matches!(now.hold, Some(SessionHold::Rest { .. }))
         {
-            // the product: a rest a therapist ended (go_on) starts again in full after a
-            // restart (the ignored test `a_rest_ended_by_go_on_stays_ended_after_a_restart`)
+            // tolerated on request only: a rest a therapist ended (go_on) once started again
+            // in full after a restart (`a_rest_ended_by_go_on_stays_ended_after_a_restart`)
             was.hold = now.hold;
             kept = false;
             self.tally
@@ -1948,7 +1948,7 @@ fn run_machine(cases: u32) {
     };
     let tally = RefCell::new(Tally::default());
     let started = Instant::now();
-    // STATION_MACHINE_STRICT=1: hold the product to the rules it breaks (after a fix)
+    // STATION_MACHINE_STRICT=0: tolerate the two fixed defects again
     let strict = Strict::from_env();
     let result = TestRunner::new(config).run(&sequence(), |steps| {
         run_sequence(&steps, strict, Some(&tally))
