@@ -10,6 +10,7 @@
 pub mod accounts;
 pub mod app;
 pub mod dashboard;
+pub mod exporter;
 pub mod host;
 pub mod law;
 pub mod limits;
@@ -28,3 +29,4 @@ pub mod solver;
 pub mod station;
 pub mod storage;
 pub mod study;
+pub mod telemetry;

@@ -8,6 +8,8 @@
 //!   (`SqliteStore`, `rusqlite`, `crate::storage::sqlite`);
 //! - the storage (`src/storage`) reaches the station logic, the host, an adapter, the
 //!   composition root or the accounts' rules (it writes what it is given);
+//! - the operator's meters (`src/telemetry.rs`) reach any other layer, or the metrics
+//!   exporter (`src/exporter.rs`) the adapters, the composition root or the storage;
 //! - the service (`src/service`) reaches the dashboard, or the dashboard the service.
 //!
 //! What counts as a use: a `crate::` path (in a `use` or in code, `use crate::{a, b::c}`
@@ -76,6 +78,22 @@ const RULES: &[Rule] = &[
         modules: &["station", "host", "service", "dashboard", "app", "accounts"],
         crates: &["zenoh", "axum"],
         names: &[],
+    },
+    Rule {
+        // the operator's meters: told names and numbers, they know no station or adapter
+        layer: "telemetry",
+        scope: &["src/telemetry.rs"],
+        modules: &["station", "host", "service", "dashboard", "storage", "app", "exporter"],
+        crates: &["zenoh", "axum", "tokio", "rusqlite"],
+        names: &[],
+    },
+    Rule {
+        // GET /metrics: a thin adapter over the host, like the dashboard
+        layer: "metrics exporter",
+        scope: &["src/exporter.rs"],
+        modules: &["service", "dashboard", "app", "storage"],
+        crates: &["zenoh", "rusqlite"],
+        names: &["SqliteStore"],
     },
     Rule {
         layer: "service",

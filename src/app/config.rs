@@ -40,9 +40,38 @@ pub struct ServeConfig {
     /// The therapists' dashboard (`[dashboard]`; default on, `127.0.0.1:8080`).
     #[serde(default)]
     pub dashboard: DashboardSettings,
+    /// Prometheus metrics (`[metrics]`; off unless present, `listen` then defaults to
+    /// `127.0.0.1:9464`).
+    #[serde(default)]
+    pub metrics: Option<MetricsSettings>,
     /// Hosted stations (`[[station]]` blocks).
     #[serde(default, rename = "station")]
     pub stations: Vec<StationSpec>,
+}
+
+/// `GET /metrics` for Prometheus on a listener of its own (`src/exporter.rs`): not behind
+/// the dashboard's login, so keep it on loopback or a management network.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsSettings {
+    /// Address to listen on (default `127.0.0.1:9464`).
+    #[serde(default = "default_metrics_listen")]
+    pub listen: String,
+}
+
+/// The metrics listener's default address: loopback, Prometheus exporters' usual port.
+pub const METRICS_LISTEN: &str = "127.0.0.1:9464";
+
+fn default_metrics_listen() -> String {
+    METRICS_LISTEN.to_string()
+}
+
+impl Default for MetricsSettings {
+    fn default() -> Self {
+        Self {
+            listen: default_metrics_listen(),
+        }
+    }
 }
 
 /// Where the record is kept: SQLite in `data_dir` (the default), or a PostgreSQL database
@@ -174,6 +203,7 @@ impl Default for ServeConfig {
             ros2: None,
             device: None,
             dashboard: DashboardSettings::default(),
+            metrics: None,
             stations,
         }
     }

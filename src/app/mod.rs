@@ -6,7 +6,7 @@
 
 mod config;
 
-pub use config::{ServeConfig, StorageSettings, PASSWORD_ENV};
+pub use config::{MetricsSettings, ServeConfig, StorageSettings, METRICS_LISTEN, PASSWORD_ENV};
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -16,10 +16,12 @@ use thiserror::Error;
 
 use crate::dashboard::instance_key::InstanceKey;
 use crate::dashboard::{Dashboard, DashboardSettings};
+use crate::exporter::Exporter;
 use crate::host::ownership::{LeaseSettings, Ownership};
 use crate::host::{HostError, StationHandle, StationHost};
 use crate::service::{Service, ServiceError};
 use crate::storage::{Fence, LeaseStore, PgLeases, PgStore, SharedStore, SqliteStore, StoreError};
+use crate::telemetry::Telemetry;
 
 /// File name of the database inside `data_dir`.
 pub const DATABASE: &str = "rehab-ilc.sqlite";
@@ -81,7 +83,9 @@ impl App {
     pub async fn start(config: &ServeConfig) -> Result<Self, StartError> {
         let device = config.device_limits().map_err(StartError::Config)?;
         let Some(pg) = config.storage.postgres().map_err(StartError::Config)? else {
-            let host = StationHost::open(&config.stations, &device, open_store(config)?)?;
+            let host = StationHost::shared(&config.stations, &device, open_store(config)?)?
+                .with_telemetry(Telemetry::new());
+            host.adopt_all()?;
             let mut service =
                 Service::start(&config.zenoh, &config.prefix, &config.instance, &host, None)
                     .await?;
@@ -125,7 +129,8 @@ impl App {
                 )),
             };
         let host = StationHost::shared(&config.stations, &device, SharedStore::new(store))?
-            .with_writers(writers);
+            .with_writers(writers)
+            .with_telemetry(Telemetry::new());
         let settings = LeaseSettings {
             lease: Duration::from_millis(config.storage.lease_ms),
             renew: Duration::from_millis(config.storage.renew_ms),
@@ -161,6 +166,11 @@ impl App {
     /// Whether the Zenoh session is still open (for readiness and systemd's watchdog).
     pub fn zenoh_probe(&self) -> impl Fn() -> bool + Send + Sync + 'static {
         self.service.session_probe()
+    }
+
+    /// `GET /metrics` over the hosted stations and this instance's session.
+    pub fn exporter(&self) -> Exporter {
+        Exporter::new(self.host.clone(), Arc::new(self.zenoh_probe()))
     }
 
     /// The hosted stations.

@@ -35,6 +35,10 @@ pub struct ServeArgs {
     /// Do not serve the dashboard.
     #[arg(long)]
     pub no_dashboard: bool,
+    /// Serve Prometheus metrics (`GET /metrics`) on this address, overriding `[metrics]
+    /// listen` (e.g. `127.0.0.1:9464`; off unless given here or in `[metrics]`).
+    #[arg(long, value_name = "ADDR")]
+    pub metrics: Option<String>,
     /// How log events are written to stderr: `text` (for a person) or `json` (one object per
     /// line, for journald, Loki or ELK).
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
@@ -98,6 +102,11 @@ pub fn run(args: &ServeArgs) -> ExitCode {
     if args.no_dashboard {
         config.dashboard.enabled = false;
     }
+    if let Some(addr) = &args.metrics {
+        config.metrics = Some(rehab_ilc::app::MetricsSettings {
+            listen: addr.clone(),
+        });
+    }
     if config.stations.is_empty() {
         eprintln!("error: no [[station]] configured");
         return ExitCode::from(1);
@@ -133,6 +142,30 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             config.prefix,
             database_name(&config)
         );
+        if let Some(metrics) = &config.metrics {
+            let listener = match tokio::net::TcpListener::bind(&metrics.listen).await {
+                Ok(l) => l,
+                Err(e) => {
+                    eprintln!(
+                        "error: metrics on {}: {e}; choose another address with --metrics or \
+                         `[metrics] listen` in the configuration",
+                        metrics.listen
+                    );
+                    service.close().await;
+                    return ExitCode::from(1);
+                }
+            };
+            let addr = listener
+                .local_addr()
+                .map_or(metrics.listen.clone(), |a| a.to_string());
+            println!("metrics on http://{addr}/metrics");
+            let exporter = service.exporter();
+            tokio::spawn(async move {
+                if let Err(e) = exporter.serve(listener).await {
+                    eprintln!("metrics: {e}");
+                }
+            });
+        }
         if config.dashboard.enabled {
             let listener = match tokio::net::TcpListener::bind(&config.dashboard.listen).await {
                 Ok(l) => l,

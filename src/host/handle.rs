@@ -12,6 +12,7 @@ use crate::station::{
     admit_robot, Control, ControlError, SessionStart, Station, StationSnapshot, WarmStart,
 };
 use crate::storage::{AcceptedCycle, Store};
+use crate::telemetry::Telemetry;
 
 /// What readers see of a station without waiting for its queue.
 #[derive(Debug, Clone, PartialEq)]
@@ -143,6 +144,7 @@ fn run_station<S: Store>(
     mut rx: mpsc::Receiver<Command>,
     view_tx: &watch::Sender<View>,
     wake: mpsc::WeakSender<Command>,
+    telemetry: &Telemetry,
 ) {
     let mut alarm_clock = AlarmClock::default();
     alarm_clock.arm(&station, &wake);
@@ -170,7 +172,7 @@ fn run_station<S: Store>(
                     return;
                 };
                 let new = station.accepted().last().map(|c| c.msg.cycle) != before;
-                log_submission(&station, cycle, new, &result);
+                report_submission(&station, cycle, new, &result, telemetry);
                 let result = result.map_err(|r| ErrorMsg {
                     code: r.code,
                     message: r.message,
@@ -222,13 +224,22 @@ impl StationHandle {
     /// Starts the thread owning `station`, writing through `store`. If no thread can be
     /// started, every command is answered as if the station had stopped.
     pub fn spawn<S: Store + 'static>(station: Station, store: S) -> Self {
+        Self::spawn_observed(station, store, Telemetry::default())
+    }
+
+    /// [`StationHandle::spawn`], recording what the station does into `telemetry`.
+    pub fn spawn_observed<S: Store + 'static>(
+        station: Station,
+        store: S,
+        telemetry: Telemetry,
+    ) -> Self {
         let (tx, rx) = mpsc::channel::<Command>(256);
         let wake = tx.downgrade();
         let (view_tx, view) = watch::channel(view_of(&station));
         let id = station.id().to_string();
         let started = std::thread::Builder::new()
             .name("station".into())
-            .spawn(move || run_station(station, store, rx, &view_tx, wake));
+            .spawn(move || run_station(station, store, rx, &view_tx, wake, &telemetry));
         if let Err(e) = started {
             tracing::error!(station = %id, error = %e, "station thread not started");
         }
@@ -435,23 +446,29 @@ impl StationHandle {
     }
 }
 
-/// Logs a submission's outcome: refusals as warnings, the alarms a newly accepted cycle
-/// raised as warnings (high priority as errors), accepted cycles at debug level; a retry of
-/// the last accepted cycle logs nothing again.
-fn log_submission(
+/// Logs a submission's outcome and counts it: refusals as warnings, the alarms a newly
+/// accepted cycle raised as warnings (high priority as errors), accepted cycles at debug
+/// level; a retry of the last accepted cycle logs and counts nothing again. A new cycle
+/// that halted the station with a high alarm of its own counts as a hazard.
+fn report_submission(
     station: &Station,
     cycle: u64,
     new: bool,
     result: &Result<TrajectoryMsg, crate::station::Refusal>,
+    telemetry: &Telemetry,
 ) {
     match result {
-        Err(r) => tracing::warn!(
-            station = station.id(),
-            cycle,
-            code = %crate::protocol::wire_name(&r.code),
-            message = %r.message,
-            "cycle refused"
-        ),
+        Err(r) => {
+            let code = crate::protocol::wire_name(&r.code);
+            telemetry.refused(station.id(), &code);
+            tracing::warn!(
+                station = station.id(),
+                cycle,
+                code = %code,
+                message = %r.message,
+                "cycle refused"
+            );
+        }
         Ok(next) => {
             let Some(last) = station
                 .accepted()
@@ -460,6 +477,10 @@ fn log_submission(
             else {
                 return;
             };
+            telemetry.cycle_accepted(
+                station.id(),
+                last.metrics.learned.then_some(last.metrics.solve_seconds),
+            );
             tracing::debug!(
                 station = station.id(),
                 cycle,
@@ -469,16 +490,27 @@ fn log_submission(
                 "cycle accepted"
             );
             let status = station.status();
+            let mut hazard = false;
             for a in status
                 .alarms
                 .iter()
                 .filter(|a| a.active && a.cycle == cycle)
             {
+                let priority = crate::protocol::wire_name(&a.priority);
+                telemetry.alarm_raised(
+                    station.id(),
+                    &priority,
+                    &crate::protocol::wire_name(&a.code),
+                );
                 if a.priority == crate::protocol::AlarmPriority::High {
+                    hazard = true;
                     tracing::error!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
                 } else {
                     tracing::warn!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
                 }
+            }
+            if hazard && status.state == crate::protocol::LearningState::Halted {
+                telemetry.hazard(station.id());
             }
         }
     }

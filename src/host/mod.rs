@@ -24,6 +24,7 @@ use tokio::sync::watch;
 use crate::limits::InputLimits;
 use crate::station::{Station, StationConfig, StationError, StationSpec};
 use crate::storage::{SharedStore, StoreError};
+use crate::telemetry::Telemetry;
 
 /// Why the stations cannot be opened.
 #[derive(Debug, Error)]
@@ -52,6 +53,8 @@ pub struct StationHost {
     store: SharedStore,
     /// What the stations write through: station `id` always through the same one.
     writers: Arc<Vec<SharedStore>>,
+    /// The operator's meters: what the stations did and how fast.
+    telemetry: Telemetry,
 }
 
 impl StationHost {
@@ -63,10 +66,16 @@ impl StationHost {
         store: SharedStore,
     ) -> Result<Self, HostError> {
         let host = Self::shared(specs, device, store)?;
-        for id in host.ids() {
-            host.adopt(&id)?;
-        }
+        host.adopt_all()?;
         Ok(host)
+    }
+
+    /// Hosts every configured station ([`StationHost::adopt`] each).
+    pub fn adopt_all(&self) -> Result<(), HostError> {
+        for id in self.ids() {
+            self.adopt(&id)?;
+        }
+        Ok(())
     }
 
     /// The stations of `specs`, none hosted yet: [`StationHost::adopt`] opens one once this
@@ -96,6 +105,7 @@ impl StationHost {
             deadline: Arc::default(),
             writers: Arc::new(vec![store.clone()]),
             store,
+            telemetry: Telemetry::default(),
         })
     }
 
@@ -109,8 +119,25 @@ impl StationHost {
         self
     }
 
-    /// The writer of station `id`: by a hash of its id.
+    /// The stations record what they do into `telemetry`. Call before adopting any.
+    pub fn with_telemetry(mut self, telemetry: Telemetry) -> Self {
+        self.telemetry = telemetry;
+        self
+    }
+
+    /// The meters the stations record into (the adapters add theirs).
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// The writer of station `id`: by a hash of its id, timing its commits.
     fn writer(&self, id: &str) -> SharedStore {
+        let telemetry = self.telemetry.clone();
+        self.untimed_writer(id)
+            .timed(Arc::new(move |took| telemetry.commit(took)))
+    }
+
+    fn untimed_writer(&self, id: &str) -> SharedStore {
         let digest = id.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
             (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
         });
@@ -127,10 +154,11 @@ impl StationHost {
             .ok_or_else(|| HostError::Config(format!("no station {id:?} is configured")))?;
         let mut store = self.writer(id);
         let station = Station::open(config.clone(), &self.device, &mut store)?;
-        let handle = StationHandle::spawn(station, store);
+        let handle = StationHandle::spawn_observed(station, store, self.telemetry.clone());
         if let Ok(mut hosted) = self.hosted.write() {
             hosted.insert(id.to_string(), handle);
         }
+        self.telemetry.hosting(id, true);
         self.publish_hosted();
         Ok(())
     }
@@ -142,6 +170,7 @@ impl StationHost {
         let handle = self.hosted.write().ok().and_then(|mut h| h.remove(id));
         self.publish_hosted();
         if let Some(handle) = handle {
+            self.telemetry.hosting(id, false);
             handle.stop().await;
         }
     }

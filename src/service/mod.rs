@@ -387,7 +387,7 @@ async fn declare_station(
     Ok(tasks)
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
     Trajectory,
     Cycle,
@@ -532,13 +532,35 @@ fn answer_in_place(
 }
 
 /// Decides what `query` asks for and answers it: at once, or once the station has taken it.
+/// A submission's round trip (arrival to answer) and the refusals no station saw are
+/// counted in the host's meters.
 fn respond(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
+    let arrived = std::time::Instant::now();
     match ask(&query, kind, prefix, stations) {
         Asked::Silence => {}
-        Asked::Now(result) => reply(&query, result),
-        Asked::Submit(h, msg, robot) => h.submit_then(msg, robot, move |result| {
-            reply(&query, result.and_then(|t| json(&t)));
-        }),
+        Asked::Now(result) => {
+            if let (Kind::Cycle, Err(e)) = (kind, &result) {
+                let telemetry = stations.telemetry();
+                let id = station_of(query.key_expr().as_str(), prefix).unwrap_or_default();
+                let station = if stations.is_configured(id) {
+                    id
+                } else {
+                    crate::telemetry::UNKNOWN_STATION
+                };
+                telemetry.refused(station, &crate::protocol::wire_name(&e.code));
+            }
+            reply(&query, result);
+            if kind == Kind::Cycle {
+                stations.telemetry().round_trip(arrived.elapsed());
+            }
+        }
+        Asked::Submit(h, msg, robot) => {
+            let telemetry = stations.telemetry().clone();
+            h.submit_then(msg, robot, move |result| {
+                reply(&query, result.and_then(|t| json(&t)));
+                telemetry.round_trip(arrived.elapsed());
+            });
+        }
     }
 }
 

@@ -414,7 +414,12 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 pub struct SharedStore {
     db: Arc<Mutex<dyn Database>>,
     queue: Arc<CommitQueue<CycleCommit>>,
+    /// Told how long each grouped cycle commit took, its wait for the batch included.
+    commit_timer: Option<CommitTimer>,
 }
+
+/// Told how long a cycle's commit took (for the operator's meters).
+pub type CommitTimer = Arc<dyn Fn(std::time::Duration) + Send + Sync>;
 
 impl SharedStore {
     /// Shares `store`.
@@ -422,7 +427,14 @@ impl SharedStore {
         Self {
             db: Arc::new(Mutex::new(store)),
             queue: Arc::new(CommitQueue::default()),
+            commit_timer: None,
         }
+    }
+
+    /// The same store, telling `timer` how long each grouped cycle commit took.
+    pub fn timed(mut self, timer: CommitTimer) -> Self {
+        self.commit_timer = Some(timer);
+        self
     }
 
     fn with<T>(
@@ -435,10 +447,15 @@ impl SharedStore {
 
     /// Commits `commit` with every other station's cycle queued by the time its turn comes.
     fn group_commit(&self, commit: CycleCommit) -> Result<(), StoreError> {
-        self.queue.commit(commit, |batch| match self.db.lock() {
+        let started = std::time::Instant::now();
+        let done = self.queue.commit(commit, |batch| match self.db.lock() {
             Ok(mut db) => db.commit_cycles(batch),
             Err(_) => batch.iter().map(|_| Err(poisoned())).collect(),
-        })
+        });
+        if let (Ok(()), Some(timer)) = (&done, &self.commit_timer) {
+            timer(started.elapsed());
+        }
+        done
     }
 }
 
