@@ -119,6 +119,9 @@ pub fn run(args: &ServeArgs) -> ExitCode {
         }
     };
     runtime.block_on(async move {
+        // registered before anything starts: a SIGTERM while the service starts stops it as
+        // cleanly as one while it serves
+        let stop = StopSignals::register();
         let service = match App::start(&config).await {
             Ok(s) => s,
             Err(e) if in_use(&e.to_string()) => {
@@ -224,7 +227,7 @@ pub fn run(args: &ServeArgs) -> ExitCode {
             }
         }
         notify_systemd(&service);
-        shutdown_signal().await;
+        stop.wait().await;
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         service.close().await;
         // every cycle acknowledged to a robot was committed before its answer
@@ -353,17 +356,41 @@ fn notify_systemd(service: &App) {
     });
 }
 
-async fn shutdown_signal() {
+/// Ctrl-C (SIGINT) and SIGTERM, the signals that stop `serve`: their handlers are installed
+/// when registered, so one that arrives while the service starts is kept until
+/// [`StopSignals::wait`].
+struct StopSignals {
     #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut term) = signal(SignalKind::terminate()) {
+    term: Option<tokio::signal::unix::Signal>,
+    #[cfg(unix)]
+    interrupt: Option<tokio::signal::unix::Signal>,
+}
+
+impl StopSignals {
+    /// Installs the handlers (inside the runtime).
+    fn register() -> Self {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            Self {
+                term: signal(SignalKind::terminate()).ok(),
+                interrupt: signal(SignalKind::interrupt()).ok(),
+            }
+        }
+        #[cfg(not(unix))]
+        Self {}
+    }
+
+    /// Resolves at the first of the signals (also one that came before this call).
+    async fn wait(self) {
+        #[cfg(unix)]
+        if let (Some(mut term), Some(mut interrupt)) = (self.term, self.interrupt) {
             tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
                 _ = term.recv() => {}
+                _ = interrupt.recv() => {}
             }
             return;
         }
+        let _ = tokio::signal::ctrl_c().await;
     }
-    let _ = tokio::signal::ctrl_c().await;
 }
