@@ -123,7 +123,7 @@ impl Default for Telemetry {
 }
 
 /// Latency buckets from 50 us to about 1.6 s, doubling: a cycle's round trip is about a
-/// millisecond (README), a law step 0.3-4 ms, a commit 0.5-1 ms on a local disk.
+/// millisecond (`docs/performance.md`), a law step 0.3-4 ms, a commit 0.5-1 ms on a local disk.
 fn latency() -> Histogram {
     Histogram::new(exponential_buckets(50e-6, 2.0, 16))
 }

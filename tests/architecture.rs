@@ -83,7 +83,15 @@ const RULES: &[Rule] = &[
         // the operator's meters: told names and numbers, they know no station or adapter
         layer: "telemetry",
         scope: &["src/telemetry.rs"],
-        modules: &["station", "host", "service", "dashboard", "storage", "app", "exporter"],
+        modules: &[
+            "station",
+            "host",
+            "service",
+            "dashboard",
+            "storage",
+            "app",
+            "exporter",
+        ],
         crates: &["zenoh", "axum", "tokio", "rusqlite"],
         names: &[],
     },

@@ -4,7 +4,7 @@
 //! cargo test --release --test endurance -- --ignored --nocapture --test-threads 1
 //! ```
 //!
-//! They print the figures quoted in the README.
+//! They print the figures quoted in `docs/performance.md`.
 
 mod common;
 

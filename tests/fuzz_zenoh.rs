@@ -1008,7 +1008,7 @@ async fn hostile_input_over_zenoh_is_answered_and_refusals_change_nothing() {
 
 /// On demand: 10^6 inputs over Zenoh and the `step` format (`FUZZ_ZENOH_INPUTS`,
 /// `FUZZ_ZENOH_SEED` for the parts of a campaign run in parts); prints the count of every
-/// fate and the rate. The figures of the run in four parts (seeds 101-104) are in README.md.
+/// fate and the rate. The figures of the run in four parts (seeds 201-204) are in `docs/testing.md`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "long: a million inputs (about 8 min on 2 cores)"]
 async fn a_million_inputs_over_zenoh_and_the_step_format() {

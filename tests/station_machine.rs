@@ -64,7 +64,7 @@ use rehab_ilc::station::{
 };
 use rehab_ilc::storage::{AlarmChange, AuditAction, AuditEntry, PatientStore, Store};
 
-/// Sequences per CI run (14-18 s on the 2-core machine, see README "Tests").
+/// Sequences per CI run (14-18 s on the 2-core machine, see `docs/testing.md`).
 const CI_CASES: u32 = 500;
 /// Sequences of the on-demand run.
 const ON_DEMAND_CASES: u32 = 10_000;
@@ -2043,7 +2043,7 @@ fn one_robot_is_served_across_restarts_and_a_release() {
 /// reading, the station is `paused` after Pause: `trajectory()` is the moving trajectory
 /// again and new cycles are accepted, though nobody resumed it. The product promises the halt trajectory "and so is
 /// every `trajectory` fetch until a therapist resumes" (`proto/README.md`, hazards), "Only a
-/// therapist resumes" (README), `Control::Halt` "submissions are refused until resumed"; the
+/// therapist resumes" (README, then), `Control::Halt` "submissions are refused until resumed"; the
 /// station page's Pause button stays enabled while halted.
 #[test]
 fn pausing_a_halted_station_keeps_it_halted() {
@@ -2067,7 +2067,7 @@ fn pausing_a_halted_station_keeps_it_halted() {
 /// whole rest after it (3600 s here; a restart while the next set's first cycle runs makes
 /// its submission refused `halted`). The product promises that a restart resumes the station
 /// as it was ("`trajectory` returns exactly what was issued before"); only "a restart
-/// *during* a rest starts the rest again in full" (README).
+/// *during* a rest starts the rest again in full" (`docs/therapist.md`).
 #[test]
 fn a_rest_ended_by_go_on_stays_ended_after_a_restart() {
     use Step::*;

@@ -1,5 +1,5 @@
 //! Backups of the SQLite database while the service runs (`rehab-ilc backup` and `restore`;
-//! README, "Backups"). The copy is SQLite's `VACUUM INTO`: one read
+//! `docs/operator.md`, "Backups and restore"). The copy is SQLite's `VACUUM INTO`: one read
 //! transaction on the live database, so the copy is the database as of one commit (every
 //! cycle acknowledged before the backup began is in it; the service goes on committing
 //! meanwhile, WAL readers do not block writers), written compact and checked before it is
