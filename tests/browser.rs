@@ -101,8 +101,28 @@ fn shots() -> PathBuf {
     dir
 }
 
+/// The screenshots the guides show (`docs/images/`), by the name this test gives them:
+/// `REHAB_ILC_DOC_IMAGES=1 cargo test --test browser` writes them there again
+/// (`tests/docs_book.rs` checks that every image there is one of these).
+const DOC_IMAGES: &[(&str, &str)] = &[
+    ("ward-1-1400x900", "overview.png"),
+    ("2-station-learning", "station-learning.png"),
+    ("4-halted", "halted.png"),
+    ("5-alarm", "alarm.png"),
+    ("6-acknowledged", "acknowledged.png"),
+    ("ward-3-past-alarm", "past-alarm.png"),
+    ("calibration-1-pending", "calibration.png"),
+    ("clinic-3-warm-start", "patient-course.png"),
+];
+
 async fn screenshot(c: &Client, name: &str) {
     let png = c.screenshot().await.unwrap();
+    if std::env::var("REHAB_ILC_DOC_IMAGES").as_deref() == Ok("1") {
+        if let Some((_, doc)) = DOC_IMAGES.iter().find(|(shot, _)| *shot == name) {
+            let images = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/images");
+            std::fs::write(images.join(doc), &png).unwrap();
+        }
+    }
     std::fs::write(shots().join(format!("{name}.png")), png).unwrap();
 }
 

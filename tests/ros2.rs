@@ -11,7 +11,7 @@
 //!   and the same robot with its certificate through a real `zenohd` running
 //!   `deploy/zenohd.json5`, confined to its station by the access control.
 //!
-//! The Python packages are those of `tests/ros2/requirements.txt` (`.ci/run` installs them).
+//! The Python packages are those of `tests/requirements.txt` (`.ci/run` installs them).
 
 mod common;
 
@@ -40,7 +40,7 @@ fn python(script: &str, args: &[&str], stdin: &str) -> Value {
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
-        .expect("python3 on PATH (.ci/run installs the packages of tests/ros2/requirements.txt)");
+        .expect("python3 on PATH (.ci/run installs the packages of tests/requirements.txt)");
     child
         .stdin
         .take()
@@ -50,7 +50,7 @@ fn python(script: &str, args: &[&str], stdin: &str) -> Value {
     let out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),
-        "{script} failed (are the packages of tests/ros2/requirements.txt installed?):\n{}",
+        "{script} failed (are the packages of tests/requirements.txt installed?):\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap()
