@@ -97,7 +97,7 @@ pub async fn overview(State(state): State<Dashboard>, headers: HeaderMap) -> Res
         Some((&login.user, login.role)),
         r#"<h2>Stations</h2>
 <div id="cards" class="cards"></div>
-<p class="hint">Updates live. The stations that need you come first: halted with a present alarm, then unacknowledged alarms, a prescription complete, running, free. A card takes the colour of its present alarm (red high, yellow medium, cyan low); an alarm that is over but not yet acknowledged is muted and marked "past"; a halted station is red like a high alarm. The trace is the knee moment M of the running cycle as the robot sends it (over the last finished cycle, faded), the band the 1 Nm criterion. Halt stops that station's robot at once.</p>"#,
+<p class="hint">Updates live. The stations that need you come first: halted with a present alarm, then unacknowledged alarms, a prescription complete, running, free. A card takes the colour of its present alarm (red high, yellow medium, cyan low); an alarm that is over but not yet acknowledged is muted and marked "past"; a halted station is red like a high alarm. The trace is the knee moment M of the running cycle as the robot sends it (over the last finished cycle, faded), the band the 1 Nm criterion. Halt holds that station's robot still from its next movement on: the repetition it is running ends first (for an immediate stop, the robot's own protective stop).</p>"#,
     )
     .into_response()
 }
@@ -141,7 +141,7 @@ pub async fn station_page(
     };
     // the halt button stays in view: at the top of the page and while scrolling
     let halt = if login.role.can_act() {
-        r#"<div id="halt-bar" class="halt-bar"><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="resume" id="btn-resume">Resume</button><span id="bar-state" class="bar-state"></span><span class="hint">Halt stops the robot at once</span></div>"#
+        r#"<div id="halt-bar" class="halt-bar"><button data-action="halt" id="btn-halt" class="danger">Halt</button><button data-action="resume" id="btn-resume">Resume</button><span id="bar-state" class="bar-state"></span><span class="hint">Halt holds the robot from its next movement; the running repetition ends first</span></div>"#
     } else {
         ""
     };
@@ -342,7 +342,7 @@ const GLOSSARY: &str = r#"<h2>Glossary</h2>
 <dt>paused</dt><dd>The robot repeats the last movement; nothing is learned until Resume.</dd>
 <dt>halted</dt><dd>The robot holds still. Halted by a therapist (Halt) or by the system when a reading is dangerous or implausible; only a therapist's Resume goes on.</dd>
 <dt>free</dt><dd>No session: the station waits for a therapist to start one from a patient's page (<code>idle</code>).</dd>
-<dt>Pause, Halt, End session</dt><dd><b>Pause</b> keeps moving the same way and stops learning. <b>Halt</b> stops the robot at once; the session and everything learned stay. <b>End session</b> closes the session: what it learned carries over to the patient's next session, on any station.</dd>
+<dt>Pause, Halt, End session</dt><dd><b>Pause</b> keeps moving the same way and stops learning. <b>Halt</b> holds the robot still from its next movement on (the repetition it is running ends first; for an immediate stop use the robot's protective stop); the session and everything learned stay. <b>End session</b> closes the session: what it learned carries over to the patient's next session, on any station.</dd>
 <dt>Reset learning</dt><dd>Starts a new session of the same patient from cycle 1 and the nominal model: this session's learning is no longer used (its cycles stay in the record).</dd>
 <dt>Calibration</dt><dd>A new patient's first repetition, at a light push (about 300 N): the plate tilts by at most 0.5 deg while the system measures how the knee moment answers the tilt and where the plate must be for each knee angle. The first loaded repetition starts from it. Calibrate again or Skip are on the station page.</dd>
 <dt>Rest, Go on now, Add a set</dt><dd>After each set the robot holds for the prescribed rest, with a countdown; <b>Go on now</b> ends the rest early. After the last set the prescription is complete: <b>Add a set</b> or <b>End session</b>.</dd>
