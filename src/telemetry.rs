@@ -1,6 +1,7 @@
 //! The service's meters for an operator (Prometheus): what the stations did (cycles accepted,
-//! refusals by code, hazards, alarms raised), how fast (round trip, commit, law step) and what
-//! holds now (state, alarms active by priority, database and Zenoh up, leases held).
+//! refusals by code, halts, alarms raised), how fast (round trip, commit, law step) and what
+//! holds now (state, alarms active by priority, robot online, database and Zenoh session up,
+//! stations hosted).
 //!
 //! Counters and histograms are recorded where things happen (the station host, the Zenoh
 //! adapter, the shared store's commits); the gauges of what holds now are set just before
@@ -39,6 +40,19 @@ struct AlarmLabels {
     code: String,
 }
 
+/// A station and the code of the alarm that halted it.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct HaltLabels {
+    station: String,
+    code: String,
+}
+
+/// Whether a commit went through.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct ResultLabel {
+    result: String,
+}
+
 /// A station and one of its priorities or states.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct PriorityLabels {
@@ -71,6 +85,8 @@ pub struct StationNow {
     pub state: String,
     /// Alarms shown and active, per priority (of [`PRIORITIES`]).
     pub alarms_active: Vec<(String, usize)>,
+    /// Whether the liveliness token of the robot it serves is present.
+    pub robot_online: bool,
 }
 
 /// What holds for the instance at a scrape.
@@ -91,14 +107,15 @@ struct Meters {
     registry: Registry,
     cycles: Family<StationLabel, Counter>,
     refusals: Family<RefusalLabels, Counter>,
-    hazards: Family<StationLabel, Counter>,
+    halts: Family<HaltLabels, Counter>,
     alarms_raised: Family<AlarmLabels, Counter>,
     alarms_active: Family<PriorityLabels, Gauge>,
     state: Family<StateLabels, Gauge>,
+    robot_online: Family<StationLabel, Gauge>,
     hosted: Family<StationLabel, Gauge>,
     lease_changes: Family<StationLabel, Counter>,
     round_trip: Histogram,
-    commit: Histogram,
+    commit: Family<ResultLabel, Histogram, fn() -> Histogram>,
     law_step: Histogram,
     database_up: Gauge,
     zenoh_up: Gauge,
@@ -135,14 +152,15 @@ impl Telemetry {
         let m = Meters {
             cycles: Family::default(),
             refusals: Family::default(),
-            hazards: Family::default(),
+            halts: Family::default(),
             alarms_raised: Family::default(),
             alarms_active: Family::default(),
             state: Family::default(),
+            robot_online: Family::default(),
             hosted: Family::default(),
             lease_changes: Family::default(),
             round_trip: latency(),
-            commit: latency(),
+            commit: Family::new_with_constructor(latency as fn() -> Histogram),
             law_step: latency(),
             database_up: Gauge::default(),
             zenoh_up: Gauge::default(),
@@ -160,9 +178,10 @@ impl Telemetry {
             m.refusals.clone(),
         );
         registry.register(
-            "hazards",
-            "Cycles whose measurement was a hazard: answered with the halt trajectory",
-            m.hazards.clone(),
+            "halts",
+            "Cycles whose high alarm halted the station (a hazardous measurement, or a fault \
+             under the halt policy), by the alarm's code",
+            m.halts.clone(),
         );
         registry.register(
             "alarms_raised",
@@ -178,6 +197,11 @@ impl Telemetry {
             "station_state",
             "1 for the learning state the station is in, 0 for the others",
             m.state.clone(),
+        );
+        registry.register(
+            "robot_online",
+            "1 while the liveliness token of the station's robot is present",
+            m.robot_online.clone(),
         );
         registry.register(
             "station_hosted",
@@ -197,7 +221,7 @@ impl Telemetry {
         );
         registry.register_with_unit(
             "commit",
-            "A cycle's durable commit, its wait for the grouped commit included",
+            "A cycle's commit, its wait for the grouped commit included, by result (ok, error)",
             Unit::Seconds,
             m.commit.clone(),
         );
@@ -241,9 +265,15 @@ impl Telemetry {
             .inc();
     }
 
-    /// A cycle of `station` was a hazard (its answer is the halt trajectory).
-    pub fn hazard(&self, station: &str) {
-        self.0.hazards.get_or_create(&station_label(station)).inc();
+    /// A cycle of `station` raised the high alarm `code` that halted the station.
+    pub fn halt(&self, station: &str, code: &str) {
+        self.0
+            .halts
+            .get_or_create(&HaltLabels {
+                station: station.to_string(),
+                code: code.to_string(),
+            })
+            .inc();
     }
 
     /// `station` raised an alarm.
@@ -264,7 +294,11 @@ impl Telemetry {
         let label = station_label(station);
         if hosted {
             let _ = self.0.cycles.get_or_create(&label);
-            let _ = self.0.hazards.get_or_create(&label);
+            // the refusal an operator pages on (a full disk) has a series from zero
+            let _ = self.0.refusals.get_or_create(&RefusalLabels {
+                station: station.to_string(),
+                code: "storage".into(),
+            });
         }
         self.0.lease_changes.get_or_create(&label).inc();
         self.0.hosted.get_or_create(&label).set(i64::from(hosted));
@@ -275,9 +309,14 @@ impl Telemetry {
         self.0.round_trip.observe(took.as_secs_f64());
     }
 
-    /// A cycle's commit took `took`.
-    pub fn commit(&self, took: Duration) {
-        self.0.commit.observe(took.as_secs_f64());
+    /// A cycle's commit took `took`, and went through (`ok`) or failed.
+    pub fn commit(&self, took: Duration, ok: bool) {
+        self.0
+            .commit
+            .get_or_create(&ResultLabel {
+                result: if ok { "ok" } else { "error" }.into(),
+            })
+            .observe(took.as_secs_f64());
     }
 
     /// The meters in the OpenMetrics text format, after setting the gauges to `now`.
@@ -294,7 +333,11 @@ impl Telemetry {
         // a station given up shows no state and no alarms here (its owner shows them)
         m.state.clear();
         m.alarms_active.clear();
+        m.robot_online.clear();
         for s in &now.stations {
+            m.robot_online
+                .get_or_create(&station_label(&s.station))
+                .set(i64::from(s.robot_online));
             for state in STATES {
                 m.state
                     .get_or_create(&StateLabels {
@@ -347,6 +390,7 @@ mod tests {
                 station: "s1".into(),
                 state: state.into(),
                 alarms_active: vec![("high".into(), high)],
+                robot_online: true,
             }],
         }
     }
@@ -359,18 +403,20 @@ mod tests {
         t.cycle_accepted("s1", None);
         t.refused("s1", "wrong_cycle");
         t.refused(UNKNOWN_STATION, "unknown_station");
-        t.hazard("s1");
-        t.alarm_raised("s1", "high", "moment_above_alarm");
+        t.halt("s1", "moment_above_threshold");
+        t.alarm_raised("s1", "high", "moment_above_threshold");
         t.round_trip(Duration::from_micros(800));
-        t.commit(Duration::from_micros(600));
+        t.commit(Duration::from_micros(600), true);
         t.hosting("s1", true);
         let text = t.scrape(&now("halted", 1));
         for line in [
             "rehab_ilc_cycles_accepted_total{station=\"s1\"} 3",
             "rehab_ilc_refusals_total{station=\"s1\",code=\"wrong_cycle\"} 1",
             "rehab_ilc_refusals_total{station=\"-\",code=\"unknown_station\"} 1",
-            "rehab_ilc_hazards_total{station=\"s1\"} 1",
-            "rehab_ilc_alarms_raised_total{station=\"s1\",priority=\"high\",code=\"moment_above_alarm\"} 1",
+            "rehab_ilc_halts_total{station=\"s1\",code=\"moment_above_threshold\"} 1",
+            "rehab_ilc_refusals_total{station=\"s1\",code=\"storage\"} 0",
+            "rehab_ilc_robot_online{station=\"s1\"} 1",
+            "rehab_ilc_alarms_raised_total{station=\"s1\",priority=\"high\",code=\"moment_above_threshold\"} 1",
             "rehab_ilc_alarms_active{station=\"s1\",priority=\"high\"} 1",
             "rehab_ilc_alarms_active{station=\"s1\",priority=\"low\"} 0",
             "rehab_ilc_station_state{station=\"s1\",state=\"halted\"} 1",
@@ -379,7 +425,7 @@ mod tests {
             "rehab_ilc_station_hosted{station=\"s2\"} 0",
             "rehab_ilc_law_step_seconds_count 2",
             "rehab_ilc_round_trip_seconds_count 1",
-            "rehab_ilc_commit_seconds_count 1",
+            "rehab_ilc_commit_seconds_count{result=\"ok\"} 1",
             "rehab_ilc_database_up 1",
             "rehab_ilc_zenoh_up 0",
         ] {
@@ -398,5 +444,6 @@ mod tests {
         });
         assert!(!text.contains("station_state{"), "{text}");
         assert!(!text.contains("alarms_active{"), "{text}");
+        assert!(!text.contains("robot_online{"), "{text}");
     }
 }

@@ -9,10 +9,12 @@
 //!
 //! How each program is run:
 //! - `rehab-ilc ARGS` and `cargo run [--release] -- ARGS`: the binary this suite built, in a
-//!   sandbox (a fresh working directory holding links to `deploy/`, `examples/`, `proto/`,
-//!   `docs/`; `/etc/rehab-ilc/` and `/var/backups/rehab-ilc/` inside the sandbox, the former
-//!   holding the configuration `sandbox_config` writes: the example's ports without the
-//!   clinic's TLS files). `serve` runs in the background from the moment it says it serves
+//!   sandbox (a fresh working directory holding copies of `deploy/`, `examples/`, `proto/`,
+//!   `docs/` and `ros2/`; `/etc/rehab-ilc/` and `/var/backups/rehab-ilc/` inside the sandbox,
+//!   the former holding the configuration `sandbox_config` writes: the example's ports
+//!   without the clinic's TLS files; any other absolute path is refused). The documents name
+//!   the default ports (7447 for Zenoh, 8080 for the dashboard, 9464 for metrics), so the
+//!   test needs them free and says so when they are not. `serve` runs in the background from the moment it says it serves
 //!   until the document's next `serve`, a `restore` (which wants the service stopped) or the
 //!   document's end, and must not stop before; every other command must exit 0 (a password
 //!   it asks for comes on standard input).
@@ -230,8 +232,9 @@ impl Sandbox {
         ] {
             std::fs::create_dir_all(root.join(d)).unwrap();
         }
+        // copies: a command's output never lands in the repository
         for d in ["deploy", "examples", "proto", "docs", "ros2"] {
-            std::os::unix::fs::symlink(repo().join(d), work.join(d)).unwrap();
+            copy_dir(&repo().join(d), &work.join(d));
         }
         std::os::unix::fs::symlink(env!("CARGO_BIN_EXE_rehab-ilc"), root.join("bin/rehab-ilc"))
             .unwrap();
@@ -254,13 +257,20 @@ impl Sandbox {
         }
     }
 
-    /// `word` with the system paths the guides name moved into the sandbox.
-    fn local(&self, word: &str) -> String {
-        let mut w = word.to_string();
-        for system in ["/etc/rehab-ilc/", "/var/backups/rehab-ilc/"] {
-            w = w.replace(system, &format!("{}{system}", self.root.display()));
+    /// `word` with the system paths the guides name moved into the sandbox; another
+    /// absolute path is refused (the test runs as root in CI).
+    fn local(&self, word: &str) -> Result<String, String> {
+        if !word.starts_with('/') {
+            return Ok(word.to_string());
         }
-        w
+        for system in ["/etc/rehab-ilc/", "/var/backups/rehab-ilc/"] {
+            if let Some(rest) = word.strip_prefix(system) {
+                return Ok(format!("{}{system}{rest}", self.root.display()));
+            }
+        }
+        Err(format!(
+            "{word}: an absolute path outside /etc/rehab-ilc/ and /var/backups/rehab-ilc/"
+        ))
     }
 
     /// Stops the running `serve` (SIGTERM), which must have run until now.
@@ -309,12 +319,20 @@ impl Sandbox {
     fn run(&mut self, shown: &Shown) -> Result<String, String> {
         let at = &shown.at;
         let w = words(&shown.command).map_err(|e| format!("{at}: {e}"))?;
-        let w: Vec<String> = w.iter().map(|x| self.local(x)).collect();
+        // a checked `cargo install --root /usr/local` is not run: its paths stay
+        let w = if w.first().is_some_and(|p| p == "cargo") && w.get(1).is_some_and(|s| s != "run") {
+            w
+        } else {
+            w.iter()
+                .map(|x| self.local(x))
+                .collect::<Result<Vec<String>, String>>()
+                .map_err(|e| format!("{at}: {e}"))?
+        };
         let Some(program) = w.first().cloned() else {
             return Err(format!("{at}: an empty command"));
         };
         match program.as_str() {
-            "cargo" => return cargo(at, &w[1..], self),
+            "cargo" => return cargo(at, &w[1..], &shown.output, self),
             "rehab-ilc" | "python3" | "curl" => {}
             other => {
                 return Err(format!(
@@ -415,6 +433,43 @@ impl Sandbox {
     }
 }
 
+impl Drop for Sandbox {
+    /// A `serve` still running (a failed check) is stopped with the sandbox.
+    fn drop(&mut self) {
+        if let Some((mut child, _, _)) = self.serving.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Copies the folder `from` to `to`.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let dest = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            copy_dir(&path, &dest);
+        } else {
+            std::fs::copy(&path, &dest).unwrap();
+        }
+    }
+}
+
+/// The documents' default ports, free (else another service runs here: say so).
+fn default_ports_free() -> Result<(), String> {
+    for port in [7447, 8080, 9464] {
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_err() {
+            return Err(format!(
+                "127.0.0.1:{port} is taken: the documents' commands use the default ports \
+                 (7447, 8080, 9464); stop what listens there (a `serve --demo`, a zenohd)"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The outcome (success, stdout, stderr) of `child`, killed after `limit`.
 fn wait_with_output(mut child: Child, limit: Duration) -> Result<(bool, String, String), String> {
     let mut stdout = child.stdout.take();
@@ -452,7 +507,12 @@ fn wait_with_output(mut child: Child, limit: Duration) -> Result<(bool, String, 
 }
 
 /// `cargo ARGS`: `run` runs the binary; `test`, `bench` and `install` are checked.
-fn cargo(at: &str, args: &[String], sandbox: &mut Sandbox) -> Result<String, String> {
+fn cargo(
+    at: &str,
+    args: &[String],
+    output: &[String],
+    sandbox: &mut Sandbox,
+) -> Result<String, String> {
     let (before, after) = match args.iter().position(|a| a == "--") {
         Some(i) => (&args[..i], &args[i + 1..]),
         None => (args, &args[args.len()..]),
@@ -472,7 +532,7 @@ fn cargo(at: &str, args: &[String], sandbox: &mut Sandbox) -> Result<String, Str
                     "{at}: cargo run {odd}: only --release and --locked"
                 ));
             }
-            sandbox.execute(at, "rehab-ilc", after, &[])
+            sandbox.execute(at, "rehab-ilc", after, output)
         }
         Some("test") => {
             let Some(target) = flag("--test") else {
@@ -563,6 +623,9 @@ fn lock_version(name: &str) -> Option<String> {
 
 #[test]
 fn every_command_the_documents_show_runs() {
+    if let Err(e) = default_ports_free() {
+        panic!("{e}");
+    }
     let mut report = Vec::new();
     let mut counted = 0;
     for doc in documents() {

@@ -49,6 +49,7 @@ fn scrape_config(target: &str) -> String {
     deploy
         .replace("127.0.0.1:9464", target)
         .replace("scrape_interval: 15s", "scrape_interval: 1s")
+        .replace("evaluation_interval: 15s", "evaluation_interval: 1s")
         .replace("prometheus-alerts.yml", rules.to_str().unwrap())
 }
 
@@ -150,13 +151,11 @@ async fn hazard(s: &zenoh::Session, station: &str) -> TrajectoryMsg {
     serde_json::from_str(&answer).unwrap()
 }
 
-#[test]
-fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
-    let dir = tempfile::tempdir().unwrap();
-    let port = common::ports::port();
-    let addr = format!("127.0.0.1:{port}");
+/// `serve --no-dashboard --metrics <addr>` hosting `stations`, once its metrics listener is up.
+fn serve_with_metrics(dir: &Path, stations: &[&str]) -> (common::serve::Served, String) {
+    let addr = format!("127.0.0.1:{}", common::ports::port());
     let served = serve(&["--no-dashboard", "--metrics", &addr], |p| {
-        config_file(dir.path(), p, &["s1", "s2"])
+        config_file(dir, p, stations)
     });
     // the listener binds just after the service says it serves
     let said = format!("metrics on http://{addr}/metrics");
@@ -165,9 +164,16 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
         assert!(Instant::now() < deadline, "{:?}", served.output());
         std::thread::sleep(Duration::from_millis(20));
     }
+    (served, addr)
+}
+
+#[test]
+fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
+    let dir = tempfile::tempdir().unwrap();
+    let (served, addr) = serve_with_metrics(dir.path(), &["s1", "s2"]);
     let rt = tokio::runtime::Runtime::new().unwrap();
-    // a robot at 7 cycles per second (speedup 50), for about 20 s
-    let mut opts = common::service::robot("s1", KneeType::Normal, 150, 7, served.port);
+    // a robot at 7 cycles per second (speedup 50) until the checks are done
+    let mut opts = common::service::robot("s1", KneeType::Normal, 1_000_000, 7, served.port);
     opts.speedup = 50.0;
     let robot = rt.spawn(async move { run_robot(&opts).await });
     let zenoh_port = served.port;
@@ -255,7 +261,15 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
                 "rehab_ilc_station_state{station=\"s2\",state=\"halted\"}",
                 1.0,
             ),
-            ("rehab_ilc_hazards_total{station=\"s2\"}", 1.0),
+            (
+                "rehab_ilc_halts_total{station=\"s2\",code=\"implausible_measurement\"}",
+                1.0,
+            ),
+            (
+                "rehab_ilc_refusals_total{station=\"s1\",code=\"storage\"}",
+                0.0,
+            ),
+            ("rehab_ilc_robot_online{station=\"s1\"}", 1.0),
         ] {
             assert_eq!(value(&prometheus, q).await, Some(want), "{q}");
         }
@@ -281,6 +295,13 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
             "RehabIlcLeaseFlapping",
         ] {
             assert!(names.contains(&alert), "{alert} not loaded: {names:?}");
+        }
+        // the halted s2 has its alert pending (it fires after 10 minutes), nothing fires
+        let pending =
+            "ALERTS{alertname=\"RehabIlcStationHalted\",station=\"s2\",alertstate=\"pending\"}";
+        while query(&prometheus, pending).await.is_empty() {
+            assert!(Instant::now() < deadline, "no {pending}");
+            tokio::time::sleep(Duration::from_millis(250)).await;
         }
         let firing = query(&prometheus, "ALERTS{alertstate=\"firing\"}").await;
         assert!(firing.is_empty(), "{firing:?}");
@@ -336,8 +357,9 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
         }
         drop(prometheus);
     });
-    let report = rt.block_on(robot).unwrap().expect("the robot's run");
-    assert_eq!(report.accepted, 150, "{report:?}");
+    robot.abort();
+    // the submission in flight, if any, is answered within this
+    std::thread::sleep(Duration::from_millis(500));
 
     // /metrics itself: no login, OpenMetrics, no patient; the count the station counted
     rt.block_on(async {
@@ -351,35 +373,33 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
         assert!(kind.starts_with("application/openmetrics-text"), "{kind}");
         let text = r.text().await.unwrap();
         assert!(!text.contains("P-0"), "a pseudonym in the metrics:\n{text}");
-        assert_eq!(
-            sample(&text, "rehab_ilc_cycles_accepted_total{station=\"s1\"}"),
-            Some(150.0),
-            "{text}"
-        );
+        let accepted = sample(&text, "rehab_ilc_cycles_accepted_total{station=\"s1\"}")
+            .expect("the cycle counter");
+        assert!(accepted >= 40.0, "{text}");
+        // every accepted cycle of s1 was learned from (s2's hazard was not)
         assert_eq!(
             sample(&text, "rehab_ilc_law_step_seconds_count"),
-            Some(150.0),
+            Some(accepted),
             "{text}"
         );
-        let commits = sample(&text, "rehab_ilc_commit_seconds_count").unwrap_or(0.0);
-        assert!(commits >= 150.0, "{commits} commits for 150 cycles");
-        // every submission's round trip: 150 cycles, the two refusals and the hazard
-        let trips = sample(&text, "rehab_ilc_round_trip_seconds_count").unwrap_or(0.0);
-        assert!(trips >= 153.0, "{trips} round trips");
+        // every commit timed and gone through: s1's cycles and s2's hazard
+        let commits = sample(&text, "rehab_ilc_commit_seconds_count{result=\"ok\"}");
+        assert_eq!(commits, Some(accepted + 1.0), "{text}");
+        // the round trips of the cycles stations took (refusals before a station are not)
+        let trips = sample(&text, "rehab_ilc_round_trip_seconds_count");
+        // (a retry or a refusal by the station would add one)
+        assert!(trips >= Some(accepted + 1.0), "{text}");
+        println!("metrics: {accepted} cycles of s1 counted, each timed");
     });
     drop(served);
 }
 
-/// A hazard halts the station: the hazard and its high alarm are counted, the state gauge
+/// A hazard halts the station: the halt and its high alarm are counted, the state gauge
 /// says halted and the high alarms gauge counts it.
 #[test]
 fn a_hazard_is_counted_and_the_halt_shows_in_the_gauges() {
     let dir = tempfile::tempdir().unwrap();
-    let port = common::ports::port();
-    let addr = format!("127.0.0.1:{port}");
-    let served = serve(&["--no-dashboard", "--metrics", &addr], |p| {
-        config_file(dir.path(), p, &["s1"])
-    });
+    let (served, addr) = serve_with_metrics(dir.path(), &["s1"]);
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let s = common::service::session(served.port).await;
@@ -394,7 +414,10 @@ fn a_hazard_is_counted_and_the_halt_shows_in_the_gauges() {
             .await
             .unwrap();
         for (line, want) in [
-            ("rehab_ilc_hazards_total{station=\"s1\"}", 1.0),
+            (
+                "rehab_ilc_halts_total{station=\"s1\",code=\"implausible_measurement\"}",
+                1.0,
+            ),
             (
                 "rehab_ilc_alarms_raised_total{station=\"s1\",priority=\"high\",code=\"implausible_measurement\"}",
                 1.0,

@@ -121,8 +121,16 @@ pub fn run(args: &ServeArgs) -> ExitCode {
     runtime.block_on(async move {
         // registered before anything starts: a SIGTERM while the service starts stops it as
         // cleanly as one while it serves
-        let stop = StopSignals::register();
-        let service = match App::start(&config).await {
+        let mut stop = StopSignals::register();
+        let started = tokio::select! {
+            started = App::start(&config) => started,
+            () = stop.wait() => {
+                // nothing was served yet, so nothing was acknowledged
+                println!("stopped while starting");
+                return ExitCode::SUCCESS;
+            }
+        };
+        let service = match started {
             Ok(s) => s,
             Err(e) if in_use(&e.to_string()) => {
                 eprintln!(
@@ -382,9 +390,9 @@ impl StopSignals {
     }
 
     /// Resolves at the first of the signals (also one that came before this call).
-    async fn wait(self) {
+    async fn wait(&mut self) {
         #[cfg(unix)]
-        if let (Some(mut term), Some(mut interrupt)) = (self.term, self.interrupt) {
+        if let (Some(term), Some(interrupt)) = (self.term.as_mut(), self.interrupt.as_mut()) {
             tokio::select! {
                 _ = term.recv() => {}
                 _ = interrupt.recv() => {}

@@ -148,6 +148,7 @@ fn run_station<S: Store>(
 ) {
     let mut alarm_clock = AlarmClock::default();
     alarm_clock.arm(&station, &wake);
+    let mut raised = RaisedAlarms::since(&station);
     while let Some(cmd) = rx.blocking_recv() {
         match cmd {
             Command::Refresh => {
@@ -217,6 +218,43 @@ fn run_station<S: Store>(
             }
         }
         alarm_clock.arm(&station, &wake);
+        raised.count(&station, telemetry);
+    }
+}
+
+/// Counts the alarms a station raises, whatever raised them (a cycle, a robot's presence, a
+/// failed commit, a therapist's action): those shown with a number past the highest seen so
+/// far (alarm numbers only grow, also across restarts).
+struct RaisedAlarms {
+    seen: u64,
+}
+
+impl RaisedAlarms {
+    /// Counting from the alarms `station` shows now (they were counted when raised).
+    fn since(station: &Station) -> Self {
+        let seen = station
+            .status()
+            .alarms
+            .iter()
+            .map(|a| a.id)
+            .max()
+            .unwrap_or(0);
+        Self { seen }
+    }
+
+    /// Counts the alarms raised since the last call.
+    fn count(&mut self, station: &Station, telemetry: &Telemetry) {
+        let status = station.status();
+        for a in status.alarms.iter().filter(|a| a.id > self.seen) {
+            telemetry.alarm_raised(
+                station.id(),
+                &crate::protocol::wire_name(&a.priority),
+                &crate::protocol::wire_name(&a.code),
+            );
+        }
+        if let Some(top) = status.alarms.iter().map(|a| a.id).max() {
+            self.seen = self.seen.max(top);
+        }
     }
 }
 
@@ -449,7 +487,8 @@ impl StationHandle {
 /// Logs a submission's outcome and counts it: refusals as warnings, the alarms a newly
 /// accepted cycle raised as warnings (high priority as errors), accepted cycles at debug
 /// level; a retry of the last accepted cycle logs and counts nothing again. A new cycle
-/// that halted the station with a high alarm of its own counts as a hazard.
+/// that halted the station with a high alarm of its own counts as a halt, by that alarm's
+/// code (the alarms themselves are counted by [`RaisedAlarms`]).
 fn report_submission(
     station: &Station,
     cycle: u64,
@@ -490,27 +529,22 @@ fn report_submission(
                 "cycle accepted"
             );
             let status = station.status();
-            let mut hazard = false;
+            let mut halted_by = None;
             for a in status
                 .alarms
                 .iter()
                 .filter(|a| a.active && a.cycle == cycle)
             {
-                let priority = crate::protocol::wire_name(&a.priority);
-                telemetry.alarm_raised(
-                    station.id(),
-                    &priority,
-                    &crate::protocol::wire_name(&a.code),
-                );
                 if a.priority == crate::protocol::AlarmPriority::High {
-                    hazard = true;
+                    halted_by.get_or_insert(a.code);
                     tracing::error!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
                 } else {
                     tracing::warn!(station = station.id(), cycle, code = %a.code, message = %a.message, "alarm");
                 }
             }
-            if hazard && status.state == crate::protocol::LearningState::Halted {
-                telemetry.hazard(station.id());
+            if let (Some(code), crate::protocol::LearningState::Halted) = (halted_by, status.state)
+            {
+                telemetry.halt(station.id(), &crate::protocol::wire_name(&code));
             }
         }
     }

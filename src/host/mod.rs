@@ -134,7 +134,7 @@ impl StationHost {
     fn writer(&self, id: &str) -> SharedStore {
         let telemetry = self.telemetry.clone();
         self.untimed_writer(id)
-            .timed(Arc::new(move |took| telemetry.commit(took)))
+            .timed(Arc::new(move |took, ok| telemetry.commit(took, ok)))
     }
 
     fn untimed_writer(&self, id: &str) -> SharedStore {

@@ -523,19 +523,25 @@ fn answer_in_place(
     stations: &StationHost,
     runtime: &tokio::runtime::Handle,
 ) {
+    let arrived = std::time::Instant::now();
     if query.payload().map_or(0, |p| p.len()) > DECODE_IN_PLACE_BYTES {
         let (prefix, stations) = (Arc::clone(prefix), stations.clone());
-        runtime.spawn_blocking(move || respond(query, kind, &prefix, &stations));
+        runtime.spawn_blocking(move || respond(query, kind, &prefix, &stations, arrived));
         return;
     }
-    respond(query, kind, prefix, stations);
+    respond(query, kind, prefix, stations, arrived);
 }
 
 /// Decides what `query` asks for and answers it: at once, or once the station has taken it.
-/// A submission's round trip (arrival to answer) and the refusals no station saw are
-/// counted in the host's meters.
-fn respond(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
-    let arrived = std::time::Instant::now();
+/// The round trip of a cycle a station took (from `arrived` to the answer) and the
+/// refusals no station saw are counted in the host's meters.
+fn respond(
+    query: Query,
+    kind: Kind,
+    prefix: &str,
+    stations: &StationHost,
+    arrived: std::time::Instant,
+) {
     match ask(&query, kind, prefix, stations) {
         Asked::Silence => {}
         Asked::Now(result) => {
@@ -550,9 +556,6 @@ fn respond(query: Query, kind: Kind, prefix: &str, stations: &StationHost) {
                 telemetry.refused(station, &crate::protocol::wire_name(&e.code));
             }
             reply(&query, result);
-            if kind == Kind::Cycle {
-                stations.telemetry().round_trip(arrived.elapsed());
-            }
         }
         Asked::Submit(h, msg, robot) => {
             let telemetry = stations.telemetry().clone();

@@ -414,12 +414,13 @@ impl<T: Store + AccountStore + PatientStore> Database for T {}
 pub struct SharedStore {
     db: Arc<Mutex<dyn Database>>,
     queue: Arc<CommitQueue<CycleCommit>>,
-    /// Told how long each grouped cycle commit took, its wait for the batch included.
+    /// Told how long each cycle commit took (its wait for the batch included) and whether
+    /// it went through.
     commit_timer: Option<CommitTimer>,
 }
 
-/// Told how long a cycle's commit took (for the operator's meters).
-pub type CommitTimer = Arc<dyn Fn(std::time::Duration) + Send + Sync>;
+/// Told how long a cycle's commit took and whether it went through (the operator's meters).
+pub type CommitTimer = Arc<dyn Fn(std::time::Duration, bool) + Send + Sync>;
 
 impl SharedStore {
     /// Shares `store`.
@@ -431,7 +432,8 @@ impl SharedStore {
         }
     }
 
-    /// The same store, telling `timer` how long each grouped cycle commit took.
+    /// The same store, telling `timer` how long each cycle commit took and whether it went
+    /// through.
     pub fn timed(mut self, timer: CommitTimer) -> Self {
         self.commit_timer = Some(timer);
         self
@@ -447,13 +449,18 @@ impl SharedStore {
 
     /// Commits `commit` with every other station's cycle queued by the time its turn comes.
     fn group_commit(&self, commit: CycleCommit) -> Result<(), StoreError> {
-        let started = std::time::Instant::now();
-        let done = self.queue.commit(commit, |batch| match self.db.lock() {
+        self.queue.commit(commit, |batch| match self.db.lock() {
             Ok(mut db) => db.commit_cycles(batch),
             Err(_) => batch.iter().map(|_| Err(poisoned())).collect(),
-        });
-        if let (Ok(()), Some(timer)) = (&done, &self.commit_timer) {
-            timer(started.elapsed());
+        })
+    }
+
+    /// Runs the commit `f`, timed for the [`CommitTimer`].
+    fn timed_commit(&self, f: impl FnOnce() -> Result<(), StoreError>) -> Result<(), StoreError> {
+        let started = std::time::Instant::now();
+        let done = f();
+        if let Some(timer) = &self.commit_timer {
+            timer(started.elapsed(), done.is_ok());
         }
         done
     }
@@ -521,7 +528,7 @@ impl Store for SharedStore {
         alarms: &[AlarmEvent],
         action: Option<(&AuditEntry, &[Effect<'_>])>,
     ) -> Result<(), StoreError> {
-        match action {
+        self.timed_commit(|| match action {
             // an audited action with the cycle is rare (a halt on a hazard): on its own
             Some(action) => {
                 self.with(|s| s.commit_cycle(session, cycle, next, alarms, Some(action)))
@@ -532,7 +539,7 @@ impl Store for SharedStore {
                 next.clone(),
                 alarms.to_vec(),
             )?),
-        }
+        })
     }
     fn commit_cycles(&mut self, batch: &[&CycleCommit]) -> Vec<Result<(), StoreError>> {
         match self.db.lock() {
