@@ -114,6 +114,18 @@ async fn value(p: &Prometheus, q: &str) -> Option<f64> {
     result.first()?["value"][1].as_str()?.parse().ok()
 }
 
+/// The text of `GET http://<addr>/metrics`.
+async fn scrape(addr: &str) -> String {
+    http()
+        .get(format!("http://{addr}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap()
+}
+
 /// The value of the sample `line` starts (`name{labels}`) in a scrape.
 fn sample(text: &str, line: &str) -> Option<f64> {
     text.lines()
@@ -307,14 +319,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
         assert!(firing.is_empty(), "{firing:?}");
         // every panel of the Grafana dashboard is a query Prometheus takes, over metrics the
         // service exports
-        let exported = http()
-            .get(format!("http://{addr}/metrics"))
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
+        let exported = scrape(&addr).await;
         let dashboard: Value = serde_json::from_str(
             &std::fs::read_to_string(
                 Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/grafana/rehab-ilc.json"),
@@ -405,14 +410,7 @@ fn a_hazard_is_counted_and_the_halt_shows_in_the_gauges() {
         let s = common::service::session(served.port).await;
         let next = hazard(&s, "s1").await;
         assert!(next.halt);
-        let text = http()
-            .get(format!("http://{addr}/metrics"))
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
+        let text = scrape(&addr).await;
         for (line, want) in [
             (
                 "rehab_ilc_halts_total{station=\"s1\",code=\"implausible_measurement\"}",
