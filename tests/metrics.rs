@@ -189,7 +189,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
     opts.speedup = 50.0;
     let robot = rt.spawn(async move { run_robot(&opts).await });
     let zenoh_port = served.port;
-    rt.block_on(async {
+    let scraped = rt.block_on(async {
         // two refusals no station sees and one it does
         let s = common::service::session(zenoh_port).await;
         let malformed = common::service::get(&s, "rehab/s2/cycle", Some("[]".into())).await;
@@ -361,6 +361,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
             }
         }
         drop(prometheus);
+        later
     });
     robot.abort();
     // the submission in flight, if any, is answered within this
@@ -380,7 +381,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
         assert!(!text.contains("P-0"), "a pseudonym in the metrics:\n{text}");
         let accepted = sample(&text, "rehab_ilc_cycles_accepted_total{station=\"s1\"}")
             .expect("the cycle counter");
-        assert!(accepted >= 40.0, "{text}");
+        assert!(accepted >= scraped, "{text}");
         // every accepted cycle of s1 was learned from (s2's hazard was not)
         assert_eq!(
             sample(&text, "rehab_ilc_law_step_seconds_count"),
