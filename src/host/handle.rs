@@ -148,7 +148,7 @@ fn run_station<S: Store>(
 ) {
     let mut alarm_clock = AlarmClock::default();
     alarm_clock.arm(&station, &wake);
-    let mut raised = RaisedAlarms::since(&station);
+    let mut raised = RaisedAlarms::since(&view_tx.borrow().status);
     while let Some(cmd) = rx.blocking_recv() {
         match cmd {
             Command::Refresh => {
@@ -218,7 +218,7 @@ fn run_station<S: Store>(
             }
         }
         alarm_clock.arm(&station, &wake);
-        raised.count(&station, telemetry);
+        raised.count(station.id(), &view_tx.borrow().status, telemetry);
     }
 }
 
@@ -230,24 +230,18 @@ struct RaisedAlarms {
 }
 
 impl RaisedAlarms {
-    /// Counting from the alarms `station` shows now (they were counted when raised).
-    fn since(station: &Station) -> Self {
-        let seen = station
-            .status()
-            .alarms
-            .iter()
-            .map(|a| a.id)
-            .max()
-            .unwrap_or(0);
+    /// Counting from the alarms shown in `status` (they were counted when raised).
+    fn since(status: &StatusMsg) -> Self {
+        let seen = status.alarms.iter().map(|a| a.id).max().unwrap_or(0);
         Self { seen }
     }
 
-    /// Counts the alarms raised since the last call.
-    fn count(&mut self, station: &Station, telemetry: &Telemetry) {
-        let status = station.status();
+    /// Counts the alarms of `station` raised since the last call, from the status its
+    /// thread just published (not built again).
+    fn count(&mut self, station: &str, status: &StatusMsg, telemetry: &Telemetry) {
         for a in status.alarms.iter().filter(|a| a.id > self.seen) {
             telemetry.alarm_raised(
-                station.id(),
+                station,
                 &crate::protocol::wire_name(&a.priority),
                 &crate::protocol::wire_name(&a.code),
             );

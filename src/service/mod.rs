@@ -387,7 +387,7 @@ async fn declare_station(
     Ok(tasks)
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy)]
 enum Kind {
     Trajectory,
     Cycle,
