@@ -91,17 +91,23 @@ fn start_prometheus(dir: &Path, target: &str) -> Prometheus {
     }
 }
 
-/// The instant vector of `query` from Prometheus's query API.
-async fn query(p: &Prometheus, query: &str) -> Vec<Value> {
+/// The answer of Prometheus's HTTP API at `path` (`api/v1/...`) with `params`; `null` while
+/// Prometheus does not answer yet.
+async fn api(p: &Prometheus, path: &str, params: &[(&str, &str)]) -> Value {
     let Ok(r) = http()
-        .get(format!("{}/api/v1/query", p.base))
-        .query(&[("query", query)])
+        .get(format!("{}/{path}", p.base))
+        .query(params)
         .send()
         .await
     else {
-        return Vec::new();
+        return Value::Null;
     };
-    let body: Value = r.json().await.unwrap_or_default();
+    r.json().await.unwrap_or_default()
+}
+
+/// The instant vector of `query` from Prometheus's query API.
+async fn query(p: &Prometheus, query: &str) -> Vec<Value> {
+    let body = api(p, "api/v1/query", &[("query", query)]).await;
     body["data"]["result"]
         .as_array()
         .cloned()
@@ -286,14 +292,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
             assert_eq!(value(&prometheus, q).await, Some(want), "{q}");
         }
         // the alert rules load and none fires on a healthy service
-        let rules: Value = http()
-            .get(format!("{}/api/v1/rules", prometheus.base))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let rules = api(&prometheus, "api/v1/rules", &[]).await;
         let names: Vec<&str> = rules["data"]["groups"]
             .as_array()
             .into_iter()
@@ -336,15 +335,7 @@ fn prometheus_scrapes_the_cycle_counter_rising_and_a_round_trip_quantile() {
             .collect();
         assert!(exprs.len() >= 10, "{exprs:?}");
         for expr in &exprs {
-            let r: Value = http()
-                .get(format!("{}/api/v1/query", prometheus.base))
-                .query(&[("query", expr.as_str())])
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
+            let r = api(&prometheus, "api/v1/query", &[("query", expr.as_str())]).await;
             assert_eq!(r["status"], "success", "{expr}: {r}");
             for name in expr
                 .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
